@@ -1,0 +1,197 @@
+"""The interface shared by every caster-position estimator, and the noise model they assume.
+
+Vocabulary is filterpy's (``x, P, F, Q, H, R, z, y, K, S``); arrays are 1-D in and out and shapes
+are checked at the boundary (DESIGN.md section 4).
+
+Life cycle of an estimator fed from a log or from the simulated world::
+
+    est = make_estimator("coupled", geometry, nominal)
+    for each encoder sample k:
+        est.predict(encoders_k, dt_k)      # first call only stores the reading
+        est.update(pose_k or None)         # None: no sensor sample at this instant
+    est.positions, est.position_std
+
+The first pose sample initialises the pose when no ``initial_pose`` was given.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.stats import chi2
+
+from estimation.kinematics import CasterGeometry, FloatArray
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """What the estimators assume about their sensors (defaults: DESIGN.md section 5).
+
+    Args:
+        counts_per_rev: encoder resolution of every joint [counts/rev].
+        pose_position_std: external pose sensor noise on x and y [m].
+        pose_heading_std: external pose sensor noise on Phi [rad].
+        wheel_rate_std: extra white noise on each wheel rate beyond quantisation, standing for
+            small slip and ground irregularity [rad/s].
+        acceleration_std: random-walk intensity of the object twist, for filters that carry it
+            [m/s^2 for vx, vy; the same number in rad/s^2 per metre for w].
+        position_prior_std: prior standard deviation of each caster coordinate around its
+            nominal value [m].
+        position_drift_std: fictitious parameter noise (the paper's S), per sqrt(second) [m/sqrt(s)].
+        gate_probability: chi-square gate on the pose innovation; a pose whose NIS exceeds the
+            quantile at this probability is rejected as an outlier (1.0 disables gating).
+    """
+
+    counts_per_rev: int = 4096  # [counts/rev]
+    pose_position_std: float = 0.005  # [m]
+    pose_heading_std: float = math.radians(0.3)  # [rad]
+    wheel_rate_std: float = 0.02  # [rad/s]
+    acceleration_std: float = 2.0  # [m/s^2]
+    position_prior_std: float = 0.1  # [m]
+    position_drift_std: float = 1e-5  # [m/sqrt(s)]
+    gate_probability: float = 0.9999
+
+    def __post_init__(self) -> None:
+        if isinstance(self.counts_per_rev, bool) or not isinstance(self.counts_per_rev, (int, np.integer)):
+            raise ValueError(f"counts_per_rev must be an integer, got {self.counts_per_rev!r}")
+        if self.counts_per_rev <= 0:
+            raise ValueError(f"counts_per_rev must be positive, got {self.counts_per_rev!r}")
+        for name in ("pose_position_std", "pose_heading_std", "acceleration_std", "position_prior_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        for name in ("wheel_rate_std", "position_drift_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        if not 0.0 < self.gate_probability <= 1.0:
+            raise ValueError(f"gate_probability must lie in (0, 1], got {self.gate_probability!r}")
+
+    @property
+    def encoder_angle_std(self) -> float:
+        """Quantisation noise of one encoder reading, ``q / sqrt(12)`` [rad]."""
+        return 2.0 * math.pi / self.counts_per_rev / math.sqrt(12.0)
+
+    def joint_rate_std(self, dt: float) -> float:
+        """Standard deviation of a joint rate differenced over ``dt`` [rad/s] (wheel and steering).
+
+        Two independent quantisation errors give ``q / sqrt(6)`` on the increment; the slip
+        allowance ``wheel_rate_std`` adds in quadrature.
+        """
+        quant = math.sqrt(2.0) * self.encoder_angle_std / dt
+        return math.hypot(quant, self.wheel_rate_std)
+
+    @property
+    def pose_covariance(self) -> FloatArray:
+        """``R`` of the external pose sensor, 3 x 3 [m^2, m^2, rad^2]."""
+        p, h = self.pose_position_std**2, self.pose_heading_std**2
+        return np.diag([p, p, h])
+
+    @property
+    def gate(self) -> float:
+        """NIS threshold for a 3-D pose innovation (inf when gating is off)."""
+        return math.inf if self.gate_probability >= 1.0 else float(chi2.ppf(self.gate_probability, 3))
+
+
+class CasterEstimator(ABC):
+    """Online estimator of the object pose and the caster positions ``(a_i, b_i)``.
+
+    Subclasses set ``x`` and ``P`` (filterpy's names) and implement :meth:`predict`,
+    :meth:`update` and the views below. ``y`` / ``nis`` hold the innovation and normalised
+    innovation squared of the last pose update (``nan`` when the last update had no pose).
+
+    Args:
+        geometry: caster dimensions, shared by all modules.
+        nominal: ``(N, 2)`` nominal caster positions ``(a_i*, b_i*)`` [m], the prior mean.
+        noise: sensor and prior assumptions.
+        initial_pose: ``(3,)`` known starting pose; ``None`` takes the first pose sample.
+    """
+
+    name: ClassVar[str]
+
+    def __init__(
+        self,
+        geometry: CasterGeometry,
+        nominal: ArrayLike,
+        noise: NoiseModel | None = None,
+        initial_pose: ArrayLike | None = None,
+    ) -> None:
+        nominal = np.array(nominal, dtype=float)
+        if nominal.ndim != 2 or nominal.shape[1] != 2 or nominal.shape[0] < 1:
+            raise ValueError(f"nominal must have shape (N, 2) with N >= 1, got {nominal.shape}")
+        if not np.all(np.isfinite(nominal)):
+            raise ValueError("nominal positions must be finite")
+        self.geometry = geometry
+        self.nominal = nominal
+        self.n_casters = nominal.shape[0]
+        self.noise = noise if noise is not None else NoiseModel()
+        self.initial_pose = None if initial_pose is None else _vector(initial_pose, 3, "initial_pose")
+        self.y: FloatArray = np.full(3, np.nan)
+        self.nis: float = math.nan
+        self.rejected: int = 0  # pose samples refused by the chi-square gate
+
+    def check_encoders(self, encoders: ArrayLike) -> FloatArray:
+        """Encoder reading as a ``(3N,)`` float array, with a clear error when it is not one."""
+        return _vector(encoders, 3 * self.n_casters, "encoders")
+
+    def check_pose(self, pose: ArrayLike) -> FloatArray:
+        """Pose sample as a ``(3,)`` float array."""
+        return _vector(pose, 3, "pose")
+
+    @abstractmethod
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        """Advance by one encoder sample.
+
+        Args:
+            encoders: ``(3N,)`` current readings ``(theta_L_i, theta_R_i, phi_i)`` [rad].
+            dt: time since the previous reading [s]; ignored on the first call, which only
+                stores the reading.
+        """
+
+    @abstractmethod
+    def update(self, pose: ArrayLike | None) -> bool:
+        """Fuse one external pose sample ``(x, y, Phi)`` [m, m, rad]; ``None`` is a skip.
+
+        Returns:
+            ``True`` when the sample was used, ``False`` when skipped or gated out.
+        """
+
+    @property
+    @abstractmethod
+    def positions(self) -> FloatArray:
+        """``(N, 2)`` estimated caster positions [m]."""
+
+    @property
+    @abstractmethod
+    def position_std(self) -> FloatArray:
+        """``(N, 2)`` standard deviation of the estimated positions [m]."""
+
+    @property
+    @abstractmethod
+    def pose(self) -> FloatArray:
+        """``(3,)`` estimated world pose ``(x, y, Phi)``."""
+
+    @property
+    @abstractmethod
+    def twist(self) -> FloatArray:
+        """``(3,)`` estimated object-frame twist ``(vx, vy, w)`` over the last interval."""
+
+    @property
+    def position_covariance(self) -> FloatArray:
+        """``(2N, 2N)`` covariance of ``positions.ravel()`` [m^2] (block-diagonal if unknown)."""
+        return np.diag(self.position_std.ravel() ** 2)
+
+
+def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise ValueError(f"{name} has a non-finite value at index {bad}")
+    return arr

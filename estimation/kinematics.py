@@ -1,0 +1,274 @@
+"""Kinematic model of an object carried by N double-wheel casters: the one home of the model.
+
+Conventions (DESIGN.md section 3; Ohara, Lee, Okamoto, "Parameter Estimation Experiment and
+Development of Decentralized Caster Modules", eqs. (1)-(4)):
+
+* Object pose ``(x, y, Phi)`` in the world frame; object twist ``V = (vx, vy, w)`` in the
+  object frame.
+* Caster ``i`` has its steering axis at ``(a_i, b_i)`` in the object frame and link angle
+  ``phi_i`` from the object x-axis to the vector steering axis -> axle centre. Its wheel contact
+  points are ``(a, b) + l (cos(phi -+ alpha), sin(phi -+ alpha))`` (L: minus, R: plus), and a
+  positive wheel rate rolls the contact point along ``(cos phi, sin phi)``.
+* Caster offset ``s = l cos(alpha)``, half track ``d = l sin(alpha)``, wheel radius ``r``.
+
+Joint rates of one caster are ordered ``(theta_L_dot, theta_R_dot, phi_dot)``; encoder readings
+of N casters are a flat array ``(theta_L_0, theta_R_0, phi_0, theta_L_1, ...)``, the column
+order of the calibration log (DESIGN.md section 6).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CasterGeometry:
+    """Dimensions of one double-wheel caster module (all modules are assumed identical).
+
+    Args:
+        wheel_radius: ``r`` [m], radius of both wheels.
+        link_length: ``l`` [m], distance from the steering axis to each wheel contact point.
+        link_angle: ``alpha`` [rad], half-angle between the two contact points seen from the
+            steering axis, in (0, pi/2).
+    """
+
+    wheel_radius: float = 0.025  # r [m]
+    link_length: float = 0.0566  # l [m]
+    link_angle: float = math.pi / 4  # alpha [rad]
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_radius", "link_length", "link_angle"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        if self.link_angle >= math.pi / 2:
+            raise ValueError(f"link_angle must lie in (0, pi/2) rad, got {self.link_angle!r}")
+
+    @property
+    def offset(self) -> float:
+        """Caster offset ``s = l cos(alpha)`` [m]: steering axis to axle centre."""
+        return self.link_length * math.cos(self.link_angle)
+
+    @property
+    def half_track(self) -> float:
+        """Half track ``d = l sin(alpha)`` [m]: axle centre to each wheel."""
+        return self.link_length * math.sin(self.link_angle)
+
+
+def inverse_jacobian(geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: ArrayLike) -> FloatArray:
+    """Inverse Jacobian of one caster, eq. (2) of the paper (DESIGN.md section 3).
+
+    Maps the object twist ``(vx, vy, w)`` [m/s, m/s, rad/s] (object frame) to the joint rates
+    ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s].
+
+    Args:
+        geometry: caster dimensions.
+        a, b: steering-axis position in the object frame [m]; broadcast with ``phi``.
+        phi: link angle [rad].
+
+    Returns:
+        Array of shape ``broadcast(a, b, phi).shape + (3, 3)``.
+    """
+    r, l, alpha = geometry.wheel_radius, geometry.link_length, geometry.link_angle
+    a, b, phi = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float), np.asarray(phi, float))
+    cm, sm = np.cos(phi - alpha), np.sin(phi - alpha)
+    cp, sp = np.cos(phi + alpha), np.sin(phi + alpha)
+    c, s = np.cos(phi), np.sin(phi)
+    lrca = l * r * math.cos(alpha)
+    out = np.empty(phi.shape + (3, 3))
+    # Rows 1-2: rolling of the L / R wheel, 1/(r C_alpha) (C, S, a S - b C) at phi -+ alpha.
+    out[..., 0, 0] = cm / (r * math.cos(alpha))
+    out[..., 0, 1] = sm / (r * math.cos(alpha))
+    out[..., 0, 2] = (a * sm - b * cm) / (r * math.cos(alpha))
+    out[..., 1, 0] = cp / (r * math.cos(alpha))
+    out[..., 1, 1] = sp / (r * math.cos(alpha))
+    out[..., 1, 2] = (a * sp - b * cp) / (r * math.cos(alpha))
+    # Row 3: no side slip of the axle, 1/(l r C_alpha) (r S, -r C, -l r C_alpha - b r S - a r C).
+    out[..., 2, 0] = r * s / lrca
+    out[..., 2, 1] = -r * c / lrca
+    out[..., 2, 2] = (-lrca - b * r * s - a * r * c) / lrca
+    return out
+
+
+def stacked_inverse_jacobian(geometry: CasterGeometry, positions: ArrayLike, phi: ArrayLike) -> FloatArray:
+    """The 3N x 3 map from object twist to all joint rates, eq. (1) stacked over the casters.
+
+    Args:
+        geometry: caster dimensions.
+        positions: ``(N, 2)`` steering-axis positions ``(a_i, b_i)`` [m].
+        phi: ``(N,)`` link angles [rad].
+
+    Returns:
+        ``(3N, 3)`` array; rows ``3i..3i+2`` belong to caster ``i``.
+    """
+    positions = _positions(positions)
+    phi = np.asarray(phi, float)
+    return inverse_jacobian(geometry, positions[:, 0], positions[:, 1], phi).reshape(-1, 3)
+
+
+def twist_from_joint_rates(
+    geometry: CasterGeometry, positions: ArrayLike, phi: ArrayLike, rates: ArrayLike
+) -> FloatArray:
+    """Odometry: least-squares object twist from measured joint rates (eq. (1) inverted).
+
+    Args:
+        geometry: caster dimensions.
+        positions: ``(N, 2)`` caster positions believed by the caller [m].
+        phi: ``(N,)`` link angles [rad].
+        rates: ``(3N,)`` or ``(N, 3)`` joint rates ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s].
+
+    Returns:
+        ``(3,)`` twist ``(vx, vy, w)`` in the object frame [m/s, m/s, rad/s].
+    """
+    jinv = stacked_inverse_jacobian(geometry, positions, phi)
+    rates = np.asarray(rates, float).reshape(-1)
+    if rates.shape[0] != jinv.shape[0]:
+        raise ValueError(f"rates must hold 3 values per caster ({jinv.shape[0]}), got {rates.shape[0]}")
+    twist, *_ = np.linalg.lstsq(jinv, rates, rcond=None)
+    return twist
+
+
+def integrate_pose(pose: ArrayLike, twist: ArrayLike, dt: float) -> FloatArray:
+    """Dead reckoning, eq. (4) of the paper with the rotation to the world frame.
+
+    ``x_{k+1} = x_k + R(Phi_k + w dt / 2) (vx, vy) dt``, ``Phi_{k+1} = Phi_k + w dt`` (midpoint
+    heading, second-order accurate for a constant twist).
+
+    Args:
+        pose: ``(..., 3)`` world pose ``(x, y, Phi)`` [m, m, rad].
+        twist: ``(..., 3)`` object-frame twist ``(vx, vy, w)`` held over the interval.
+        dt: interval [s].
+
+    Returns:
+        The pose at the end of the interval, same shape as ``pose``.
+    """
+    pose = np.asarray(pose, float)
+    twist = np.asarray(twist, float)
+    heading = pose[..., 2] + 0.5 * twist[..., 2] * dt
+    c, s = np.cos(heading), np.sin(heading)
+    out = np.empty(np.broadcast_shapes(pose.shape, twist.shape))
+    out[..., 0] = pose[..., 0] + (c * twist[..., 0] - s * twist[..., 1]) * dt
+    out[..., 1] = pose[..., 1] + (s * twist[..., 0] + c * twist[..., 1]) * dt
+    out[..., 2] = pose[..., 2] + twist[..., 2] * dt
+    return out
+
+
+def rotation(angle: ArrayLike) -> FloatArray:
+    """2-D rotation matrix ``R(angle)`` of shape ``angle.shape + (2, 2)``."""
+    angle = np.asarray(angle, float)
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def pivot_velocities(positions: ArrayLike, twist: ArrayLike) -> FloatArray:
+    """Velocity of each steering axis in the object frame for a rigid object twist.
+
+    ``v_P,i = (vx - w b_i, vy + w a_i)``; its sensitivity to ``(a_i, b_i)`` is ``w [[0, -1], [1, 0]]``,
+    so pure translation (``w = 0``) tells nothing about where the casters are.
+
+    Args:
+        positions: ``(N, 2)`` caster positions [m].
+        twist: ``(3,)`` object-frame twist.
+
+    Returns:
+        ``(N, 2)`` pivot velocities [m/s].
+    """
+    positions = _positions(positions)
+    vx, vy, w = np.asarray(twist, float)
+    return np.column_stack([vx - w * positions[:, 1], vy + w * positions[:, 0]])
+
+
+def module_motion(geometry: CasterGeometry, rates: ArrayLike, phi: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """What one module's own three encoders say, with no knowledge of where it is mounted.
+
+    DESIGN.md section 3: ``e.v_P = r (thL_dot + thR_dot) / 2``, ``psi_dot = r (thL_dot -
+    thR_dot) / (2 d)``, ``n.v_P = -s psi_dot`` (e, n: link direction and its left normal), and
+    the object's yaw rate ``w = psi_dot - phi_dot``.
+
+    Args:
+        geometry: caster dimensions.
+        rates: ``(..., 3)`` joint rates ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s]; a flat
+            ``(3N,)`` array is read as ``(N, 3)``.
+        phi: ``(...)`` link angles [rad].
+
+    Returns:
+        ``(pivot_velocity, yaw_rate)``: ``(..., 2)`` pivot velocity in the object frame [m/s] and
+        ``(...)`` object yaw rate [rad/s].
+    """
+    rates = np.asarray(rates, float)
+    if rates.ndim == 1 and rates.shape[0] != 3:
+        rates = rates.reshape(-1, 3)
+    phi = np.asarray(phi, float)
+    r = geometry.wheel_radius
+    v_along = 0.5 * r * (rates[..., 0] + rates[..., 1])
+    psi_dot = r * (rates[..., 0] - rates[..., 1]) / (2.0 * geometry.half_track)
+    v_normal = -geometry.offset * psi_dot
+    c, s = np.cos(phi), np.sin(phi)
+    pivot = np.stack([c * v_along - s * v_normal, s * v_along + c * v_normal], -1)
+    return pivot, psi_dot - rates[..., 2]
+
+
+def module_motion_matrix(geometry: CasterGeometry, phi: ArrayLike) -> FloatArray:
+    """The linear map of :func:`module_motion`: ``(v_Px, v_Py, w) = M(phi) rates``.
+
+    Useful to carry the encoder noise covariance into pivot-velocity space.
+
+    Returns:
+        ``phi.shape + (3, 3)`` array.
+    """
+    phi = np.asarray(phi, float)
+    r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
+    c, sn = np.cos(phi), np.sin(phi)
+    out = np.zeros(phi.shape + (3, 3))
+    # v_P = e (r/2)(thL + thR) + n (-s r / (2d))(thL - thR), e = (c, sn), n = (-sn, c).
+    ka, kn = 0.5 * r, -s * r / (2.0 * d)
+    out[..., 0, 0] = c * ka - sn * kn
+    out[..., 0, 1] = c * ka + sn * kn
+    out[..., 1, 0] = sn * ka + c * kn
+    out[..., 1, 1] = sn * ka - c * kn
+    # w = r (thL - thR) / (2 d) - phi_dot.
+    out[..., 2, 0] = r / (2.0 * d)
+    out[..., 2, 1] = -r / (2.0 * d)
+    out[..., 2, 2] = -1.0
+    return out
+
+
+def encoder_rates(previous: ArrayLike, current: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Joint rates and mid-interval link angles from two consecutive encoder readings.
+
+    Args:
+        previous, current: ``(3N,)`` readings ``(theta_L_i, theta_R_i, phi_i)`` [rad]; wheel
+            angles are accumulated, link angles may be wrapped (their difference is wrapped to
+            (-pi, pi]).
+        dt: time between the readings [s], positive.
+
+    Returns:
+        ``(rates, phi_mid)``: ``(N, 3)`` joint rates [rad/s] and ``(N,)`` link angles at the middle
+        of the interval [rad].
+    """
+    previous = np.asarray(previous, float).reshape(-1, 3)
+    current = np.asarray(current, float).reshape(-1, 3)
+    delta = current - previous
+    delta[:, 2] = wrap_angle(delta[:, 2])
+    return delta / dt, previous[:, 2] + 0.5 * delta[:, 2]
+
+
+def wrap_angle(angle: ArrayLike) -> FloatArray:
+    """Wrap angles to (-pi, pi] [rad]."""
+    angle = np.asarray(angle, float)
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def _positions(positions: ArrayLike) -> FloatArray:
+    positions = np.asarray(positions, float)
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"positions must have shape (N, 2), got {positions.shape}")
+    return positions

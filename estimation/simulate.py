@@ -1,0 +1,213 @@
+"""Kinematic log generator: the true model integrated finely, sampled by quantised encoders and a
+noisy pose sensor. For tests, benchmarks and the bundled example log.
+
+This is NOT the physics world (``caster_env`` is): it assumes the model holds exactly, which is what
+an estimator test needs to separate estimator error from model error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    integrate_pose,
+    inverse_jacobian,
+    pivot_velocities,
+    wrap_angle,
+)
+from estimation.logio import CalibrationLog
+
+TwistProfile = Callable[[float], FloatArray]
+"""Object-frame twist ``(vx, vy, w)`` [m/s, m/s, rad/s] as a function of time [s]."""
+
+TRAJECTORIES = ("push-turning", "semicircle", "paper", "translation")
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Sampling of the simulated sensors.
+
+    Args:
+        encoder_rate: encoder sampling rate [Hz]; one log row per sample.
+        counts_per_rev: encoder resolution [counts/rev]; readings are floored to a count.
+        pose_rate: external pose sensor rate [Hz].
+        pose_position_std: Gaussian noise on x, y [m].
+        pose_heading_std: Gaussian noise on Phi [rad].
+        dropout_probability: chance that a due pose sample is missing.
+        outlier_probability: chance that a pose sample is replaced by a gross error.
+        outlier_scale: size of a gross error on x, y [m] (and scale/1 m on Phi [rad]).
+    """
+
+    encoder_rate: float = 100.0  # [Hz]
+    counts_per_rev: int = 4096  # [counts/rev]
+    pose_rate: float = 10.0  # [Hz]
+    pose_position_std: float = 0.005  # [m]
+    pose_heading_std: float = math.radians(0.3)  # [rad]
+    dropout_probability: float = 0.0
+    outlier_probability: float = 0.0
+    outlier_scale: float = 0.3  # [m]
+
+
+@dataclass(frozen=True)
+class SimulatedRun:
+    """A generated log and the truth behind it."""
+
+    log: CalibrationLog
+    true_positions: FloatArray  # (N, 2) [m]
+    true_pose: FloatArray  # (T, 3) world pose at each log row
+    true_twist: FloatArray  # (T, 3) object-frame twist at each log row
+    outliers: FloatArray = field(default_factory=lambda: np.zeros(0, dtype=int))  # rows of gross errors
+
+
+def twist_profile(name: str, duration: float, rng: np.random.Generator) -> TwistProfile:
+    """A named object-frame twist profile.
+
+    * ``push-turning``: an operator pushing with smooth random turns (three random sinusoids per
+      component, yaw rate up to about 0.6 rad/s, speed about 0.2-0.3 m/s).
+    * ``semicircle``: the paper's experiment (Fig. 8): forward at 0.2 m/s on a half circle over the
+      whole duration.
+    * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.
+    * ``translation``: straight sideways-and-forward motion, no turning (positions unobservable).
+
+    All start and end at rest with a smooth 1 s ramp.
+    """
+    ramp_time = min(1.0, duration / 4)
+
+    def ramp(t: float) -> float:
+        up = min(1.0, t / ramp_time)
+        down = min(1.0, max(0.0, (duration - t) / ramp_time))
+        return (0.5 - 0.5 * math.cos(math.pi * up)) * (0.5 - 0.5 * math.cos(math.pi * down))
+
+    if name == "push-turning":
+        freq = rng.uniform(0.05, 0.25, size=(3, 3))  # [Hz]
+        phase = rng.uniform(0, 2 * math.pi, size=(3, 3))
+        amp = np.array([[0.08, 0.05, 0.03], [0.06, 0.04, 0.02], [0.35, 0.2, 0.1]])
+        mean = np.array([0.2, 0.0, 0.0])
+
+        def profile(t: float) -> FloatArray:
+            wave = (amp * np.sin(2 * math.pi * freq * t + phase)).sum(axis=1)
+            return (mean + wave) * ramp(t)
+
+    elif name == "semicircle":
+        speed = 0.2  # [m/s]
+        # half a turn (pi rad) over the duration, the ramps included (mean ramp factor ~ 1 - ramp/T)
+        rate = math.pi / (duration - ramp_time)
+
+        def profile(t: float) -> FloatArray:
+            return np.array([speed, 0.0, rate]) * ramp(t)
+
+    elif name == "paper":
+
+        def profile(t: float) -> FloatArray:
+            u = t / duration
+            return np.array([0.25, 0.08 * math.sin(2 * math.pi * u), 0.5 * math.sin(2 * math.pi * u)]) * ramp(t)
+
+    elif name == "translation":
+
+        def profile(t: float) -> FloatArray:
+            return np.array([0.2, 0.1, 0.0]) * ramp(t)
+
+    else:
+        raise ValueError(f"trajectory must be one of {', '.join(TRAJECTORIES)}, got {name!r}")
+    return profile
+
+
+def simulate_log(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    *,
+    duration: float = 30.0,
+    trajectory: str | TwistProfile = "push-turning",
+    sensors: SensorSpec | None = None,
+    seed: int | None = 0,
+    substeps: int = 10,
+    initial_pose: ArrayLike = (0.0, 0.0, 0.0),
+) -> SimulatedRun:
+    """Integrate the true kinematics and sample the sensors.
+
+    Each encoder interval is split into ``substeps`` Euler steps of the twist profile; wheel and
+    steering angles integrate eq. (2) with the TRUE positions; the pose integrates eq. (4).
+    Casters start trailing their initial direction of motion, as free casters do.
+
+    Args:
+        geometry: caster dimensions.
+        true_positions: ``(N, 2)`` where the casters really are [m].
+        duration: length of the log [s].
+        trajectory: a name from :data:`TRAJECTORIES` or a twist profile function.
+        sensors: sampling and noise of the sensors.
+        seed: seed of the trajectory and all sensor noise.
+        substeps: integration steps per encoder sample.
+        initial_pose: world pose at t = 0.
+
+    Returns:
+        The log and the truth.
+    """
+    sensors = sensors if sensors is not None else SensorSpec()
+    rng = np.random.default_rng(seed)
+    positions = np.asarray(true_positions, float)
+    n = positions.shape[0]
+    profile = trajectory if callable(trajectory) else twist_profile(trajectory, duration, rng)
+    rows = int(round(duration * sensors.encoder_rate)) + 1
+    dt = 1.0 / sensors.encoder_rate
+    h = dt / substeps
+
+    # Casters trail the pivot velocity at the start of motion (link points against it).
+    v_start = pivot_velocities(positions, profile(min(0.5, duration / 4)))
+    phi = np.arctan2(-v_start[:, 1], -v_start[:, 0])
+    wheels = np.zeros((n, 2))
+    pose = np.asarray(initial_pose, float).copy()
+    t_all = np.arange(rows) * dt
+    true_pose = np.empty((rows, 3))
+    true_twist = np.empty((rows, 3))
+    joints = np.empty((rows, n, 3))
+    for k in range(rows):
+        true_pose[k], true_twist[k] = pose, profile(t_all[k])
+        joints[k, :, :2], joints[k, :, 2] = wheels, phi
+        for j in range(substeps):
+            tm = t_all[k] + (j + 0.5) * h
+            twist = profile(tm)
+            # midpoint in phi: evaluate the rates at phi advanced half a step
+            rates = inverse_jacobian(geometry, positions[:, 0], positions[:, 1], phi) @ twist
+            phi_mid = phi + 0.5 * h * rates[:, 2]
+            rates = inverse_jacobian(geometry, positions[:, 0], positions[:, 1], phi_mid) @ twist
+            wheels = wheels + h * rates[:, :2]
+            phi = phi + h * rates[:, 2]
+            pose = integrate_pose(pose, twist, h)
+
+    q = 2 * math.pi / sensors.counts_per_rev
+    encoders = (np.floor(joints / q) * q).reshape(rows, 3 * n)
+    encoders[:, 2::3] = wrap_angle(encoders[:, 2::3])
+
+    pose_meas = np.full((rows, 3), np.nan)
+    every = max(1, int(round(sensors.encoder_rate / sensors.pose_rate)))
+    due = np.arange(0, rows, every)
+    keep = due[rng.random(due.size) >= sensors.dropout_probability]
+    noise = rng.normal(size=(keep.size, 3)) * [sensors.pose_position_std, sensors.pose_position_std,
+                                               sensors.pose_heading_std]
+    pose_meas[keep] = true_pose[keep] + noise
+    is_outlier = rng.random(keep.size) < sensors.outlier_probability
+    outliers = keep[is_outlier]
+    gross = rng.uniform(-1, 1, size=(outliers.size, 3)) * sensors.outlier_scale
+    pose_meas[outliers] = true_pose[outliers] + np.sign(gross) * (0.5 * sensors.outlier_scale + np.abs(gross))
+    pose_meas[:, 2] = wrap_angle(pose_meas[:, 2])
+    log = CalibrationLog(t=t_all, encoders=encoders, pose=pose_meas)
+    return SimulatedRun(log=log, true_positions=positions.copy(), true_pose=true_pose,
+                        true_twist=true_twist, outliers=outliers)
+
+
+def displaced_positions(
+    nominal: ArrayLike, max_offset: float, rng: np.random.Generator
+) -> FloatArray:
+    """True positions: nominal plus a uniform random offset of at most ``max_offset`` [m] per caster
+    (uniform over the disc)."""
+    nominal = np.asarray(nominal, float)
+    radius = max_offset * np.sqrt(rng.random(nominal.shape[0]))
+    angle = rng.uniform(0, 2 * math.pi, nominal.shape[0])
+    return nominal + np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])

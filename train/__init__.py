@@ -1,0 +1,1 @@
+"""Thin command-line layer: calibration, recording, training, evaluation, comparison, demo, bench."""

@@ -1,0 +1,51 @@
+"""The ``active-caster`` console script: one sub-command per module listed in SUBCOMMANDS.
+
+Each sub-command module exposes ``add_parser(subparsers)``, which registers its arguments and sets
+``func`` (called with the parsed namespace, returning the exit status). Heavy imports stay inside
+``func`` so that ``active-caster --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+SUBCOMMANDS: dict[str, str] = {
+    "calibrate": "train.calibrate_cmd",
+    "bench": "train.bench",
+}
+
+
+class UsageError(Exception):
+    """A problem with what the user gave (file, value, combination): one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="active-caster",
+        description="Find where active casters sit under an object, and drive it.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in SUBCOMMANDS.values():
+        importlib.import_module(module).add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (UsageError, ValueError, OSError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"active-caster {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"active-caster {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
