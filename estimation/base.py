@@ -42,7 +42,7 @@ class NoiseModel:
             [m/s^2 for vx, vy; the same number in rad/s^2 per metre for w].
         position_prior_std: prior standard deviation of each caster coordinate around its
             nominal value [m].
-        position_drift_std: fictitious parameter noise (the paper's S), per sqrt(second) [m/sqrt(s)].
+        position_drift_std: fictitious parameter noise (the paper's S) [m/sqrt(s)].
         gate_probability: chi-square gate on the pose innovation; a pose whose NIS exceeds the
             quantile at this probability is rejected as an outlier (1.0 disables gating).
     """
@@ -57,11 +57,18 @@ class NoiseModel:
     gate_probability: float = 0.9999
 
     def __post_init__(self) -> None:
-        if isinstance(self.counts_per_rev, bool) or not isinstance(self.counts_per_rev, (int, np.integer)):
+        if isinstance(self.counts_per_rev, bool) or not isinstance(
+            self.counts_per_rev, (int, np.integer)
+        ):
             raise ValueError(f"counts_per_rev must be an integer, got {self.counts_per_rev!r}")
         if self.counts_per_rev <= 0:
             raise ValueError(f"counts_per_rev must be positive, got {self.counts_per_rev!r}")
-        for name in ("pose_position_std", "pose_heading_std", "acceleration_std", "position_prior_std"):
+        for name in (
+            "pose_position_std",
+            "pose_heading_std",
+            "acceleration_std",
+            "position_prior_std",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
@@ -95,7 +102,9 @@ class NoiseModel:
     @property
     def gate(self) -> float:
         """NIS threshold for a 3-D pose innovation (inf when gating is off)."""
-        return math.inf if self.gate_probability >= 1.0 else float(chi2.ppf(self.gate_probability, 3))
+        return (
+            math.inf if self.gate_probability >= 1.0 else float(chi2.ppf(self.gate_probability, 3))
+        )
 
 
 class CasterEstimator(ABC):
@@ -130,7 +139,9 @@ class CasterEstimator(ABC):
         self.nominal = nominal
         self.n_casters = nominal.shape[0]
         self.noise = noise if noise is not None else NoiseModel()
-        self.initial_pose = None if initial_pose is None else _vector(initial_pose, 3, "initial_pose")
+        self.initial_pose = (
+            None if initial_pose is None else _vector(initial_pose, 3, "initial_pose")
+        )
         self.y: FloatArray = np.full(3, np.nan)
         self.nis: float = math.nan
         self.rejected: int = 0  # pose samples refused by the chi-square gate

@@ -63,7 +63,9 @@ class CasterGeometry:
         return self.link_length * math.sin(self.link_angle)
 
 
-def inverse_jacobian(geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: ArrayLike) -> FloatArray:
+def inverse_jacobian(
+    geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: ArrayLike
+) -> FloatArray:
     """Inverse Jacobian of one caster, eq. (2) of the paper (DESIGN.md section 3).
 
     Maps the object twist ``(vx, vy, w)`` [m/s, m/s, rad/s] (object frame) to the joint rates
@@ -78,7 +80,9 @@ def inverse_jacobian(geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: 
         Array of shape ``broadcast(a, b, phi).shape + (3, 3)``.
     """
     r, l, alpha = geometry.wheel_radius, geometry.link_length, geometry.link_angle
-    a, b, phi = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float), np.asarray(phi, float))
+    a, b, phi = np.broadcast_arrays(
+        np.asarray(a, float), np.asarray(b, float), np.asarray(phi, float)
+    )
     cm, sm = np.cos(phi - alpha), np.sin(phi - alpha)
     cp, sp = np.cos(phi + alpha), np.sin(phi + alpha)
     c, s = np.cos(phi), np.sin(phi)
@@ -98,7 +102,9 @@ def inverse_jacobian(geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: 
     return out
 
 
-def stacked_inverse_jacobian(geometry: CasterGeometry, positions: ArrayLike, phi: ArrayLike) -> FloatArray:
+def stacked_inverse_jacobian(
+    geometry: CasterGeometry, positions: ArrayLike, phi: ArrayLike
+) -> FloatArray:
     """The 3N x 3 map from object twist to all joint rates, eq. (1) stacked over the casters.
 
     Args:
@@ -131,7 +137,9 @@ def twist_from_joint_rates(
     jinv = stacked_inverse_jacobian(geometry, positions, phi)
     rates = np.asarray(rates, float).reshape(-1)
     if rates.shape[0] != jinv.shape[0]:
-        raise ValueError(f"rates must hold 3 values per caster ({jinv.shape[0]}), got {rates.shape[0]}")
+        raise ValueError(
+            f"rates must hold 3 values per caster ({jinv.shape[0]}), got {rates.shape[0]}"
+        )
     twist, *_ = np.linalg.lstsq(jinv, rates, rcond=None)
     return twist
 
@@ -171,8 +179,9 @@ def rotation(angle: ArrayLike) -> FloatArray:
 def pivot_velocities(positions: ArrayLike, twist: ArrayLike) -> FloatArray:
     """Velocity of each steering axis in the object frame for a rigid object twist.
 
-    ``v_P,i = (vx - w b_i, vy + w a_i)``; its sensitivity to ``(a_i, b_i)`` is ``w [[0, -1], [1, 0]]``,
-    so pure translation (``w = 0``) tells nothing about where the casters are.
+    ``v_P,i = (vx - w b_i, vy + w a_i)``; its sensitivity to ``(a_i, b_i)`` is
+    ``w [[0, -1], [1, 0]]``, so pure translation (``w = 0``) tells nothing about where the
+    casters are.
 
     Args:
         positions: ``(N, 2)`` caster positions [m].
@@ -186,7 +195,9 @@ def pivot_velocities(positions: ArrayLike, twist: ArrayLike) -> FloatArray:
     return np.column_stack([vx - w * positions[:, 1], vy + w * positions[:, 0]])
 
 
-def module_motion(geometry: CasterGeometry, rates: ArrayLike, phi: ArrayLike) -> tuple[FloatArray, FloatArray]:
+def module_motion(
+    geometry: CasterGeometry, rates: ArrayLike, phi: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
     """What one module's own three encoders say, with no knowledge of where it is mounted.
 
     DESIGN.md section 3: ``e.v_P = r (thL_dot + thR_dot) / 2``, ``psi_dot = r (thL_dot -
@@ -241,7 +252,9 @@ def module_motion_matrix(geometry: CasterGeometry, phi: ArrayLike) -> FloatArray
     return out
 
 
-def encoder_rates(previous: ArrayLike, current: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+def encoder_rates(
+    previous: ArrayLike, current: ArrayLike, dt: float
+) -> tuple[FloatArray, FloatArray]:
     """Joint rates and mid-interval link angles from two consecutive encoder readings.
 
     Args:

@@ -63,7 +63,9 @@ class SimulatedRun:
     true_positions: FloatArray  # (N, 2) [m]
     true_pose: FloatArray  # (T, 3) world pose at each log row
     true_twist: FloatArray  # (T, 3) object-frame twist at each log row
-    outliers: FloatArray = field(default_factory=lambda: np.zeros(0, dtype=int))  # rows of gross errors
+    outliers: FloatArray = field(
+        default_factory=lambda: np.zeros(0, dtype=int)
+    )  # rows of gross errors
 
 
 def twist_profile(name: str, duration: float, rng: np.random.Generator) -> TwistProfile:
@@ -107,7 +109,9 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
 
         def profile(t: float) -> FloatArray:
             u = t / duration
-            return np.array([0.25, 0.08 * math.sin(2 * math.pi * u), 0.5 * math.sin(2 * math.pi * u)]) * ramp(t)
+            return np.array(
+                [0.25, 0.08 * math.sin(2 * math.pi * u), 0.5 * math.sin(2 * math.pi * u)]
+            ) * ramp(t)
 
     elif name == "translation":
 
@@ -189,17 +193,27 @@ def simulate_log(
     every = max(1, int(round(sensors.encoder_rate / sensors.pose_rate)))
     due = np.arange(0, rows, every)
     keep = due[rng.random(due.size) >= sensors.dropout_probability]
-    noise = rng.normal(size=(keep.size, 3)) * [sensors.pose_position_std, sensors.pose_position_std,
-                                               sensors.pose_heading_std]
+    noise = rng.normal(size=(keep.size, 3)) * [
+        sensors.pose_position_std,
+        sensors.pose_position_std,
+        sensors.pose_heading_std,
+    ]
     pose_meas[keep] = true_pose[keep] + noise
     is_outlier = rng.random(keep.size) < sensors.outlier_probability
     outliers = keep[is_outlier]
     gross = rng.uniform(-1, 1, size=(outliers.size, 3)) * sensors.outlier_scale
-    pose_meas[outliers] = true_pose[outliers] + np.sign(gross) * (0.5 * sensors.outlier_scale + np.abs(gross))
+    pose_meas[outliers] = true_pose[outliers] + np.sign(gross) * (
+        0.5 * sensors.outlier_scale + np.abs(gross)
+    )
     pose_meas[:, 2] = wrap_angle(pose_meas[:, 2])
     log = CalibrationLog(t=t_all, encoders=encoders, pose=pose_meas)
-    return SimulatedRun(log=log, true_positions=positions.copy(), true_pose=true_pose,
-                        true_twist=true_twist, outliers=outliers)
+    return SimulatedRun(
+        log=log,
+        true_positions=positions.copy(),
+        true_pose=true_pose,
+        true_twist=true_twist,
+        outliers=outliers,
+    )
 
 
 def displaced_positions(

@@ -1,1 +1,1 @@
-"""Thin command-line layer: calibration, recording, training, evaluation, comparison, demo, bench."""
+"""Thin command-line layer: calibrate, record, train, evaluate, compare, demo, bench."""
