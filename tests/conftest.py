@@ -1,0 +1,6 @@
+"""Test-wide settings: headless rendering and plotting."""
+
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("MPLBACKEND", "Agg")
