@@ -1,0 +1,36 @@
+"""``active-caster bench {estimators,env}``: the benchmarks that show the speed and accuracy targets.
+
+Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``; this module only
+dispatches, so ``active-caster bench`` with no target runs all of them in turn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "estimators": ("train.bench_estimators", "accuracy vs CRLB, NEES and cost of every estimator"),
+    "env": ("train.bench_env", "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
+}
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "bench", help="run the benchmarks", description=__doc__.splitlines()[0]
+    )
+    targets = parser.add_subparsers(dest="target", metavar="TARGET")
+    for name, (module, text) in BENCHMARKS.items():
+        target = targets.add_parser(name, help=text, description=text)
+        importlib.import_module(module).add_arguments(target)
+        target.set_defaults(func=importlib.import_module(module).run)
+    parser.set_defaults(func=_run_all)
+
+
+def _run_all(args: argparse.Namespace) -> int:
+    status = 0
+    for name, (module, _) in BENCHMARKS.items():
+        sub = argparse.ArgumentParser(prog=f"active-caster bench {name}")
+        importlib.import_module(module).add_arguments(sub)
+        status = max(status, int(importlib.import_module(module).run(sub.parse_args([])) or 0))
+    return status
