@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -196,6 +196,21 @@ class CasterEstimator(ABC):
     def position_covariance(self) -> FloatArray:
         """``(2N, 2N)`` covariance of ``positions.ravel()`` [m^2] (block-diagonal if unknown)."""
         return np.diag(self.position_std.ravel() ** 2)
+
+
+def pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:
+    """Pose innovation ``y = z - h(x)`` with the heading difference wrapped to (-pi, pi] [rad].
+
+    Usable as filterpy's ``residual`` argument.
+    """
+    y = np.subtract(z, predicted)
+    y[2] = wrap_angle(y[2])
+    return y
+
+
+def innovation_nis(y: FloatArray, S: FloatArray) -> float:
+    """Normalised innovation squared ``y^T S^-1 y`` (chi-square, ``len(y)`` dof, if consistent)."""
+    return float(y @ np.linalg.solve(S, y))
 
 
 def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:

@@ -169,6 +169,32 @@ def integrate_pose(pose: ArrayLike, twist: ArrayLike, dt: float) -> FloatArray:
     return out
 
 
+def integrate_pose_jacobian(
+    pose: ArrayLike, twist: ArrayLike, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of one :func:`integrate_pose` step (eq. (4)), for covariance propagation.
+
+    Args:
+        pose: ``(3,)`` world pose ``(x, y, Phi)`` at the start of the interval [m, m, rad].
+        twist: ``(3,)`` object-frame twist ``(vx, vy, w)`` held over the interval.
+        dt: interval [s].
+
+    Returns:
+        ``(F, B)``: ``3 x 3`` derivatives of the end pose with respect to the start pose and to
+        the twist.
+    """
+    vx, vy, w = np.asarray(twist, float)
+    heading = float(np.asarray(pose, float)[2]) + 0.5 * w * dt
+    c, s = math.cos(heading), math.sin(heading)
+    # d(x, y)/dheading: the world displacement rotated by +90 deg.
+    dx_dh, dy_dh = (-s * vx - c * vy) * dt, (c * vx - s * vy) * dt
+    jac_f = np.array([[1.0, 0.0, dx_dh], [0.0, 1.0, dy_dh], [0.0, 0.0, 1.0]])
+    jac_b = np.array(
+        [[c * dt, -s * dt, 0.5 * dt * dx_dh], [s * dt, c * dt, 0.5 * dt * dy_dh], [0.0, 0.0, dt]]
+    )
+    return jac_f, jac_b
+
+
 def rotation(angle: ArrayLike) -> FloatArray:
     """2-D rotation matrix ``R(angle)`` of shape ``angle.shape + (2, 2)``."""
     angle = np.asarray(angle, float)
