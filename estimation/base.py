@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
+from estimation.kinematics import CasterGeometry, FloatArray, encoder_rates, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -145,10 +145,34 @@ class CasterEstimator(ABC):
         self.y: FloatArray = np.full(3, np.nan)
         self.nis: float = math.nan
         self.rejected: int = 0  # pose samples refused by the chi-square gate
+        self._last_encoders: FloatArray | None = None  # reading of the previous predict()
 
     def check_encoders(self, encoders: ArrayLike) -> FloatArray:
         """Encoder reading as a ``(3N,)`` float array, with a clear error when it is not one."""
         return _vector(encoders, 3 * self.n_casters, "encoders")
+
+    def encoder_step(
+        self, encoders: ArrayLike, dt: float
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """Check one encoder reading and difference it against the previous one.
+
+        Args:
+            encoders: ``(3N,)`` readings [rad].
+            dt: time since the previous reading [s]; ignored (not checked) on the first call.
+
+        Returns:
+            ``None`` on the first call (the reading is only stored), else
+            :func:`~estimation.kinematics.encoder_rates` ``(rates (N, 3) [rad/s], phi_mid (N,))``.
+        """
+        current = self.check_encoders(encoders)
+        previous = self._last_encoders
+        if previous is not None:
+            if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+                raise ValueError(f"dt must be a number of seconds, got {dt!r}")
+            if not (math.isfinite(dt) and dt > 0):
+                raise ValueError(f"dt must be positive and finite, got {dt!r}")
+        self._last_encoders = current
+        return None if previous is None else encoder_rates(previous, current, float(dt))
 
     def check_pose(self, pose: ArrayLike) -> FloatArray:
         """Pose sample as a ``(3,)`` float array."""
