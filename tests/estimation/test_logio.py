@@ -1,0 +1,313 @@
+"""The on-disk formats (DESIGN.md section 6): exact round trips, tolerance of what spreadsheets
+write, and one clear line naming file, line and column for everything a user can get wrong."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estimation.kinematics import CasterGeometry
+from estimation.logio import (
+    MIN_ENCODER_ROWS,
+    CalibrationLog,
+    LogFormatError,
+    check_log,
+    log_columns,
+    read_geometry,
+    read_log,
+    write_geometry,
+    write_log,
+)
+from estimation.simulate import SensorSpec, simulate_log
+
+NOMINAL = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])
+
+
+@pytest.fixture(scope="module")
+def log() -> CalibrationLog:
+    # 2 s at 20 Hz: 41 encoder rows, a pose sample every other row (rows 0, 2, ...).
+    sensors = SensorSpec(encoder_rate=20.0, pose_rate=10.0)
+    return simulate_log(CasterGeometry(), NOMINAL + 0.01, duration=2.0, sensors=sensors, seed=3).log
+
+
+@pytest.fixture()
+def log_lines(tmp_path: Path, log: CalibrationLog) -> list[str]:
+    path = tmp_path / "ok.csv"
+    write_log(path, log)
+    return path.read_text().splitlines()
+
+
+def cells(lines: list[str], line: int) -> list[str]:
+    """Cells of a 1-based file line."""
+    return lines[line - 1].split(",")
+
+
+def set_cell(lines: list[str], line: int, column: str, value: str) -> list[str]:
+    row = cells(lines, line)
+    row[cells(lines, 1).index(column)] = value
+    return lines[: line - 1] + [",".join(row)] + lines[line:]
+
+
+def without_pose(lines: list[str], first: int) -> list[str]:
+    """File lines ``first``... with their pose cells emptied."""
+    return [",".join(cells(lines, i)[:-3] + ["", "", ""]) for i in range(first, len(lines) + 1)]
+
+
+def write_lines(tmp_path: Path, lines: list[str], name: str = "bad.csv") -> Path:
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def log_error(path: Path, n_casters: int | None = 4) -> str:
+    with pytest.raises(LogFormatError) as info:
+        read_log(path, n_casters)
+    message = str(info.value)
+    assert "\n" not in message, "the error must be one line"
+    assert str(path) in message, "the error must name the file"
+    return message
+
+
+def test_log_round_trip_is_exact(tmp_path: Path, log: CalibrationLog) -> None:
+    path = tmp_path / "log.csv"
+    write_log(path, log)
+    back = read_log(path, n_casters=4)
+    assert back.t.tobytes() == log.t.tobytes()
+    assert back.encoders.tobytes() == log.encoders.tobytes()
+    assert np.array_equal(back.pose, log.pose, equal_nan=True)
+    assert np.array_equal(back.has_pose, log.has_pose)
+    assert path.read_text().splitlines()[0] == ",".join(log_columns(4))
+
+
+def test_round_trip_keeps_awkward_floats(tmp_path: Path) -> None:
+    t = np.cumsum(np.full(12, 0.1))  # 0.1 + 0.1 + ... is not a short decimal
+    enc = np.column_stack([t * 1e-300, -t * 1e17, np.full(12, math.pi)])
+    pose = np.full((12, 3), np.nan)
+    pose[::5] = [1 / 3, -2e-9, -math.pi]
+    path = tmp_path / "log.csv"
+    write_log(path, CalibrationLog(t=t, encoders=enc, pose=pose))
+    back = read_log(path)
+    assert back.t.tobytes() == t.tobytes() and back.encoders.tobytes() == enc.tobytes()
+    assert np.array_equal(back.pose, pose, equal_nan=True)
+
+
+def test_geometry_round_trip_is_exact(tmp_path: Path) -> None:
+    geometry = CasterGeometry(wheel_radius=0.1 + 0.2, link_length=1e-5, link_angle=math.pi / 7)
+    nominal = np.array([[0.0, -0.0], [1 / 3, -2e16], [0.5, 0.3]])
+    path = tmp_path / "g.toml"
+    write_geometry(path, geometry, nominal)
+    back_geometry, back_nominal = read_geometry(path)
+    assert back_geometry == geometry
+    assert back_nominal.tobytes() == nominal.tobytes()
+    assert len(path.read_text().splitlines()) == 4
+
+
+def test_reads_design_example_geometry(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    path.write_text(
+        "wheel_radius = 0.025      # r [m]\n"
+        "link_length = 0.0566      # l [m], steering axis to each wheel contact\n"
+        "link_angle = 0.7853982    # alpha [rad]\n"
+        "nominal = [[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]]   # (a_i*, b_i*) [m]\n"
+    )
+    geometry, nominal = read_geometry(path)
+    assert geometry == CasterGeometry(0.025, 0.0566, 0.7853982)
+    assert np.array_equal(nominal, NOMINAL)
+
+
+def test_spreadsheet_quirks_are_accepted(tmp_path: Path, log_lines: list[str]) -> None:
+    # A byte-order mark, CRLF line ends, spaces after commas, "nan" for a missing pose and a
+    # trailing blank line are what spreadsheet exports and numpy.savetxt produce.
+    lines = [", ".join(cells(log_lines, i)) for i in range(1, len(log_lines) + 1)]
+    lines = set_cell(lines, 3, " x", "nan")
+    lines = set_cell(lines, 3, " y", "nan")
+    lines = set_cell(lines, 3, " Phi", "NaN")
+    path = tmp_path / "excel.csv"
+    path.write_bytes(("\ufeff" + "\r\n".join(lines) + "\r\n\r\n").encode("utf-8"))
+    back = read_log(path, 4)
+    assert back.t.shape == (len(log_lines) - 1,)
+    assert not back.has_pose[1] and back.has_pose[0]
+
+
+def test_n_casters_comes_from_the_header(tmp_path: Path, log_lines: list[str]) -> None:
+    assert read_log(write_lines(tmp_path, log_lines), None).n_casters == 4
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        ("drop phi_2", ["line 1", "missing column 'phi_2'"]),
+        ("rename theta_R_1 to speed", ["line 1", "column 6", "unknown column 'speed'"]),
+        ("duplicate x", ["line 1", "duplicated column 'x'"]),
+        ("swap theta_L_0 theta_R_0", ["line 1", "column 2", "out of order"]),
+        ("move t last", ["line 1", "column 1", "out of order"]),
+        ("only pose", ["line 1", "no caster columns"]),
+    ],
+)
+def test_header_problems(
+    tmp_path: Path, log_lines: list[str], edit: str, expected: list[str]
+) -> None:
+    table = [cells(log_lines, i) for i in range(1, len(log_lines) + 1)]
+    header = table[0]
+    words = edit.split()
+    if words[0] == "drop":
+        keep = [j for j, name in enumerate(header) if name != words[1]]
+        table = [[row[j] for j in keep] for row in table]
+    elif words[0] == "rename":
+        header[header.index(words[1])] = words[3]
+    elif words[0] == "duplicate":
+        table = [row + [row[header.index(words[1])]] for row in table]
+    elif words[0] == "swap":
+        i, j = header.index(words[1]), header.index(words[2])
+        for row in table:
+            row[i], row[j] = row[j], row[i]
+    elif words[0] == "move":
+        table = [row[1:] + row[:1] for row in table]
+    else:
+        table = [row[-3:] for row in table]
+    message = log_error(write_lines(tmp_path, [",".join(row) for row in table]), None)
+    for part in expected:
+        assert part in message
+
+
+def test_caster_count_disagreeing_with_geometry(tmp_path: Path, log_lines: list[str]) -> None:
+    message = log_error(write_lines(tmp_path, log_lines), n_casters=3)
+    assert "4 casters" in message and "geometry has 3" in message
+
+
+@pytest.mark.parametrize(
+    ("line", "column", "value", "expected"),
+    [
+        (5, "theta_R_1", "12abc", ["line 5", "'theta_R_1'", "not a number: '12abc'"]),
+        (7, "t", "0.2", ["line 7", "'t'", "t = 0.2", "increase"]),  # line 6 holds t = 0.2
+        (8, "phi_3", "", ["line 8", "'phi_3'", "empty"]),
+        (9, "theta_L_0", "nan", ["line 9", "'theta_L_0'", "empty or NaN"]),
+        (10, "theta_L_2", "inf", ["line 10", "'theta_L_2'", "inf"]),
+        (4, "y", "", ["line 4", "column 'y'", "partial pose"]),  # line 4: a sensor row
+        (5, "Phi", "0.1", ["line 5", "column 'x'", "partial pose"]),  # line 5: no sensor sample
+        (12, "x", "inf", ["line 12", "column 'x'", "finite"]),
+        (3, "t", "inf", ["line 3", "'t'", "finite"]),
+    ],
+)
+def test_cell_problems(
+    tmp_path: Path, log_lines: list[str], line: int, column: str, value: str, expected: list[str]
+) -> None:
+    message = log_error(write_lines(tmp_path, set_cell(log_lines, line, column, value)))
+    for part in expected:
+        assert part in message
+
+
+def test_row_with_wrong_cell_count(tmp_path: Path, log_lines: list[str]) -> None:
+    lines = log_lines[:]
+    lines[10] = lines[10] + ",0.5"
+    message = log_error(write_lines(tmp_path, lines))
+    assert "line 11" in message and "17 cells, expected 16" in message
+
+
+def test_no_sensor_rows(tmp_path: Path, log_lines: list[str]) -> None:
+    lines = log_lines[:1] + without_pose(log_lines, first=2)
+    assert "no sensor rows" in log_error(write_lines(tmp_path, lines))
+
+
+def test_single_sensor_row(tmp_path: Path, log_lines: list[str]) -> None:
+    lines = log_lines[:3] + without_pose(log_lines, first=4)  # line 2 (t = 0) keeps its pose
+    assert "1 sensor row, at least 2" in log_error(write_lines(tmp_path, lines))
+
+
+def test_too_few_encoder_rows(tmp_path: Path, log_lines: list[str]) -> None:
+    lines = log_lines[:MIN_ENCODER_ROWS]  # header + MIN_ENCODER_ROWS - 1 rows
+    message = log_error(write_lines(tmp_path, lines))
+    assert f"{MIN_ENCODER_ROWS - 1} encoder rows, at least {MIN_ENCODER_ROWS}" in message
+
+
+@pytest.mark.parametrize(("text", "expected"), [("", "empty file"), ("\n \n", "empty file")])
+def test_empty_log(tmp_path: Path, text: str, expected: str) -> None:
+    path = tmp_path / "empty.csv"
+    path.write_text(text)
+    assert expected in log_error(path)
+
+
+def test_header_only(tmp_path: Path, log_lines: list[str]) -> None:
+    assert "no data rows" in log_error(write_lines(tmp_path, log_lines[:1]))
+
+
+def test_missing_and_unreadable_files(tmp_path: Path) -> None:
+    assert "file not found" in log_error(tmp_path / "nowhere.csv")
+    assert "folder" in log_error(tmp_path)
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(b"t,\xff\xfe\x00")
+    assert "not a UTF-8 text file" in log_error(binary)
+
+
+def test_in_memory_log_errors_name_the_row(log: CalibrationLog) -> None:
+    enc = log.encoders.copy()
+    enc[4, 5] = np.nan
+    with pytest.raises(LogFormatError, match=r"row 4, column 'phi_1'"):
+        check_log(CalibrationLog(t=log.t, encoders=enc, pose=log.pose))
+    with pytest.raises(LogFormatError, match="encoders"):
+        check_log(CalibrationLog(t=log.t, encoders=log.encoders[:, :5], pose=log.pose))
+    with pytest.raises(LogFormatError, match="encoders"):
+        write_log("unused.csv", CalibrationLog(t=log.t[:-1], encoders=log.encoders, pose=log.pose))
+
+
+GOOD_TOML = {
+    "wheel_radius": "0.025",
+    "link_length": "0.0566",
+    "link_angle": "0.7853982",
+    "nominal": "[[0.5, 0.3], [-0.5, 0.3]]",
+}
+
+
+def geometry_error(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "geom.toml"
+    path.write_text(text)
+    with pytest.raises(LogFormatError) as info:
+        read_geometry(path)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+    return message
+
+
+def toml(**changes: str | None) -> str:
+    entries = {**GOOD_TOML, **changes}
+    return "".join(f"{key} = {value}\n" for key, value in entries.items() if value is not None)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (toml(link_length="0.0566 0.1"), ["invalid TOML", "line 2"]),
+        (toml() + "wheel_base = 0.3\n", ["unknown key 'wheel_base'"]),
+        (toml(nominal=None), ["missing key 'nominal'"]),
+        (toml(wheel_radius="-0.025"), ["wheel_radius", "positive"]),
+        (toml(link_length="0"), ["link_length", "positive"]),
+        (toml(wheel_radius='"0.025"'), ["wheel_radius", "number"]),
+        (toml(link_angle="1.6"), ["link_angle", "(0, pi/2)"]),
+        (toml(link_angle="nan"), ["link_angle", "finite"]),
+        (toml(nominal="[[0.5, 0.3, 0.1]]"), ["nominal[0]", "[a, b] pair"]),
+        (toml(nominal="[[0.5, 0.3], 0.4]"), ["nominal[1]", "[a, b] pair"]),
+        (toml(nominal='[[0.5, "left"]]'), ["nominal[0][1]", "number"]),
+        (toml(nominal="[[0.5, inf]]"), ["nominal[0][1]", "finite"]),
+        (toml(nominal="[]"), ["nominal", "non-empty"]),
+        (toml(nominal="0.5"), ["nominal", "non-empty list"]),
+        ("", ["empty file"]),
+    ],
+)
+def test_geometry_problems(tmp_path: Path, text: str, expected: list[str]) -> None:
+    message = geometry_error(tmp_path, text)
+    for part in expected:
+        assert part in message
+
+
+def test_geometry_file_not_found(tmp_path: Path) -> None:
+    with pytest.raises(LogFormatError, match="nowhere.toml: file not found"):
+        read_geometry(tmp_path / "nowhere.toml")
+
+
+def test_write_geometry_refuses_bad_nominal(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"nominal\[0\]"):
+        write_geometry(tmp_path / "g.toml", CasterGeometry(), [[0.5, 0.3, 0.0]])
+    assert not (tmp_path / "g.toml").exists()
