@@ -1,0 +1,219 @@
+"""The calibration runner: how it replays a log, what it reports, the log-level odometry and the
+excitation verdict, and the bundled example."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.typing import ArrayLike
+
+from estimation.base import CasterEstimator
+from estimation.calibrate import (
+    EXCITATION_WINDOW,
+    HISTORY_SAMPLES,
+    MIN_EXCITATION,
+    POORLY_EXCITED,
+    calibrate,
+    dead_reckon,
+    excitation,
+    odometry_rmse,
+    plot,
+)
+from estimation.data import example_paths, example_truth
+from estimation.data.make_example import make_example
+from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.logio import CalibrationLog, read_geometry, read_log
+from estimation.simulate import SensorSpec, SimulatedRun, simulate_log
+
+GEOMETRY = CasterGeometry()
+NOMINAL = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])
+TRUE = NOMINAL * 1.06  # a 6 % layout scale error: the yaw rate from nominal odometry is 6 % off
+QUANTUM = 2 * math.pi / SensorSpec().counts_per_rev  # encoder resolution [rad]
+EXACT_POSE = SensorSpec(encoder_rate=50.0, pose_position_std=1e-12, pose_heading_std=1e-12)
+
+
+class FixedAnswer(CasterEstimator):
+    """Test double: reports a given answer, with a std shrinking as 1/sqrt(pose samples), and
+    records how it was driven. The pose is the last sensor sample."""
+
+    name = "fixed"
+
+    def __init__(self, geometry: CasterGeometry, nominal: ArrayLike, answer: ArrayLike) -> None:
+        super().__init__(geometry, nominal)
+        self.answer = np.asarray(answer, dtype=float)
+        self.calls: list[tuple[str, object]] = []
+        self.poses_used = 0
+        self._pose = np.full(3, np.nan)
+
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        self.encoder_step(encoders, dt)
+        self.calls.append(("predict", dt))
+
+    def update(self, pose: ArrayLike | None) -> bool:
+        self.calls.append(("update", None if pose is None else self.check_pose(pose).copy()))
+        if pose is None:
+            return False
+        self._pose = self.check_pose(pose)
+        self.poses_used += 1
+        return True
+
+    @property
+    def positions(self) -> FloatArray:
+        return self.answer.copy()
+
+    @property
+    def position_std(self) -> FloatArray:
+        return np.full_like(self.answer, 0.1 / math.sqrt(1 + self.poses_used))
+
+    @property
+    def pose(self) -> FloatArray:
+        return self._pose.copy()
+
+    @property
+    def twist(self) -> FloatArray:
+        return np.zeros(3)
+
+
+@pytest.fixture(scope="module")
+def run() -> SimulatedRun:
+    return simulate_log(GEOMETRY, TRUE, duration=20.0, sensors=EXACT_POSE, seed=5)
+
+
+def path_length(run: SimulatedRun) -> float:
+    return float(np.hypot(*np.diff(run.true_pose[:, :2], axis=0).T).sum())
+
+
+def test_replay_predicts_then_updates_every_row(run: SimulatedRun) -> None:
+    est = FixedAnswer(GEOMETRY, NOMINAL, TRUE)
+    calibrate(run.log, GEOMETRY, NOMINAL, estimator=est)
+    log = run.log
+    assert [c[0] for c in est.calls] == ["predict", "update"] * log.t.size
+    dts = [c[1] for c in est.calls[2::2]]  # the first dt is ignored by contract
+    assert np.allclose(dts, np.diff(log.t), rtol=0, atol=1e-12)
+    poses = [c[1] for c in est.calls[1::2]]
+    assert [p is not None for p in poses] == log.has_pose.tolist()
+    assert all(np.array_equal(p, log.pose[k]) for k, p in enumerate(poses) if p is not None)
+
+
+def test_history_is_sparse_and_covers_the_log(run: SimulatedRun) -> None:
+    log = run.log
+    hist = calibrate(log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE)).history
+    assert hist.positions.shape == hist.std.shape == (hist.t.size, 4, 2)
+    # One snapshot per duration / HISTORY_SAMPLES (rounded up to whole rows), plus the last row.
+    assert HISTORY_SAMPLES / 2 <= hist.t.size <= HISTORY_SAMPLES + 2
+    assert hist.t[0] == log.t[np.flatnonzero(log.has_pose)[0]] and hist.t[-1] == log.t[-1]
+    assert np.all(np.diff(hist.t) > 0)
+    # The double's std falls as 1/sqrt(pose samples): the history must show it falling.
+    assert np.all(np.diff(hist.std[:, 0, 0]) <= 0) and hist.std[-1, 0, 0] < hist.std[0, 0, 0]
+    every = calibrate(log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE),
+                      history_every=2.0).history
+    gaps = np.diff(every.t[:-1])  # the last snapshot is the last row, whenever it falls
+    row = float(np.max(np.diff(log.t)))
+    assert np.all(gaps >= 2.0 - 1e-9) and np.all(gaps < 2.0 + row + 1e-9)
+
+
+def test_result_json_has_the_documented_shape() -> None:
+    nominal = np.array([[0.5, 0.0], [-0.5, 0.3], [0.0, -0.3]])  # zero coordinates: no delta
+    answer = np.array([[0.52, 0.01], [-0.49, 0.33], [0.02, -0.27]])
+    sim = simulate_log(GEOMETRY, answer, duration=10.0, sensors=EXACT_POSE, seed=1)
+    result = calibrate(sim.log, GEOMETRY, nominal, estimator=FixedAnswer(GEOMETRY, nominal, answer))
+    doc = json.loads(json.dumps(result.to_json(), allow_nan=False))
+    assert list(doc)[:6] == ["estimator", "positions", "position_std", "delta", "odometry_rmse",
+                             "excitation"]
+    assert doc["estimator"] == "fixed"
+    assert np.array_equal(doc["positions"], answer)
+    assert np.array_equal(doc["position_std"], result.position_std)
+    assert doc["delta"] == [[0.52 / 0.5, None], [-0.49 / -0.5, 0.33 / 0.3], [None, -0.27 / -0.3]]
+    assert set(doc["odometry_rmse"]) == {"nominal", "estimated"}
+    assert doc["odometry_rmse"]["estimated"] == odometry_rmse(sim.log, GEOMETRY, answer)
+    assert doc["odometry_rmse"]["nominal"] == odometry_rmse(sim.log, GEOMETRY, nominal)
+    assert doc["excitation"] == excitation(sim.log, GEOMETRY)
+
+
+def test_dead_reckoning_with_true_positions_follows_the_truth(run: SimulatedRun) -> None:
+    track = dead_reckon(run.log, GEOMETRY, TRUE)
+    # The simulated encoders floor to a count, so the steering angle reads q/2 low on average:
+    # the velocity direction is biased by up to q and the track drifts sideways by up to
+    # q * path length. 1 mm covers the one-step midpoint integration at 50 Hz.
+    bound = QUANTUM * path_length(run) + 1e-3
+    assert np.max(np.hypot(*(track[:, :2] - run.true_pose[:, :2]).T)) < bound
+    assert odometry_rmse(run.log, GEOMETRY, TRUE) < bound
+    assert odometry_rmse(run.log, GEOMETRY, NOMINAL) > odometry_rmse(run.log, GEOMETRY, TRUE)
+
+
+def test_dead_reckoning_starts_at_the_first_sensor_row() -> None:
+    sim = simulate_log(GEOMETRY, TRUE, duration=3.0, sensors=EXACT_POSE, seed=2)
+    pose = sim.log.pose.copy()
+    pose[:7] = np.nan  # the sensor comes up late
+    log = CalibrationLog(t=sim.log.t, encoders=sim.log.encoders, pose=pose)
+    track = dead_reckon(log, GEOMETRY, TRUE)
+    first = np.flatnonzero(log.has_pose)[0]
+    assert np.all(np.isnan(track[:first])) and np.array_equal(track[first], pose[first])
+    assert np.all(np.isfinite(track[first:]))
+
+
+def test_excitation_measures_turning_and_flags_translation() -> None:
+    for trajectory in ("push-turning", "semicircle", "paper"):
+        sim = simulate_log(GEOMETRY, TRUE, duration=20.0, trajectory=trajectory,
+                           sensors=EXACT_POSE, seed=4)
+        w, dt = sim.true_twist[:, 2], np.diff(sim.log.t)
+        truth = float(np.sum(np.abs(w[:-1]) * dt))
+        # Turning summed per window loses at most |dw/dt| W^2 / 4 where w changes sign inside
+        # a window; each window's encoder increments are off by at most (r/d + 1) q per module.
+        crossings = int(np.sum(np.diff(np.sign(w[np.abs(w) > 0])) != 0))
+        w_dot = float(np.max(np.abs(np.diff(w) / dt)))
+        windows = math.ceil(sim.log.duration / EXCITATION_WINDOW)
+        slack = (crossings * w_dot * EXCITATION_WINDOW**2 / 4
+                 + windows * (GEOMETRY.wheel_radius / GEOMETRY.half_track + 1) * QUANTUM)
+        assert abs(excitation(sim.log, GEOMETRY) - truth) <= slack, trajectory
+        result = calibrate(sim.log, GEOMETRY, NOMINAL,
+                           estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+        assert result.well_excited and not result.warnings, trajectory
+    sim = simulate_log(GEOMETRY, TRUE, duration=20.0, trajectory="translation", sensors=EXACT_POSE,
+                       seed=4)
+    result = calibrate(sim.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+    assert result.excitation < MIN_EXCITATION and not result.well_excited
+    assert any(POORLY_EXCITED in warning for warning in result.warnings)
+    assert result.to_json()["warnings"] == list(result.warnings)
+
+
+def test_bad_arguments(run: SimulatedRun) -> None:
+    with pytest.raises(ValueError, match=r"nominal must have shape \(4, 2\)"):
+        calibrate(run.log, GEOMETRY, NOMINAL[:3])
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        calibrate(run.log, GEOMETRY, NOMINAL, estimator="kalman")
+    with pytest.raises(ValueError, match="history_every"):
+        calibrate(run.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE),
+                  history_every=-1.0)
+    short = CalibrationLog(t=run.log.t[:5], encoders=run.log.encoders[:5], pose=run.log.pose[:5])
+    with pytest.raises(ValueError, match="too short"):
+        calibrate(short, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+
+
+def test_plot_writes_an_image(tmp_path: Path, run: SimulatedRun) -> None:
+    result = calibrate(run.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+    png, svg = tmp_path / "cal.png", tmp_path / "cal.data"
+    plot(result, run.log, png)
+    plot(result, run.log, svg, format="svg")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert b"<svg" in svg.read_bytes()[:400]
+
+
+def test_bundled_example_is_what_the_generator_makes(tmp_path: Path) -> None:
+    log_path, geometry_path = example_paths()
+    make_example(tmp_path)
+    for path in (log_path, geometry_path, log_path.with_name("example_truth.json")):
+        assert (tmp_path / path.name).read_bytes() == path.read_bytes(), path.name
+    geometry, nominal = read_geometry(geometry_path)
+    log = read_log(log_path, n_casters=nominal.shape[0])
+    truth = example_truth()
+    offsets = np.hypot(*(np.array(truth["true_positions"]) - nominal).T)
+    assert np.all(offsets <= truth["placement_error"]) and np.all(offsets > 0)
+    assert np.array_equal(truth["nominal"], nominal) and geometry == GEOMETRY
+    assert log.n_casters == 4 and math.isclose(log.duration, 30.0)
+    assert excitation(log, geometry) > MIN_EXCITATION
+    assert sum(p.stat().st_size for p in (log_path, geometry_path)) < 1_000_000
