@@ -58,7 +58,7 @@ def named_shape(name: str, size: tuple[float, float] | None = None) -> FloatArra
     elif name == "table":
         cu, cv = length / 6.0, v - 0.25 * width  # half cut-out length, y of the cut-out floor
         pts = [(-u, -v), (-cu, -v), (-cu, -cv), (cu, -cv), (cu, -v), (u, -v),
-               (u, v), (cu, v), (cu, cv), (-cu, cv), (-cu, v), (-u, v)]  # fmt: skip
+               (u, v), (cu, v), (cu, cv), (-cu, cv), (-cu, v), (-u, v)]
     else:
         raise ValueError(f"shape must be one of {', '.join(SHAPES)} or 'random', got {name!r}")
     vertices = np.array(pts, dtype=float)

@@ -51,7 +51,7 @@ def test_named_shapes_are_ccw_centred_and_fill_their_box(name):
 def test_named_shape_areas_and_concavity():
     box = 1.2 * 0.8
     expected = {"rectangle": box, "l-shape": 0.75 * box, "triangle": 0.5 * box,
-                "table": box - 2 * (1.2 / 3) * (0.8 / 4)}  # fmt: skip
+                "table": box - 2 * (1.2 / 3) * (0.8 / 4)}
     for name, area in expected.items():
         v = named_shape(name)
         assert polygon_area(v) == pytest.approx(area, rel=1e-12)

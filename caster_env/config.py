@@ -1,0 +1,378 @@
+"""Settings of ``ActiveCaster-v0``: one frozen dataclass, fixed when the env is built.
+
+Every field is checked in ``__post_init__``; a bad value raises a ``ValueError`` naming the field
+and its allowed range. Unknown keys raise too (:meth:`EnvConfig.from_mapping`). Derived values
+(substeps, caster geometry, the estimators' noise model, ...) are properties.
+
+Example::
+
+    config = EnvConfig.from_mapping({"n_casters": 6, "shape": "table", "estimator": "paper"})
+    env = gym.make("ActiveCaster-v0", config=config)   # or config={...} directly
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from caster_env.shapes import (
+    DEFAULT_SIZE,
+    SHAPES,
+    check_polygon,
+    default_nominal,
+    named_shape,
+    random_polygon,
+    validate_casters,
+)
+from estimation.base import NoiseModel
+from estimation.kinematics import CasterGeometry, FloatArray
+
+ENV_ESTIMATORS: tuple[str, ...] = ("coupled", "paper", "decentralized", "none", "oracle")
+"""Online estimators the env can run: those of :mod:`estimation.factory` that work step by step,
+plus ``none`` (the nominal positions, fixed) and ``oracle`` (the true positions, fixed)."""
+
+PLACEMENTS: tuple[str, ...] = ("uniform", "paper", "exact")
+ACTION_MODES: tuple[str, ...] = ("wheels", "twist")
+MAX_CASTERS = 8
+
+Point = tuple[float, float]
+
+# field -> (low, high, unit): closed interval unless the bound is written as an open one below.
+_RANGES: dict[str, tuple[float, float, str]] = {
+    "mass": (0.0, math.inf, "kg"),
+    "link_mass": (0.0, math.inf, "kg"),
+    "wheel_radius": (0.0, math.inf, "m"),
+    "link_length": (0.0, math.inf, "m"),
+    "link_angle": (0.0, math.pi / 2, "rad"),
+    "placement_error": (0.0, math.inf, "m"),
+    "mu": (0.0, math.inf, ""),
+    "pivot_friction": (0.0, math.inf, "N m"),
+    "max_wheel_speed": (0.0, math.inf, "rad/s"),
+    "max_wheel_torque": (0.0, math.inf, "N m"),
+    "physics_rate": (0.0, math.inf, "Hz"),
+    "control_rate": (0.0, math.inf, "Hz"),
+    "pose_rate": (0.0, math.inf, "Hz"),
+    "pose_position_std": (0.0, math.inf, "m"),
+    "pose_heading_std": (0.0, math.inf, "rad"),
+    "pose_latency": (0.0, math.inf, "s"),
+    "pose_dropout": (0.0, 1.0, ""),
+    "pose_outlier": (0.0, 1.0, ""),
+    "pose_outlier_scale": (0.0, math.inf, "m"),
+    "position_prior_std": (0.0, math.inf, "m"),
+    "max_speed": (0.0, math.inf, "m/s"),
+    "max_yaw_rate": (0.0, math.inf, "rad/s"),
+    "arena_radius": (0.0, math.inf, "m"),
+    "success_distance": (0.0, math.inf, "m"),
+    "success_angle": (0.0, math.pi, "rad"),
+    "progress_weight": (0.0, math.inf, "1/m"),
+    "heading_scale": (0.0, math.inf, "m/rad"),
+    "effort_weight": (0.0, math.inf, ""),
+    "slip_weight": (0.0, math.inf, "s/m"),
+    "success_bonus": (0.0, math.inf, ""),
+    "out_of_arena_penalty": (0.0, math.inf, ""),
+}
+# Fields that must be strictly above their low bound (the others may equal it).
+_OPEN_LOW = {"mass", "link_mass", "wheel_radius", "link_length", "link_angle", "mu",
+             "max_wheel_speed", "max_wheel_torque", "physics_rate", "control_rate", "pose_rate",
+             "pose_position_std", "pose_heading_std", "position_prior_std", "max_speed",
+             "max_yaw_rate", "arena_radius", "success_distance", "success_angle"}
+_OPEN_HIGH = {"link_angle", "pose_dropout"}
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an ``ActiveCaster-v0`` env; SI units, angles in rad.
+
+    Object:
+        shape: outline, one of :data:`~caster_env.shapes.SHAPES` or ``"random"`` (an irregular
+            polygon reaching ``max(shape_size) / 2`` from its centre).
+        shape_size: bounding box ``(length, width)`` of a named outline [m].
+        shape_seed: seed of the random outline; ``None`` draws a new one every episode.
+        vertices: the user's own outline ``((x, y), ...)`` [m] in the object frame; overrides
+            ``shape``.
+        mass: object mass [kg]. link_mass: mass of each caster link [kg].
+
+    Casters:
+        n_casters: number of casters, 1..8.
+        wheel_radius, link_length, link_angle: ``r`` [m], ``l`` [m], ``alpha`` [rad].
+        nominal: nominal positions ``((a*, b*), ...)`` [m]; default
+            :func:`~caster_env.shapes.default_nominal`.
+        placement: how the true positions differ from the nominal ones: ``"uniform"`` (a random
+            offset of up to ``placement_error`` in any direction, every episode), ``"paper"``
+            (``a = delta_a a*``, ``b = delta_b b*`` with ``paper_delta``, the paper's
+            simulation), ``"exact"`` (true = nominal).
+        placement_error: largest offset of a true position from its nominal one [m].
+        paper_delta: ``(delta_a, delta_b)`` of the ``"paper"`` placement, each in (0, 2].
+
+    World:
+        mu: wheel-ground friction coefficient. pivot_friction: passive pivot torque [N m].
+        max_wheel_speed: wheel speed limit [rad/s], full scale of a ``"wheels"`` action.
+        max_wheel_torque: motor torque limit [N m].
+        physics_rate: physics substep rate [Hz]. control_rate: policy rate [Hz]; their ratio
+            must be a whole number of substeps.
+
+    Sensors (encoders are read once per control step):
+        counts_per_rev: encoder resolution [counts/rev].
+        pose_rate: external pose sensor rate [Hz], at most the control rate.
+        pose_position_std [m], pose_heading_std [rad]: Gaussian noise of the pose sensor.
+        pose_latency: age of a pose sample when it arrives [s].
+        pose_dropout: chance a due sample is missing. pose_outlier: chance it is a gross error
+            of about ``pose_outlier_scale`` [m].
+
+    Estimator:
+        estimator: one of :data:`ENV_ESTIMATORS`.
+        position_prior_std: the estimator's prior std of each caster coordinate [m].
+
+    Actions:
+        action_mode: ``"wheels"`` (2N wheel-rate commands, ``[-1, 1]`` x ``max_wheel_speed``)
+            or ``"twist"`` (object twist ``[-1, 1]`` x ``(max_speed, max_speed, max_yaw_rate)``
+            mapped to wheel rates with the ESTIMATED positions and the measured steering angles).
+        max_speed [m/s], max_yaw_rate [rad/s]: full scale of a ``"twist"`` action.
+
+    Task:
+        goal_distance: range of the goal's distance from the start [m].
+        goal_turn: range of the goal heading relative to the start heading [rad].
+        arena_radius: the episode ends when the object's reference point leaves this disc
+            around the start [m].
+        success_distance [m], success_angle [rad]: success tolerance on the TRUE pose.
+
+    Reward (terms in :mod:`caster_env.rewards`):
+        progress_weight [1/m], heading_scale [m/rad] (pose error = distance + heading_scale x
+        |heading error|), effort_weight, slip_weight [s/m], success_bonus,
+        out_of_arena_penalty.
+    """
+
+    shape: str = "rectangle"
+    shape_size: Point = DEFAULT_SIZE  # [m]
+    shape_seed: int | None = None
+    vertices: tuple[Point, ...] | None = None  # [m]
+    mass: float = 30.0  # [kg]
+    link_mass: float = 0.5  # [kg]
+    n_casters: int = 4
+    wheel_radius: float = 0.025  # r [m]
+    link_length: float = 0.0566  # l [m]
+    link_angle: float = math.pi / 4  # alpha [rad]
+    nominal: tuple[Point, ...] | None = None  # [m]
+    placement: str = "uniform"
+    placement_error: float = 0.06  # [m]
+    paper_delta: Point = (0.3, 0.4)
+    mu: float = 0.8
+    pivot_friction: float = 0.0  # [N m]
+    max_wheel_speed: float = 40.0  # [rad/s]
+    max_wheel_torque: float = 2.0  # [N m]
+    physics_rate: float = 500.0  # [Hz]
+    control_rate: float = 50.0  # [Hz]
+    counts_per_rev: int = 4096  # [counts/rev]
+    pose_rate: float = 10.0  # [Hz]
+    pose_position_std: float = 0.005  # [m]
+    pose_heading_std: float = math.radians(0.3)  # [rad]
+    pose_latency: float = 0.0  # [s]
+    pose_dropout: float = 0.0
+    pose_outlier: float = 0.0
+    pose_outlier_scale: float = 0.3  # [m]
+    estimator: str = "coupled"
+    position_prior_std: float = 0.1  # [m]
+    action_mode: str = "wheels"
+    max_speed: float = 0.5  # [m/s]
+    max_yaw_rate: float = 1.0  # [rad/s]
+    goal_distance: Point = (0.2, 1.0)  # [m]
+    goal_turn: Point = (-math.pi / 2, math.pi / 2)  # [rad]
+    arena_radius: float = 2.5  # [m]
+    success_distance: float = 0.02  # [m]
+    success_angle: float = math.radians(2.0)  # [rad]
+    progress_weight: float = 10.0  # [1/m]
+    heading_scale: float = 0.5  # [m/rad]
+    effort_weight: float = 0.05
+    slip_weight: float = 1.0  # [s/m]
+    success_bonus: float = 10.0
+    out_of_arena_penalty: float = 10.0
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any] | EnvConfig | None) -> EnvConfig:
+        """Build from a dict (``None``: defaults); an unknown key raises ``ValueError``."""
+        if mapping is None:
+            return cls()
+        if isinstance(mapping, EnvConfig):
+            return mapping
+        if not isinstance(mapping, Mapping):
+            kind = type(mapping).__name__
+            raise ValueError(f"config must be a mapping or an EnvConfig, got {kind}")
+        known = [f.name for f in fields(cls)]
+        for key in mapping:
+            if key not in known:
+                close = difflib.get_close_matches(str(key), known, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ValueError(f"unknown config key {key!r}{hint}")
+        return cls(**mapping)
+
+    def __post_init__(self) -> None:
+        for name, (low, high, unit) in _RANGES.items():
+            _check_number(name, getattr(self, name), low, high, unit)
+        _check_choice("shape", self.shape, (*SHAPES, "random"))
+        _check_choice("placement", self.placement, PLACEMENTS)
+        _check_choice("estimator", self.estimator, ENV_ESTIMATORS)
+        _check_choice("action_mode", self.action_mode, ACTION_MODES)
+        _check_int("n_casters", self.n_casters, 1, MAX_CASTERS)
+        _check_int("counts_per_rev", self.counts_per_rev, 1, 2**31 - 1)
+        if self.shape_seed is not None:
+            _check_int("shape_seed", self.shape_seed, 0, 2**63 - 1)
+        self._set("shape_size", _pair("shape_size", self.shape_size, 0.0, math.inf, "m", True))
+        self._set("paper_delta", _pair("paper_delta", self.paper_delta, 0.0, 2.0, "", True))
+        distance = _interval("goal_distance", self.goal_distance, 0.0, math.inf, "m")
+        self._set("goal_distance", distance)
+        self._set("goal_turn", _interval("goal_turn", self.goal_turn, -math.pi, math.pi, "rad"))
+        steps = self.physics_rate / self.control_rate
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(
+                f"physics_rate / control_rate must be a whole number >= 1, got "
+                f"{self.physics_rate} / {self.control_rate} = {steps:g}"
+            )
+        if self.pose_rate > self.control_rate:
+            raise ValueError(f"pose_rate must lie in (0, control_rate = {self.control_rate}] Hz, "
+                             f"got {self.pose_rate}")
+        if self.goal_distance[1] >= self.arena_radius:
+            raise ValueError(f"arena_radius must exceed the largest goal_distance "
+                             f"({self.goal_distance[1]} m), got {self.arena_radius}")
+        if self.vertices is not None:
+            self._set("vertices", _points(check_polygon(self.vertices, "vertices")))
+        if self.nominal is not None:
+            nominal = np.array(self.nominal, dtype=float)
+            if nominal.shape != (self.n_casters, 2):
+                raise ValueError(f"nominal must have shape (n_casters, 2) = ({self.n_casters}, 2), "
+                                 f"got {nominal.shape}")
+            self._set("nominal", _points(nominal))
+        if self.fixed_outline:
+            nominal = self.nominal_for(self.outline(None))
+            if self.placement == "paper":
+                validate_casters(self.outline(None), self.paper_positions(nominal), self.geometry,
+                                 name="paper-placed true caster")
+
+    # ---- derived values -------------------------------------------------------------------
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics substeps per control step."""
+        return int(round(self.physics_rate / self.control_rate))
+
+    @property
+    def physics_dt(self) -> float:
+        """One physics substep [s]."""
+        return 1.0 / self.physics_rate
+
+    @property
+    def control_dt(self) -> float:
+        """One control step [s]."""
+        return self.n_substeps / self.physics_rate
+
+    @property
+    def geometry(self) -> CasterGeometry:
+        """Caster dimensions shared by all modules."""
+        return CasterGeometry(self.wheel_radius, self.link_length, self.link_angle)
+
+    @property
+    def noise_model(self) -> NoiseModel:
+        """What the estimators assume: the sensor settings above, the prior, default gating."""
+        return NoiseModel(
+            counts_per_rev=self.counts_per_rev,
+            pose_position_std=self.pose_position_std,
+            pose_heading_std=self.pose_heading_std,
+            position_prior_std=self.position_prior_std,
+        )
+
+    @property
+    def fixed_outline(self) -> bool:
+        """Whether every episode has the same outline (all but an unseeded random shape)."""
+        return self.vertices is not None or self.shape != "random" or self.shape_seed is not None
+
+    @property
+    def reward_weights(self) -> dict[str, float]:
+        """Weight of each term of :data:`caster_env.rewards.REWARD_TERMS`."""
+        return {
+            "progress": self.progress_weight,
+            "effort": -self.effort_weight,
+            "slip": -self.slip_weight,
+            "success": self.success_bonus,
+            "out_of_arena": -self.out_of_arena_penalty,
+        }
+
+    @property
+    def action_size(self) -> int:
+        """Length of an action vector."""
+        return 2 * self.n_casters if self.action_mode == "wheels" else 3
+
+    def outline(self, rng: np.random.Generator | None) -> FloatArray:
+        """The object's outline ``(M, 2)`` [m]; ``rng`` draws an unseeded random one."""
+        if self.vertices is not None:
+            return np.array(self.vertices, dtype=float)
+        if self.shape != "random":
+            return named_shape(self.shape, self.shape_size)
+        if self.shape_seed is not None:
+            rng = np.random.default_rng(self.shape_seed)
+        elif rng is None:
+            raise ValueError("an unseeded random outline needs a random generator")
+        return random_polygon(rng, radius=0.5 * max(self.shape_size))
+
+    def nominal_for(self, vertices: FloatArray) -> FloatArray:
+        """Nominal positions ``(N, 2)`` [m] on an outline, checked against it."""
+        if self.nominal is None:
+            return default_nominal(vertices, self.n_casters, geometry=self.geometry)
+        return validate_casters(vertices, self.nominal, self.geometry, name="nominal caster")
+
+    def paper_positions(self, nominal: FloatArray) -> FloatArray:
+        """True positions of the ``"paper"`` placement: ``(delta_a a*, delta_b b*)`` [m]."""
+        return nominal * np.asarray(self.paper_delta)
+
+    def _set(self, name: str, value: object) -> None:
+        object.__setattr__(self, name, value)
+
+
+def _check_number(name: str, value: object, low: float, high: float, unit: str) -> None:
+    lo_br = "(" if name in _OPEN_LOW else "["
+    hi_br = ")" if name in _OPEN_HIGH or math.isinf(high) else "]"
+    where = f"{lo_br}{low:g}, {high:g}{hi_br}" + (f" {unit}" if unit else "")
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number in {where}, got {value!r}")
+    ok = math.isfinite(value) and (value > low if name in _OPEN_LOW else value >= low)
+    ok = ok and (value < high if hi_br == ")" else value <= high)
+    if not ok:
+        raise ValueError(f"{name} must lie in {where}, got {value!r}")
+
+
+def _check_int(name: str, value: object, low: int, high: int) -> None:
+    integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    if not integer or not low <= value <= high:  # type: ignore[operator]
+        raise ValueError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
+def _pair(name: str, value: object, low: float, high: float, unit: str, open_low: bool) -> Point:
+    try:
+        a, b = (float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair of numbers, got {value!r}") from None
+    for v in (a, b):
+        if not (math.isfinite(v) and (v > low if open_low else v >= low) and v <= high):
+            where = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if math.isinf(high) else ']'}"
+            raise ValueError(f"{name} values must lie in {where} {unit}, got {value!r}")
+    return (a, b)
+
+
+def _interval(name: str, value: object, low: float, high: float, unit: str) -> Point:
+    lo, hi = _pair(name, value, low, high, unit, False)
+    if lo > hi:
+        raise ValueError(f"{name} must be (low, high) with low <= high, got {value!r}")
+    return (lo, hi)
+
+
+def _points(arr: FloatArray) -> tuple[Point, ...]:
+    return tuple((float(x), float(y)) for x, y in arr)
+

@@ -1,0 +1,126 @@
+"""Pose tracking with the caster positions held fixed: the env's ``none`` and ``oracle`` estimators.
+
+``none`` believes the nominal positions, ``oracle`` the true ones; neither learns them, but the
+controller still needs a pose estimate. This is a 3-state EKF on ``(x, y, Phi)``: the prediction
+dead-reckons with the least-squares odometry twist of eq. (1) inverted
+(:func:`~estimation.kinematics.twist_from_joint_rates`) and eq. (4)
+(:func:`~estimation.kinematics.integrate_pose`); the external pose sensor corrects it, with the
+same chi-square gate as the other filters. It implements :class:`~estimation.base.CasterEstimator`
+so the env runs it exactly like the learning estimators.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    integrate_pose,
+    integrate_pose_jacobian,
+    stacked_inverse_jacobian,
+    twist_from_joint_rates,
+    wrap_angle,
+)
+
+
+class FixedPositionFilter(CasterEstimator):
+    """EKF over the pose only, odometry through fixed caster positions.
+
+    Args:
+        geometry: caster dimensions.
+        nominal: ``(N, 2)`` the positions it believes, never changed [m].
+        noise: sensor assumptions (joint-rate noise sets the odometry covariance).
+        initial_pose: ``(3,)`` known starting pose (with the pose sensor's uncertainty);
+            ``None`` takes the first pose sample.
+    """
+
+    name = "fixed"
+
+    def __init__(
+        self,
+        geometry: CasterGeometry,
+        nominal: ArrayLike,
+        noise: NoiseModel | None = None,
+        initial_pose: ArrayLike | None = None,
+    ) -> None:
+        super().__init__(geometry, nominal, noise, initial_pose)
+        self.R = self.noise.pose_covariance
+        self.x: FloatArray = np.zeros(3)
+        self.P: FloatArray = self.R.copy()
+        self._twist: FloatArray = np.zeros(3)
+        self._started = self.initial_pose is not None
+        if self._started:
+            self.x[:] = self.initial_pose
+        self._gate = self.noise.gate
+        self._std = np.zeros_like(self.nominal)
+
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        """Dead-reckon over the interval ending with this reading."""
+        step = self.encoder_step(encoders, dt)
+        if step is None:
+            return
+        rates, phi_mid = step
+        dt = float(dt)
+        twist = twist_from_joint_rates(self.geometry, self.nominal, phi_mid, rates)
+        self._twist = twist
+        if not self._started:
+            return
+        J = stacked_inverse_jacobian(self.geometry, self.nominal, phi_mid)
+        # least-squares twist covariance: Qv = sigma^2 (J^T J)^-1
+        Qv = self.noise.joint_rate_std(dt) ** 2 * np.linalg.inv(J.T @ J)
+        F, B = integrate_pose_jacobian(self.x, twist, dt)
+        # x = f(x, v) (eq. (4)); P = F P F^T + B Qv B^T
+        self.x = integrate_pose(self.x, twist, dt)
+        self.P = F @ self.P @ F.T + B @ Qv @ B.T
+
+    def update(self, pose: ArrayLike | None) -> bool:
+        """Fuse one pose sample (``None``: skip); gated by the chi-square test on the NIS."""
+        if pose is None:
+            self.y = np.full(3, np.nan)
+            self.nis = math.nan
+            return False
+        z = self.check_pose(pose)
+        if not self._started:
+            self.x, self.P, self._started = z.copy(), self.R.copy(), True
+            return True
+        # y = z - H x (heading wrapped), S = H P H^T + R with H = I
+        y = pose_residual(z, self.x)
+        S = self.P + self.R
+        self.y, self.nis = y, innovation_nis(y, S)
+        if self.nis > self._gate:
+            self.rejected += 1
+            return False
+        # K = P H^T S^-1
+        K = np.linalg.solve(S, self.P).T
+        # x = x + K y; P = (I - K H) P (I - K H)^T + K R K^T (Joseph form)
+        self.x = self.x + K @ y
+        IKH = np.eye(3) - K
+        self.P = IKH @ self.P @ IKH.T + K @ self.R @ K.T
+        return True
+
+    @property
+    def positions(self) -> FloatArray:
+        """``(N, 2)`` the fixed positions [m]."""
+        return self.nominal.copy()
+
+    @property
+    def position_std(self) -> FloatArray:
+        """``(N, 2)`` zeros: the positions are taken as exact."""
+        return self._std.copy()
+
+    @property
+    def pose(self) -> FloatArray:
+        """``(3,)`` estimated pose, heading wrapped to (-pi, pi]."""
+        out = self.x.copy()
+        out[2] = wrap_angle(out[2])
+        return out
+
+    @property
+    def twist(self) -> FloatArray:
+        """``(3,)`` odometry twist of the last interval [m/s, m/s, rad/s]."""
+        return self._twist.copy()
