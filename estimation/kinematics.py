@@ -169,10 +169,12 @@ def integrate_pose(pose: ArrayLike, twist: ArrayLike, dt: float) -> FloatArray:
     return out
 
 
-def integrate_pose_jacobian(
+def integrate_pose_step(
     pose: ArrayLike, twist: ArrayLike, dt: float
-) -> tuple[FloatArray, FloatArray]:
-    """Jacobians of one :func:`integrate_pose` step (eq. (4)), for covariance propagation.
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One :func:`integrate_pose` step (eq. (4)) of a single pose, with its Jacobians.
+
+    The scalar fast path used inside the filters; the end pose equals :func:`integrate_pose`'s.
 
     Args:
         pose: ``(3,)`` world pose ``(x, y, Phi)`` at the start of the interval [m, m, rad].
@@ -180,18 +182,28 @@ def integrate_pose_jacobian(
         dt: interval [s].
 
     Returns:
-        ``(F, B)``: ``3 x 3`` derivatives of the end pose with respect to the start pose and to
-        the twist.
+        ``(pose_next, F, B)``: the end pose and the ``3 x 3`` derivatives of the end pose with
+        respect to the start pose and to the twist.
     """
-    vx, vy, w = np.asarray(twist, float)
-    heading = float(np.asarray(pose, float)[2]) + 0.5 * w * dt
-    c, s = math.cos(heading), math.sin(heading)
+    x, y, heading = (float(v) for v in pose)
+    vx, vy, w = (float(v) for v in twist)
+    heading_mid = heading + 0.5 * w * dt
+    c, s = math.cos(heading_mid), math.sin(heading_mid)
+    dx, dy = (c * vx - s * vy) * dt, (s * vx + c * vy) * dt
+    pose_next = np.array([x + dx, y + dy, heading + w * dt])
     # d(x, y)/dheading: the world displacement rotated by +90 deg.
-    dx_dh, dy_dh = (-s * vx - c * vy) * dt, (c * vx - s * vy) * dt
-    jac_f = np.array([[1.0, 0.0, dx_dh], [0.0, 1.0, dy_dh], [0.0, 0.0, 1.0]])
+    jac_f = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
     jac_b = np.array(
-        [[c * dt, -s * dt, 0.5 * dt * dx_dh], [s * dt, c * dt, 0.5 * dt * dy_dh], [0.0, 0.0, dt]]
+        [[c * dt, -s * dt, -0.5 * dt * dy], [s * dt, c * dt, 0.5 * dt * dx], [0.0, 0.0, dt]]
     )
+    return pose_next, jac_f, jac_b
+
+
+def integrate_pose_jacobian(
+    pose: ArrayLike, twist: ArrayLike, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians ``(F, B)`` of one :func:`integrate_pose` step, see :func:`integrate_pose_step`."""
+    _, jac_f, jac_b = integrate_pose_step(pose, twist, dt)
     return jac_f, jac_b
 
 
