@@ -259,7 +259,7 @@ def plot(result: CalibrationResult, log: CalibrationLog, path: str | os.PathLike
          format: str | None = None) -> None:
     """Figure of a calibration: estimates over time and the odometry check of Figs. 10 / 11.
 
-    Top: ``a_i`` and ``b_i`` over time with +-std bands, nominal values dashed. Bottom: the
+    Top: ``a_i`` and ``b_i`` over time, relative to nominal [mm], with +-std bands. Bottom: the
     sensor track against odometry with the nominal positions (left, Fig. 10) and with the
     estimated ones (right, Fig. 11).
 
@@ -278,15 +278,19 @@ def plot(result: CalibrationResult, log: CalibrationLog, path: str | os.PathLike
     axes = fig.subplots(2, 2)
     hist = result.history
     colors = [f"C{i % 10}" for i in range(result.nominal.shape[0])]
+    offsets = (hist.positions - result.nominal) * 1000  # [mm]
     for j, name in enumerate("ab"):
         ax = axes[0, j]
         for i, color in enumerate(colors):
-            mean, std = hist.positions[:, i, j], hist.std[:, i, j]
+            mean, std = offsets[:, i, j], hist.std[:, i, j] * 1000
             ax.fill_between(hist.t, mean - std, mean + std, color=color, alpha=0.25, linewidth=0)
             ax.plot(hist.t, mean, color=color, label=f"caster {i}")
-            ax.axhline(result.nominal[i, j], color=color, linestyle="--", linewidth=0.8)
-        ax.set(xlabel="t [s]", ylabel=f"{name}_i [m]",
-               title=f"estimated {name}_i +- std ({result.estimator}), nominal dashed")
+        ax.axhline(0.0, color="k", linestyle="--", linewidth=0.8, label="nominal")
+        # Frame the estimates, not the wide prior bands of the first seconds.
+        low, high = min(offsets[..., j].min(), 0.0), max(offsets[..., j].max(), 0.0)
+        pad = max(0.3 * (high - low), 2.0)
+        ax.set(xlabel="t [s]", ylabel=f"{name}_i - {name}_i* [mm]", ylim=(low - pad, high + pad),
+               title=f"estimated {name}_i - nominal, +- std ({result.estimator})")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize="small")
     sensor = log.pose[log.has_pose]
@@ -296,6 +300,7 @@ def plot(result: CalibrationResult, log: CalibrationLog, path: str | os.PathLike
     for ax, (label, track, rmse) in zip(axes[1], tracks, strict=True):
         ax.plot(sensor[:, 0], sensor[:, 1], ".", color="0.5", markersize=3, label="pose sensor")
         ax.plot(track[:, 0], track[:, 1], color="C3", label="odometry")
+        ax.plot(*sensor[0, :2], "k^", label="start")
         ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
                title=f"odometry with {label}: RMSE {rmse * 1000:.1f} mm")
         ax.grid(alpha=0.3)
