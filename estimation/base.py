@@ -122,6 +122,9 @@ class CasterEstimator(ABC):
     """
 
     name: ClassVar[str]
+    online: ClassVar[bool] = True
+    """``False`` for an estimator whose views solve all the data so far when first queried after
+    new data (``batch``): each query mid-log then costs a whole solve, so query sparingly."""
 
     def __init__(
         self,
