@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from estimation.base import CasterEstimator, NoiseModel
 from estimation.factory import DEFAULT_ESTIMATOR, make_estimator
@@ -45,6 +45,10 @@ POORLY_EXCITED = "poorly excited: positions not identifiable, the object must tu
 
 HISTORY_SAMPLES = 200
 """Default number of estimate snapshots kept over a log (see ``history_every``)."""
+
+OFFLINE_SNAPSHOTS = 6
+"""Default snapshots of an offline estimator (``online = False``, each query solves the data so
+far): at 1/32, 1/16, ..., 1/2 and all of the log, about twice the cost of the final solve."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +152,8 @@ def calibrate(
             instance (built for this ``geometry`` and ``nominal``).
         noise: sensor assumptions for a named estimator (defaults of :class:`NoiseModel`).
         history_every: time between estimate snapshots [s]; ``None`` keeps about
-            :data:`HISTORY_SAMPLES` over the log.
+            :data:`HISTORY_SAMPLES` over the log, or :data:`OFFLINE_SNAPSHOTS` at doubling
+            times for an offline estimator.
 
     Returns:
         The positions, their uncertainty, the odometry check and the excitation verdict.
@@ -158,16 +163,14 @@ def calibrate(
     if nominal.ndim != 2 or nominal.shape != (log.n_casters, 2):
         raise ValueError(f"nominal must have shape ({log.n_casters}, 2) to match the log's "
                          f"{log.n_casters} casters, got {nominal.shape}")
-    if history_every is None:
-        history_every = log.duration / HISTORY_SAMPLES
-    if not (math.isfinite(history_every) and history_every >= 0):
+    if history_every is not None and not (math.isfinite(history_every) and history_every >= 0):
         raise ValueError(f"history_every must be a non-negative number of seconds, got "
                          f"{history_every!r}")
     est = (estimator if isinstance(estimator, CasterEstimator)
            else make_estimator(estimator, geometry, nominal, noise=noise))
     if est.n_casters != log.n_casters:
         raise ValueError(f"the estimator has {est.n_casters} casters, the log {log.n_casters}")
-    history = _replay(est, log, history_every)
+    history = _replay(est, log, _snapshot_rows(log, est.online, history_every))
     positions, std = est.positions.copy(), est.position_std.copy()
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.where(nominal != 0, positions / np.where(nominal != 0, nominal, 1.0), np.nan)
@@ -310,24 +313,43 @@ def plot(result: CalibrationResult, log: CalibrationLog, path: str | os.PathLike
     fig.savefig(path, format=format, dpi=100)
 
 
-def _replay(est: CasterEstimator, log: CalibrationLog, every: float) -> EstimateHistory:
-    """Feed the log to ``est`` row by row; snapshot the estimate every ``every`` seconds once a
-    pose sample has been seen, and at the last row."""
+def _snapshot_rows(log: CalibrationLog, online: bool, every: float | None) -> NDArray[np.bool_]:
+    """``(T,)`` bool: the rows after which the estimate is recorded. From the first sensor row
+    on, one row per ``every`` seconds (default: :data:`HISTORY_SAMPLES` over the log; for an
+    offline estimator :data:`OFFLINE_SNAPSHOTS` at doubling times), and always the last row."""
+    t = log.t
+    first = int(np.flatnonzero(log.has_pose)[0])
+    if every is None and not online:
+        span = t[-1] - t[first]
+        targets = t[first] + span * 2.0 ** -np.arange(OFFLINE_SNAPSHOTS - 1, -1, -1.0)
+        rows = np.searchsorted(t, targets - 1e-9 * span)
+    else:
+        step = log.duration / HISTORY_SAMPLES if every is None else every
+        rows, next_t = [], -math.inf
+        for k in range(first, t.shape[0]):
+            if t[k] >= next_t:
+                rows.append(k)
+                next_t = t[k] + step
+    mask = np.zeros(t.shape[0], dtype=bool)
+    mask[rows] = True
+    mask[-1] = True
+    return mask
+
+
+def _replay(
+    est: CasterEstimator, log: CalibrationLog, snapshot: NDArray[np.bool_]
+) -> EstimateHistory:
+    """Feed the log to ``est`` row by row, recording the estimate after the ``snapshot`` rows."""
     has_pose = log.has_pose
     first_dt = float(log.t[1] - log.t[0])
     snap_t, snap_pos, snap_std = [], [], []
-    next_snap = -math.inf
-    seen_pose = False
-    last = log.t.shape[0] - 1
     for k in range(log.t.shape[0]):
         est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else first_dt)
         est.update(log.pose[k] if has_pose[k] else None)
-        seen_pose = seen_pose or bool(has_pose[k])
-        if seen_pose and (log.t[k] >= next_snap or k == last):
+        if snapshot[k]:
             snap_t.append(float(log.t[k]))
             snap_pos.append(est.positions.copy())
             snap_std.append(est.position_std.copy())
-            next_snap = log.t[k] + every
     return EstimateHistory(t=np.array(snap_t), positions=np.array(snap_pos),
                            std=np.array(snap_std))
 

@@ -16,6 +16,7 @@ from estimation.calibrate import (
     EXCITATION_WINDOW,
     HISTORY_SAMPLES,
     MIN_EXCITATION,
+    OFFLINE_SNAPSHOTS,
     POORLY_EXCITED,
     calibrate,
     dead_reckon,
@@ -25,6 +26,7 @@ from estimation.calibrate import (
 )
 from estimation.data import example_paths, example_truth
 from estimation.data.make_example import make_example
+from estimation.factory import ESTIMATORS
 from estimation.kinematics import CasterGeometry, FloatArray
 from estimation.logio import CalibrationLog, read_geometry, read_log
 from estimation.simulate import SensorSpec, SimulatedRun, simulate_log
@@ -47,6 +49,7 @@ class FixedAnswer(CasterEstimator):
         self.answer = np.asarray(answer, dtype=float)
         self.calls: list[tuple[str, object]] = []
         self.poses_used = 0
+        self.queries = 0  # reads of positions
         self._pose = np.full(3, np.nan)
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
@@ -63,6 +66,7 @@ class FixedAnswer(CasterEstimator):
 
     @property
     def positions(self) -> FloatArray:
+        self.queries += 1
         return self.answer.copy()
 
     @property
@@ -114,6 +118,25 @@ def test_history_is_sparse_and_covers_the_log(run: SimulatedRun) -> None:
     gaps = np.diff(every.t[:-1])  # the last snapshot is the last row, whenever it falls
     row = float(np.max(np.diff(log.t)))
     assert np.all(gaps >= 2.0 - 1e-9) and np.all(gaps < 2.0 + row + 1e-9)
+
+
+class OfflineAnswer(FixedAnswer):
+    """The double, declared offline: every query would cost a whole solve."""
+
+    online = False
+
+
+def test_offline_estimator_is_queried_sparingly(run: SimulatedRun) -> None:
+    est = OfflineAnswer(GEOMETRY, NOMINAL, TRUE)
+    hist = calibrate(run.log, GEOMETRY, NOMINAL, estimator=est).history
+    # Snapshots at doubling times ending with the whole log: the sum of the solved prefixes is
+    # under twice the log, whatever its length.
+    assert hist.t.size == OFFLINE_SNAPSHOTS and hist.t[-1] == run.log.t[-1]
+    span = run.log.duration
+    targets = span * 2.0 ** -np.arange(OFFLINE_SNAPSHOTS - 1, -1, -1.0)
+    row = float(np.max(np.diff(run.log.t)))
+    assert np.all(np.abs((hist.t - run.log.t[0]) - targets) <= row + 1e-9)  # next row at/after
+    assert est.queries == OFFLINE_SNAPSHOTS + 1  # and once for the final answer
 
 
 def test_result_json_has_the_documented_shape() -> None:
@@ -217,3 +240,21 @@ def test_bundled_example_is_what_the_generator_makes(tmp_path: Path) -> None:
     assert log.n_casters == 4 and math.isclose(log.duration, 30.0)
     assert excitation(log, geometry) > MIN_EXCITATION
     assert sum(p.stat().st_size for p in (log_path, geometry_path)) < 1_000_000
+
+
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_every_estimator_calibrates_the_example(name: str) -> None:
+    log_path, geometry_path = example_paths()
+    geometry, nominal = read_geometry(geometry_path)
+    log = read_log(log_path, n_casters=nominal.shape[0])
+    truth = np.array(example_truth()["true_positions"])
+    result = calibrate(log, geometry, nominal, estimator=name)
+    assert result.estimator == name and result.well_excited and not result.warnings
+    # Within the estimator's own stated uncertainty: 5 sigma (a consistent estimator misses once
+    # in ~10^6 coordinates) plus 1 mm for the encoders' floor-quantisation bias no estimator
+    # models (q/2 on every steering angle, see the dead-reckoning test).
+    assert np.all(np.abs(result.positions - truth) < 5 * result.position_std + 1e-3)
+    # The example's casters sit up to 4 cm off nominal: an estimate must beat the nominal
+    # positions both in position and in the paper's odometry check (Figs. 10 vs 11).
+    assert np.linalg.norm(result.positions - truth) < np.linalg.norm(nominal - truth)
+    assert result.odometry_rmse_estimated < result.odometry_rmse_nominal
