@@ -139,6 +139,25 @@ def test_offline_estimator_is_queried_sparingly(run: SimulatedRun) -> None:
     assert est.queries == OFFLINE_SNAPSHOTS + 1  # and once for the final answer
 
 
+class GatingAnswer(FixedAnswer):
+    """The double, refusing every other pose sample as an outlier."""
+
+    def update(self, pose: ArrayLike | None) -> bool:
+        if pose is not None and (self.poses_used + self.rejected) % 2:
+            self.rejected += 1
+            return False
+        return super().update(pose)
+
+
+def test_many_rejected_poses_are_reported(run: SimulatedRun) -> None:
+    result = calibrate(run.log, GEOMETRY, NOMINAL, estimator=GatingAnswer(GEOMETRY, NOMINAL, TRUE))
+    sensor_rows = int(run.log.has_pose.sum())
+    assert result.rejected_poses == sensor_rows // 2
+    assert any(f"{sensor_rows // 2} of {sensor_rows} pose samples rejected" in w
+               for w in result.warnings)
+    assert result.to_json()["rejected_poses"] == sensor_rows // 2
+
+
 def test_result_json_has_the_documented_shape() -> None:
     nominal = np.array([[0.5, 0.0], [-0.5, 0.3], [0.0, -0.3]])  # zero coordinates: no delta
     answer = np.array([[0.52, 0.01], [-0.49, 0.33], [0.02, -0.27]])
