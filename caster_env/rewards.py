@@ -12,8 +12,6 @@ import math
 from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
-import numpy as np
-
 from estimation.kinematics import FloatArray
 
 
@@ -53,12 +51,13 @@ def progress(outcome: StepOutcome) -> float:
 
 def effort(outcome: StepOutcome) -> float:
     """Mean squared normalised action, in [0, 1]."""
-    return float(np.mean(np.square(outcome.action)))
+    a = outcome.action
+    return float(a @ a) / a.size
 
 
 def slip(outcome: StepOutcome) -> float:
     """Mean wheel slip speed [m/s]."""
-    return float(np.mean(outcome.slip))
+    return float(outcome.slip.sum()) / outcome.slip.size
 
 
 def success(outcome: StepOutcome) -> float:
