@@ -1,0 +1,119 @@
+"""Cramer-Rao bound on the caster positions for a given motion, sensing schedule and noise model.
+
+The Fisher information is that of the batch residual model (:mod:`estimation.batch_model`, the
+same whitened Jacobian the batch estimator uses) evaluated at the truth, with the nuisance (the
+pose at every row, equivalently the initial pose and every interval's twist) eliminated by the
+banded Schur complement. Any unbiased estimator under that noise model has a position covariance
+at least this large; the ratio of an estimator's error to ``sqrt(crlb)`` states how close to the
+limit it gets. The information about ``(a_i, b_i)`` is proportional to the yaw rate: a log
+without turning carries none (DESIGN.md section 3), and the bound then falls back to the prior.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.base import NoiseModel
+from estimation.batch_model import build_problem, log_intervals, marginalise, whitened_system
+from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose
+from estimation.simulate import SimulatedRun
+
+
+def position_information(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    true_poses: ArrayLike,
+    phis: ArrayLike,
+    dt: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel | None = None,
+    include_prior: bool = True,
+) -> FloatArray:
+    """Fisher information about the positions with the poses marginalised (Schur complement).
+
+    Args:
+        geometry: caster dimensions.
+        true_positions: ``(N, 2)`` caster positions [m].
+        true_poses: ``(T, 3)`` pose at every row (heading not wrapped).
+        phis: ``(T-1, N)`` link angles at the middle of every interval [rad].
+        dt: ``(T-1,)`` or scalar interval lengths [s].
+        pose_rows: rows holding a pose sample.
+        noise: the noise model (defaults when ``None``).
+        include_prior: add the prior ``position_prior_std`` on every coordinate.
+
+    Returns:
+        ``(2N, 2N)`` information matrix of ``positions.ravel()`` [1/m^2].
+    """
+    positions = np.asarray(true_positions, float)
+    problem = build_problem(geometry, positions, phis, dt, pose_rows, noise)
+    system = whitened_system(problem, positions, true_poses, prior=include_prior)
+    return marginalise(system).information
+
+
+def crlb(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    true_twists: ArrayLike,
+    phis: ArrayLike,
+    dt: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel | None = None,
+    include_prior: bool = True,
+) -> FloatArray:
+    """Cramer-Rao bound on the caster positions for a motion given by its interval twists.
+
+    Args:
+        geometry: caster dimensions.
+        true_positions: ``(N, 2)`` caster positions [m].
+        true_twists: ``(K, 3)`` object-frame twist of every encoder interval.
+        phis: ``(K, N)`` link angles at the middle of every interval [rad].
+        dt: ``(K,)`` or scalar interval lengths [s].
+        pose_rows: rows (0..K) holding a pose sample.
+        noise: the noise model (defaults when ``None``).
+        include_prior: include the prior on the positions (the batch estimator's own model).
+            Without it the bound of an unexcited log is infinite and a ``ValueError`` is raised.
+
+    Returns:
+        ``(2N, 2N)`` covariance bound of ``positions.ravel()`` [m^2].
+    """
+    twists = np.asarray(true_twists, float)
+    steps = np.broadcast_to(np.asarray(dt, float), (twists.shape[0],))
+    # The bound does not depend on where the motion starts: integrate from the origin.
+    poses = np.zeros((twists.shape[0] + 1, 3))
+    for k, (twist, step) in enumerate(zip(twists, steps, strict=True)):
+        poses[k + 1] = integrate_pose(poses[k], twist, float(step))
+    info = position_information(geometry, true_positions, poses, phis, steps, pose_rows, noise,
+                                include_prior)
+    return _inverse(info)
+
+
+def crlb_for_run(
+    run: SimulatedRun,
+    geometry: CasterGeometry,
+    noise: NoiseModel | None = None,
+    include_prior: bool = True,
+) -> FloatArray:
+    """Cramer-Rao bound for a simulated log: its true poses and positions, the link angles its
+    encoders report, and its pose samples except the injected outliers.
+
+    Returns:
+        ``(2N, 2N)`` covariance bound of ``run.true_positions.ravel()`` [m^2].
+    """
+    log = run.log
+    dt, _, phis = log_intervals(log)
+    rows = np.setdiff1d(np.flatnonzero(log.has_pose), run.outliers)
+    true_poses = run.true_pose.copy()
+    true_poses[:, 2] = np.unwrap(true_poses[:, 2])
+    info = position_information(geometry, run.true_positions, true_poses, phis, dt,
+                                rows, noise, include_prior)
+    return _inverse(info)
+
+
+def _inverse(info: FloatArray) -> FloatArray:
+    eig = np.linalg.eigvalsh(info)
+    if eig[0] <= 1e-12 * max(eig[-1], 0.0):
+        raise ValueError("caster positions are unobservable from this log (singular information: "
+                         "the object must turn)")
+    cov = np.linalg.inv(info)
+    return 0.5 * (cov + cov.T)
