@@ -122,6 +122,8 @@ class CasterEstimator(ABC):
     """
 
     name: ClassVar[str]
+    restart_after: ClassVar[int] = 10
+    """Gated pose samples in a row after which the pose restarts from the sample."""
     online: ClassVar[bool] = True
     """``False`` for an estimator whose views solve all the data so far when first queried after
     new data (``batch``): each query mid-log then costs a whole solve, so query sparingly."""
@@ -149,6 +151,8 @@ class CasterEstimator(ABC):
         self.nis: float = math.nan
         self.rejected: int = 0  # pose samples refused by the chi-square gate
         self._last_encoders: FloatArray | None = None  # reading of the previous predict()
+        self._gated_in_a_row = 0
+        self.restarts: int = 0  # pose re-initialisations after a run of gated samples
 
     def check_encoders(self, encoders: ArrayLike) -> FloatArray:
         """Encoder reading as a ``(3N,)`` float array, with a clear error when it is not one."""
@@ -176,6 +180,28 @@ class CasterEstimator(ABC):
                 raise ValueError(f"dt must be positive and finite, got {dt!r}")
         self._last_encoders = current
         return None if previous is None else encoder_rates(previous, current, float(dt))
+
+    def gate_pose(self, nis: float) -> str:
+        """Chi-square gate on a pose innovation, with recovery from a lost lock.
+
+        An isolated sample beyond :attr:`NoiseModel.gate` is an outlier; :attr:`restart_after`
+        of them in a row mean the filter, not the sensor, is wrong (a bad initial pose, a
+        divergence), and the caller should restart its pose from the sample.
+
+        Returns:
+            ``"accept"``, ``"reject"`` (counted in :attr:`rejected`) or ``"restart"`` (counted
+            in :attr:`restarts`).
+        """
+        if nis <= self.noise.gate:
+            self._gated_in_a_row = 0
+            return "accept"
+        self._gated_in_a_row += 1
+        if self._gated_in_a_row >= self.restart_after:
+            self._gated_in_a_row = 0
+            self.restarts += 1
+            return "restart"
+        self.rejected += 1
+        return "reject"
 
     def check_pose(self, pose: ArrayLike) -> FloatArray:
         """Pose sample as a ``(3,)`` float array."""
