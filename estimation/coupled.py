@@ -82,10 +82,9 @@ class CoupledEstimator(CasterEstimator):
             [0.0] * 3 + [_INITIAL_TWIST_STD**2] * 3 + [self.noise.position_prior_std**2] * 2 * n
         )
         self.R_pose = self.noise.pose_covariance
-        self._started = self.initial_pose is not None
-        if self._started:
-            self.x[_POSE] = self.initial_pose
-            self.P[_POSE, _POSE] = self.R_pose
+        self._started = False
+        if self.initial_pose is not None:
+            self._restart_pose(self.initial_pose)
         self._I = np.eye(self.dim_x)
         self._F = np.eye(self.dim_x)
         self._H = np.zeros((self.dim_z, self.dim_x))
@@ -202,11 +201,7 @@ class CoupledEstimator(CasterEstimator):
             return False
         z = self.check_pose(pose)
         if not self._started:
-            self.x[_POSE] = z
-            self.P[_POSE, :] = 0.0
-            self.P[:, _POSE] = 0.0
-            self.P[_POSE, _POSE] = self.R_pose
-            self._started = True
+            self._restart_pose(z)
             self.y, self.nis = np.zeros(3), math.nan
             return True
         x, P, R = self.x, self.P, self.R_pose
@@ -215,9 +210,12 @@ class CoupledEstimator(CasterEstimator):
         # S = H P H^T + R
         S = P[_POSE, _POSE] + R
         self.y, self.nis = y, innovation_nis(y, S)
-        if self.nis > self._gate:
-            self.rejected += 1
+        decision = self.gate_pose(self.nis)
+        if decision == "reject":
             return False
+        if decision == "restart":
+            self._restart_pose(z)
+            return True
         # K = P H^T S^-1
         K = np.linalg.solve(S, P[_POSE, :]).T
         # x = x + K y
@@ -227,6 +225,13 @@ class CoupledEstimator(CasterEstimator):
         # P = (I - K H) P (I - K H)^T + K R K^T
         self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
         return True
+
+    def _restart_pose(self, z: FloatArray) -> None:
+        """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
+        self.x[_POSE] = z
+        self.P[_POSE, :] = self.P[:, _POSE] = 0.0
+        self.P[_POSE, _POSE] = self.R_pose
+        self._started = True
 
     @property
     def positions(self) -> FloatArray:

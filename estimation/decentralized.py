@@ -1,0 +1,214 @@
+"""One small filter per caster module: the modules of the paper's title as independent units.
+
+Ohara, Lee, Okamoto, "Parameter Estimation Experiment and Development of Decentralized Caster
+Modules". Module i knows only its own three encoders and the shared external pose sensor. Its
+encoders give its pivot velocity in the object frame and the object's yaw rate
+(:func:`~estimation.kinematics.module_motion`, DESIGN.md section 3), independent of where it is
+mounted; so module i dead-reckons its own pivot and learns its mounting position from the pose
+sensor:
+
+* state ``(p_x, p_y, Phi, a_i, b_i)``: pivot in the world [m], object heading [rad], mounting
+  position in the object frame [m];
+* predict: the pivot moves like a point of the object, eq. (4) with the pivot "twist"
+  ``(v_Px, v_Py, w)``; ``Q`` carries the encoder noise through it;
+* update: ``h = (p - R(Phi) (a_i, b_i), Phi)``, the object reference pose, heading residual wrapped.
+
+The estimator's :attr:`pose` and :attr:`twist` fuse the modules' views (covariance-weighted mean
+for the pose, plain mean for the twist). A pose sample is gated on the median of the modules'
+NIS, so one diverged module cannot veto or admit it alone. Each module is a filterpy EKF.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.linalg import block_diag
+
+from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    integrate_pose_step,
+    module_motion_matrix,
+    rotation,
+    wrap_angle,
+)
+from estimation.paper import OdometryEKF
+
+
+def reference_pose_jacobian(state: FloatArray) -> FloatArray:
+    """``H = d h / d state`` of ``h = (p - R(Phi) c, Phi)`` at a module state, ``3 x 5``."""
+    heading, a, b = state[2], state[3], state[4]
+    c, s = math.cos(heading), math.sin(heading)
+    return np.array(
+        [
+            [1.0, 0.0, s * a + c * b, -c, s],
+            [0.0, 1.0, s * b - c * a, -s, -c],
+            [0.0, 0.0, 1.0, 0.0, 0.0],
+        ]
+    )
+
+
+def reference_pose(state: FloatArray) -> FloatArray:
+    """``h(state) = (p - R(Phi) (a, b), Phi)``: the object reference pose a module believes."""
+    out = state[:3].copy()
+    out[:2] -= rotation(state[2]) @ state[3:5]
+    return out
+
+
+class DecentralizedEstimator(CasterEstimator):
+    """N independent module filters sharing the pose sensor.
+
+    Args:
+        geometry: caster dimensions.
+        nominal: ``(N, 2)`` nominal caster positions [m], each module's prior mean.
+        noise: sensor and prior assumptions.
+        initial_pose: ``(3,)`` known starting pose; ``None`` takes the first pose sample.
+    """
+
+    name = "decentralized"
+
+    def __init__(
+        self,
+        geometry: CasterGeometry,
+        nominal: ArrayLike,
+        noise: NoiseModel | None = None,
+        initial_pose: ArrayLike | None = None,
+    ) -> None:
+        super().__init__(geometry, nominal, noise, initial_pose)
+        self.R_pose = self.noise.pose_covariance
+        self.modules: list[OdometryEKF] = []
+        for a, b in self.nominal:
+            kf = OdometryEKF(dim_x=5, dim_z=3)
+            kf.x = np.array([0.0, 0.0, 0.0, a, b])
+            kf.P = np.diag([0.0, 0.0, 0.0] + [self.noise.position_prior_std**2] * 2)
+            kf.R = self.R_pose
+            self.modules.append(kf)
+        self.module_nis = np.full(self.n_casters, np.nan)
+        self._module_twist = np.zeros((self.n_casters, 3))
+        self._started = False
+        if self.initial_pose is not None:
+            self._restart_pose(self.initial_pose)
+
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        """Each module dead-reckons its pivot with its own encoders, eq. (4)."""
+        step = self.encoder_step(encoders, dt)
+        if step is None:
+            return
+        rates, phi = step
+        dt = float(dt)
+        M = module_motion_matrix(self.geometry, phi)
+        # (v_Px, v_Py, w)_i = M(phi_i) rates_i, covariance sigma^2 M M^T
+        motion = (M @ rates[:, :, None])[:, :, 0]
+        cov = self.noise.joint_rate_std(dt) ** 2 * M @ M.transpose(0, 2, 1)
+        drift = self.noise.position_drift_std**2 * dt
+        for i, kf in enumerate(self.modules):
+            a, b = kf.x[3:5]
+            vx, vy, w = motion[i]
+            self._module_twist[i] = (vx + w * b, vy - w * a, w)
+            if not self._started:
+                continue
+            pose_next, F3, B3 = integrate_pose_step(kf.x[:3], motion[i], dt)
+            kf.F = np.eye(5)
+            kf.F[:3, :3] = F3
+            # Q = B Cov(v_P, w) B^T on the pivot pose, drift on (a, b)
+            kf.Q = np.zeros((5, 5))
+            kf.Q[:3, :3] = B3 @ cov[i] @ B3.T
+            kf.Q[3, 3] = kf.Q[4, 4] = drift
+            # P = F P F^T + Q
+            kf.predict(u=pose_next)
+
+    def update(self, pose: ArrayLike | None) -> bool:
+        """Every module fuses the pose sample, gated on the median module NIS."""
+        if pose is None:
+            self.y, self.nis = np.full(3, np.nan), math.nan
+            self.module_nis[:] = np.nan
+            return False
+        z = self.check_pose(pose)
+        if not self._started:
+            self._restart_pose(z)
+            self.y, self.nis = np.zeros(3), math.nan
+            return True
+        self.y = pose_residual(z, self.pose)
+        for i, kf in enumerate(self.modules):
+            H = reference_pose_jacobian(kf.x)
+            # S = H P H^T + R
+            S = H @ kf.P @ H.T + self.R_pose
+            self.module_nis[i] = innovation_nis(pose_residual(z, reference_pose(kf.x)), S)
+        self.nis = float(np.mean(self.module_nis))
+        decision = self.gate_pose(float(np.median(self.module_nis)))
+        if decision == "reject":
+            return False
+        if decision == "restart":
+            self._restart_pose(z)
+            return True
+        for kf in self.modules:
+            kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
+        return True
+
+    def _restart_pose(self, z: FloatArray) -> None:
+        """Put every module's pivot where the sample and its mounting estimate say.
+
+        ``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting covariance.
+        """
+        for kf in self.modules:
+            c, P_cc = kf.x[3:5].copy(), kf.P[3:5, 3:5].copy()
+            rot = rotation(z[2])
+            J = np.zeros((5, 5))  # d(p, Phi, c) / d(z, c)
+            J[:2, :2], J[:2, 2], J[:2, 3:] = np.eye(2), rot @ np.array([-c[1], c[0]]), rot
+            J[2, 2] = 1.0
+            J[3:, 3:] = np.eye(2)
+            kf.x = np.concatenate([z[:2] + rot @ c, [z[2]], c])
+            kf.P = J @ block_diag(self.R_pose, P_cc) @ J.T
+        self._started = True
+
+    @property
+    def x(self) -> FloatArray:
+        """``(5N,)`` the module states side by side."""
+        return np.concatenate([kf.x for kf in self.modules])
+
+    @property
+    def P(self) -> FloatArray:
+        """``(5N, 5N)`` block-diagonal: the modules never exchange information."""
+        return block_diag(*[kf.P for kf in self.modules])
+
+    @property
+    def positions(self) -> FloatArray:
+        return np.array([kf.x[3:5] for kf in self.modules])
+
+    @property
+    def position_std(self) -> FloatArray:
+        return np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+
+    @property
+    def position_covariance(self) -> FloatArray:
+        """``(2N, 2N)`` block-diagonal covariance of ``positions.ravel()`` [m^2]."""
+        return block_diag(*[kf.P[3:5, 3:5] for kf in self.modules])
+
+    @property
+    def pose(self) -> FloatArray:
+        """Covariance-weighted mean of the modules' reference poses; NaN before the first sample.
+
+        The modules share the pose sensor, so their errors are correlated: the mean is sound,
+        but the modules' information does not add up; no fused covariance is claimed.
+        """
+        if not self._started:
+            return np.full(3, np.nan)
+        means, infos = [], []
+        for kf in self.modules:
+            H = reference_pose_jacobian(kf.x)
+            means.append(reference_pose(kf.x))
+            infos.append(np.linalg.inv(H @ kf.P @ H.T))
+        anchor = means[0][2]
+        offsets = [pose_residual(m, np.array([0.0, 0.0, anchor])) for m in means]
+        weighted = sum(info @ o for info, o in zip(infos, offsets, strict=True))
+        fused = np.linalg.solve(np.sum(infos, axis=0), weighted)
+        fused[2] = wrap_angle(anchor + fused[2])
+        return fused
+
+    @property
+    def twist(self) -> FloatArray:
+        """Mean of the modules' object twists ``(v_Px + w b_i, v_Py - w a_i, w)``."""
+        return self._module_twist.mean(axis=0)
