@@ -1,0 +1,567 @@
+"""The simulated world: a rigid object on N double-wheel casters, seen from above (pymunk).
+
+This is the "real" system the software is tested against, so it is built from rigid bodies and
+contact constraints, never from the kinematic model: of ``estimation.kinematics`` it takes the
+caster dimensions (:class:`~estimation.kinematics.CasterGeometry`) and the angle wrap only.
+
+Bodies and constraints (DESIGN.md sections 3 and 5):
+
+* The object: a dynamic body whose shapes are the polygon (a concave outline is split into convex
+  pieces), density ``mass / area``, so mass, centre of mass and inertia follow from the shape. Its
+  body frame is the polygon's frame (the object frame of the pose), not necessarily the centre of
+  mass.
+* Caster ``i``: a link body on a passive pivot (``PivotJoint`` object <-> link) at ``(a_i, b_i)``,
+  its x-axis along the link direction ``e = (cos, sin)(Phi + phi_i)``, its mass at the axle centre
+  ``s e`` from the pivot; optional Coulomb pivot friction (a ``SimpleMotor`` at rate 0 whose torque
+  is capped at ``pivot_friction``).
+* Wheel-ground contact (pymunk has no gravity seen from above, so the contact is modelled here):
+  one kinematic "ground" body per wheel and a velocity-only constraint (``max_bias = 0``) at the
+  contact point ``(a, b) + l (cos, sin)(phi -+ alpha)`` (L: minus, R: plus):
+
+  - driven (``passive=False``): a ``PivotJoint`` whose ground anchor moves at ``r omega e(t)``.
+    Its force cap is a circle, so the ground force obeys the friction circle; a wheel asked for
+    more slips. The anchor sits 1 m from its ground body's centre and that body turns, so the
+    anchor's velocity turns with the link within the step (exact to first order in time). The
+    motor is a stiff velocity servo with negligible wheel inertia, ``omega = clip(command,
+    +-max_wheel_speed)``, whose torque limit also caps the traction: ``|F| <= min(mu N_w,
+    max_wheel_torque / r)``. Rigid contacts of N >= 2 casters would keep any internal stress for
+    ever, so the wheels creep: a wheel passing the force ``F`` slides at ``-F / c`` with
+    ``c = creep N_w`` (fed back once per step from the previous step's force; see ``creep``).
+  - free-rolling (``passive=True``): a ``GrooveJoint`` along ``e`` through the axle centre (two
+    parallel grooves through the wheels would be a nearly redundant pair that fights), to the L
+    ground body resting at the L contact's mid-step position: no force along ``e`` (free
+    rolling), the sideways force capped at ``mu (N_L + N_R)`` and shared evenly by the wheels;
+    optional Coulomb rolling resistance, a groove across ``e`` through each contact capped at
+    ``rolling_resistance N_w``. ``omega`` follows the contact's rolling
+    velocity; no side slip up to the friction limit.
+
+  ``N_w`` is the wheel's static share of the weight (:func:`wheel_loads`).
+* Per control step the ground bodies are written once, vectorised, through ``pymunk.batch``, and
+  all bodies are read back the same way; the substeps run inside Chipmunk with no Python per wheel.
+
+Ground forces are read from the constraints' accumulated impulse vectors (Chipmunk's ``jAcc``;
+pymunk only exposes its length) through a memory layout that is checked at construction.
+
+What cannot be restored mid-episode: there is no ``set_state``; the solver's warm-start impulses
+and the ground bodies live inside Chipmunk. Start again with a new :class:`CasterWorld` (a fresh
+Space; cheap).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+import pymunk.batch as pmb
+from numpy.typing import ArrayLike
+from pymunk._chipmunk import ffi
+from pymunk._chipmunk import lib as _cp
+from pymunk.autogeometry import convex_decomposition
+from scipy.optimize import minimize
+
+from caster_env.shapes import check_polygon, polygon_area, polygon_centroid, validate_casters
+from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
+
+MAX_CASTERS = 8
+LOAD_FLOOR = 0.05  # smallest caster load, as a fraction of an even share
+CREEP_GAIN = 0.5  # largest loop gain of the once-per-step creep feedback
+SLIDING = 0.999  # a wheel whose force reaches this fraction of its limit is sliding
+_GROOVE_REACH = 10.0  # [m] groove length either side of the contact (never reached)
+_FIELDS = (pmb.BodyFields.ANGLE | pmb.BodyFields.POSITION | pmb.BodyFields.VELOCITY
+           | pmb.BodyFields.ANGULAR_VELOCITY)
+# Chipmunk 7 structs in 8-byte words: cpConstraint is 13 (maxForce at 6); cpPivotJoint continues
+# anchorA 13, anchorB 15, r1, r2, k, jAcc 25; cpGrooveJoint grv_n 13, grv_a 15, grv_b 17, anchorB,
+# grv_tn, clamp, r1, r2, k, jAcc 32.
+_MAX_FORCE, _PIVOT_ANCHOR, _PIVOT_JACC, _GROOVE_A, _GROOVE_JACC, _WORDS = 6, 13, 25, 15, 32, 40
+
+
+@dataclass(frozen=True, eq=False)
+class WorldSpec:
+    """Everything that fixes a world, validated on construction (ValueError naming the field).
+
+    Args:
+        vertices: ``(M, 2)`` object polygon in the object frame [m], convex or concave.
+        caster_positions: ``(N, 2)`` TRUE steering-axis positions ``(a_i, b_i)`` [m], 1 <= N <= 8,
+            each inside the polygon, pairwise at least ``2 l`` apart.
+        geometry: caster dimensions ``r, l, alpha``.
+        mass: object mass [kg]; its inertia follows from the polygon.
+        link_mass: mass of each caster link with its wheels [kg].
+        mu: wheel-ground friction coefficient.
+        pivot_friction: Coulomb friction torque of each passive pivot [N m].
+        max_wheel_speed: motor speed limit [rad/s].
+        max_wheel_torque: motor torque limit [N m].
+        physics_dt: one substep [s].
+        passive: no motors, free-rolling wheels (the object is moved by ``step``'s ``wrench``).
+        initial_pose: world pose ``(x, y, Phi)`` of the object frame at t = 0 [m, m, rad].
+        initial_phi: ``(N,)`` link angles at t = 0 [rad]; ``None``: all 0.
+        gravity: [m/s^2], for the wheel loads.
+        rolling_resistance: passive mode: rolling resistance per unit normal load.
+        creep: driven mode: tyre creep [s/m]; a wheel passing the horizontal force ``F`` under the
+            load ``N_w`` slides at ``F / (creep N_w)`` below the friction limit. Raised where
+            needed for the feedback to settle, to ``iterations * n_substeps * link_mass /
+            (CREEP_GAIN dt N_w)`` (the stiffness with which the rigid solver answers).
+        solver_iterations: Chipmunk solver iterations per substep.
+    """
+
+    vertices: np.ndarray
+    caster_positions: np.ndarray
+    geometry: CasterGeometry = CasterGeometry()
+    mass: float = 30.0  # [kg]
+    link_mass: float = 0.5  # [kg]
+    mu: float = 0.8
+    pivot_friction: float = 0.0  # [N m]
+    max_wheel_speed: float = 40.0  # [rad/s]
+    max_wheel_torque: float = 2.0  # [N m]
+    physics_dt: float = 1 / 500  # [s]
+    passive: bool = False
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_phi: np.ndarray | None = None
+    gravity: float = 9.81  # [m/s^2]
+    rolling_resistance: float = 0.0
+    creep: float = 500.0  # [s/m]
+    solver_iterations: int = 10
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.geometry, CasterGeometry):
+            raise ValueError(f"geometry must be a CasterGeometry, "
+                             f"got {type(self.geometry).__name__}")
+        vertices = check_polygon(self.vertices, "vertices")
+        positions = np.array(self.caster_positions, dtype=float)
+        if positions.ndim != 2 or positions.shape[1] != 2 or not 1 <= len(positions) <= MAX_CASTERS:
+            raise ValueError(f"caster_positions must have shape (N, 2) with 1 <= N <= "
+                             f"{MAX_CASTERS}, got {positions.shape}")
+        positions = validate_casters(vertices, positions, self.geometry, name="caster")
+        for name in ("mass", "link_mass", "mu", "max_wheel_speed", "max_wheel_torque", "gravity",
+                     "creep", "physics_dt"):
+            _check_number(name, getattr(self, name), positive=True)
+        for name in ("pivot_friction", "rolling_resistance"):
+            _check_number(name, getattr(self, name), positive=False)
+        if self.physics_dt > 0.05:
+            raise ValueError(f"physics_dt must be at most 0.05 s, got {self.physics_dt!r}")
+        if not isinstance(self.passive, (bool, np.bool_)):
+            raise ValueError(f"passive must be True or False, got {self.passive!r}")
+        if not _is_count(self.solver_iterations):
+            raise ValueError(f"solver_iterations must be an integer >= 1, "
+                             f"got {self.solver_iterations!r}")
+        pose = np.array(self.initial_pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"initial_pose must be 3 finite numbers (x, y, Phi), "
+                             f"got {self.initial_pose!r}")
+        phi = np.zeros(len(positions)) if self.initial_phi is None else np.array(self.initial_phi,
+                                                                                 dtype=float)
+        if phi.shape != (len(positions),) or not np.all(np.isfinite(phi)):
+            raise ValueError(f"initial_phi must hold {len(positions)} finite link angles [rad], "
+                             f"got shape {phi.shape}")
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "caster_positions", positions)
+        object.__setattr__(self, "initial_pose", tuple(float(v) for v in pose))
+        object.__setattr__(self, "initial_phi", phi)
+
+    @property
+    def n_casters(self) -> int:
+        return len(self.caster_positions)
+
+
+def wheel_loads(spec: WorldSpec) -> FloatArray:
+    """Static normal load of every wheel ``(N, 2)`` [N].
+
+    The object's weight acts at its centroid and is shared among the casters as the least-norm
+    solution of static equilibrium (vertical force and both tipping moments), each caster's load
+    taken at its steering axis (the ~4 cm from axis to wheels is neglected). If that leaves a
+    caster below ``LOAD_FLOOR`` of an even share, the least-norm solution with that floor is used.
+    Each link carries its own weight; each caster's load is split evenly over its two wheels. With
+    N <= 2, or all casters on one line, the object's weight is split evenly: the object is assumed
+    supported (held level by whoever pushes it).
+
+    Raises:
+        ValueError: when the centre of mass lies outside the casters' support polygon.
+    """
+    positions = spec.caster_positions
+    n = len(positions)
+    weight = spec.mass * spec.gravity  # [N]
+    even = np.full(n, weight / n)
+    if n <= 2 or np.linalg.matrix_rank(positions - positions[0], tol=1e-9) < 2:
+        caster = even
+    else:
+        system = np.vstack([np.ones(n), positions.T])  # rows: force, moments about y and x
+        target = weight * np.concatenate([[1.0], polygon_centroid(spec.vertices)])
+        caster = np.linalg.lstsq(system, target, rcond=None)[0]
+        floor = LOAD_FLOOR * weight / n
+        if caster.min() < floor:
+            caster = _floored_loads(system, target, floor, even)
+    caster = caster + spec.link_mass * spec.gravity
+    return np.repeat(0.5 * caster[:, None], 2, axis=1)
+
+
+def _floored_loads(system: FloatArray, target: FloatArray, floor: float,
+                   start: FloatArray) -> FloatArray:
+    """Least-norm loads, each at least ``floor``, that balance the weight."""
+    result = minimize(lambda f: 0.5 * f @ f, start, jac=lambda f: f, method="SLSQP",
+                      bounds=[(floor, None)] * len(start),
+                      constraints=[{"type": "eq", "fun": lambda f: system @ f - target,
+                                    "jac": lambda f: system}])
+    if not result.success or np.abs(system @ result.x - target).max() > 1e-6 * target[0]:
+        raise ValueError("caster_positions: the centre of mass lies outside the casters' "
+                         "support polygon (the object would tip over)")
+    return result.x
+
+
+class CasterWorld:
+    """A pymunk world of one object on N casters, stepped at a constant ``physics_dt``.
+
+    State accessors (fresh arrays, SI units, angles [rad]): :attr:`time`, :attr:`pose`,
+    :attr:`twist`, :attr:`joint_angles`, :attr:`joint_rates`, :attr:`slip`, :attr:`sliding`,
+    :attr:`wheel_forces`, :attr:`internal_force`, :attr:`motor_power`, :attr:`pivot_points`,
+    :attr:`contact_points`; constants :attr:`wheel_loads`, :attr:`traction_limit`,
+    :attr:`center_of_mass`, :attr:`object_moment`.
+
+    Args:
+        spec: the world to build, in a fresh pymunk Space.
+    """
+
+    def __init__(self, spec: WorldSpec) -> None:
+        self.spec = spec
+        self.n_casters = n = spec.n_casters
+        self._r = spec.geometry.wheel_radius
+        self._s, self._d = spec.geometry.offset, spec.geometry.half_track
+        self.time = 0.0  # [s]
+        self.wheel_loads = wheel_loads(spec)  # (N, 2) [N]
+        friction = spec.mu * self.wheel_loads  # [N]
+        self.traction_limit = (friction if spec.passive
+                               else np.minimum(friction, spec.max_wheel_torque / self._r))
+        self._space = space = pymunk.Space()
+        space.iterations = int(spec.solver_iterations)
+        x0, y0, heading0 = spec.initial_pose
+        self._body = body = _object_body(space, spec.vertices, spec.mass)
+        body.angle = heading0  # angle first: Chipmunk turns a body about its mass centre
+        body.position = (x0, y0)
+        links, grounds, contacts, resistance = [], [], [], []
+        for a, b, phi in zip(*spec.caster_positions.T, spec.initial_phi, strict=True):
+            link = pymunk.Body(spec.link_mass, spec.link_mass * self._d**2)  # mass at the wheels
+            link.center_of_gravity = (self._s, 0.0)
+            link.angle = heading0 + phi
+            link.position = body.local_to_world((a, b))
+            space.add(link, pymunk.PivotJoint(body, link, (a, b), (0.0, 0.0)))
+            if spec.pivot_friction > 0:
+                motor = pymunk.SimpleMotor(body, link, 0.0)
+                motor.max_force = spec.pivot_friction
+                space.add(motor)
+            links.append(link)
+        for i, link in enumerate(links):  # ground bodies after all links: rows 1 + N + 2 i + side
+            for side, sign in enumerate((-1.0, 1.0)):
+                ground = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                space.add(ground)
+                grounds.append(ground)
+                contact = (self._s, sign * self._d)
+                limit = float(self.traction_limit[i, side])
+                if spec.passive:
+                    if side == 0:  # one sideways groove per caster, through the axle centre
+                        contacts.append(self._groove(link, ground, (self._s, 0.0), (1.0, 0.0),
+                                                     float(self.traction_limit[i].sum())))
+                    if spec.rolling_resistance > 0:
+                        resistance.append(self._groove(
+                            link, ground, contact, (0.0, 1.0),
+                            spec.rolling_resistance * float(self.wheel_loads[i, side])))
+                else:
+                    joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # see step()
+                    joint.max_bias, joint.max_force = 0.0, limit
+                    space.add(joint)
+                    contacts.append(joint)
+        self._jacc = _impulse_views(contacts) + _impulse_views(resistance)
+        self._check_body_order([body, *links, *grounds])
+        space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
+        self._space_ptr = space._space
+        self._get = pmb.Buffer()
+        self._put_rows = np.zeros((1 + 3 * n, 6))  # angle, x, y, vx, vy, w (get_body_layout)
+        self._put = pmb.Buffer()
+        self._put.set_float_buf(self._put_rows.reshape(-1))
+        self._wheel_angle = np.zeros((n, 2))  # [rad], accumulated
+        self._omega = np.zeros((n, 2))  # [rad/s] wheel spin
+        self._dt_last = spec.physics_dt
+        self._creep_rates: dict[int, FloatArray] = {}
+        self._read_state()
+        if spec.passive:
+            self._omega = self._rolling_rate()
+
+    def _groove(self, link: pymunk.Body, ground: pymunk.Body, contact: tuple[float, float],
+                direction: tuple[float, float], limit: float) -> pymunk.GrooveJoint:
+        """A groove on the link through ``contact`` along ``direction`` (link frame): the contact
+        cannot move across it relative to the ground body, up to the force ``limit`` [N]."""
+        reach = _GROOVE_REACH * np.asarray(direction)
+        joint = pymunk.GrooveJoint(link, ground, tuple(contact - reach), tuple(contact + reach),
+                                   (0.0, 0.0))
+        joint.max_bias, joint.max_force = 0.0, limit
+        self._space.add(joint)
+        return joint
+
+    def _check_body_order(self, bodies: list[pymunk.Body]) -> None:
+        """Batch rows must be the object, the links, then the ground bodies (L, R per caster)."""
+        ids = pmb.Buffer()
+        pmb.get_space_bodies(self._space, pmb.BodyFields.BODY_ID, ids)
+        if list(memoryview(ids.int_buf()).cast("P")) != [b.id for b in bodies]:
+            raise RuntimeError("this pymunk build iterates bodies out of insertion order")
+
+    # -------------------------------------------------------------------------- stepping
+    def step(self, wheel_rate_commands: ArrayLike | None, n_substeps: int,
+             wrench: ArrayLike | None = None) -> None:
+        """Advance by ``n_substeps * physics_dt``.
+
+        Args:
+            wheel_rate_commands: ``(N, 2)`` commanded ``(theta_L_dot, theta_R_dot)`` [rad/s],
+                clipped to ``max_wheel_speed``; ``None`` holds the wheels still. Ignored in
+                passive mode.
+            n_substeps: number of physics substeps, >= 1.
+            wrench: ``(3,)`` external force ``(fx, fy)`` [N] (world frame) at the object frame's
+                origin and torque [N m], held over the step; ``None``: none.
+        """
+        if not _is_count(n_substeps):
+            raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps!r}")
+        n, dt = self.n_casters, self.spec.physics_dt
+        span = n_substeps * dt  # [s]
+        put = self._put_rows
+        put[:] = self._rows
+        ground = put[1 + n:].reshape(n, 2, 6)  # view: (caster, L/R, field)
+        if self.spec.passive:
+            # ground bodies rest at the contacts' mid-step positions (the grooves' lever arms)
+            pos, vel = self._contacts()
+            ground[..., 1:3] = pos + 0.5 * span * vel
+            ground[..., 3:6] = 0.0
+        else:
+            if wheel_rate_commands is None:
+                command = np.zeros((n, 2))
+            else:
+                command = _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands")
+            limit = self.spec.max_wheel_speed
+            self._omega = np.minimum(np.maximum(command, -limit), limit)
+            roll = self._r * self._omega  # (N, 2) [m/s]
+            links = self._rows[1:1 + n]
+            psi_mid = links[:, 0] + 0.5 * span * links[:, 5]  # link direction at mid-step
+            # The anchor, 1 m from its ground body's centre turning at w_g = sqrt|roll psi_dot|,
+            # moves at v_g + w_g z x r_g(t) = roll e_mid + roll psi_dot (t - t_mid) n_mid + O(t^2).
+            turn = roll * links[:, 5:6]  # [m/s^2]
+            w_g = np.sqrt(np.abs(turn))
+            back = turn < 0
+            ground[..., 0] = psi_mid[:, None] + np.pi * back - 0.5 * span * w_g
+            ground[..., 5] = w_g
+            speed = roll - np.where(back, -w_g, w_g)  # [m/s] along e_mid
+            creep = self._wheel_forces() * self._creep_rate(n_substeps)  # [m/s]
+            ground[..., 3] = speed * np.cos(psi_mid)[:, None] - creep[..., 0]
+            ground[..., 4] = speed * np.sin(psi_mid)[:, None] - creep[..., 1]
+        pmb.set_space_bodies(self._space, _FIELDS, self._put)
+
+        body, space = self._body, self._space_ptr
+        if wrench is not None:
+            fx, fy, torque = _finite(wrench, (3,), "wrench")
+            lever = body.position - body.local_to_world(body.center_of_gravity)  # mass centre ->
+            torque += lever.x * fy - lever.y * fx  # origin, held over the step
+        if self.spec.passive:
+            start, psi_start = self._contacts()[0], self._rows[1:1 + n, 0]
+        for _ in range(n_substeps):
+            if wrench is not None:
+                body.force = (fx, fy)
+                body.torque = torque
+            _cp.cpSpaceStep(space, dt)
+        self.time += span
+        self._dt_last = dt
+        self._read_state()
+        if self.spec.passive:
+            # rolled distance: the contact's displacement along e at mid-step (the integrator's
+            # own positions, so wheel angles and pose agree)
+            psi = 0.5 * (psi_start + self._rows[1:1 + n, 0])
+            moved = self._contacts()[0] - start
+            self._wheel_angle += (moved[..., 0] * np.cos(psi)[:, None]
+                                  + moved[..., 1] * np.sin(psi)[:, None]) / self._r
+            self._omega = self._rolling_rate()
+        else:
+            self._wheel_angle += span * self._omega
+
+    def _creep_rate(self, n_substeps: int) -> FloatArray:
+        """``(N, 2, 1)`` creep speed per unit force ``1 / c`` [m/(s N)]. The rigid solver answers a
+        target mismatch with about ``iterations * n_substeps * link_mass / dt`` [N s/m]; ``c`` stays
+        above that over ``CREEP_GAIN`` so that the one-step-late feedback settles."""
+        rate = self._creep_rates.get(n_substeps)
+        if rate is None:
+            stiff = (self._space.iterations * n_substeps * self.spec.link_mass
+                     / (CREEP_GAIN * self.spec.physics_dt))
+            rate = 1.0 / np.maximum(self.spec.creep * self.wheel_loads, stiff)[..., None]
+            self._creep_rates[n_substeps] = rate
+        return rate
+
+    def _read_state(self) -> None:
+        """One batch read of every body; derived quantities are computed when asked for."""
+        self._get.clear()
+        pmb.get_space_bodies(self._space, _FIELDS, self._get)
+        self._rows = np.frombuffer(self._get.float_buf(), dtype=np.float64).reshape(-1, 6).copy()
+        self._forces: FloatArray | None = None
+        self._contact: tuple[FloatArray, FloatArray] | None = None
+
+    def _link_direction(self) -> FloatArray:
+        psi = self._rows[1:1 + self.n_casters, 0]
+        return np.column_stack([np.cos(psi), np.sin(psi)])  # e, world frame (N, 2)
+
+    def _contacts(self) -> tuple[FloatArray, FloatArray]:
+        """World positions and velocities ``(N, 2, 2)`` of the wheel contacts."""
+        if self._contact is None:
+            links = self._rows[1:1 + self.n_casters]
+            e = self._link_direction()
+            n = np.column_stack([-e[:, 1], e[:, 0]])
+            side = np.array([-self._d, self._d])[None, :, None]  # L, R along n [m]
+            pos = (links[:, 1:3] + self._s * e)[:, None] + side * n[:, None]
+            # v = v_cog + w z x (+-d n) = v_cog -+ w d e
+            vel = links[:, None, 3:5] - side * links[:, 5, None, None] * e[:, None]
+            self._contact = pos, vel
+        return self._contact
+
+    def _rolling_rate(self) -> FloatArray:
+        """Spin of free-rolling wheels: the contact's velocity along ``e`` over ``r`` [rad/s]."""
+        return np.einsum("nkj,nj->nk", self._contacts()[1], self._link_direction()) / self._r
+
+    def _wheel_forces(self) -> FloatArray:
+        if self._forces is None:
+            n = self.n_casters
+            jacc = np.array(self._jacc)  # impulses on the ground bodies over the last substep
+            if self.spec.passive:  # the caster's sideways force, shared by its wheels
+                wheels = np.repeat(0.5 * jacc[:n, None], 2, axis=1)
+                if len(jacc) > n:  # rolling resistance
+                    wheels += jacc[n:].reshape(n, 2, 2)
+            else:
+                wheels = jacc.reshape(n, 2, 2)
+            self._forces = -wheels / self._dt_last
+        return self._forces
+
+    # ----------------------------------------------------------------------- accessors
+    @property
+    def pose(self) -> FloatArray:
+        """World pose ``(x, y, Phi)`` of the object frame [m, m, rad], Phi wrapped to (-pi, pi]."""
+        angle, x, y = self._rows[0, :3]
+        return np.array([x, y, wrap_angle(angle)])
+
+    @property
+    def twist(self) -> FloatArray:
+        """Object-frame twist ``(vx, vy, w)`` of the object frame's origin [m/s, m/s, rad/s]."""
+        angle, _, _, vx, vy, w = self._rows[0]
+        c, s = math.cos(angle), math.sin(angle)
+        gx, gy = self._body.center_of_gravity
+        ox, oy = -(c * gx - s * gy), -(s * gx + c * gy)  # mass centre -> origin, world frame
+        vx, vy = vx - w * oy, vy + w * ox
+        return np.array([c * vx + s * vy, -s * vx + c * vy, w])
+
+    @property
+    def joint_angles(self) -> FloatArray:
+        """``(N, 3)`` TRUE ``(theta_L, theta_R, phi)`` [rad]; wheels accumulated, phi wrapped."""
+        phi = self._rows[1:1 + self.n_casters, 0] - self._rows[0, 0]
+        return np.column_stack([self._wheel_angle, wrap_angle(phi)])
+
+    @property
+    def joint_rates(self) -> FloatArray:
+        """``(N, 3)`` TRUE ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s]."""
+        phi_dot = self._rows[1:1 + self.n_casters, 5] - self._rows[0, 5]
+        return np.column_stack([self._omega, phi_dot])
+
+    @property
+    def slip(self) -> FloatArray:
+        """``(N, 2)`` slip speed of each wheel contact, ``|v_contact - r omega e|`` [m/s]."""
+        rolling = self._r * self._omega[..., None] * self._link_direction()[:, None, :]
+        return np.linalg.norm(self._contacts()[1] - rolling, axis=-1)
+
+    @property
+    def sliding(self) -> np.ndarray:
+        """``(N, 2)`` bool: the wheel's ground force is at its friction (or traction) limit."""
+        forces = self._wheel_forces()
+        if self.spec.passive:  # the caster's sideways groove is capped at the pair's friction
+            side = np.linalg.norm(forces.sum(axis=1), axis=-1)
+            limit = SLIDING * self.traction_limit.sum(axis=1)
+            return np.repeat((side >= limit)[:, None], 2, axis=1)
+        return np.linalg.norm(forces, axis=-1) >= SLIDING * self.traction_limit
+
+    @property
+    def wheel_forces(self) -> FloatArray:
+        """``(N, 2, 2)`` horizontal ground force on each wheel, world frame [N] (last substep)."""
+        return self._wheel_forces().copy()
+
+    @property
+    def internal_force(self) -> float:
+        """How much the wheels fight each other [N]: ``sum |F_wheel| - |sum F_wheel|``."""
+        forces = self._wheel_forces().reshape(-1, 2)
+        return float(np.linalg.norm(forces, axis=1).sum() - np.linalg.norm(forces.sum(axis=0)))
+
+    @property
+    def motor_power(self) -> float:
+        """Mechanical power of the wheel motors, ``sum |tau omega|``, ``tau = r F.e`` [W]; 0 when
+        passive."""
+        if self.spec.passive:
+            return 0.0
+        traction = np.einsum("nkj,nj->nk", self._wheel_forces(), self._link_direction())  # [N]
+        return float(np.abs(self._r * traction * self._omega).sum())
+
+    @property
+    def pivot_points(self) -> FloatArray:
+        """``(N, 2)`` world positions of the steering axes [m]."""
+        return self._rows[1:1 + self.n_casters, 1:3].copy()
+
+    @property
+    def contact_points(self) -> FloatArray:
+        """``(N, 2, 2)`` world positions of the wheel contacts (caster, L/R, xy) [m]."""
+        return self._contacts()[0].copy()
+
+    @property
+    def center_of_mass(self) -> FloatArray:
+        """The object's centre of mass in the object frame [m]."""
+        return np.array(self._body.center_of_gravity)
+
+    @property
+    def object_moment(self) -> float:
+        """The object's moment of inertia about its centre of mass [kg m^2]."""
+        return float(self._body.moment)
+
+
+def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymunk.Body:
+    """The object as a dynamic body of convex pieces, mass and inertia from their density."""
+    body = pymunk.Body()
+    closed = [tuple(v) for v in vertices] + [tuple(vertices[0])]
+    pieces = convex_decomposition(closed, 1e-9 * float(np.ptp(vertices, axis=0).max()))
+    shapes = [pymunk.Poly(body, [tuple(p) for p in piece]) for piece in pieces]
+    for shape in shapes:
+        shape.density = mass / polygon_area(vertices)  # [kg/m^2]
+        shape.filter = pymunk.ShapeFilter(categories=0, mask=0)  # nothing to collide with
+    space.add(body, *shapes)
+    if not math.isclose(body.mass, mass, rel_tol=1e-6):
+        raise ValueError(f"vertices: the convex pieces lost area ({body.mass:.4f} of {mass} kg)")
+    return body
+
+
+def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
+    """Views of each joint's accumulated impulse vector ``jAcc`` (on the ground body, body b)."""
+    views = []
+    for joint in joints:
+        words = np.frombuffer(ffi.buffer(ffi.cast("double *", joint._constraint), 8 * _WORDS),
+                              dtype=np.float64)
+        groove = isinstance(joint, pymunk.GrooveJoint)
+        probe, known = (_GROOVE_A, joint.groove_a) if groove else (_PIVOT_ANCHOR, joint.anchor_a)
+        if words[_MAX_FORCE] != joint.max_force or tuple(words[probe:probe + 2]) != tuple(known):
+            raise RuntimeError("this pymunk build has an unexpected Chipmunk constraint layout")
+        offset = _GROOVE_JACC if groove else _PIVOT_JACC
+        views.append(words[offset:offset + 2])
+    return views
+
+
+def _is_count(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
+
+
+def _check_number(name: str, value: object, positive: bool) -> None:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or (value <= 0 if positive else value < 0):
+        need = "positive" if positive else "non-negative"
+        raise ValueError(f"{name} must be a {need} finite number, got {value!r}")
+
+
+def _finite(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite")
+    return arr
