@@ -1,0 +1,168 @@
+"""Simulated sensors: quantised joint encoders and an external pose sensor (no pymunk).
+
+Defaults are DESIGN.md section 5: 4096 counts/rev encoders; a ceiling camera / laser scanner
+with ICP at 10 Hz, 5 mm and 0.3 deg Gaussian noise, optionally late, missing or grossly wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.kinematics import FloatArray, wrap_angle
+
+
+class Encoders:
+    """Wheel and steering encoders of all casters.
+
+    Args:
+        counts_per_rev: resolution of every joint [counts/rev]; a reading is floored to a count.
+    """
+
+    def __init__(self, counts_per_rev: int = 4096) -> None:
+        if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, (int, np.integer)):
+            raise ValueError(f"counts_per_rev must be an integer, got {counts_per_rev!r}")
+        if counts_per_rev <= 0:
+            raise ValueError(f"counts_per_rev must be positive, got {counts_per_rev!r}")
+        self.counts_per_rev = int(counts_per_rev)
+        self.quantum = 2.0 * math.pi / self.counts_per_rev  # [rad] one count
+
+    def read(self, joint_angles: ArrayLike) -> FloatArray:
+        """Readings of the true joint angles.
+
+        Args:
+            joint_angles: ``(N, 3)`` true ``(theta_L, theta_R, phi)`` [rad], wheel angles
+                accumulated.
+
+        Returns:
+            ``(3N,)`` readings in log column order ``(theta_L_0, theta_R_0, phi_0, ...)`` [rad],
+            each floored to a count, ``phi`` wrapped to (-pi, pi].
+        """
+        angles = np.asarray(joint_angles, dtype=float)
+        if angles.ndim != 2 or angles.shape[1] != 3:
+            raise ValueError(f"joint_angles must have shape (N, 3), got {angles.shape}")
+        if not np.isfinite(angles).all():
+            raise ValueError("joint_angles must be finite")
+        counts = np.floor(angles / self.quantum) * self.quantum
+        counts[:, 2] = wrap_angle(counts[:, 2])
+        return counts.reshape(-1)
+
+
+class PoseSensor:
+    """External pose sensor sampled at a fixed rate, with noise, latency, dropouts and outliers.
+
+    A sample is due at ``t = 0, 1/rate, 2/rate, ...``; :meth:`sample` called at a due time returns
+    the pose of time ``t - latency`` (linearly interpolated between the true poses it was given)
+    plus Gaussian noise, unless it drops out. An outlier replaces the noise by a gross error of
+    ``0.5 .. 1.5 x outlier_scale`` on x and y (the same number of radians per metre on Phi).
+
+    Args:
+        rate: sampling rate [Hz].
+        position_std: noise on x, y [m].
+        heading_std: noise on Phi [rad].
+        latency: age of each sample [s].
+        dropout_probability: chance that a due sample is missing.
+        outlier_probability: chance that a sample is a gross error.
+        outlier_scale: size of a gross error [m].
+        rng: source of all randomness (seed it for repeatable runs); default a fresh generator.
+    """
+
+    def __init__(
+        self,
+        rate: float = 10.0,
+        position_std: float = 0.005,
+        heading_std: float = math.radians(0.3),
+        latency: float = 0.0,
+        dropout_probability: float = 0.0,
+        outlier_probability: float = 0.0,
+        outlier_scale: float = 0.3,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        for name, value, positive in (("rate", rate, True), ("position_std", position_std, False),
+                                      ("heading_std", heading_std, False),
+                                      ("latency", latency, False),
+                                      ("outlier_scale", outlier_scale, False)):
+            if not _is_number(value) or (value <= 0 if positive else value < 0):
+                need = "positive" if positive else "non-negative"
+                raise ValueError(f"{name} must be a {need} finite number, got {value!r}")
+        for name, value in (("dropout_probability", dropout_probability),
+                            ("outlier_probability", outlier_probability)):
+            if not _is_number(value) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self.rate = float(rate)
+        self.position_std = float(position_std)
+        self.heading_std = float(heading_std)
+        self.latency = float(latency)
+        self.dropout_probability = float(dropout_probability)
+        self.outlier_probability = float(outlier_probability)
+        self.outlier_scale = float(outlier_scale)
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self._period = 1.0 / self.rate  # [s]
+        self._count = 0  # samples due so far
+        self._history: deque[tuple[float, FloatArray]] = deque()  # (t, true pose), for latency
+
+    def sample(self, t: float, true_pose: ArrayLike) -> FloatArray | None:
+        """Give the sensor the true pose at time ``t``; get a measurement when one is due.
+
+        Call it at every simulation step with increasing ``t`` [s].
+
+        Args:
+            t: current time [s].
+            true_pose: ``(3,)`` true world pose ``(x, y, Phi)`` at ``t`` [m, m, rad].
+
+        Returns:
+            ``(3,)`` measured pose (Phi wrapped to (-pi, pi]) when a sample is due at ``t`` and
+            neither dropped nor older than the first pose given; ``None`` otherwise.
+        """
+        pose = np.asarray(true_pose, dtype=float)
+        if pose.shape != (3,) or not np.isfinite(pose).all():
+            raise ValueError(f"true_pose must be 3 finite numbers, got {true_pose!r}")
+        if not _is_number(t):
+            raise ValueError(f"t must be a finite time [s], got {t!r}")
+        if self._history and t < self._history[-1][0]:
+            raise ValueError(f"t must not decrease: {t} after {self._history[-1][0]}")
+        history = self._history
+        history.append((float(t), pose.copy()))
+        while len(history) > 2 and history[1][0] <= t - self.latency:
+            history.popleft()  # keep one pose at or before t - latency
+        if t < self._count * self._period - 1e-9 * self._period:
+            return None
+        self._count = int(math.floor(t / self._period + 1e-9)) + 1
+        seen = self._pose_at(t - self.latency)
+        # draw every random number of a due sample, so a seed gives the same noise whatever drops
+        dropped = self.rng.random() < self.dropout_probability
+        outlier = self.rng.random() < self.outlier_probability
+        noise = self.rng.normal(size=3) * [self.position_std, self.position_std, self.heading_std]
+        gross = self.rng.uniform(-1.0, 1.0, size=3)
+        if dropped or seen is None:
+            return None
+        if outlier:
+            noise = np.sign(gross) * (0.5 + np.abs(gross)) * self.outlier_scale
+        measured = seen + noise
+        measured[2] = wrap_angle(measured[2])
+        return measured
+
+    def _pose_at(self, when: float) -> FloatArray | None:
+        """True pose at ``when`` from the history (linear, heading along the shorter way)."""
+        history = self._history
+        if when < history[0][0] - 1e-12:
+            return None
+        if len(history) == 1 or when >= history[-1][0]:
+            return history[-1][1].copy()
+        for (t0, p0), (t1, p1) in zip(list(history)[:-1], list(history)[1:], strict=True):
+            if when <= t1:
+                u = 0.0 if t1 == t0 else (when - t0) / (t1 - t0)
+                delta = p1 - p0
+                delta[2] = wrap_angle(delta[2])
+                return p0 + max(u, 0.0) * delta
+        return history[-1][1].copy()
+
+
+def _is_number(value: object) -> bool:
+    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            and math.isfinite(value))
