@@ -1,0 +1,394 @@
+"""``active-caster bench estimators``: accuracy against the Cramer-Rao bound, consistency (NEES)
+and cost of every estimator, and the project's headline estimation targets.
+
+Each run is a kinematic log (:func:`estimation.simulate.simulate_log`, "push-turning", 100 Hz
+encoders with 4096 counts/rev, pose sensor 10 Hz / 5 mm / 0.3 deg) of an object with N casters at
+the default layout of the 1.2 m x 0.8 m rectangle, misplaced by up to 7 cm. Every estimator of
+:data:`estimation.factory.ESTIMATORS` replays the same log through
+:func:`estimation.calibrate.calibrate`. Reported per estimator: largest and RMS caster position
+error at t = 5, 10, 20, 30 s (batch: at the end only), final error over ``sqrt(CRLB)`` per
+coordinate (RMS), the pooled NEES of the final positions per degree of freedom with its chi-square
+interval, and the cost per predict + update for N = 4 (batch: seconds per solve of the whole log).
+
+Targets (PASS / FAIL):
+
+* the default (coupled) estimator's largest final error <= 3 mm;
+* coupled at least 10x more accurate (final RMS error) than paper;
+* the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
+  "delta" parameterisation): delta within 0.01 of (0.3, 0.4);
+* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from estimation.simulate import SimulatedRun
+
+CHECK_TIMES = (5.0, 10.0, 20.0, 30.0)  # [s]
+PLACEMENT_ERROR = 0.07  # [m]
+MAX_ERROR_TARGET = 0.003  # [m], coupled
+ADVANTAGE_TARGET = 10.0  # coupled RMS error is this many times smaller than paper's
+DELTA_TRUE = (0.3, 0.4)
+DELTA_TOLERANCE = 0.01
+ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
+TIMING_REPEATS = 3
+DEFAULT_SEEDS = (0, 1, 2)
+DEFAULT_CASTERS = (3, 4, 5, 6)
+
+
+def run_estimator_bench(
+    seeds: Sequence[int] = DEFAULT_SEEDS,
+    n_casters: Sequence[int] = DEFAULT_CASTERS,
+    duration: float = 30.0,
+    quick: bool = False,
+) -> dict:
+    """Run the estimator benchmark.
+
+    Args:
+        seeds: log seeds; every (N, seed) pair is one log.
+        n_casters: caster counts to try.
+        duration: length of each log [s].
+        quick: only the first seed and N = 4 (or the first N given), one timing repeat.
+
+    Returns:
+        A JSON-ready dict: ``config``, ``command``, ``estimators`` (per name), ``crlb_std_mm``,
+        ``paper_case``, ``odometry_ratio_true_positions_max`` (the same odometry ratio with the
+        true positions: what any estimator can reach at best), ``runs`` (per log: CRLB, that
+        floor and each estimator's largest final error) and ``checks`` (list of ``name``,
+        ``target``, ``value``, ``passed``).
+    """
+    from estimation.factory import ESTIMATORS
+
+    seeds, n_casters = _check_config(seeds, n_casters, duration)
+    if quick:
+        seeds, n_casters = seeds[:1], ([4] if 4 in n_casters else n_casters[:1])
+    runs = [(n, seed) for n in n_casters for seed in seeds]
+    records = {name: _Record() for name in ESTIMATORS}
+    bound_std, floor, per_run = [], [], []
+    for n, seed in runs:
+        run, nominal = _push_turning_run(n, seed, duration)
+        bound = _crlb(run)
+        bound_std.append(np.sqrt(np.diag(bound)))
+        floor.append(_odometry_ratio(run, run.true_positions, nominal))
+        row = {"n_casters": n, "seed": seed, "crlb_std_max_mm": 1e3 * float(bound_std[-1].max()),
+               "odometry_ratio_true_positions": floor[-1]}
+        for name, record in records.items():
+            record.add(name, run, nominal, bound, duration)
+            if record.available:
+                row[f"{name}_final_max_mm"] = 1e3 * float(record.final[-1].max())
+        per_run.append(row)
+    estimators = {name: record.summary() for name, record in records.items()}
+    for name, cost in _timing(list(ESTIMATORS), duration, 1 if quick else TIMING_REPEATS).items():
+        estimators[name].update(cost)
+    paper_case = _paper_case(seeds, duration)
+    bound_mm = 1e3 * np.concatenate(bound_std)
+    summary = {
+        "config": {"seeds": seeds, "n_casters": n_casters, "duration": duration, "quick": quick},
+        "command": _command(seeds, n_casters, duration, quick),
+        "estimators": estimators,
+        "crlb_std_mm": {"min": float(bound_mm.min()), "median": float(np.median(bound_mm)),
+                        "max": float(bound_mm.max())},
+        "paper_case": paper_case,
+        "odometry_ratio_true_positions_max": float(np.max(floor)),
+        "runs": per_run,
+    }
+    summary["checks"] = _checks(estimators, paper_case, float(np.max(floor)))
+    return summary
+
+
+class _Record:
+    """Errors of one estimator over the runs."""
+
+    def __init__(self) -> None:
+        self.available = True
+        self.at_time: dict[float, list[np.ndarray]] = {}
+        self.final: list[np.ndarray] = []
+        self.z2: list[np.ndarray] = []
+        self.nees: list[float] = []
+        self.dof = 0
+        self.odometry_ratio: list[float] = []
+
+    def add(
+        self, name: str, run: SimulatedRun, nominal: np.ndarray, bound: np.ndarray, duration: float
+    ) -> None:
+        from estimation.calibrate import calibrate
+        from estimation.consistency import nees
+        from estimation.factory import make_estimator
+        from estimation.kinematics import CasterGeometry
+
+        if not self.available:
+            return
+        try:
+            est = make_estimator(name, CasterGeometry(), nominal)
+        except ImportError:  # not written yet: reported as unavailable
+            self.available = False
+            return
+        # Online estimators: snapshots every 5 s; offline (batch): the final solve only.
+        result = calibrate(run.log, CasterGeometry(), nominal, estimator=est,
+                           history_every=5.0 if est.online else duration)
+        true = run.true_positions
+        for t_check in CHECK_TIMES:
+            if t_check > duration + 1e-9 or (not est.online and t_check < duration - 1e-9):
+                continue
+            k = int(np.argmin(np.abs(result.history.t - t_check)))
+            if abs(result.history.t[k] - t_check) < 0.5:
+                dist = np.linalg.norm(result.history.positions[k] - true, axis=1)
+                self.at_time.setdefault(t_check, []).append(dist)
+        error = (result.positions - true).ravel()
+        self.final.append(np.linalg.norm(result.positions - true, axis=1))
+        self.z2.append(error**2 / np.diag(bound))
+        self.nees.append(float(nees(error, est.position_covariance)))
+        self.dof += error.size
+        self.odometry_ratio.append(result.odometry_rmse_estimated / result.odometry_rmse_nominal)
+
+    def summary(self) -> dict:
+        from estimation.consistency import average_interval
+
+        if not self.available:
+            return {"available": False}
+        final = np.concatenate(self.final)
+        # Sum of NEES over runs ~ chi2(sum of dof): its average per dof against that interval.
+        low, high = average_interval(1, self.dof, 0.95)
+        return {
+            "available": True,
+            "error_vs_time_mm": {
+                f"{t:g}": {"max": 1e3 * float(np.concatenate(d).max()),
+                           "rms": 1e3 * _rms(np.concatenate(d))}
+                for t, d in sorted(self.at_time.items())
+            },
+            "final_max_mm": 1e3 * float(final.max()),
+            "final_rms_mm": 1e3 * _rms(final),
+            "crlb_ratio_rms": float(np.sqrt(np.mean(np.concatenate(self.z2)))),
+            "nees_per_dof": float(np.sum(self.nees) / self.dof),
+            "nees_interval": [low, high],
+            "odometry_ratio_max": float(np.max(self.odometry_ratio)),
+        }
+
+
+def _push_turning_run(n: int, seed: int, duration: float) -> tuple[SimulatedRun, np.ndarray]:
+    from caster_env.shapes import default_nominal, named_shape
+    from estimation.kinematics import CasterGeometry
+    from estimation.simulate import displaced_positions, simulate_log
+
+    nominal = default_nominal(named_shape("rectangle"), n)
+    true = displaced_positions(nominal, PLACEMENT_ERROR, np.random.default_rng([seed, n]))
+    run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="push-turning",
+                       seed=1000 * n + seed)
+    return run, nominal
+
+
+def _odometry_ratio(run: SimulatedRun, positions: np.ndarray, nominal: np.ndarray) -> float:
+    """Odometry RMSE against the pose sensor with ``positions`` over that with ``nominal``."""
+    from estimation.calibrate import odometry_rmse
+    from estimation.kinematics import CasterGeometry
+
+    rmse = [odometry_rmse(run.log, CasterGeometry(), p) for p in (positions, nominal)]
+    return rmse[0] / rmse[1]
+
+
+def _crlb(run: SimulatedRun) -> np.ndarray:
+    from estimation.crlb import crlb_for_run
+    from estimation.kinematics import CasterGeometry
+
+    return crlb_for_run(run, CasterGeometry())
+
+
+def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
+    """Cost on one N = 4 log (generated beforehand): microseconds per predict + update for the
+    online estimators, seconds per whole-log solve for an offline one (best of ``repeats``)."""
+    from estimation.factory import make_estimator
+    from estimation.kinematics import CasterGeometry
+
+    run, nominal = _push_turning_run(4, 0, duration)
+    log = run.log
+    dts = np.concatenate([[log.t[1] - log.t[0]], np.diff(log.t)]).tolist()
+    poses = [p if ok else None for p, ok in zip(log.pose, log.has_pose, strict=True)]
+    costs: dict[str, dict] = {}
+    for name in names:
+        try:
+            make_estimator(name, CasterGeometry(), nominal)
+        except ImportError:
+            continue
+        best = math.inf
+        for _ in range(repeats):
+            est = make_estimator(name, CasterGeometry(), nominal)
+            start = time.perf_counter()
+            for encoders, dt, pose in zip(log.encoders, dts, poses, strict=True):
+                est.predict(encoders, dt)
+                est.update(pose)
+            _ = est.positions  # an offline estimator solves here
+            best = min(best, time.perf_counter() - start)
+        if est.online:
+            costs[name] = {"us_per_step": 1e6 * best / log.t.size}
+        else:
+            costs[name] = {"solve_s": best}
+    return costs
+
+
+def _paper_case(seeds: Sequence[int], duration: float) -> dict:
+    """The paper's simulation: true positions (0.3 a*, 0.4 b*), its trajectory, its filter."""
+    from estimation.calibrate import calibrate
+    from estimation.factory import make_estimator
+    from estimation.kinematics import CasterGeometry
+    from estimation.simulate import simulate_log
+
+    nominal = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])
+    true = nominal * DELTA_TRUE
+    try:
+        make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
+    except ImportError:
+        return {"available": False}
+    deltas = []
+    for seed in seeds:
+        run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="paper", seed=seed)
+        est = make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
+        result = calibrate(run.log, CasterGeometry(), nominal, estimator=est,
+                           history_every=duration)
+        deltas.append(result.delta.tolist())
+    deviation = np.abs(np.array(deltas) - DELTA_TRUE).max()
+    return {"available": True, "delta": deltas, "max_deviation": float(deviation)}
+
+
+def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[dict]:
+    coupled, paper = estimators.get("coupled", {}), estimators.get("paper", {})
+    checks = []
+
+    def add(name: str, target: str, value: float | None, passed: bool) -> None:
+        checks.append({"name": name, "target": target, "value": value, "passed": bool(passed)})
+
+    if coupled.get("available"):
+        value = coupled["final_max_mm"]
+        add("coupled largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
+            value <= 1e3 * MAX_ERROR_TARGET)
+        value = coupled["odometry_ratio_max"]
+        add(f"odometry RMSE estimated / nominal (coupled, worst run; with the true positions "
+            f"{odometry_floor:.3g})", f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
+    else:
+        add("coupled estimator", "available", None, False)
+    if coupled.get("available") and paper.get("available"):
+        value = paper["final_rms_mm"] / max(coupled["final_rms_mm"], 1e-12)
+        add("paper / coupled final RMS error", f">= {ADVANTAGE_TARGET:g}", value,
+            value >= ADVANTAGE_TARGET)
+    if paper_case.get("available"):
+        value = paper_case["max_deviation"]
+        add("paper case: |delta - (0.3, 0.4)|", f"<= {DELTA_TOLERANCE:g}", value,
+            value <= DELTA_TOLERANCE)
+    else:
+        add("paper estimator (delta parameterisation)", "available", None, False)
+    return checks
+
+
+def format_report(summary: dict) -> str:
+    """The benchmark as an aligned text table, the checks with PASS / FAIL, and the command."""
+    times = [f"{t:g}" for t in CHECK_TIMES if t <= summary["config"]["duration"] + 1e-9]
+    head = ["estimator"] + [f"t={t}s max/rms [mm]" for t in times] + [
+        "err/sqrt(CRLB)", "NEES/dof", "cost"]
+    rows = [head]
+    for name, est in summary["estimators"].items():
+        if not est.get("available"):
+            rows.append([name, "not available"] + [""] * (len(head) - 2))
+            continue
+        cells = [name]
+        for t in times:
+            e = est["error_vs_time_mm"].get(t)
+            cells.append("-" if e is None else f"{e['max']:.2f} / {e['rms']:.2f}")
+        low, high = est["nees_interval"]
+        if "us_per_step" in est:
+            cost = f"{est['us_per_step']:.0f} us/step"
+        else:
+            cost = f"{est['solve_s']:.2f} s/solve" if "solve_s" in est else "-"
+        cells += [f"{est['crlb_ratio_rms']:.2f}",
+                  f"{est['nees_per_dof']:.2f} [{low:.2f}, {high:.2f}]", cost]
+        rows.append(cells)
+    widths = [max(len(r[j]) for r in rows) for j in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    config = summary["config"]
+    bound = summary["crlb_std_mm"]
+    lines = [
+        f"estimator benchmark: {len(config['n_casters']) * len(config['seeds'])} push-turning logs "
+        f"of {config['duration']:g} s (N = {', '.join(map(str, config['n_casters']))}; seeds "
+        f"{', '.join(map(str, config['seeds']))}); placement error up to "
+        f"{1e3 * PLACEMENT_ERROR:g} mm",
+        f"sqrt(CRLB) per coordinate: {bound['min']:.2f} .. {bound['max']:.2f} mm "
+        f"(median {bound['median']:.2f})",
+        "",
+        *lines,
+        "",
+        "NEES/dof: pooled NEES of the final positions per degree of freedom, [95 % interval]; "
+        "cost for N = 4",
+        "",
+    ]
+    for check in summary["checks"]:
+        value = "-" if check["value"] is None else f"{check['value']:.4g}"
+        lines.append(f"{'PASS' if check['passed'] else 'FAIL'}  {check['name']}: {value} "
+                     f"(target {check['target']})")
+    lines += ["", f"reproduce: {summary['command']}"]
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``active-caster bench estimators``."""
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS),
+                        metavar="SEED", help="log seeds (default: 0 1 2)")
+    parser.add_argument("--casters", type=int, nargs="+", default=list(DEFAULT_CASTERS),
+                        metavar="N", help="caster counts (default: 3 4 5 6)")
+    parser.add_argument("--duration", type=float, default=30.0, metavar="S",
+                        help="log length [s] (default: 30)")
+    parser.add_argument("--quick", action="store_true", help="one seed, N = 4: a smoke run")
+    parser.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark, print the report (and write JSON); exit status 1 if a target fails."""
+    from train.outputs import atomic_path
+
+    summary = run_estimator_bench(args.seeds, args.casters, args.duration, args.quick)
+    if args.json:
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))
+    print(format_report(summary))
+    return 0 if all(check["passed"] for check in summary["checks"]) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m train.bench_estimators``: the same as ``active-caster bench estimators``."""
+    parser = argparse.ArgumentParser(prog="python -m train.bench_estimators",
+                                     description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+def _check_config(
+    seeds: Sequence[int], n_casters: Sequence[int], duration: float
+) -> tuple[list[int], list[int]]:
+    seeds, n_casters = [int(s) for s in seeds], [int(n) for n in n_casters]
+    if not seeds:
+        raise ValueError("seeds must not be empty")
+    if not n_casters or min(n_casters) < 1:
+        raise ValueError(f"n_casters must be a non-empty list of counts >= 1, got {n_casters}")
+    if not (math.isfinite(duration) and duration >= 5.0):
+        raise ValueError(f"duration must be at least 5 s, got {duration!r}")
+    return seeds, n_casters
+
+
+def _command(seeds: list[int], n_casters: list[int], duration: float, quick: bool) -> str:
+    command = (f"active-caster bench estimators --seeds {' '.join(map(str, seeds))} --casters "
+               f"{' '.join(map(str, n_casters))} --duration {duration:g}")
+    return command + (" --quick" if quick else "")
+
+
+def _rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
