@@ -339,17 +339,30 @@ def _snapshot_rows(log: CalibrationLog, online: bool, every: float | None) -> ND
 def _replay(
     est: CasterEstimator, log: CalibrationLog, snapshot: NDArray[np.bool_]
 ) -> EstimateHistory:
-    """Feed the log to ``est`` row by row, recording the estimate after the ``snapshot`` rows."""
+    """Feed the log to ``est`` row by row, recording the estimate after the ``snapshot`` rows.
+
+    An offline estimator solves the log so far at each snapshot; a prefix it cannot solve (say,
+    too few pose samples left after outlier rejection) only leaves a gap in the history. The
+    answer at the last row is never skipped.
+    """
     has_pose = log.has_pose
     first_dt = float(log.t[1] - log.t[0])
+    last = log.t.shape[0] - 1
     snap_t, snap_pos, snap_std = [], [], []
     for k in range(log.t.shape[0]):
         est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else first_dt)
         est.update(log.pose[k] if has_pose[k] else None)
-        if snapshot[k]:
-            snap_t.append(float(log.t[k]))
-            snap_pos.append(est.positions.copy())
-            snap_std.append(est.position_std.copy())
+        if not snapshot[k]:
+            continue
+        try:
+            positions, std = est.positions.copy(), est.position_std.copy()
+        except ValueError:
+            if est.online or k == last:
+                raise
+            continue
+        snap_t.append(float(log.t[k]))
+        snap_pos.append(positions)
+        snap_std.append(std)
     return EstimateHistory(t=np.array(snap_t), positions=np.array(snap_pos),
                            std=np.array(snap_std))
 

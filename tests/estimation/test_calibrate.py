@@ -149,6 +149,29 @@ class GatingAnswer(FixedAnswer):
         return super().update(pose)
 
 
+class PickyOffline(OfflineAnswer):
+    """Offline double that cannot solve a prefix of under 5 s (raises, as a solver may)."""
+
+    elapsed = 0.0  # [s] of log seen
+
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        self.elapsed += dt if self.calls else 0.0
+        super().predict(encoders, dt)
+
+    @property
+    def positions(self) -> FloatArray:
+        if self.elapsed < 5.0:
+            raise ValueError("too little data")
+        return super().positions
+
+
+def test_unsolvable_prefix_of_an_offline_estimator_leaves_a_gap(run: SimulatedRun) -> None:
+    hist = calibrate(run.log, GEOMETRY, NOMINAL, estimator=PickyOffline(GEOMETRY, NOMINAL, TRUE),
+                     history_every=1.0).history
+    assert hist.t[0] >= run.log.t[0] + 5.0 - 1e-9 and hist.t[-1] == run.log.t[-1]
+    assert np.all(np.diff(hist.t) > 0) and hist.t.size == hist.positions.shape[0]
+
+
 def test_many_rejected_poses_are_reported(run: SimulatedRun) -> None:
     result = calibrate(run.log, GEOMETRY, NOMINAL, estimator=GatingAnswer(GEOMETRY, NOMINAL, TRUE))
     sensor_rows = int(run.log.has_pose.sum())
