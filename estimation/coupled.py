@@ -55,8 +55,9 @@ class CoupledEstimator(CasterEstimator):
         noise: sensor and prior assumptions.
         initial_pose: ``(3,)`` known starting pose (given the pose sensor's uncertainty);
             ``None`` takes the first pose sample.
-        slip_check: drop a module's measurement for an interval when its post-fit residual is
-            beyond the chi-square gate (wheel slip); counted in :attr:`slipped`.
+        slip_check: with N >= 3, drop for one interval the measurement of the module whose
+            post-fit residual is worst when it is beyond the chi-square gate (wheel slip);
+            counted in :attr:`slipped`.
     """
 
     name = "coupled"
@@ -177,7 +178,7 @@ class CoupledEstimator(CasterEstimator):
         return None
 
     def _slip_rows(self, e: FloatArray, u: FloatArray) -> np.ndarray | None:
-        """Rows of the modules whose post-fit residual passes the gate, if any module fails.
+        """Rows without the worst module, if its post-fit residual fails the gate (N >= 3).
 
         ``e = R S^-1 y`` is the post-fit residual ``z - h(x+)`` of the linearised update; the
         statistic ``e_i^T R_i^-1 e_i = e_i . (S^-1 y)_i`` (R is block-diagonal) uses ``R_i`` for
@@ -185,13 +186,12 @@ class CoupledEstimator(CasterEstimator):
         rarely dropped.
         """
         stat = (e * u) @ self._per_module
-        if stat.max() <= self._gate:
+        worst = int(np.argmax(stat))
+        if stat[worst] <= self._gate or self.n_casters < 3:
             return None
-        bad = stat > self._gate
-        if bad.all():
-            return None
-        self.slipped += int(bad.sum())
-        return (3 * np.flatnonzero(~bad)[:, None] + np.arange(3)).ravel()
+        # one slipping module drags the fit and inflates the others' residuals: drop the worst
+        self.slipped += 1
+        return np.delete(np.arange(self.dim_z), np.s_[3 * worst : 3 * worst + 3])
 
     def update(self, pose: ArrayLike | None) -> bool:
         """Fuse one external pose sample (``H = [I 0]``); ``None`` is a skip."""
