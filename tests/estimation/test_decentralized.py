@@ -1,0 +1,47 @@
+"""One filter per caster module, sharing only the pose sensor."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimation.decentralized import reference_pose, reference_pose_jacobian
+
+
+def test_reference_pose_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=5)
+    H = reference_pose_jacobian(state)
+    eps = 1e-6
+    for j, unit in enumerate(np.eye(5) * eps):
+        numeric = (reference_pose(state + unit) - reference_pose(state - unit)) / (2 * eps)
+        np.testing.assert_allclose(H[:, j], numeric, atol=1e-8)
+
+
+def test_modules_are_independent_filters(make, sim, replay_log):
+    est = make("decentralized")
+    replay_log(est, sim(0, duration=5.0))
+    P = est.P
+    for i in range(4):
+        for j in range(4):
+            if i != j:
+                assert not P[5 * i : 5 * i + 5, 5 * j : 5 * j + 5].any()
+
+
+def test_every_module_restarts_on_the_first_sample(make):
+    est = make("decentralized")
+    sample = np.array([0.4, -0.2, 2.0])
+    est.update(sample)
+    for kf in est.modules:
+        np.testing.assert_allclose(reference_pose(kf.x), sample, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(kf.P) > 0)
+
+
+def test_fused_pose_and_twist_follow_the_truth(make, sim, replay_log):
+    run = sim(1)
+    est = make("decentralized")
+    replay_log(est, run)
+    # the last sample's noise (5 mm, 0.3 deg) dominates the pose error
+    assert np.abs(est.pose[:2] - run.true_pose[-1, :2]).max() <= 0.015
+    # twist of the last encoder interval: the object is at rest at the end of the log;
+    # per-interval quantisation noise ~1.2 mm/s on pivot velocities, ~0.07 rad/s on w per module
+    np.testing.assert_allclose(est.twist, run.true_twist[-1], atol=0.1)
