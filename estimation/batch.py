@@ -7,9 +7,10 @@ Solver: variable projection. ``scipy.optimize.least_squares`` runs over the 2N p
 each trial ``p`` the poses are solved by Gauss-Newton with a banded Cholesky factor (O(T)), and
 the reduced Jacobian is ``(I - P_n) J_p`` (Kaufman), the same Schur complement that gives the
 covariance and the Cramer-Rao bound. Chosen for speed: the outer problem has 2N unknowns and
-converges in a handful of iterations, each costing a few banded factorisations (a 30 s, 100 Hz,
-N = 4 log: about 1 s), whereas handing all 3T + 2N unknowns to ``least_squares`` leaves only its
-iterative sparse path (``tr_solver="lsmr"``) on a chain-conditioned system.
+converges in a handful of iterations, each costing a few banded factorisations; a 30 s, 100 Hz,
+N = 4 log solves in 0.7-1.5 s (``active-caster bench estimators``). Handing all 3T + 2N unknowns
+to ``least_squares`` instead leaves only its iterative sparse path (``tr_solver="lsmr"``) on a
+chain-conditioned system: on the same log it had not converged after 200 evaluations (47 s).
 
 Outlier poses: a first pass with every pose sample, then chi-square rejection of the samples whose
 whitened residual exceeds ``NoiseModel.gate`` (3 dof), re-solved until the rejected set is stable
@@ -59,7 +60,7 @@ class BatchResult:
         pose_rms: RMS whitened residual of the pose samples used (about 1 likewise).
         cost: half the sum of squared whitened residuals.
         rejected_rows: log rows whose pose sample was rejected as an outlier.
-        iterations: outer (position) Gauss-Newton iterations over all passes.
+        iterations: outer least-squares iterations (Jacobian evaluations) over all passes.
         passes: solve / reject passes.
     """
 

@@ -181,6 +181,13 @@ def problem_from_log(
         raise ValueError(f"log has {log.n_casters} casters but nominal has {nominal.shape[0]}")
     if log.t.size < 2:
         raise ValueError(f"log needs at least two rows, got {log.t.size}")
+    bad = np.flatnonzero(np.diff(log.t) <= 0)
+    if bad.size:
+        raise ValueError(f"log row {bad[0] + 1}: t must increase, got {log.t[bad[0] + 1]!r} after "
+                         f"{log.t[bad[0]]!r}")
+    bad_rows, bad_cols = np.nonzero(~np.isfinite(log.encoders))
+    if bad_rows.size:
+        raise ValueError(f"log row {bad_rows[0]}: encoder column {bad_cols[0]} is not finite")
     rows = np.flatnonzero(log.has_pose)
     pose = log.pose[rows]
     if initial_pose is not None:

@@ -26,6 +26,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -351,6 +352,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the report (and write JSON); exit status 1 if a target fails."""
     from train.outputs import atomic_path
 
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        raise OSError(f"{args.json}: folder {Path(args.json).parent} does not exist")
     summary = run_estimator_bench(args.seeds, args.casters, args.duration, args.quick)
     if args.json:
         with atomic_path(args.json) as tmp:

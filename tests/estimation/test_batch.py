@@ -159,6 +159,14 @@ def test_bad_input_is_a_clear_value_error(clean_run):
         batch_estimate(replace(log, pose=np.full_like(log.pose, np.nan)), GEOMETRY, NOMINAL)
     with pytest.raises(ValueError, match="log has 4 casters but nominal has 3"):
         batch_estimate(log, GEOMETRY, NOMINAL[:3])
+    t = log.t.copy()
+    t[7] = t[6]
+    with pytest.raises(ValueError, match="row 7: t must increase"):
+        batch_estimate(replace(log, t=t), GEOMETRY, NOMINAL)
+    encoders = log.encoders.copy()
+    encoders[3, 5] = np.nan
+    with pytest.raises(ValueError, match="row 3: encoder column 5 is not finite"):
+        batch_estimate(replace(log, encoders=encoders), GEOMETRY, NOMINAL)
     est = BatchEstimator(GEOMETRY, NOMINAL)
     with pytest.raises(ValueError, match="before the first predict"):
         est.update(np.zeros(3))
