@@ -1,0 +1,1 @@
+"""Controllers and operators behind one small interface (DESIGN.md section 2)."""
