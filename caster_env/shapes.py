@@ -14,6 +14,7 @@ Example::
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -184,8 +185,13 @@ def default_nominal(
     ``sqrt(inset area / N)`` from every caster already placed (ties: the one farthest from
     them); the spacing shrinks when it leaves no room, down to ``2 l`` (swept circles apart).
     For the default 1.2 m x 0.8 m rectangle and 4 casters this gives its corners inset by 0.1 m,
-    ``(+-0.5, +-0.3)``. The result is sorted by angle around the centroid (counter-clockwise
-    from the +x axis) and rounded to 1 um.
+    ``(+-0.5, +-0.3)``. With 3 or more casters the centroid must also sit at least ``margin``
+    inside their support polygon (else the object tips when a true position is a little off):
+    while it does not, casters are moved one at a time to the candidate that deepens it most,
+    restarting from the outermost candidate in each of 8 directions if need be (the deepest
+    layout found is kept when none reaches ``margin``).
+    The result is sorted by angle around the centroid (counter-clockwise from the +x axis) and
+    rounded to 1 um.
 
     Args:
         vertices: ``(M, 2)`` polygon [m].
@@ -221,9 +227,12 @@ def default_nominal(
     else:
         spacing = math.sqrt(len(candidates) * step * step / n_casters)  # [m], area share
         closest = 2.0 * (geometry or CasterGeometry()).link_length + step  # [m], > 2 l rounded
-        chosen = _spread(candidates, centre, n_casters, max(spacing, closest), closest)
+        spacing = max(spacing, closest)
+        chosen = _spread(candidates, centre, n_casters, spacing, closest)
         if chosen is None:
             raise ValueError(f"the object is too small to hold {n_casters} casters")
+        if n_casters >= 3:
+            chosen = _supported(candidates, centre, chosen, spacing, closest, margin)
     points = candidates[chosen]
     rel = points - centre
     angle = np.mod(np.arctan2(rel[:, 1], rel[:, 0]), 2 * np.pi)
@@ -232,15 +241,20 @@ def default_nominal(
 
 
 def _spread(
-    candidates: FloatArray, centre: FloatArray, count: int, spacing: float, closest: float
+    candidates: FloatArray, centre: FloatArray, count: int, spacing: float, closest: float,
+    first: int | None = None,
 ) -> list[int] | None:
-    """Indices of ``count`` candidates, outermost first, pairwise at least ``spacing`` apart
-    (shrunk down to ``closest`` [m] if need be; ``None`` if even that leaves no room)."""
+    """Indices of ``count`` candidates, outermost first (or ``first`` first), pairwise at least
+    ``spacing`` apart (shrunk down to ``closest`` [m] if need be; ``None`` if even that leaves
+    no room)."""
     radius = np.round(np.hypot(*(candidates - centre).T), 6)  # [m], rounded so ties are ties
     while True:
         chosen: list[int] = []
         nearest = np.full(len(candidates), np.inf)  # [m] to the closest chosen candidate
-        for _ in range(count):
+        if first is not None:
+            chosen.append(first)
+            nearest = np.hypot(*(candidates - candidates[first]).T)
+        for _ in range(count - len(chosen)):
             allowed = np.flatnonzero(nearest >= spacing)
             if allowed.size == 0:
                 break
@@ -252,6 +266,90 @@ def _spread(
         if spacing <= closest:
             return None
         spacing = max(0.8 * spacing, closest)
+
+
+def support_margin(positions: ArrayLike, point: ArrayLike) -> float:
+    """Signed distance [m] from ``point`` to the edge of the convex hull of ``positions``:
+    positive inside (how far the centre of mass may move before the object tips), negative
+    outside, 0 for fewer than 3 casters or casters on one line.
+
+    Evaluated on the hull's support function over 720 directions (relative error < 1e-5).
+    """
+    p = np.asarray(positions, dtype=float).reshape(-1, 2) - np.asarray(point, dtype=float)
+    if len(p) < 3:
+        return 0.0
+    return float(_support_function(p, _DIRECTIONS_FINE).min())
+
+
+def _support_function(rel: FloatArray, directions: FloatArray) -> FloatArray:
+    """``h(u) = max_p u . p`` for each direction ``u``: ``(D,)``."""
+    return (rel @ directions.T).max(axis=0)
+
+
+def _unit_circle(count: int) -> FloatArray:
+    angle = np.arange(count) * (2.0 * math.pi / count)
+    return np.column_stack([np.cos(angle), np.sin(angle)])
+
+
+_DIRECTIONS_FINE = _unit_circle(720)
+_DIRECTIONS = _unit_circle(96)  # for the layout search: h under-resolved by < 0.06 % of radius
+
+
+def _supported(
+    candidates: FloatArray, centre: FloatArray, chosen: list[int], spacing: float,
+    closest: float, target: float,
+) -> list[int]:
+    """The spread layout if the centroid is ``target`` deep inside its hull, else the first
+    (or deepest) layout :func:`_support` reaches from restarts in 8 directions."""
+    rel = candidates - centre
+
+    def starts() -> Iterator[list[int] | None]:
+        yield chosen
+        for direction in _unit_circle(8):
+            first = int(np.argmax(rel @ direction))
+            yield _spread(candidates, centre, len(chosen), spacing, closest, first)
+
+    best, best_depth = chosen, -math.inf
+    for start in starts():
+        if start is None:
+            continue
+        layout, depth = _support(candidates, centre, start, closest, target)
+        if depth >= target:
+            return layout
+        if depth > best_depth:
+            best, best_depth = layout, depth
+    return best
+
+
+def _support(
+    candidates: FloatArray, centre: FloatArray, chosen: list[int], closest: float, target: float
+) -> tuple[list[int], float]:
+    """Move casters, one at a time, to deepen the centroid inside their hull up to ``target``;
+    returns the layout and its depth [m]."""
+    rel = candidates - centre
+    proj = rel @ _DIRECTIONS.T  # (K, D) support of each single candidate
+    radius = np.hypot(rel[:, 0], rel[:, 1])
+    chosen = list(chosen)
+    depth = float(proj[chosen].max(axis=0).min())
+    for _ in range(3):
+        improved = False
+        for i in range(len(chosen)):
+            if depth >= target:
+                return chosen, depth
+            others = chosen[:i] + chosen[i + 1:]
+            gap = np.hypot(*(candidates[:, None, :] - candidates[others][None]).transpose(2, 0, 1))
+            allowed = np.flatnonzero(gap.min(axis=1) >= closest)
+            if allowed.size == 0:
+                continue
+            h_others = proj[others].max(axis=0)
+            depths = np.maximum(proj[allowed], h_others).min(axis=1)
+            best = allowed[np.lexsort((-radius[allowed], -np.round(depths, 6)))[0]]
+            new_depth = float(np.maximum(proj[best], h_others).min())
+            if new_depth > depth + 1e-9:
+                chosen[i], depth, improved = int(best), new_depth, True
+        if not improved:
+            break
+    return chosen, depth
 
 
 def validate_casters(

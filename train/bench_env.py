@@ -5,42 +5,25 @@ seeded random actions, no rendering, reset when an episode ends (reset time incl
 same process. LunarLander-v3 needs Box2D (``pip install swig box2d``), which is not a dependency
 of this project: without it the comparison is skipped with a message.
 
-``--profile`` adds a cProfile breakdown of one N: time per step in the physics, the sensors, the
-estimator, the observation and the info dict.
+``--profile N`` adds where the time of one env step goes (physics, sensors, estimator,
+observation, info, reward, action), measured with timers around those functions.
 """
 
 from __future__ import annotations
 
 import argparse
-import cProfile
+import contextlib
 import inspect
-import pstats
 import shlex
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import gymnasium as gym
 
 DEFAULT_CASTERS = (1, 4, 8)
 REFERENCE_ENV = "LunarLander-v3"
-
-# profile component -> (file, function) pairs whose cumulative times add up to it; "{estimator}"
-# is the file of the estimator class in use
-_COMPONENTS: dict[str, tuple[tuple[str, str], ...]] = {
-    "physics (CasterWorld.step)": (("caster_env/physics.py", "step"),),
-    "sensors (encoders, pose)": (("caster_env/sensors.py", "read"),
-                                 ("caster_env/sensors.py", "sample")),
-    "estimator predict": (("{estimator}", "predict"),),
-    "estimator update": (("{estimator}", "update"),),
-    "observation": (("caster_env/env.py", "_observation"),),
-    "info dict": (("caster_env/env.py", "_info"),),
-    "reward": (("caster_env/rewards.py", "reward_terms"),
-               ("caster_env/rewards.py", "total_reward")),
-    "action -> wheel commands": (("caster_env/env.py", "_set_action"),
-                                 ("caster_env/env.py", "_wheel_commands")),
-}
-
 
 @dataclass(frozen=True)
 class Throughput:
@@ -104,39 +87,93 @@ def figures(
 def breakdown(
     n_casters: int, steps: int, estimator: str = "coupled", seed: int = 0
 ) -> dict[str, float]:
-    """cProfile of the env loop: microseconds per env step in each component (and ``total``).
+    """Where an env step's time goes: microseconds per step in each component.
 
-    Profiling slows small Python functions more than large C calls, so the shares are indicative;
-    ``total`` is the profiled loop's time per step.
+    Each component's functions are wrapped in a ``perf_counter`` timer for the run (about 0.3 us
+    per wrapped call, so the total is slightly above the unwrapped loop's); ``other`` is the rest
+    of the loop (the env's own glue, Gymnasium's wrappers, resets).
     """
     import caster_env  # noqa: F401
+    from caster_env import env as env_module
+    from caster_env import physics, sensors
 
     env = gym.make("ActiveCaster-v0", config={"n_casters": n_casters, "estimator": estimator})
     env.action_space.seed(seed)
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
-    profiler = cProfile.Profile()
-    start = time.perf_counter()
-    profiler.enable()
-    for action in actions:
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    profiler.disable()
-    total = time.perf_counter() - start
-    estimator_file = inspect.getfile(type(env.unwrapped._estimator)).replace("\\", "/")
+    est_cls = type(env.unwrapped._estimator)
+    world_reads = [name for name in ("pose", "joint_angles", "slip", "twist", "internal_force",
+                                     "motor_power", "time") if hasattr(physics.CasterWorld, name)]
+    components = {
+        "physics: CasterWorld.step": [(physics.CasterWorld, "step")],
+        "physics: state reads": [(physics.CasterWorld, name) for name in world_reads],
+        "sensors (encoders, pose)": [(sensors.Encoders, "read"), (sensors.PoseSensor, "sample")],
+        f"estimator predict ({est_cls.__name__})": [(est_cls, "predict")],
+        f"estimator update ({est_cls.__name__})": [(est_cls, "update")],
+        "observation": [(env_module.ActiveCasterEnv, "_observation")],
+        "info dict (world reads excluded)": [(env_module.ActiveCasterEnv, "_info")],
+        "reward": [(env_module, "reward_terms"), (env_module, "total_reward")],
+        "action -> wheel commands": [(env_module.ActiveCasterEnv, "_set_action"),
+                                     (env_module.ActiveCasterEnv, "_wheel_commands")],
+    }
+    with _timers(components) as seconds:
+        start = time.perf_counter()
+        for action in actions:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+        total = time.perf_counter() - start
     env.close()
-    cumulative: dict[tuple[str, str], float] = {}
-    for (path, _, name), entry in pstats.Stats(profiler).stats.items():  # type: ignore[attr-defined]
-        key = (path.replace("\\", "/"), name)
-        cumulative[key] = cumulative.get(key, 0.0) + entry[3]
+    seconds["info dict (world reads excluded)"] -= seconds.pop("_info world reads", 0.0)
     out = {"total": 1e6 * total / steps}
-    for label, pairs in _COMPONENTS.items():
-        wanted = [(estimator_file if f == "{estimator}" else f, func) for f, func in pairs]
-        seconds = sum(t for (path, name), t in cumulative.items()
-                      if any(path.endswith(f) and name == func for f, func in wanted))
-        out[label] = 1e6 * seconds / steps
+    out.update({label: 1e6 * seconds[label] / steps for label in components})
+    out["other"] = out["total"] - sum(out[label] for label in components)
     return out
+
+
+@contextlib.contextmanager
+def _timers(
+    components: dict[str, list[tuple[object, str]]],
+) -> Iterator[dict[str, float]]:
+    """Wrap each ``(owner, attribute)`` (function, method or property) in a timer adding to its
+    component's seconds; world reads made inside ``_info`` are also counted apart."""
+    seconds = dict.fromkeys(components, 0.0)
+    seconds["_info world reads"] = 0.0
+    inside_info = [False]
+    saved = []
+
+    def timed(fn: Callable[..., object], label: str) -> Callable[..., object]:
+        def wrapper(*args: object, **kwargs: object) -> object:
+            if label == "info dict (world reads excluded)":
+                inside_info[0] = True
+            begin = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent = time.perf_counter() - begin
+                seconds[label] += spent
+                if label == "physics: state reads" and inside_info[0]:
+                    seconds["_info world reads"] += spent
+                if label == "info dict (world reads excluded)":
+                    inside_info[0] = False
+
+        return wrapper
+
+    for label, targets in components.items():
+        for owner, name in targets:
+            original = inspect.getattr_static(owner, name)
+            saved.append((owner, name, original))
+            if isinstance(original, property):
+                setattr(owner, name, property(timed(original.fget, label)))
+            elif isinstance(original, (int, float)):  # a plain attribute (time): not a call
+                saved.pop()
+            else:
+                setattr(owner, name, timed(getattr(owner, name), label))
+    try:
+        yield seconds
+    finally:
+        for owner, name, original in reversed(saved):
+            setattr(owner, name, original)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -156,10 +193,9 @@ def run(args: argparse.Namespace) -> int:
     if args.profile is not None:
         parts = breakdown(args.profile, args.steps, args.estimator, args.seed)
         total = parts.pop("total")
-        print(f"\nprofile, N={args.profile}, {args.estimator} estimator (cProfile on): "
-              f"{total:.1f} us/step")
+        print(f"\nwhere the time goes, N={args.profile}, timers on: {total:.1f} us/step")
         for label, us in parts.items():
-            print(f"  {label:<28} {us:>8.1f} us  {100 * us / total:>5.1f} %")
+            print(f"  {label:<40} {us:>8.1f} us  {100 * us / total:>5.1f} %")
     command = ["active-caster", "bench", "env", "--steps", str(args.steps), "--casters",
                *map(str, args.casters), "--estimator", args.estimator, "--seed", str(args.seed)]
     if args.profile is not None:

@@ -15,6 +15,7 @@ from caster_env.shapes import (
     polygon_area,
     polygon_centroid,
     random_polygon,
+    support_margin,
     validate_casters,
 )
 from estimation.kinematics import CasterGeometry
@@ -128,6 +129,26 @@ def test_default_nominal_is_inside_inset_and_separated(name):
         validate_casters(v, nominal, GEOMETRY)  # inside, swept circles apart
         # the margin is 0.1 m unless halved for lack of room; rounding to 1 um costs 1e-6 m
         assert boundary_distance(nominal, v).min() >= 0.05 - 1e-6
+
+
+def test_support_margin_is_the_signed_distance_to_the_hull():
+    square = [(1, 1), (-1, 1), (-1, -1), (1, -1), (0.2, 0.3)]  # an inner point changes nothing
+    assert support_margin(square, (0, 0)) == pytest.approx(1.0, rel=1e-5)
+    assert support_margin(square, (0.5, -0.25)) == pytest.approx(0.5, rel=1e-5)
+    assert support_margin(square, (3.0, 0.0)) == pytest.approx(-2.0, rel=1e-5)
+    assert support_margin([(0, 0), (1, 0)], (0.5, 0)) == 0.0
+
+
+@pytest.mark.parametrize("name", [*SHAPES, "random"])
+def test_default_nominal_holds_the_centroid_well_inside(name):
+    rngs = [np.random.default_rng(seed) for seed in range(10)]
+    outlines = [random_polygon(r) for r in rngs] if name == "random" else [named_shape(name)]
+    for v in outlines:
+        for n in range(3, 9):
+            depth = support_margin(default_nominal(v, n), polygon_centroid(v))
+            # named outlines reach the 0.1 m target; a random one at least exceeds the default
+            # 0.06 m placement error, so a displaced layout still carries the object
+            assert depth >= (0.1 - 1e-3 if name != "random" else 0.06), (name, n, depth)
 
 
 def test_default_nominal_single_caster_sits_at_the_centroid():

@@ -1,0 +1,457 @@
+"""``ActiveCaster-v0``: drive an object on active casters at unmeasured positions to a goal pose."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from caster_env.config import EnvConfig
+from caster_env.physics import CasterWorld, WorldSpec, wheel_loads
+from caster_env.pose_filter import FixedPositionFilter
+from caster_env.rewards import StepOutcome, is_success, pose_error, reward_terms, total_reward
+from caster_env.sensors import Encoders, PoseSensor
+from caster_env.shapes import validate_casters
+from estimation.base import CasterEstimator
+from estimation.factory import make_estimator
+from estimation.kinematics import FloatArray, stacked_inverse_jacobian
+from estimation.simulate import displaced_positions
+
+RESET_OPTIONS = ("goal", "true_positions", "initial_pose", "initial_phi")
+"""Per-episode overrides accepted by :meth:`ActiveCasterEnv.reset` (``options=...``)."""
+
+_PLACEMENT_TRIES = 100  # uniform placements drawn before giving up on a crowded layout
+
+
+class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
+    """An object carried by N double-wheel active casters, driven to a goal pose.
+
+    ## Description
+
+    N double-wheel active casters (Ohara, Lee, Okamoto, "Parameter Estimation Experiment and
+    Development of Decentralized Caster Modules") are bolted under an object of some outline at
+    positions that differ from their nominal ones by an unknown placement error. A Pymunk world
+    (:mod:`caster_env.physics`) simulates the object, the caster links on passive pivots and the
+    wheels with friction-limited contact. The agent sees what a real system would: quantised
+    encoders and a noisy, sparse external pose sensor, fused online by a caster-position
+    estimator (:mod:`estimation`); it never sees the true positions. The task: bring the object
+    to a goal pose within 2 cm and 2 deg.
+
+    One env step is one control step (``control_rate``, 50 Hz by default): the action becomes
+    wheel-rate commands, the world runs ``physics_rate / control_rate`` substeps (500 Hz
+    physics), the encoders are read, the pose sensor delivers a sample when one is due, and the
+    estimator predicts (encoders) and updates (pose sample or nothing).
+
+    ## Action Space
+
+    ``Box(-1, 1, (A,), float32)``. Out-of-range finite values are clipped to the box; NaN/inf
+    raise ``ValueError`` naming the index, a wrong shape raises ``ValueError``.
+
+    * ``action_mode="wheels"`` (default), ``A = 2N``: ``(theta_L_dot_0, theta_R_dot_0, ...)``
+      commanded wheel rates as fractions of ``max_wheel_speed``.
+    * ``action_mode="twist"``, ``A = 3``: object twist ``(vx, vy, w)`` in the object frame as
+      fractions of ``(max_speed, max_speed, max_yaw_rate)``, turned into wheel rates by eq. (2)
+      with the ESTIMATED positions and the MEASURED steering angles (the wheel rates are scaled
+      down together when one would exceed ``max_wheel_speed``).
+
+    ## Observation Space
+
+    ``Box(low, high, (7 + 6N + A,), float32)``; values outside the bounds (reached only if an
+    estimate diverges) are clipped to them. Everything is estimated or measured:
+
+    | Index            | Observation                                              | Min    | Max   |
+    |------------------|----------------------------------------------------------|--------|-------|
+    | 0, 1             | goal position minus estimated position, object frame [m] | -2 R_a | 2 R_a |
+    | 2, 3             | sin, cos of the heading error (goal - estimated)         | -1     | 1     |
+    | 4, 5, 6          | estimated twist vx, vy [m/s], w [rad/s]                  | -v, -w | v, w  |
+    | 7 + 2i, 8 + 2i   | sin, cos of caster i's measured steering angle           | -1     | 1     |
+    | 7 + 2N + 2i, +1  | estimated position (a_i, b_i) [m]                        | -P     | P     |
+    | 7 + 4N + 2i, +1  | std of the estimated position [m]                        | 0      | S     |
+    | 7 + 6N + k       | previous action (clipped)                                | -1     | 1     |
+
+    ``R_a = arena_radius``; ``v = 2 r max_wheel_speed``; ``w = v / l``; ``P`` = the object's
+    radius + 1 m; ``S = 10 position_prior_std``.
+
+    ## Rewards
+
+    ``sum(weight * term)`` over :data:`caster_env.rewards.REWARD_TERMS`, all on the TRUE pose:
+    ``progress`` (decrease of distance + ``heading_scale`` x |heading error| [m], weight
+    ``progress_weight``), ``effort`` (mean squared action, ``-effort_weight``), ``slip`` (mean
+    wheel slip speed [m/s], ``-slip_weight``), ``success`` (``+success_bonus``), ``out_of_arena``
+    (``-out_of_arena_penalty``). The unweighted terms are in ``info["reward_terms"]``.
+
+    ## Starting State
+
+    Drawn from ``np_random`` at every reset, in this order (an override in ``options`` still
+    consumes its draws, so the other parameters do not move): a random outline if
+    ``shape="random"`` without ``shape_seed``; the true positions (``placement``; a uniform
+    draw that puts a caster off the object, makes two overlap or tips the object is redrawn);
+    the start
+    pose ``(0, 0, U(-pi, pi))``; each link angle ``U(-pi, pi)``; the goal at a distance
+    ``U(goal_distance)`` in a direction ``U(-pi, pi)`` with heading ``start + U(goal_turn)``; the
+    estimator's initial pose (the true start plus one pose-sensor noise draw, as a sensor
+    reading taken before the start). Then the sensors run on ``np_random`` too.
+
+    ``reset(options=...)`` overrides, per episode: ``goal`` ``(x, y, Phi)``, ``true_positions``
+    ``(N, 2)`` (checked against the outline), ``initial_pose`` ``(x, y, Phi)``, ``initial_phi``
+    ``(N,)``. Nothing else (the outline, the nominal positions and all settings are fixed by
+    the config).
+
+    ## Episode End
+
+    Termination: success (TRUE pose within ``success_distance`` and ``success_angle`` of the
+    goal) or leaving the arena (reference point farther than ``arena_radius`` from the start).
+    Truncation: ``max_episode_steps`` of the registration (500 steps = 10 s).
+
+    ## Info
+
+    ``true_positions``, ``nominal_positions``, ``estimated_positions``, ``position_std`` (N x 2
+    [m]), ``pose`` and ``twist`` (true), ``estimated_pose``, ``estimated_twist``, ``goal``,
+    ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``motor_power`` [W],
+    ``reward_terms``, ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived
+    this step), ``time`` [s].
+
+    ## Arguments
+
+    ``gym.make("ActiveCaster-v0", config={...}, render_mode=None | "human" | "rgb_array")``;
+    ``config`` is a dict of :class:`~caster_env.config.EnvConfig` fields or an ``EnvConfig``.
+    Pickling (and ``copy.deepcopy``) keeps the episode: the unpickled env rebuilds it from the
+    random state at its reset, its options and the actions applied since, which the
+    deterministic physics replays exactly (so it costs as much as the steps so far; the pygame
+    window is not kept, rendering restarts on the next ``render``). The world itself cannot be
+    restored mid-episode any other way.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self, config: EnvConfig | Mapping[str, Any] | None = None, render_mode: str | None = None
+    ) -> None:
+        self.config = cfg = EnvConfig.from_mapping(config)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None, human or rgb_array, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": cfg.control_rate}
+        self._geometry = cfg.geometry
+        self._noise = cfg.noise_model
+        self._weights = cfg.reward_weights
+        self._vertices = cfg.outline(None) if cfg.fixed_outline else None
+        self._nominal = cfg.nominal_for(self._vertices) if self._vertices is not None else None
+        n, a = cfg.n_casters, cfg.action_size
+        self.action_space = spaces.Box(-1.0, 1.0, (a,), np.float32)
+        self._low, self._high = self._observation_bounds()
+        self.observation_space = spaces.Box(
+            self._low.astype(np.float32), self._high.astype(np.float32), dtype=np.float32
+        )
+        self._obs = np.zeros(7 + 6 * n + a)  # assembly buffer [mixed units]
+        self._sl_sin = slice(7, 7 + 2 * n, 2)
+        self._sl_cos = slice(8, 7 + 2 * n, 2)
+        self._sl_pos = slice(7 + 2 * n, 7 + 4 * n)
+        self._sl_std = slice(7 + 4 * n, 7 + 6 * n)
+        self._sl_act = slice(7 + 6 * n, 7 + 6 * n + a)
+        self._action = np.zeros(a)  # last applied (clipped) action
+        self._commands = np.zeros((n, 2))  # wheel-rate commands [rad/s]
+        self._twist_scale = np.array([cfg.max_speed, cfg.max_speed, cfg.max_yaw_rate])
+        self._world: CasterWorld | None = None
+        self._replay: tuple[dict[str, Any], dict[str, Any], list[FloatArray]] | None = None
+        self._renderer: Any = None
+
+    # ---- episode -------------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: draw its parameters (see the class docstring), build the world."""
+        super().reset(seed=seed)
+        self._world = None  # a failed reset leaves no episode behind
+        opts = dict(options or {})
+        unknown = sorted(set(opts) - set(RESET_OPTIONS))
+        if unknown:
+            allowed = ", ".join(RESET_OPTIONS)
+            raise ValueError(f"unknown reset option {unknown[0]!r}; allowed: {allowed}")
+        replay = (self.np_random.bit_generator.state, opts, [])
+        self._begin(opts)
+        self._replay = replay
+        info = self._info(dict.fromkeys(self._weights, 0.0), self._pose, self._world.slip, False)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), info
+
+    def _begin(self, opts: dict[str, Any]) -> None:
+        """Draw the episode's parameters, build its world, sensors and estimator, sense once."""
+        cfg, rng, n = self.config, self.np_random, self.config.n_casters
+        vertices = self._vertices if self._vertices is not None else cfg.outline(rng)
+        nominal = self._nominal if self._nominal is not None else cfg.nominal_for(vertices)
+        true = self._draw_true_positions(vertices, nominal)
+        start = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)])
+        phi = rng.uniform(-math.pi, math.pi, n)
+        distance, direction = rng.uniform(*cfg.goal_distance), rng.uniform(-math.pi, math.pi)
+        turn = rng.uniform(*cfg.goal_turn)
+        pose_noise = rng.normal(size=3) * self._noise.pose_covariance.diagonal() ** 0.5
+        if "true_positions" in opts:
+            true = validate_casters(vertices, _array(opts, "true_positions", (n, 2)),
+                                    self._geometry, name="true caster")
+        if "initial_pose" in opts:
+            start = _array(opts, "initial_pose", (3,))
+        if "initial_phi" in opts:
+            phi = _array(opts, "initial_phi", (n,))
+        goal = start + [distance * math.cos(direction), distance * math.sin(direction), turn]
+        if "goal" in opts:
+            goal = _array(opts, "goal", (3,))
+            if math.hypot(*(goal[:2] - start[:2])) >= cfg.arena_radius:
+                raise ValueError(f"reset option goal must lie within arena_radius = "
+                                 f"{cfg.arena_radius} m of the start, got {goal.tolist()}")
+        self._vertices_now, self._nominal_now, self._true = vertices, nominal, true
+        self._start, self._goal = start, goal
+        self._world = CasterWorld(WorldSpec(
+            vertices=vertices, caster_positions=true, geometry=self._geometry, mass=cfg.mass,
+            link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
+            max_wheel_speed=cfg.max_wheel_speed, max_wheel_torque=cfg.max_wheel_torque,
+            physics_dt=cfg.physics_dt, initial_pose=tuple(start), initial_phi=phi,
+        ))
+        self._encoders = Encoders(cfg.counts_per_rev)
+        self._pose_sensor = PoseSensor(
+            rate=cfg.pose_rate, position_std=cfg.pose_position_std,
+            heading_std=cfg.pose_heading_std, latency=cfg.pose_latency,
+            dropout_probability=cfg.pose_dropout, outlier_probability=cfg.pose_outlier,
+            outlier_scale=cfg.pose_outlier_scale, rng=rng,
+        )
+        self._estimator = self._make_estimator(nominal, true, start + pose_noise)
+        self._action[:] = 0.0
+        self._commands[:] = 0.0
+        self._sense()
+        self._error = pose_error(self._pose, goal, cfg.heading_scale)
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Apply one action for one control step."""
+        world = self._world
+        if world is None:
+            raise RuntimeError("call reset() before step()")
+        cfg = self.config
+        self._set_action(action)
+        self._replay[2].append(self._action.copy())
+        world.step(self._wheel_commands(), cfg.n_substeps)
+        self._sense()
+        pose, slip = self._pose, world.slip
+        error = pose_error(pose, self._goal, cfg.heading_scale)
+        success = is_success(pose, self._goal, cfg.success_distance, cfg.success_angle)
+        left = math.hypot(pose[0] - self._start[0], pose[1] - self._start[1]) > cfg.arena_radius
+        outcome = StepOutcome(self._error, error, self._action, slip, success, left)
+        self._error = error
+        terms = reward_terms(outcome)
+        reward = total_reward(terms, self._weights)
+        info = self._info(terms, pose, slip, success)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), reward, success or left, False, info
+
+    # ---- one step's pieces ----------------------------------------------------------------
+
+    def _set_action(self, action: np.ndarray) -> None:
+        a = np.asarray(action, dtype=float)
+        if a.shape != self._action.shape:
+            raise ValueError(f"action must have shape {self._action.shape}, got {a.shape}")
+        finite = np.isfinite(a)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"action has a non-finite value {a[bad]} at index {bad}")
+        np.clip(a, -1.0, 1.0, out=self._action)
+
+    def _wheel_commands(self) -> FloatArray:
+        """Wheel-rate commands ``(N, 2)`` [rad/s] for the current action."""
+        limit = self.config.max_wheel_speed
+        if self.config.action_mode == "wheels":
+            np.multiply(self._action.reshape(-1, 2), limit, out=self._commands)
+            return self._commands
+        twist = self._action * self._twist_scale
+        phi = self._reading[2::3]  # measured steering angles [rad]
+        jinv = stacked_inverse_jacobian(self._geometry, self._est_positions, phi)
+        rates = (jinv @ twist).reshape(-1, 3)[:, :2]
+        peak = float(np.abs(rates).max())
+        self._commands[:] = rates if peak <= limit else rates * (limit / peak)
+        return self._commands
+
+    def _sense(self) -> None:
+        """Read the sensors, run the estimator on what they give, keep its estimates."""
+        world, est = self._world, self._estimator
+        self._reading = self._encoders.read(world.joint_angles)
+        self._pose = world.pose  # TRUE pose, for the sensor and the reward only
+        sample = self._pose_sensor.sample(world.time, self._pose)
+        est.predict(self._reading, self.config.control_dt)
+        est.update(sample)
+        self._pose_arrived = sample is not None
+        self._est_pose, self._est_twist = est.pose, est.twist
+        self._est_positions, self._est_std = est.positions, est.position_std
+
+    def _observation(self) -> np.ndarray:
+        goal, o = self._goal, self._obs
+        x, y, heading = self._est_pose
+        dx, dy = goal[0] - x, goal[1] - y
+        c, s = math.cos(heading), math.sin(heading)
+        o[0], o[1] = c * dx + s * dy, c * dy - s * dx  # R(-heading) (dx, dy)
+        o[2], o[3] = math.sin(goal[2] - heading), math.cos(goal[2] - heading)
+        o[4:7] = self._est_twist
+        phi = self._reading[2::3]
+        np.sin(phi, out=o[self._sl_sin])
+        np.cos(phi, out=o[self._sl_cos])
+        o[self._sl_pos] = self._est_positions.ravel()
+        o[self._sl_std] = self._est_std.ravel()
+        o[self._sl_act] = self._action
+        np.clip(o, self._low, self._high, out=o)
+        return o.astype(np.float32)
+
+    def _info(
+        self, terms: dict[str, float], pose: FloatArray, slip: FloatArray, success: bool
+    ) -> dict[str, Any]:
+        """The step's info; every array is a fresh copy (the caller may keep or change it)."""
+        world = self._world
+        return {
+            "true_positions": self._true.copy(),
+            "nominal_positions": self._nominal_now.copy(),
+            "estimated_positions": self._est_positions.copy(),
+            "position_std": self._est_std.copy(),
+            "pose": pose.copy(),
+            "twist": world.twist,
+            "estimated_pose": self._est_pose.copy(),
+            "estimated_twist": self._est_twist.copy(),
+            "goal": self._goal.copy(),
+            "is_success": success,
+            "slip": slip.copy(),
+            "internal_force": float(world.internal_force),
+            "motor_power": float(world.motor_power),
+            "reward_terms": terms,
+            "wheel_commands": self._commands.copy(),
+            "pose_sample": self._pose_arrived,
+            "time": float(world.time),
+        }
+
+    # ---- episode parameters ---------------------------------------------------------------
+
+    def _draw_true_positions(self, vertices: FloatArray, nominal: FloatArray) -> FloatArray:
+        cfg = self.config
+        if cfg.placement == "exact":
+            return nominal.copy()
+        if cfg.placement == "paper":
+            return cfg.paper_positions(nominal)
+        for _ in range(_PLACEMENT_TRIES):
+            true = displaced_positions(nominal, cfg.placement_error, self.np_random)
+            try:
+                validate_casters(vertices, true, self._geometry, name="true caster")
+                wheel_loads(WorldSpec(vertices, true, self._geometry, cfg.mass, cfg.link_mass))
+            except ValueError:  # a caster off the object, two overlapping, or the object tips
+                continue
+            return true
+        raise ValueError(f"placement_error = {cfg.placement_error} m: no valid true positions in "
+                         f"{_PLACEMENT_TRIES} draws (casters off the object, overlapping, or the "
+                         f"object tipping over)")
+
+    def _make_estimator(
+        self, nominal: FloatArray, true: FloatArray, initial_pose: FloatArray
+    ) -> CasterEstimator:
+        name = self.config.estimator
+        if name in ("none", "oracle"):
+            fixed = nominal if name == "none" else true
+            return FixedPositionFilter(self._geometry, fixed, self._noise, initial_pose)
+        return make_estimator(name, self._geometry, nominal, self._noise, initial_pose)
+
+    def _observation_bounds(self) -> tuple[FloatArray, FloatArray]:
+        cfg, n = self.config, self.config.n_casters
+        v = 2.0 * cfg.wheel_radius * cfg.max_wheel_speed  # [m/s] twice the wheel surface speed
+        if self._vertices is not None:
+            extent = float(np.hypot(*self._vertices.T).max())  # [m]
+        else:
+            extent = max(cfg.shape_size)  # twice a random outline's radius, centroid shift included
+        high = np.concatenate([
+            [2 * cfg.arena_radius] * 2, [1.0, 1.0], [v, v, v / cfg.link_length],
+            np.ones(2 * n), np.full(2 * n, extent + 1.0),
+            np.full(2 * n, 10 * cfg.position_prior_std), np.ones(cfg.action_size),
+        ])
+        low = -high
+        low[7 + 4 * n : 7 + 6 * n] = 0.0
+        return low, high
+
+    # ---- rendering, pickling --------------------------------------------------------------
+
+    def render(self) -> np.ndarray | None:
+        """Draw the current state: an RGB array (``rgb_array``), a window (``human``), or None."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to make()")
+            return None
+        if self._world is None:
+            raise RuntimeError("call reset() before render()")
+        from caster_env.rendering import Renderer, Scene
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.render_mode, self.config.arena_radius,
+                                      fps=self.metadata["render_fps"])
+        scene = Scene(
+            vertices=self._vertices_now, pose=self._pose, goal=self._goal,
+            start=self._start, true_positions=self._true, estimated_positions=self._est_positions,
+            position_std=self._est_std, estimated_pose=self._est_pose,
+            joint_angles=np.array(self._world.joint_angles), geometry=self._geometry,
+            arena_radius=self.config.arena_radius,
+        )
+        return self._renderer.draw(scene)
+
+    def close(self) -> None:
+        """Close the render window, if any (safe to call twice)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The config, the random state and the episode so far (its seed state, options and
+        actions): enough to rebuild it exactly, as the physics is deterministic."""
+        rng = None if self._np_random is None else self._np_random.bit_generator.state
+        episode = None if self._world is None else self._replay
+        return {"config": self.config, "render_mode": self.render_mode, "spec": self.spec,
+                "seed": self._np_random_seed, "rng": rng, "episode": episode}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild the env and replay the pickled episode's actions (no rendering meanwhile)."""
+        self.__init__(state["config"], state["render_mode"])  # type: ignore[misc]
+        self.spec, self._np_random_seed = state["spec"], state["seed"]
+        if state["episode"] is None:
+            if state["rng"] is not None:
+                self._np_random = _generator(state["rng"])
+            return
+        rng_state, opts, actions = state["episode"]
+        self._np_random = _generator(rng_state)
+        self._replay = (rng_state, opts, [])
+        self._begin(opts)
+        mode, self.render_mode = self.render_mode, None
+        try:
+            for action in actions:
+                self.step(action)
+        finally:
+            self.render_mode = mode
+
+
+def _generator(state: dict[str, Any]) -> np.random.Generator:
+    """A numpy Generator restored from ``bit_generator.state``."""
+    bit_generator = getattr(np.random, state["bit_generator"])()
+    bit_generator.state = state
+    return np.random.Generator(bit_generator)
+
+
+def _array(options: Mapping[str, Any], key: str, shape: tuple[int, ...]) -> FloatArray:
+    try:
+        arr = np.array(options[key], dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"reset option {key} must be numbers of shape {shape}") from None
+    if arr.shape != shape:
+        raise ValueError(f"reset option {key} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        bad = int(np.flatnonzero(~np.isfinite(arr.ravel()))[0])
+        raise ValueError(f"reset option {key} has a non-finite value at flat index {bad}")
+    return arr
