@@ -15,6 +15,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, str] = {
     "calibrate": "train.calibrate_cmd",
     "bench": "train.bench",
+    "record": "train.record_cmd",
 }
 
 
