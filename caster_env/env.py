@@ -111,9 +111,10 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ``true_positions``, ``nominal_positions``, ``estimated_positions``, ``position_std`` (N x 2
     [m]), ``pose`` and ``twist`` (true), ``estimated_pose``, ``estimated_twist``, ``goal``,
-    ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``motor_power`` [W],
-    ``reward_terms``, ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived
-    this step), ``time`` [s].
+    ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``reward_terms``,
+    ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived this step),
+    ``time`` [s]. Everything else the world knows (wheel forces, motor power, ...) is on
+    :attr:`world`, read only when asked for, so the step stays lean.
 
     ## Arguments
 
@@ -255,6 +256,13 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render()
         return self._observation(), reward, success or left, False, info
 
+    @property
+    def world(self) -> CasterWorld:
+        """The current episode's physics world (the truth: never give it to a controller)."""
+        if self._world is None:
+            raise RuntimeError("call reset() before reading the world")
+        return self._world
+
     # ---- one step's pieces ----------------------------------------------------------------
 
     def _set_action(self, action: np.ndarray) -> None:
@@ -328,7 +336,6 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             "is_success": success,
             "slip": slip.copy(),
             "internal_force": float(world.internal_force),
-            "motor_power": float(world.motor_power),
             "reward_terms": terms,
             "wheel_commands": self._commands.copy(),
             "pose_sample": self._pose_arrived,
