@@ -1,0 +1,35 @@
+"""The env benchmark runs end to end and prints its figures (speed is shown, never asserted)."""
+
+import argparse
+
+import pytest
+
+from train import bench_env
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser()
+    bench_env.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_bench_env_prints_throughput_ratio_breakdown_and_command(capsys):
+    assert bench_env.run(parse(["--steps", "30", "--casters", "1", "2", "--profile", "2"])) == 0
+    out = capsys.readouterr().out
+    assert "ActiveCaster-v0 N=1" in out and "ActiveCaster-v0 N=2" in out
+    # LunarLander-v3 needs Box2D, which is not a dependency: either compared or skipped, said so
+    assert "ratio ActiveCaster-v0 N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
+    assert "physics: CasterWorld.step" in out and "estimator predict" in out and "other" in out
+    assert "command: active-caster bench env --steps 30 --casters 1 2" in out
+
+
+def test_breakdown_parts_add_up_to_the_total():
+    parts = bench_env.breakdown(1, 20)
+    total = parts.pop("total")
+    assert all(value >= 0 for name, value in parts.items() if name != "other")
+    assert sum(parts.values()) == pytest.approx(total)
+
+
+def test_bench_env_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="--casters value in 1..8"):
+        bench_env.run(parse(["--casters", "9"]))
