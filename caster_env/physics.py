@@ -50,7 +50,6 @@ Space; cheap).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pymunk
@@ -59,13 +58,13 @@ from numpy.typing import ArrayLike
 from pymunk._chipmunk import ffi
 from pymunk._chipmunk import lib as _cp
 from pymunk.autogeometry import convex_decomposition
-from scipy.optimize import minimize
 
-from caster_env.shapes import check_polygon, polygon_area, polygon_centroid, validate_casters
-from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
+from caster_env.shapes import polygon_area
+from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
+from estimation.kinematics import FloatArray, wrap_angle
 
-MAX_CASTERS = 8
-LOAD_FLOOR = 0.05  # smallest caster load, as a fraction of an even share
+__all__ = ["MAX_CASTERS", "CasterWorld", "WorldSpec", "wheel_loads"]
+
 CREEP_GAIN = 0.5  # largest loop gain of the once-per-step creep feedback
 SLIDING = 0.999  # a wheel whose force reaches this fraction of its limit is sliding
 _GROOVE_REACH = 10.0  # [m] groove length either side of the contact (never reached)
@@ -75,137 +74,6 @@ _FIELDS = (pmb.BodyFields.ANGLE | pmb.BodyFields.POSITION | pmb.BodyFields.VELOC
 # anchorA 13, anchorB 15, r1, r2, k, jAcc 25; cpGrooveJoint grv_n 13, grv_a 15, grv_b 17, anchorB,
 # grv_tn, clamp, r1, r2, k, jAcc 32.
 _MAX_FORCE, _PIVOT_ANCHOR, _PIVOT_JACC, _GROOVE_A, _GROOVE_JACC, _WORDS = 6, 13, 25, 15, 32, 40
-
-
-@dataclass(frozen=True, eq=False)
-class WorldSpec:
-    """Everything that fixes a world, validated on construction (ValueError naming the field).
-
-    Args:
-        vertices: ``(M, 2)`` object polygon in the object frame [m], convex or concave.
-        caster_positions: ``(N, 2)`` TRUE steering-axis positions ``(a_i, b_i)`` [m], 1 <= N <= 8,
-            each inside the polygon, pairwise at least ``2 l`` apart.
-        geometry: caster dimensions ``r, l, alpha``.
-        mass: object mass [kg]; its inertia follows from the polygon.
-        link_mass: mass of each caster link with its wheels [kg].
-        mu: wheel-ground friction coefficient.
-        pivot_friction: Coulomb friction torque of each passive pivot [N m].
-        max_wheel_speed: motor speed limit [rad/s].
-        max_wheel_torque: motor torque limit [N m].
-        physics_dt: one substep [s].
-        passive: no motors, free-rolling wheels (the object is moved by ``step``'s ``wrench``).
-        initial_pose: world pose ``(x, y, Phi)`` of the object frame at t = 0 [m, m, rad].
-        initial_phi: ``(N,)`` link angles at t = 0 [rad]; ``None``: all 0.
-        gravity: [m/s^2], for the wheel loads.
-        rolling_resistance: passive mode: rolling resistance per unit normal load.
-        creep: driven mode: tyre creep [s/m]; a wheel passing the horizontal force ``F`` under the
-            load ``N_w`` slides at ``F / (creep N_w)`` below the friction limit. Raised where
-            needed for the feedback to settle, to ``iterations * n_substeps * link_mass /
-            (CREEP_GAIN dt N_w)`` (the stiffness with which the rigid solver answers).
-        solver_iterations: Chipmunk solver iterations per substep.
-    """
-
-    vertices: np.ndarray
-    caster_positions: np.ndarray
-    geometry: CasterGeometry = CasterGeometry()
-    mass: float = 30.0  # [kg]
-    link_mass: float = 0.5  # [kg]
-    mu: float = 0.8
-    pivot_friction: float = 0.0  # [N m]
-    max_wheel_speed: float = 40.0  # [rad/s]
-    max_wheel_torque: float = 2.0  # [N m]
-    physics_dt: float = 1 / 500  # [s]
-    passive: bool = False
-    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    initial_phi: np.ndarray | None = None
-    gravity: float = 9.81  # [m/s^2]
-    rolling_resistance: float = 0.0
-    creep: float = 500.0  # [s/m]
-    solver_iterations: int = 10
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.geometry, CasterGeometry):
-            raise ValueError(f"geometry must be a CasterGeometry, "
-                             f"got {type(self.geometry).__name__}")
-        vertices = check_polygon(self.vertices, "vertices")
-        positions = np.array(self.caster_positions, dtype=float)
-        if positions.ndim != 2 or positions.shape[1] != 2 or not 1 <= len(positions) <= MAX_CASTERS:
-            raise ValueError(f"caster_positions must have shape (N, 2) with 1 <= N <= "
-                             f"{MAX_CASTERS}, got {positions.shape}")
-        positions = validate_casters(vertices, positions, self.geometry, name="caster")
-        for name in ("mass", "link_mass", "mu", "max_wheel_speed", "max_wheel_torque", "gravity",
-                     "creep", "physics_dt"):
-            _check_number(name, getattr(self, name), positive=True)
-        for name in ("pivot_friction", "rolling_resistance"):
-            _check_number(name, getattr(self, name), positive=False)
-        if self.physics_dt > 0.05:
-            raise ValueError(f"physics_dt must be at most 0.05 s, got {self.physics_dt!r}")
-        if not isinstance(self.passive, (bool, np.bool_)):
-            raise ValueError(f"passive must be True or False, got {self.passive!r}")
-        if not _is_count(self.solver_iterations):
-            raise ValueError(f"solver_iterations must be an integer >= 1, "
-                             f"got {self.solver_iterations!r}")
-        pose = np.array(self.initial_pose, dtype=float)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise ValueError(f"initial_pose must be 3 finite numbers (x, y, Phi), "
-                             f"got {self.initial_pose!r}")
-        phi = np.zeros(len(positions)) if self.initial_phi is None else np.array(self.initial_phi,
-                                                                                 dtype=float)
-        if phi.shape != (len(positions),) or not np.all(np.isfinite(phi)):
-            raise ValueError(f"initial_phi must hold {len(positions)} finite link angles [rad], "
-                             f"got shape {phi.shape}")
-        object.__setattr__(self, "vertices", vertices)
-        object.__setattr__(self, "caster_positions", positions)
-        object.__setattr__(self, "initial_pose", tuple(float(v) for v in pose))
-        object.__setattr__(self, "initial_phi", phi)
-
-    @property
-    def n_casters(self) -> int:
-        return len(self.caster_positions)
-
-
-def wheel_loads(spec: WorldSpec) -> FloatArray:
-    """Static normal load of every wheel ``(N, 2)`` [N].
-
-    The object's weight acts at its centroid and is shared among the casters as the least-norm
-    solution of static equilibrium (vertical force and both tipping moments), each caster's load
-    taken at its steering axis (the ~4 cm from axis to wheels is neglected). If that leaves a
-    caster below ``LOAD_FLOOR`` of an even share, the least-norm solution with that floor is used.
-    Each link carries its own weight; each caster's load is split evenly over its two wheels. With
-    N <= 2, or all casters on one line, the object's weight is split evenly: the object is assumed
-    supported (held level by whoever pushes it).
-
-    Raises:
-        ValueError: when the centre of mass lies outside the casters' support polygon.
-    """
-    positions = spec.caster_positions
-    n = len(positions)
-    weight = spec.mass * spec.gravity  # [N]
-    even = np.full(n, weight / n)
-    if n <= 2 or np.linalg.matrix_rank(positions - positions[0], tol=1e-9) < 2:
-        caster = even
-    else:
-        system = np.vstack([np.ones(n), positions.T])  # rows: force, moments about y and x
-        target = weight * np.concatenate([[1.0], polygon_centroid(spec.vertices)])
-        caster = np.linalg.lstsq(system, target, rcond=None)[0]
-        floor = LOAD_FLOOR * weight / n
-        if caster.min() < floor:
-            caster = _floored_loads(system, target, floor, even)
-    caster = caster + spec.link_mass * spec.gravity
-    return np.repeat(0.5 * caster[:, None], 2, axis=1)
-
-
-def _floored_loads(system: FloatArray, target: FloatArray, floor: float,
-                   start: FloatArray) -> FloatArray:
-    """Least-norm loads, each at least ``floor``, that balance the weight."""
-    result = minimize(lambda f: 0.5 * f @ f, start, jac=lambda f: f, method="SLSQP",
-                      bounds=[(floor, None)] * len(start),
-                      constraints=[{"type": "eq", "fun": lambda f: system @ f - target,
-                                    "jac": lambda f: system}])
-    if not result.success or np.abs(system @ result.x - target).max() > 1e-6 * target[0]:
-        raise ValueError("caster_positions: the centre of mass lies outside the casters' "
-                         "support polygon (the object would tip over)")
-    return result.x
 
 
 class CasterWorld:
@@ -273,14 +141,13 @@ class CasterWorld:
         self._check_body_order([body, *links, *grounds])
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._space_ptr = space._space
-        self._get = pmb.Buffer()
-        self._put_rows = np.zeros((1 + 3 * n, 6))  # angle, x, y, vx, vy, w (get_body_layout)
-        self._put = pmb.Buffer()
-        self._put.set_float_buf(self._put_rows.reshape(-1))
+        self._batch = _Batch(space, 1 + 3 * n)
+        self._put_rows = self._batch.put
         self._wheel_angle = np.zeros((n, 2))  # [rad], accumulated
         self._omega = np.zeros((n, 2))  # [rad/s] wheel spin
         self._dt_last = spec.physics_dt
         self._creep_rates: dict[int, FloatArray] = {}
+        self._wheel_link = np.repeat(np.arange(1, n + 1), 2)  # batch row of each wheel's link
         self._read_state()
         if spec.passive:
             self._omega = self._rolling_rate()
@@ -316,16 +183,16 @@ class CasterWorld:
             wrench: ``(3,)`` external force ``(fx, fy)`` [N] (world frame) at the object frame's
                 origin and torque [N m], held over the step; ``None``: none.
         """
-        if not _is_count(n_substeps):
+        if not is_count(n_substeps):
             raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps!r}")
         n, dt = self.n_casters, self.spec.physics_dt
         span = n_substeps * dt  # [s]
         put = self._put_rows
         put[:] = self._rows
-        ground = put[1 + n:].reshape(n, 2, 6)  # view: (caster, L/R, field)
         if self.spec.passive:
             # ground bodies rest at the contacts' mid-step positions (the grooves' lever arms)
             pos, vel = self._contacts()
+            ground = put[1 + n:].reshape(n, 2, 6)  # view: (caster, L/R, field)
             ground[..., 1:3] = pos + 0.5 * span * vel
             ground[..., 3:6] = 0.0
         else:
@@ -335,21 +202,21 @@ class CasterWorld:
                 command = _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands")
             limit = self.spec.max_wheel_speed
             self._omega = np.minimum(np.maximum(command, -limit), limit)
-            roll = self._r * self._omega  # (N, 2) [m/s]
-            links = self._rows[1:1 + n]
-            psi_mid = links[:, 0] + 0.5 * span * links[:, 5]  # link direction at mid-step
+            link = self._rows[self._wheel_link]  # (2N, 6): each wheel's link
+            roll = self._r * self._omega.reshape(-1)  # [m/s]
             # The anchor, 1 m from its ground body's centre turning at w_g = sqrt|roll psi_dot|,
             # moves at v_g + w_g z x r_g(t) = roll e_mid + roll psi_dot (t - t_mid) n_mid + O(t^2).
-            turn = roll * links[:, 5:6]  # [m/s^2]
+            turn = roll * link[:, 5]  # [m/s^2]
             w_g = np.sqrt(np.abs(turn))
-            back = turn < 0
-            ground[..., 0] = psi_mid[:, None] + np.pi * back - 0.5 * span * w_g
-            ground[..., 5] = w_g
-            speed = roll - np.where(back, -w_g, w_g)  # [m/s] along e_mid
-            creep = self._wheel_forces() * self._creep_rate(n_substeps)  # [m/s]
-            ground[..., 3] = speed * np.cos(psi_mid)[:, None] - creep[..., 0]
-            ground[..., 4] = speed * np.sin(psi_mid)[:, None] - creep[..., 1]
-        pmb.set_space_bodies(self._space, _FIELDS, self._put)
+            psi_mid = link[:, 0] + (0.5 * span) * link[:, 5]  # link direction at mid-step
+            wheels = put[1 + n:]  # (2N, 6) ground rows
+            wheels[:, 0] = psi_mid - (0.5 * span) * w_g + np.pi * (turn < 0)
+            wheels[:, 5] = w_g
+            speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
+            creep = self._wheel_forces().reshape(-1, 2) * self._creep_rate(n_substeps)  # [m/s]
+            wheels[:, 3] = speed * np.cos(psi_mid) - creep[:, 0]
+            wheels[:, 4] = speed * np.sin(psi_mid) - creep[:, 1]
+        self._batch.write()
 
         body, space = self._body, self._space_ptr
         if wrench is not None:
@@ -378,22 +245,22 @@ class CasterWorld:
             self._wheel_angle += span * self._omega
 
     def _creep_rate(self, n_substeps: int) -> FloatArray:
-        """``(N, 2, 1)`` creep speed per unit force ``1 / c`` [m/(s N)]. The rigid solver answers a
-        target mismatch with about ``iterations * n_substeps * link_mass / dt`` [N s/m]; ``c`` stays
-        above that over ``CREEP_GAIN`` so that the one-step-late feedback settles."""
+        """``(2N, 1)`` creep speed per unit force ``1 / c`` [m/(s N)], wheel by wheel.
+
+        The rigid solver answers a target mismatch with about ``iterations * n_substeps *
+        link_mass / dt`` [N s/m]; ``c`` stays above that over ``CREEP_GAIN`` so that the
+        one-step-late feedback settles."""
         rate = self._creep_rates.get(n_substeps)
         if rate is None:
             stiff = (self._space.iterations * n_substeps * self.spec.link_mass
                      / (CREEP_GAIN * self.spec.physics_dt))
-            rate = 1.0 / np.maximum(self.spec.creep * self.wheel_loads, stiff)[..., None]
+            rate = 1.0 / np.maximum(self.spec.creep * self.wheel_loads, stiff).reshape(-1, 1)
             self._creep_rates[n_substeps] = rate
         return rate
 
     def _read_state(self) -> None:
         """One batch read of every body; derived quantities are computed when asked for."""
-        self._get.clear()
-        pmb.get_space_bodies(self._space, _FIELDS, self._get)
-        self._rows = np.frombuffer(self._get.float_buf(), dtype=np.float64).reshape(-1, 6).copy()
+        self._rows = self._batch.read()
         self._forces: FloatArray | None = None
         self._contact: tuple[FloatArray, FloatArray] | None = None
 
@@ -517,6 +384,53 @@ class CasterWorld:
         return float(self._body.moment)
 
 
+class _Batch:
+    """Every body's angle, position, velocity and angular velocity in one call each way.
+
+    ``pymunk.batch`` with its structs built once and numpy arrays as its buffers (its Python
+    wrappers cost more than the Chipmunk calls). Rows follow the order the bodies were added.
+    """
+
+    def __init__(self, space: pymunk.Space, rows: int) -> None:
+        layout = pmb.get_body_layout(_FIELDS)
+        if layout.float_stride != 6 or [layout[getattr(pmb.BodyFields, f)][0] for f in
+                                        ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY")] != [
+                0, 1, 3, 5]:
+            raise RuntimeError("this pymunk build packs batch body fields differently")
+        self._space = space._space
+        self.put = np.zeros((rows, 6))  # what write() sends
+        self._got = np.zeros((rows + 1, 6))  # read() lands here (one spare row, never used)
+        self._buffers = (pmb.Buffer(), pmb.Buffer())
+        self._buffers[0].set_float_buf(self._got.reshape(-1))
+        self._buffers[1].set_float_buf(self.put.reshape(-1))
+        self._arrays = [b._float_arr for b in self._buffers]
+        self._data = []
+        for buffer in self._buffers:
+            data = ffi.new("pmBatchedData *")
+            data.fields = _FIELDS.value
+            data.floatArray = buffer._float_arr
+            data.intArray = buffer._int_arr
+            self._data.append(data)
+        self._get_fn = ffi.addressof(_cp, "pmSpaceBodyGetIteratorFuncBatched")
+        self._set_fn = ffi.addressof(_cp, "pmSpaceBodySetIteratorFuncBatched")
+        start = self._arrays[0].arr
+        self.read()
+        if self._arrays[0].arr != start or self._arrays[0].num != 6 * rows:
+            raise RuntimeError("pymunk batch reads did not land in the given buffer")
+
+    def read(self) -> FloatArray:
+        """``(rows, 6)`` view of the bodies' state, valid until the next read."""
+        self._arrays[0].num = 0
+        _cp.cpSpaceEachBody(self._space, self._get_fn, self._data[0])
+        return self._got[:-1]
+
+    def write(self) -> None:
+        """Send :attr:`put` to the bodies."""
+        self._arrays[1].num = 0
+        _cp.cpSpaceEachBody(self._space, self._set_fn, self._data[1])
+        self._arrays[1].num = self.put.size
+
+
 def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymunk.Body:
     """The object as a dynamic body of convex pieces, mass and inertia from their density."""
     body = pymunk.Body()
@@ -545,17 +459,6 @@ def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
         offset = _GROOVE_JACC if groove else _PIVOT_JACC
         views.append(words[offset:offset + 2])
     return views
-
-
-def _is_count(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
-
-
-def _check_number(name: str, value: object, positive: bool) -> None:
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or (value <= 0 if positive else value < 0):
-        need = "positive" if positive else "non-negative"
-        raise ValueError(f"{name} must be a {need} finite number, got {value!r}")
 
 
 def _finite(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
