@@ -15,7 +15,8 @@ Targets (PASS / FAIL):
 * the default (coupled) estimator's largest final error <= 3 mm;
 * coupled at least 10x more accurate (final RMS error) than paper;
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
-  "delta" parameterisation): delta within 0.01 of (0.3, 0.4);
+  "delta" parameterisation and the paper's fictitious noise S, layout :data:`PAPER_NOMINAL`):
+  delta within 0.01 of (0.3, 0.4) on every seed;
 * odometry RMSE with the coupled positions <= 25 % of that with the nominal positions.
 """
 
@@ -39,6 +40,13 @@ PLACEMENT_ERROR = 0.07  # [m]
 MAX_ERROR_TARGET = 0.003  # [m], coupled
 ADVANTAGE_TARGET = 10.0  # coupled RMS error is this many times smaller than paper's
 DELTA_TRUE = (0.3, 0.4)
+PAPER_NOMINAL = ((0.6, 0.4), (-0.3, 0.3), (0.4, -0.3))  # [m]
+"""Nominal layout of the paper's case (the paper does not give its own). Its centroid is off the
+reference point: a common scale (delta_a, delta_b) of a layout symmetric about the reference point
+leaves the least-squares twist of eq. (1) unchanged, so the paper's filter cannot see delta there
+(measured on the 1.2 m x 0.8 m corners: delta off by 0.04-0.32)."""
+PAPER_DRIFT = 1e-3  # [m/sqrt(s)]
+"""The paper's fictitious parameter noise S, added "to ensure convergence" (eqs. (12), (13))."""
 DELTA_TOLERANCE = 0.01
 ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
 TIMING_REPEATS = 3
@@ -83,7 +91,7 @@ def run_estimator_bench(
         row = {"n_casters": n, "seed": seed, "crlb_std_max_mm": 1e3 * float(bound_std[-1].max()),
                "odometry_ratio_true_positions": floor[-1]}
         for name, record in records.items():
-            record.add(name, run, nominal, bound, duration)
+            record.add(name, run, nominal, bound, duration, floor[-1])
             if record.available:
                 row[f"{name}_final_max_mm"] = 1e3 * float(record.final[-1].max())
         per_run.append(row)
@@ -117,10 +125,19 @@ class _Record:
         self.nees: list[float] = []
         self.dof = 0
         self.odometry_ratio: list[float] = []
+        self.odometry_vs_true: list[float] = []
 
     def add(
-        self, name: str, run: SimulatedRun, nominal: np.ndarray, bound: np.ndarray, duration: float
+        self,
+        name: str,
+        run: SimulatedRun,
+        nominal: np.ndarray,
+        bound: np.ndarray,
+        duration: float,
+        odometry_floor: float,
     ) -> None:
+        """Replay ``run`` through a fresh ``name`` estimator and record its errors;
+        ``odometry_floor`` is the run's odometry ratio with the true positions."""
         from estimation.calibrate import calibrate
         from estimation.consistency import nees
         from estimation.factory import make_estimator
@@ -150,6 +167,7 @@ class _Record:
         self.nees.append(float(nees(error, est.position_covariance)))
         self.dof += error.size
         self.odometry_ratio.append(result.odometry_rmse_estimated / result.odometry_rmse_nominal)
+        self.odometry_vs_true.append(self.odometry_ratio[-1] / odometry_floor)
 
     def summary(self) -> dict:
         from estimation.consistency import average_interval
@@ -172,6 +190,7 @@ class _Record:
             "nees_per_dof": float(np.sum(self.nees) / self.dof),
             "nees_interval": [low, high],
             "odometry_ratio_max": float(np.max(self.odometry_ratio)),
+            "odometry_vs_true_positions_max": float(np.max(self.odometry_vs_true)),
         }
 
 
@@ -237,13 +256,15 @@ def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
 
 def _paper_case(seeds: Sequence[int], duration: float) -> dict:
     """The paper's simulation: true positions (0.3 a*, 0.4 b*), its trajectory, its filter."""
+    from estimation.base import NoiseModel
     from estimation.calibrate import calibrate
     from estimation.factory import make_estimator
     from estimation.kinematics import CasterGeometry
     from estimation.simulate import simulate_log
 
-    nominal = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])
+    nominal = np.array(PAPER_NOMINAL)
     true = nominal * DELTA_TRUE
+    noise = NoiseModel(position_drift_std=PAPER_DRIFT)
     try:
         make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
     except ImportError:
@@ -251,12 +272,14 @@ def _paper_case(seeds: Sequence[int], duration: float) -> dict:
     deltas = []
     for seed in seeds:
         run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="paper", seed=seed)
-        est = make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
+        est = make_estimator("paper", CasterGeometry(), nominal, noise=noise,
+                             parameterisation="delta")
         result = calibrate(run.log, CasterGeometry(), nominal, estimator=est,
                            history_every=duration)
         deltas.append(result.delta.tolist())
-    deviation = np.abs(np.array(deltas) - DELTA_TRUE).max()
-    return {"available": True, "delta": deltas, "max_deviation": float(deviation)}
+    deviation = np.abs(np.array(deltas) - DELTA_TRUE).max(axis=(1, 2))
+    return {"available": True, "delta": deltas, "max_deviation": float(deviation.max()),
+            "converged": int(np.sum(deviation <= DELTA_TOLERANCE)), "runs": len(deltas)}
 
 
 def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[dict]:
@@ -270,9 +293,10 @@ def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[d
         value = coupled["final_max_mm"]
         add("coupled largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
             value <= 1e3 * MAX_ERROR_TARGET)
-        value = coupled["odometry_ratio_max"]
+        value, vs_true = coupled["odometry_ratio_max"], coupled["odometry_vs_true_positions_max"]
         add(f"odometry RMSE estimated / nominal (coupled, worst run; with the true positions "
-            f"{odometry_floor:.3g})", f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
+            f"{odometry_floor:.3g}; estimated / true <= {vs_true:.3g})", f"<= {ODOMETRY_TARGET:g}",
+            value, value <= ODOMETRY_TARGET)
     else:
         add("coupled estimator", "available", None, False)
     if coupled.get("available") and paper.get("available"):
@@ -281,7 +305,8 @@ def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[d
             value >= ADVANTAGE_TARGET)
     if paper_case.get("available"):
         value = paper_case["max_deviation"]
-        add("paper case: |delta - (0.3, 0.4)|", f"<= {DELTA_TOLERANCE:g}", value,
+        add(f"paper case: |delta - (0.3, 0.4)|, worst of {paper_case['runs']} seeds "
+            f"({paper_case['converged']} within)", f"<= {DELTA_TOLERANCE:g}", value,
             value <= DELTA_TOLERANCE)
     else:
         add("paper estimator (delta parameterisation)", "available", None, False)
