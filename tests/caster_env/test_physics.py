@@ -27,12 +27,13 @@ def _rates(world: CasterWorld, positions: np.ndarray, twist: np.ndarray) -> np.n
     return inverse_jacobian(GEOMETRY, positions[:, 0], positions[:, 1], phi) @ twist
 
 
-def _drive(world: CasterWorld, positions: np.ndarray, profile, steps: int):
+def _drive(world: CasterWorld, positions: np.ndarray, profile, steps: int,
+           substeps: int = SUBSTEPS):
     """Drive with the true kinematics; yield (commanded twist at the step's end, world) per step."""
-    span = SUBSTEPS * world.spec.physics_dt
+    span = substeps * world.spec.physics_dt
     for _ in range(steps):
         rates = _rates(world, positions, profile(world.time + 0.5 * span))
-        world.step(rates[:, :2], SUBSTEPS)
+        world.step(rates[:, :2], substeps)
         yield profile(world.time), world
 
 
@@ -41,13 +42,14 @@ def _turning(t: float) -> np.ndarray:
     return np.array([0.2, 0.05, 0.4]) * min(1.0, t / 2.0)
 
 
-def _check_follows_model(vertices: np.ndarray, positions: np.ndarray, seconds: float) -> None:
+def _check_follows_model(vertices: np.ndarray, positions: np.ndarray, seconds: float,
+                         substeps: int = SUBSTEPS) -> None:
     world = CasterWorld(WorldSpec(vertices, positions, GEOMETRY,
                                   initial_phi=np.array([3.0, 2.0, 1.0, 0.0])[: len(positions)]))
-    span = SUBSTEPS * world.spec.physics_dt
+    span = substeps * world.spec.physics_dt
     steps = int(round(seconds / span))
     previous = None
-    for k, (target, w) in enumerate(_drive(world, positions, _turning, steps)):
+    for k, (target, w) in enumerate(_drive(world, positions, _turning, steps, substeps)):
         rates = _rates(w, positions, w.twist)
         command = w.joint_rates[:, :2]
         if previous is not None and k * span > 2.5:  # casters settled after the ramp
@@ -71,8 +73,9 @@ def _check_follows_model(vertices: np.ndarray, positions: np.ndarray, seconds: f
         previous = command
 
 
-def test_world_follows_true_kinematics_and_eq2():
-    _check_follows_model(named_shape("rectangle"), TRUE, seconds=6.0)
+@pytest.mark.parametrize("substeps", [5, 10])  # 100 Hz and 50 Hz control
+def test_world_follows_true_kinematics_and_eq2(substeps):
+    _check_follows_model(named_shape("rectangle"), TRUE, seconds=6.0, substeps=substeps)
 
 
 def test_concave_object_follows_true_kinematics():
