@@ -2,11 +2,12 @@
 
 ``none`` believes the nominal positions, ``oracle`` the true ones; neither learns them, but the
 controller still needs a pose estimate. This is a 3-state EKF on ``(x, y, Phi)``: the prediction
-dead-reckons with the least-squares odometry twist of eq. (1) inverted
-(:func:`~estimation.kinematics.twist_from_joint_rates`) and eq. (4)
-(:func:`~estimation.kinematics.integrate_pose`); the external pose sensor corrects it, with the
-same chi-square gate as the other filters. It implements :class:`~estimation.base.CasterEstimator`
-so the env runs it exactly like the learning estimators.
+dead-reckons with the least-squares odometry twist of eq. (1) inverted (as
+:func:`~estimation.kinematics.twist_from_joint_rates`) and eq. (4)
+(:func:`~estimation.kinematics.integrate_pose_step`); the external pose sensor corrects it,
+through the same chi-square gate as the other filters (``CasterEstimator.gate_pose``). It
+implements :class:`~estimation.base.CasterEstimator`, so the env runs it exactly like the
+learning estimators.
 """
 
 from __future__ import annotations
@@ -20,10 +21,8 @@ from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_re
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
-    integrate_pose,
-    integrate_pose_jacobian,
+    integrate_pose_step,
     stacked_inverse_jacobian,
-    twist_from_joint_rates,
     wrap_angle,
 )
 
@@ -56,7 +55,6 @@ class FixedPositionFilter(CasterEstimator):
         self._started = self.initial_pose is not None
         if self._started:
             self.x[:] = self.initial_pose
-        self._gate = self.noise.gate
         self._std = np.zeros_like(self.nominal)
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
@@ -66,20 +64,22 @@ class FixedPositionFilter(CasterEstimator):
             return
         rates, phi_mid = step
         dt = float(dt)
-        twist = twist_from_joint_rates(self.geometry, self.nominal, phi_mid, rates)
+        J = stacked_inverse_jacobian(self.geometry, self.nominal, phi_mid)
+        # least-squares twist of eq. (1) (as twist_from_joint_rates, through the normal
+        # equations so J is built once): v = (J^T J)^-1 J^T rates, Qv = sigma^2 (J^T J)^-1
+        JtJ_inv = np.linalg.inv(J.T @ J)
+        twist = JtJ_inv @ (J.T @ rates.reshape(-1))
         self._twist = twist
         if not self._started:
             return
-        J = stacked_inverse_jacobian(self.geometry, self.nominal, phi_mid)
-        # least-squares twist covariance: Qv = sigma^2 (J^T J)^-1
-        Qv = self.noise.joint_rate_std(dt) ** 2 * np.linalg.inv(J.T @ J)
-        F, B = integrate_pose_jacobian(self.x, twist, dt)
+        Qv = self.noise.joint_rate_std(dt) ** 2 * JtJ_inv
         # x = f(x, v) (eq. (4)); P = F P F^T + B Qv B^T
-        self.x = integrate_pose(self.x, twist, dt)
+        self.x, F, B = integrate_pose_step(self.x, twist, dt)
         self.P = F @ self.P @ F.T + B @ Qv @ B.T
 
     def update(self, pose: ArrayLike | None) -> bool:
-        """Fuse one pose sample (``None``: skip); gated by the chi-square test on the NIS."""
+        """Fuse one pose sample (``None``: skip), through the shared chi-square gate (a run of
+        gated samples restarts the pose from the sample)."""
         if pose is None:
             self.y = np.full(3, np.nan)
             self.nis = math.nan
@@ -92,9 +92,12 @@ class FixedPositionFilter(CasterEstimator):
         y = pose_residual(z, self.x)
         S = self.P + self.R
         self.y, self.nis = y, innovation_nis(y, S)
-        if self.nis > self._gate:
-            self.rejected += 1
+        verdict = self.gate_pose(self.nis)
+        if verdict == "reject":
             return False
+        if verdict == "restart":
+            self.x, self.P = z.copy(), self.R.copy()
+            return True
         # K = P H^T S^-1
         K = np.linalg.solve(S, self.P).T
         # x = x + K y; P = (I - K H) P (I - K H)^T + K R K^T (Joseph form)

@@ -22,7 +22,7 @@ from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, goal_error, reward_terms, total_reward
 from estimation.base import NoiseModel
 from estimation.factory import ESTIMATORS
-from estimation.kinematics import CasterGeometry
+from estimation.kinematics import CasterGeometry, encoder_rates, twist_from_joint_rates
 from estimation.simulate import SensorSpec, simulate_log
 
 ENV_ID = caster_env.ENV_ID
@@ -153,6 +153,10 @@ def test_fixed_position_filter_tracks_the_pose_of_a_kinematic_log():
         pose = run.log.pose[k]
         est.update(None if np.isnan(pose[0]) else pose)
         errors.append(est.pose - run.true_pose[k])
+        if k:  # the odometry twist is eq. (1)'s least squares through the fixed positions
+            rates, phi = encoder_rates(run.log.encoders[k - 1], run.log.encoders[k], 0.01)
+            expected = twist_from_joint_rates(geometry, true, phi, rates)
+            np.testing.assert_allclose(est.twist, expected, rtol=1e-9, atol=1e-12)
     errors = np.abs(np.array(errors))
     errors[:, 2] = np.abs(np.remainder(errors[:, 2] + np.pi, 2 * np.pi) - np.pi)
     # filtered pose: within 4 sigma of the 5 mm / 0.3 deg pose sensor (it averages, odometry
