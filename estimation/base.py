@@ -34,6 +34,9 @@ class NoiseModel:
 
     Args:
         counts_per_rev: encoder resolution of every joint [counts/rev].
+        encoder_reading: ``"floor"`` when a reading is the lower edge of its count (incremental
+            quadrature counters, and the simulated encoders here), ``"round"`` when it is the
+            nearest count. Sets :attr:`steering_offset`.
         pose_position_std: external pose sensor noise on x and y [m].
         pose_heading_std: external pose sensor noise on Phi [rad].
         wheel_rate_std: extra white noise on each wheel rate beyond quantisation, standing for
@@ -48,6 +51,7 @@ class NoiseModel:
     """
 
     counts_per_rev: int = 4096  # [counts/rev]
+    encoder_reading: str = "floor"
     pose_position_std: float = 0.005  # [m]
     pose_heading_std: float = math.radians(0.3)  # [rad]
     wheel_rate_std: float = 0.02  # [rad/s]
@@ -63,6 +67,10 @@ class NoiseModel:
             raise ValueError(f"counts_per_rev must be an integer, got {self.counts_per_rev!r}")
         if self.counts_per_rev <= 0:
             raise ValueError(f"counts_per_rev must be positive, got {self.counts_per_rev!r}")
+        if self.encoder_reading not in ("floor", "round"):
+            raise ValueError(
+                f"encoder_reading must be 'floor' or 'round', got {self.encoder_reading!r}"
+            )
         for name in (
             "pose_position_std",
             "pose_heading_std",
@@ -78,6 +86,17 @@ class NoiseModel:
                 raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
         if not 0.0 < self.gate_probability <= 1.0:
             raise ValueError(f"gate_probability must lie in (0, 1], got {self.gate_probability!r}")
+
+    @property
+    def steering_offset(self) -> float:
+        """Correction added to a steering reading to centre it in its count [rad].
+
+        Wheel angles enter only through differences, where a constant reading bias cancels; the
+        steering angle is used as it is, so a floored reading would turn every measured pivot
+        velocity by half a count (0.77 mrad at 4096 counts/rev), which biases dead reckoning
+        and the caster positions by millimetres over a 30 s log.
+        """
+        return math.pi / self.counts_per_rev if self.encoder_reading == "floor" else 0.0
 
     @property
     def encoder_angle_std(self) -> float:
@@ -179,7 +198,9 @@ class CasterEstimator(ABC):
             if not (math.isfinite(dt) and dt > 0):
                 raise ValueError(f"dt must be positive and finite, got {dt!r}")
         self._last_encoders = current
-        return None if previous is None else encoder_rates(previous, current, float(dt))
+        if previous is None:
+            return None
+        return encoder_rates(previous, current, float(dt), self.noise.steering_offset)
 
     def gate_pose(self, nis: float) -> str:
         """Chi-square gate on a pose innovation, with recovery from a lost lock.

@@ -174,8 +174,8 @@ def calibrate(
     positions, std = est.positions.copy(), est.position_std.copy()
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.where(nominal != 0, positions / np.where(nominal != 0, nominal, 1.0), np.nan)
-    track_nominal = dead_reckon(log, geometry, nominal)
-    track_estimated = dead_reckon(log, geometry, positions)
+    track_nominal = dead_reckon(log, geometry, nominal, noise)
+    track_estimated = dead_reckon(log, geometry, positions, noise)
     turning = excitation(log, geometry)
     warnings = []
     if turning < MIN_EXCITATION:
@@ -202,7 +202,12 @@ def calibrate(
     )
 
 
-def dead_reckon(log: CalibrationLog, geometry: CasterGeometry, positions: ArrayLike) -> FloatArray:
+def dead_reckon(
+    log: CalibrationLog,
+    geometry: CasterGeometry,
+    positions: ArrayLike,
+    noise: NoiseModel | None = None,
+) -> FloatArray:
     """Odometry over a log from its first sensor pose, believing the casters at ``positions``.
 
     Each interval's twist is the least-squares fit of eq. (1) to the encoder rates
@@ -212,11 +217,14 @@ def dead_reckon(log: CalibrationLog, geometry: CasterGeometry, positions: ArrayL
         log: the recorded run.
         geometry: caster dimensions.
         positions: ``(N, 2)`` caster positions [m].
+        noise: encoder description (for the steering-reading offset; defaults of
+            :class:`NoiseModel`).
 
     Returns:
         ``(T, 3)`` world pose ``(x, y, Phi)`` [m, m, rad], NaN before the first sensor row.
     """
     positions = np.asarray(positions, dtype=float)
+    offset = (noise if noise is not None else NoiseModel()).steering_offset
     track = np.full((log.t.shape[0], 3), np.nan)
     rows = np.flatnonzero(log.has_pose)
     if rows.size == 0:
@@ -225,16 +233,21 @@ def dead_reckon(log: CalibrationLog, geometry: CasterGeometry, positions: ArrayL
     track[start] = log.pose[start]
     for k in range(start + 1, log.t.shape[0]):
         dt = float(log.t[k] - log.t[k - 1])
-        rates, phi = encoder_rates(log.encoders[k - 1], log.encoders[k], dt)
+        rates, phi = encoder_rates(log.encoders[k - 1], log.encoders[k], dt, offset)
         twist = twist_from_joint_rates(geometry, positions, phi, rates)
         track[k] = integrate_pose(track[k - 1], twist, dt)
     return track
 
 
-def odometry_rmse(log: CalibrationLog, geometry: CasterGeometry, positions: ArrayLike) -> float:
+def odometry_rmse(
+    log: CalibrationLog,
+    geometry: CasterGeometry,
+    positions: ArrayLike,
+    noise: NoiseModel | None = None,
+) -> float:
     """RMS distance [m] between :func:`dead_reckon` and the sensor positions over the sensor rows
     after the first (where the track starts)."""
-    return _track_rmse(log, dead_reckon(log, geometry, positions))
+    return _track_rmse(log, dead_reckon(log, geometry, positions, noise))
 
 
 def excitation(log: CalibrationLog, geometry: CasterGeometry) -> float:

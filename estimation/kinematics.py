@@ -291,7 +291,7 @@ def module_motion_matrix(geometry: CasterGeometry, phi: ArrayLike) -> FloatArray
 
 
 def encoder_rates(
-    previous: ArrayLike, current: ArrayLike, dt: float
+    previous: ArrayLike, current: ArrayLike, dt: float, steering_offset: float = 0.0
 ) -> tuple[FloatArray, FloatArray]:
     """Joint rates and mid-interval link angles from two consecutive encoder readings.
 
@@ -300,6 +300,9 @@ def encoder_rates(
             angles are accumulated, link angles may be wrapped (their difference is wrapped to
             (-pi, pi]).
         dt: time between the readings [s], positive.
+        steering_offset: added to the link angles read [rad]: half a count for encoders that
+            report the lower edge of their count (``NoiseModel.steering_offset``), since a
+            steering reading is absolute and its quantisation does not cancel.
 
     Returns:
         ``(rates, phi_mid)``: ``(N, 3)`` joint rates [rad/s] and ``(N,)`` link angles at the middle
@@ -309,7 +312,7 @@ def encoder_rates(
     current = np.asarray(current, float).reshape(-1, 3)
     delta = current - previous
     delta[:, 2] = wrap_angle(delta[:, 2])
-    return delta / dt, previous[:, 2] + 0.5 * delta[:, 2]
+    return delta / dt, previous[:, 2] + (0.5 * delta[:, 2] + steering_offset)
 
 
 def wrap_angle(angle: ArrayLike) -> FloatArray:
