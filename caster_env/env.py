@@ -110,10 +110,10 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Info
 
     ``true_positions``, ``nominal_positions``, ``estimated_positions``, ``position_std`` (N x 2
-    [m]), ``pose`` and ``twist`` (true), ``estimated_pose``, ``estimated_twist``, ``goal``,
+    [m]), ``pose`` (true), ``estimated_pose``, ``estimated_twist``, ``goal``,
     ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``reward_terms``,
     ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived this step),
-    ``time`` [s]. Everything else the world knows (wheel forces, motor power, ...) is on
+    ``time`` [s]. Everything else the world knows (true twist, wheel forces, motor power) is on
     :attr:`world`, read only when asked for, so the step stays lean.
 
     ## Arguments
@@ -282,8 +282,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             np.multiply(self._action.reshape(-1, 2), limit, out=self._commands)
             return self._commands
         twist = self._action * self._twist_scale
-        phi = self._reading[2::3]  # measured steering angles [rad]
-        jinv = stacked_inverse_jacobian(self._geometry, self._est_positions, phi)
+        jinv = stacked_inverse_jacobian(self._geometry, self._est_positions, self._phi)
         rates = (jinv @ twist).reshape(-1, 3)[:, :2]
         peak = float(np.abs(rates).max())
         self._commands[:] = rates if peak <= limit else rates * (limit / peak)
@@ -293,6 +292,8 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         """Read the sensors, run the estimator on what they give, keep its estimates."""
         world, est = self._world, self._estimator
         self._reading = self._encoders.read(world.joint_angles)
+        # measured steering angles [rad], centred in their count as the estimators take them
+        self._phi = self._reading[2::3] + self._noise.steering_offset
         self._pose = world.pose  # TRUE pose, for the sensor and the reward only
         sample = self._pose_sensor.sample(world.time, self._pose)
         est.predict(self._reading, self.config.control_dt)
@@ -309,9 +310,8 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         o[0], o[1] = c * dx + s * dy, c * dy - s * dx  # R(-heading) (dx, dy)
         o[2], o[3] = math.sin(goal[2] - heading), math.cos(goal[2] - heading)
         o[4:7] = self._est_twist
-        phi = self._reading[2::3]
-        np.sin(phi, out=o[self._sl_sin])
-        np.cos(phi, out=o[self._sl_cos])
+        np.sin(self._phi, out=o[self._sl_sin])
+        np.cos(self._phi, out=o[self._sl_cos])
         o[self._sl_pos] = self._est_positions.ravel()
         o[self._sl_std] = self._est_std.ravel()
         o[self._sl_act] = self._action
@@ -329,7 +329,6 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             "estimated_positions": self._est_positions.copy(),
             "position_std": self._est_std.copy(),
             "pose": pose.copy(),
-            "twist": world.twist,
             "estimated_pose": self._est_pose.copy(),
             "estimated_twist": self._est_twist.copy(),
             "goal": self._goal.copy(),

@@ -102,7 +102,7 @@ def breakdown(
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
     est_cls = type(env.unwrapped._estimator)
-    world_reads = ["pose", "joint_angles", "slip", "twist", "internal_force"]  # what the env reads
+    world_reads = ["pose", "joint_angles", "slip", "internal_force"]  # what the env reads
     components = {
         "physics: CasterWorld.step": [(physics.CasterWorld, "step")],
         "physics: state reads": [(physics.CasterWorld, name) for name in world_reads],

@@ -154,7 +154,8 @@ def test_fixed_position_filter_tracks_the_pose_of_a_kinematic_log():
         est.update(None if np.isnan(pose[0]) else pose)
         errors.append(est.pose - run.true_pose[k])
         if k:  # the odometry twist is eq. (1)'s least squares through the fixed positions
-            rates, phi = encoder_rates(run.log.encoders[k - 1], run.log.encoders[k], 0.01)
+            rates, phi = encoder_rates(run.log.encoders[k - 1], run.log.encoders[k], 0.01,
+                                       noise.steering_offset)
             expected = twist_from_joint_rates(geometry, true, phi, rates)
             np.testing.assert_allclose(est.twist, expected, rtol=1e-9, atol=1e-12)
     errors = np.abs(np.array(errors))
@@ -242,7 +243,10 @@ def test_twist_action_realises_the_commanded_twist_with_true_positions():
     env = make(action_mode="twist", estimator="oracle")
     env.reset(seed=3)
     command = np.array([0.4, -0.2, 0.3])  # fractions of (0.5, 0.5, 1.0)
-    twists = [env.step(command.astype(np.float32))[4]["twist"] for _ in range(50)]
+    twists = []
+    for _ in range(50):
+        env.step(command.astype(np.float32))
+        twists.append(env.unwrapped.world.twist)
     achieved = np.mean(twists[25:], axis=0)  # after 0.5 s of casters swinging into line
     # wheel-ground contact is friction-limited and the motors are servos: a few percent of
     # the full-scale twist is what slip and servo lag leave
