@@ -326,3 +326,39 @@ def _positions(positions: ArrayLike) -> FloatArray:
     if positions.ndim != 2 or positions.shape[1] != 2:
         raise ValueError(f"positions must have shape (N, 2), got {positions.shape}")
     return positions
+
+
+def module_increments(
+    geometry: CasterGeometry,
+    readings: ArrayLike,
+    steering_offset: float = 0.0,
+) -> FloatArray:
+    """Each module's own displacement over a run of encoder readings, in the object frame.
+
+    The sum over the sample intervals of :func:`module_motion_matrix` ``(phi_mid) @ increments``:
+    the object-frame pivot displacement ``(dx_P, dy_P)`` [m] and the object's yaw increment
+    ``dPhi`` [rad] told by module i's three encoders alone. It is linear in the readings, so the
+    quantisation errors of the intermediate readings cancel (up to the slow change of ``phi``)
+    and only the first and last reading's errors remain: the measurement the filters fuse per
+    interval is as precise as one increment, however many samples the interval holds. For a
+    rigid object (DESIGN.md section 3):
+
+        D_i = integral (vx, vy) dt + (integral w dt) (-b_i, a_i),    dPhi_i = integral w dt
+
+    with ``(vx, vy, w)`` the object-frame twist, exactly, whatever the twist does in between.
+
+    Args:
+        geometry: caster dimensions.
+        readings: ``(K + 1, 3N)`` consecutive encoder readings (log column order), K >= 1.
+        steering_offset: see :func:`encoder_rates`.
+
+    Returns:
+        ``(N, 3)`` array ``(dx_P, dy_P, dPhi)`` per module.
+    """
+    readings = np.asarray(readings, float)
+    if readings.ndim != 2 or readings.shape[0] < 2 or readings.shape[1] % 3:
+        raise ValueError(f"readings must have shape (K + 1, 3N) with K >= 1, got {readings.shape}")
+    n = readings.shape[1] // 3
+    increments, phi = encoder_rates(readings[:-1], readings[1:], 1.0, steering_offset)
+    moved = np.einsum("kij,kj->ki", module_motion_matrix(geometry, phi), increments)
+    return moved.reshape(-1, n, 3).sum(axis=0)

@@ -10,6 +10,7 @@ from estimation.kinematics import (
     encoder_rates,
     integrate_pose,
     inverse_jacobian,
+    module_increments,
     module_motion,
     module_motion_matrix,
     pivot_velocities,
@@ -205,3 +206,32 @@ def test_geometry_derived_sizes():
     g = CasterGeometry(wheel_radius=0.025, link_length=0.0566, link_angle=math.pi / 4)
     assert g.offset == pytest.approx(0.0566 / math.sqrt(2))
     assert g.half_track == pytest.approx(0.0566 / math.sqrt(2))
+
+
+def test_module_increments_integrate_the_rigid_motion_over_an_interval():
+    """Over any interval, D_i = integral (vx, vy) + (integral w)(-b_i, a_i) and dPhi = integral w.
+
+    With 2^24 counts/rev the readings are exact to 4e-7 rad, so the remaining error is the
+    trapezoid rule on the true twist (sampled at 100 Hz, smooth): well under 1e-6 m.
+    """
+    from estimation.simulate import SensorSpec, simulate_log
+
+    geometry = CasterGeometry()
+    positions = np.array([[0.45, 0.32], [-0.52, 0.27], [-0.49, -0.33], [0.51, -0.28]])
+    run = simulate_log(
+        geometry, positions, duration=4.0, sensors=SensorSpec(counts_per_rev=2**24), seed=3
+    )
+    rows = slice(150, 171)
+    got = module_increments(geometry, run.log.encoders[rows], steering_offset=math.pi / 2**24)
+    twist = run.true_twist[rows]
+    integral = 0.5 * (twist[1:] + twist[:-1]).sum(axis=0) * 0.01
+    expected = np.column_stack(
+        [
+            integral[0] - integral[2] * positions[:, 1],
+            integral[1] + integral[2] * positions[:, 0],
+            np.full(4, integral[2]),
+        ]
+    )
+    np.testing.assert_allclose(got, expected, atol=2e-6)
+    with pytest.raises(ValueError, match="readings"):
+        module_increments(geometry, run.log.encoders[:1])
