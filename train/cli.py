@@ -16,6 +16,8 @@ SUBCOMMANDS: dict[str, str] = {
     "calibrate": "train.calibrate_cmd",
     "bench": "train.bench",
     "record": "train.record_cmd",
+    "evaluate": "train.evaluate_cmd",
+    "compare": "train.compare_cmd",
 }
 
 

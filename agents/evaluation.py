@@ -1,0 +1,241 @@
+"""Evaluation rollouts of named agents on ``ActiveCaster-v0``, and the metrics that compare them.
+
+Every agent of one evaluation runs the same episodes: episode ``k`` is reset with seed
+``episode_seeds(seed, n)[k]``, and the env draws the object, the caster placement, the start and
+the goal from that seed identically whatever its estimator. The agent sees only its observation;
+the metrics read the truth (``info`` and the env's world), which is what an evaluation is for.
+
+Per episode (:class:`EpisodeResult`) and averaged per agent (:func:`summarize`):
+
+=========================  =======  ===============================================================
+metric                     unit     definition
+=========================  =======  ===============================================================
+``success_rate``           1        share of episodes ending in success (true pose within tolerance)
+``mean_time_to_goal``      s        time of success, over the successful episodes only
+``final_position_error``   m        true distance from the goal at the end
+``final_heading_error``    rad      absolute true heading error at the end
+``mean_slip``              m/s      wheel slip speed, averaged over wheels and steps
+``mean_internal_force``    N        the wheels fighting each other, averaged over steps
+``mean_energy``            J        motor energy of an episode (motor power x control step)
+``final_estimator_error``  m        largest ``|estimated - true|`` caster position at the end
+=========================  =======  ===============================================================
+
+Episodes run in parallel processes when asked (``workers > 1``); each is seeded on its own, so the
+results equal the serial run's.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import caster_env  # noqa: F401  (registers ActiveCaster-v0)
+from agents.base import Agent
+from agents.registry import make_agent
+from estimation.kinematics import FloatArray
+
+METRICS: dict[str, str] = {
+    "success_rate": "",
+    "mean_time_to_goal": "s",
+    "final_position_error": "m",
+    "final_heading_error": "rad",
+    "mean_slip": "m/s",
+    "mean_internal_force": "N",
+    "mean_energy": "J",
+    "final_estimator_error": "m",
+}
+"""Metric name -> unit, in report order."""
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What happened in one episode (all judged on the truth).
+
+    Args:
+        agent: the agent's name.
+        episode: index of the episode in the evaluation.
+        seed: the env's reset seed.
+        success: whether the episode ended in success.
+        time_to_goal: time of success [s]; NaN without success.
+        steps: control steps taken.
+        final_position_error: true distance from the goal at the end [m].
+        final_heading_error: absolute true heading error at the end [rad].
+        mean_slip: wheel slip speed averaged over the wheels and steps [m/s].
+        mean_internal_force: internal force averaged over the steps [N].
+        energy: motor energy over the episode [J].
+        final_estimator_error: largest ``|estimated - true|`` caster position at the end [m].
+        trajectory: ``(steps + 1, 3)`` true world poses ``(x, y, Phi)`` from the start [m, m, rad].
+        goal: ``(3,)`` goal pose.
+        vertices: ``(M, 2)`` object outline in the object frame [m].
+    """
+
+    agent: str
+    episode: int
+    seed: int
+    success: bool
+    time_to_goal: float
+    steps: int
+    final_position_error: float
+    final_heading_error: float
+    mean_slip: float
+    mean_internal_force: float
+    energy: float
+    final_estimator_error: float
+    trajectory: FloatArray
+    goal: FloatArray
+    vertices: FloatArray
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """Reset seeds of ``episodes`` episodes drawn from ``seed`` (distinct streams per ``seed``)."""
+    return [int(s) for s in np.random.SeedSequence(seed).generate_state(episodes)]
+
+
+def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "",
+                episode: int = 0) -> EpisodeResult:
+    """Run one episode of ``agent`` in ``env`` (made by ``gym.make``, with its time limit).
+
+    Args:
+        agent: the controller; it sees the observation only.
+        env: an ``ActiveCaster-v0`` env.
+        seed: reset seed of the episode.
+        name: the agent's name, recorded in the result.
+        episode: index recorded in the result.
+    """
+    agent.reset()
+    obs, info = env.reset(seed=seed)
+    world = env.unwrapped.world
+    dt = env.unwrapped.config.control_dt  # [s]
+    poses = [info["pose"]]
+    state, start = None, np.ones(1, dtype=bool)
+    slip = force = energy = 0.0
+    steps, done = 0, False
+    while not done:
+        action, state = agent.predict(obs, state=state, episode_start=start, deterministic=True)
+        start = np.zeros(1, dtype=bool)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        steps += 1
+        poses.append(info["pose"])
+        slip += float(info["slip"].mean())
+        force += info["internal_force"]
+        energy += world.motor_power * dt  # [J], power of the step's last substep
+    pose, goal = info["pose"], info["goal"]
+    success = bool(info["is_success"])
+    estimator_error = np.linalg.norm(info["estimated_positions"] - info["true_positions"], axis=1)
+    return EpisodeResult(
+        agent=name, episode=episode, seed=seed, success=success,
+        time_to_goal=info["time"] if success else math.nan, steps=steps,
+        final_position_error=math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
+        final_heading_error=abs(math.remainder(goal[2] - pose[2], 2 * math.pi)),
+        mean_slip=slip / steps, mean_internal_force=force / steps, energy=energy,
+        final_estimator_error=float(estimator_error.max()), trajectory=np.array(poses),
+        goal=goal, vertices=np.array(world.spec.vertices, dtype=float),
+    )
+
+
+def summarize(results: Sequence[EpisodeResult]) -> dict[str, float]:
+    """The :data:`METRICS` of one agent's episodes (``mean_time_to_goal`` is NaN without a
+    success)."""
+    if not results:
+        raise ValueError("no episodes to summarize")
+    times = [r.time_to_goal for r in results if r.success]
+    return {
+        "success_rate": float(np.mean([r.success for r in results])),
+        "mean_time_to_goal": float(np.mean(times)) if times else math.nan,
+        "final_position_error": float(np.mean([r.final_position_error for r in results])),
+        "final_heading_error": float(np.mean([r.final_heading_error for r in results])),
+        "mean_slip": float(np.mean([r.mean_slip for r in results])),
+        "mean_internal_force": float(np.mean([r.mean_internal_force for r in results])),
+        "mean_energy": float(np.mean([r.energy for r in results])),
+        "final_estimator_error": float(np.mean([r.final_estimator_error for r in results])),
+    }
+
+
+def evaluate(
+    names: Sequence[str],
+    *,
+    episodes: int,
+    seed: int = 0,
+    env_config: Mapping[str, Any] | None = None,
+    workers: int = 1,
+    progress: bool = False,
+) -> dict[str, list[EpisodeResult]]:
+    """Run every named agent on the same ``episodes`` episodes.
+
+    Args:
+        names: agent names (:mod:`agents.registry`).
+        episodes: episodes per agent, >= 1.
+        seed: seed of the episode seeds (:func:`episode_seeds`).
+        env_config: env settings shared by all agents (each agent adds its estimator).
+        workers: processes to run episodes in (1: this process).
+        progress: show a progress bar on stderr.
+
+    Returns:
+        name -> its results, in episode order.
+
+    Raises:
+        ValueError: a bad count, an unknown agent or env setting (before any episode runs).
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if not names:
+        raise ValueError("no agents to evaluate")
+    settings = dict(env_config or {})
+    for name in names:  # fail on a bad name or setting before running anything
+        make_agent(name, settings)
+    seeds = episode_seeds(seed, episodes)
+    tasks = [(name, settings, k, s) for name in names for k, s in enumerate(seeds)]
+    results: dict[str, list[EpisodeResult]] = {name: [] for name in names}
+    for result in _progress(_run_tasks(tasks, workers), len(tasks), progress):
+        results[result.agent].append(result)
+    return results
+
+
+def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int]],
+               workers: int) -> Iterator[EpisodeResult]:
+    """Results of the tasks, in task order, from this process or a pool of ``workers``."""
+    if workers == 1 or len(tasks) == 1:
+        yield from map(_run_task, tasks)
+        return
+    # spawn: a fresh interpreter per worker, the same on every platform (no forked torch state)
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn")) as pool:
+        yield from pool.map(_run_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+
+
+_CACHE: dict[str, tuple[Agent, gym.Env]] = {}  # per process: agent name -> (agent, env)
+
+
+def _run_task(task: tuple[str, dict[str, Any], int, int]) -> EpisodeResult:
+    """One episode of one agent; the agent and its env are built once per process."""
+    name, settings, episode, seed = task
+    key = f"{name}|{sorted(settings.items())!r}"
+    if key not in _CACHE:
+        agent, config = make_agent(name, settings)
+        _CACHE[key] = (agent, gym.make("ActiveCaster-v0", config=config))
+    agent, env = _CACHE[key]
+    return run_episode(agent, env, seed, name=name, episode=episode)
+
+
+def _progress(results: Iterator[EpisodeResult], total: int,
+              show: bool) -> Iterator[EpisodeResult]:
+    if not show:
+        yield from results
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit="episode", file=sys.stderr, dynamic_ncols=True) as bar:
+        for result in results:
+            bar.set_postfix_str(result.agent, refresh=False)
+            bar.update()
+            yield result

@@ -1,0 +1,189 @@
+"""Agent names -> factories, and the env each agent runs in.
+
+Built-in names:
+
+* ``resolved-rate/true``: :class:`~agents.resolved_rate.ResolvedRateAgent` in an env whose
+  estimator is ``"oracle"`` (the true positions are in the observation);
+* ``resolved-rate/estimated``: the same controller, reading the env's online estimate (the
+  estimator is the env config's, ``"coupled"`` by default; ``"paper"`` or ``"decentralized"``
+  through ``--env-config estimator=...``);
+* ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
+  positions);
+* a path to a ``.zip`` saved by Stable-Baselines3 (any algorithm), with optional normalisation
+  statistics ``vecnormalize.pkl`` beside it (:func:`load_policy`).
+
+Every env parameter other than the estimator is the caller's, so all agents of a comparison run on
+the same episodes (the env draws its episode parameters the same way whatever the estimator).
+Other modules add names with :func:`register`.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.base import Agent
+from agents.observation import ObservationLayout
+from agents.resolved_rate import ResolvedRateAgent
+from caster_env.config import EnvConfig
+
+LEARNING_ESTIMATORS = ("coupled", "paper", "decentralized")
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """How to build one named agent and the env it runs in.
+
+    Args:
+        name: the name users type.
+        description: one line for listings.
+        build: factory of the agent for the (final) env config.
+        estimators: env estimators the agent may run with, the first being its default; empty
+            means any (and the caller's config decides).
+    """
+
+    name: str
+    description: str
+    build: Callable[[EnvConfig], Agent]
+    estimators: tuple[str, ...] = ()
+
+    def env_config(self, overrides: Mapping[str, Any] | None = None) -> EnvConfig:
+        """The env config of this agent: the caller's ``overrides`` plus the agent's estimator.
+
+        Raises:
+            ValueError: an unknown or invalid key, or an estimator this agent cannot run with.
+        """
+        settings = dict(overrides or {})
+        if self.estimators:
+            chosen = settings.setdefault("estimator", self.estimators[0])
+            if chosen not in self.estimators:
+                raise ValueError(f"agent {self.name} runs with estimator "
+                                 f"{' or '.join(self.estimators)}, not {chosen!r}")
+        return EnvConfig.from_mapping(settings)
+
+
+_AGENTS: dict[str, AgentSpec] = {}
+
+
+def register(spec: AgentSpec) -> None:
+    """Make ``spec.name`` known to :func:`resolve` (a name is registered once)."""
+    if spec.name in _AGENTS:
+        raise ValueError(f"agent {spec.name!r} is already registered")
+    _AGENTS[spec.name] = spec
+
+
+def agent_names() -> tuple[str, ...]:
+    """The registered names, in registration order."""
+    return tuple(_AGENTS)
+
+
+def resolve(name: str) -> AgentSpec:
+    """The spec of a registered name or of an SB3 ``.zip`` path.
+
+    Raises:
+        ValueError: an unknown name or a missing ``.zip`` (one line, listing the known names).
+    """
+    if name in _AGENTS:
+        return _AGENTS[name]
+    if name.endswith(".zip"):
+        path = Path(name)
+        if not path.is_file():
+            raise ValueError(f"agent {name}: no such file")
+        return AgentSpec(name, f"Stable-Baselines3 policy {path}",
+                         lambda config: load_policy(path, config))
+    raise ValueError(f"unknown agent {name!r}; known: {', '.join(_AGENTS)} "
+                     "or the path of an SB3 .zip")
+
+
+def make_agent(name: str, env_config: Mapping[str, Any] | None = None) -> tuple[Agent, EnvConfig]:
+    """The agent called ``name`` and the config of the env it runs in."""
+    spec = resolve(name)
+    config = spec.env_config(env_config)
+    return spec.build(config), config
+
+
+class PolicyAgent(Agent):
+    """A trained SB3 policy behind the agent interface, with the observation normalisation it was
+    trained with.
+
+    Args:
+        policy: an SB3 ``BasePolicy``.
+        normalizer: the training run's ``VecNormalize`` (statistics only; no env needed), or None.
+    """
+
+    def __init__(self, policy: Any, normalizer: Any = None) -> None:
+        self.policy = policy
+        self.normalizer = normalizer
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The policy's action for the (normalised) observation."""
+        if self.normalizer is not None:
+            observation = self.normalizer.normalize_obs(observation)
+        action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        return np.asarray(action, dtype=np.float32), state
+
+
+def load_policy(path: str | Path, config: EnvConfig | None = None) -> PolicyAgent:
+    """Load the policy of any SB3 algorithm's ``.zip`` (and ``vecnormalize.pkl`` beside it).
+
+    Only the policy network is rebuilt (as ``BaseAlgorithm.load`` does), so no algorithm class or
+    env is needed.
+
+    Args:
+        path: the ``.zip`` written by ``model.save``.
+        config: when given, the policy's spaces must fit an env of this config.
+
+    Raises:
+        ValueError: the file is not an SB3 model, or its spaces do not fit ``config``.
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    path = Path(path)
+    try:
+        data, params, _ = load_from_zip_file(path, device="cpu")
+    except (ValueError, KeyError, OSError, RuntimeError) as exc:
+        raise ValueError(f"{path}: not a Stable-Baselines3 model ({exc})") from None
+    if not data or "policy_class" not in data or "policy" not in params:
+        raise ValueError(f"{path}: not a Stable-Baselines3 model (no policy in it)")
+    kwargs = {k: v for k, v in data.get("policy_kwargs", {}).items() if k != "device"}
+    if data.get("use_sde") and "use_sde" not in kwargs:  # on-policy algorithms keep it apart
+        kwargs["use_sde"] = True
+    obs_space, act_space = data["observation_space"], data["action_space"]
+    if config is not None:
+        layout = ObservationLayout.from_config(config)
+        if obs_space.shape != (layout.size,) or act_space.shape != (layout.action_size,):
+            raise ValueError(f"{path}: policy for observations {obs_space.shape} and actions "
+                             f"{act_space.shape}, the env has ({layout.size},) and "
+                             f"({layout.action_size},)")
+    policy = data["policy_class"](obs_space, act_space, lambda _: 0.0, **kwargs)
+    policy.load_state_dict(params["policy"])
+    policy.set_training_mode(False)
+    normalizer = None
+    stats = path.with_name(VECNORMALIZE_FILE)
+    if stats.is_file():
+        with stats.open("rb") as file:
+            normalizer = pickle.load(file)
+        if getattr(normalizer, "obs_rms", None) is None:
+            raise ValueError(f"{stats}: not a VecNormalize file")
+    return PolicyAgent(policy, normalizer)
+
+
+register(AgentSpec("resolved-rate/true", "resolved-rate control with the true caster positions",
+                   ResolvedRateAgent.from_config, ("oracle",)))
+register(AgentSpec("resolved-rate/estimated",
+                   "resolved-rate control with the env's online position estimate",
+                   ResolvedRateAgent.from_config, LEARNING_ESTIMATORS))
+register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nominal positions",
+                   ResolvedRateAgent.from_config, ("none",)))
