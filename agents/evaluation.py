@@ -99,8 +99,8 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(episodes)]
 
 
-def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "",
-                episode: int = 0) -> EpisodeResult:
+def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episode: int = 0,
+                options: Mapping[str, Any] | None = None) -> EpisodeResult:
     """Run one episode of ``agent`` in ``env`` (made by ``gym.make``, with its time limit).
 
     Args:
@@ -109,9 +109,10 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "",
         seed: reset seed of the episode.
         name: the agent's name, recorded in the result.
         episode: index recorded in the result.
+        options: per-episode overrides passed to ``env.reset`` (``goal``, ``initial_phi``, ...).
     """
     agent.reset()
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=None if options is None else dict(options))
     world = env.unwrapped.world
     dt = env.unwrapped.config.control_dt  # [s]
     poses = [info["pose"]]

@@ -175,8 +175,10 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> PolicyAgen
     if stats.is_file():
         with stats.open("rb") as file:
             normalizer = pickle.load(file)
-        if getattr(normalizer, "obs_rms", None) is None:
-            raise ValueError(f"{stats}: not a VecNormalize file")
+        mean = getattr(getattr(normalizer, "obs_rms", None), "mean", None)
+        if np.shape(mean) != obs_space.shape:
+            raise ValueError(f"{stats}: not the VecNormalize statistics of this policy's "
+                             f"observations {obs_space.shape}")
     return PolicyAgent(policy, normalizer)
 
 
