@@ -1,4 +1,4 @@
-"""``active-caster bench {estimators,env}``: the benchmarks that show the speed and accuracy targets.
+"""``active-caster bench {estimators,env}``: benchmarks that show the speed and accuracy targets.
 
 Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``; this module only
 dispatches, so ``active-caster bench`` with no target runs all of them in turn.
