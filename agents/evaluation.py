@@ -207,24 +207,29 @@ def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int]],
                workers: int) -> Iterator[EpisodeResult]:
     """Results of the tasks, in task order, from this process or a pool of ``workers``."""
     if workers == 1 or len(tasks) == 1:
-        yield from map(_run_task, tasks)
+        cache: dict[str, tuple[Agent, gym.Env]] = {}
+        for task in tasks:
+            yield _run_task(task, cache)
         return
     # spawn: a fresh interpreter per worker, the same on every platform (no forked torch state)
     with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn")) as pool:
         yield from pool.map(_run_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
 
 
-_CACHE: dict[str, tuple[Agent, gym.Env]] = {}  # per process: agent name -> (agent, env)
+_WORKER_CACHE: dict[str, tuple[Agent, gym.Env]] = {}  # in a pool's worker process only
 
 
-def _run_task(task: tuple[str, dict[str, Any], int, int]) -> EpisodeResult:
-    """One episode of one agent; the agent and its env are built once per process."""
+def _run_task(task: tuple[str, dict[str, Any], int, int],
+              cache: dict[str, tuple[Agent, gym.Env]] | None = None) -> EpisodeResult:
+    """One episode of one agent; ``cache`` keeps each agent and its env for the next episodes
+    (a pool's worker, which lives for one :func:`evaluate` call, keeps them in a global)."""
     name, settings, episode, seed = task
+    cache = _WORKER_CACHE if cache is None else cache
     key = f"{name}|{sorted(settings.items())!r}"
-    if key not in _CACHE:
+    if key not in cache:
         agent, config = make_agent(name, settings)
-        _CACHE[key] = (agent, gym.make("ActiveCaster-v0", config=config))
-    agent, env = _CACHE[key]
+        cache[key] = (agent, gym.make("ActiveCaster-v0", config=config))
+    agent, env = cache[key]
     return run_episode(agent, env, seed, name=name, episode=episode)
 
 

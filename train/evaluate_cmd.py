@@ -147,7 +147,7 @@ def format_table(summaries: Mapping[str, Mapping[str, float]], markdown: bool = 
 def title(args: argparse.Namespace) -> str:
     """One line naming what was run."""
     settings = " ".join(args.env_config)
-    return (f"ActiveCaster-v0: {args.episodes} episodes from seed {args.seed}"
+    return (f"ActiveCaster-v0: {int(args.episodes)} episodes from seed {int(args.seed)}"
             + (f", env config {settings}" if settings else ""))
 
 

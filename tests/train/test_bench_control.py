@@ -32,5 +32,5 @@ def test_json_is_strict(capsys: pytest.CaptureFixture[str]) -> None:
     assert set(doc["controllers"]) == {bench_control.TRUE, bench_control.ESTIMATED,
                                        bench_control.NOMINAL}
     assert len(doc["checks"]) == 4 and all(isinstance(c["passed"], bool) for c in doc["checks"])
-    ratio = doc["ratios"][bench_control.NOMINAL]["time_paired"]
+    ratio = doc["ratios"][bench_control.NOMINAL]["time_ratio"]
     assert ratio is None or ratio > 0
