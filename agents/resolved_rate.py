@@ -14,8 +14,12 @@ Each control step, from the observation only (estimates and measurements, never 
    pivot must go swivels first: eq. (2)'s third row gives its ``phi_dot``, and the rates are
    evaluated at the link angle predicted for the middle of the control step
    (``phi + phi_dot dt / 2``), since the command is held while the link turns.
-3. Common-ratio scaling: when a wheel would exceed ``wheel_speed_fraction * max_wheel_speed``,
-   all rates (hence the twist) shrink by the same factor, keeping the twist's direction.
+3. Common-ratio scaling, which keeps the twist's direction: while a link would swivel faster
+   than ``max_swivel_rate`` the whole twist shrinks so that it does not (a link turning by
+   ``phi_dot dt`` within one held command makes every wheel's rate stale by as much, and the
+   wheels slip), and when a wheel would exceed ``wheel_speed_fraction * max_wheel_speed`` all
+   rates shrink by the same factor. A misaligned caster therefore swivels at a bounded rate
+   while the object creeps, and the object speeds up once the links trail their pivots.
 
 Which kinematics the controller uses is the env's choice, not the agent's: it reads the caster
 positions from the observation, so the same agent runs with the true positions (env
@@ -23,7 +27,8 @@ positions from the observation, so the same agent runs with the true positions (
 (``"none"``); see :mod:`agents.registry`.
 
 In ``action_mode="twist"`` the env maps the twist itself (through its estimate), and the agent
-outputs the twist of step 1 as fractions of the env's ``max_speed`` / ``max_yaw_rate``.
+outputs the twist of step 1, scaled as in step 3, as fractions of the env's ``max_speed`` /
+``max_yaw_rate``.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ class ResolvedRateAgent(Agent):
         max_acceleration: largest change of the linear twist per unit time [m/s^2].
         max_angular_acceleration: largest change of the yaw rate per unit time [rad/s^2].
         wheel_speed_fraction: share of ``max_wheel_speed`` a command may use, in (0, 1].
+        max_swivel_rate: largest link swivel rate ``|phi_dot|`` a command may ask for [rad/s].
     """
 
     def __init__(
@@ -135,14 +141,14 @@ class ResolvedRateAgent(Agent):
         obs, single = layout.batch(observation)
         twists = self.desired_twist(layout.goal_error(obs), layout.heading_error(obs),
                                     layout.twist(obs))
-        if self.action_mode == "twist":
-            actions = twists / self._twist_scale
+        mapped = [self.wheel_rates(t, p, f) for t, p, f in
+                  zip(twists, layout.positions(obs), layout.steering_angles(obs), strict=True)]
+        if self.action_mode == "twist":  # the env maps it; scaled as its wheel rates would be
+            actions = twists * np.array([[scale] for _, scale in mapped]) / self._twist_scale
             peak = np.abs(actions).max(axis=1, keepdims=True)
-            actions /= np.maximum(peak, 1.0)  # common ratio: keep the twist's direction
+            actions /= np.maximum(peak, 1.0)  # within the action box, in the same direction
         else:
-            positions, phi = layout.positions(obs), layout.steering_angles(obs)
-            actions = np.stack([self.wheel_rates(t, p, f)[0].ravel() / self.max_wheel_speed
-                                for t, p, f in zip(twists, positions, phi, strict=True)])
+            actions = np.stack([rates.ravel() for rates, _ in mapped]) / self.max_wheel_speed
         actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
         return (actions[0] if single else actions), state
 
@@ -188,7 +194,7 @@ class ResolvedRateAgent(Agent):
 
         Returns:
             ``(rates, scale)``: ``(N, 2)`` commanded ``(theta_L_dot, theta_R_dot)`` [rad/s] and the
-            common ratio applied (1 when no wheel hit its limit).
+            common ratio applied to the twist (1 when no swivel or wheel limit was reached).
         """
         twist = np.asarray(twist, float)
         phi = np.asarray(phi, float)
