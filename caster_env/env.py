@@ -14,6 +14,7 @@ from caster_env.config import EnvConfig
 from caster_env.physics import CasterWorld, WorldSpec, wheel_loads
 from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, is_success, pose_error, reward_terms, total_reward
+from caster_env.scalar import all_finite
 from caster_env.sensors import Encoders, PoseSensor
 from caster_env.shapes import validate_casters
 from estimation.base import CasterEstimator
@@ -148,11 +149,12 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         self._nominal = cfg.nominal_for(self._vertices) if self._vertices is not None else None
         n, a = cfg.n_casters, cfg.action_size
         self.action_space = spaces.Box(-1.0, 1.0, (a,), np.float32)
-        self._low, self._high = self._observation_bounds()
+        low, high = self._observation_bounds()
         self.observation_space = spaces.Box(
-            self._low.astype(np.float32), self._high.astype(np.float32), dtype=np.float32
+            low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
-        self._obs = np.zeros(7 + 6 * n + a)  # assembly buffer [mixed units]
+        self._obs = np.zeros(7 + 6 * n + a, np.float32)  # assembly buffer [mixed units]
+        self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._sl_sin = slice(7, 7 + 2 * n, 2)
         self._sl_cos = slice(8, 7 + 2 * n, 2)
         self._sl_pos = slice(7 + 2 * n, 7 + 4 * n)
@@ -161,6 +163,9 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         self._action = np.zeros(a)  # last applied (clipped) action
         self._commands = np.zeros((n, 2))  # wheel-rate commands [rad/s]
         self._twist_scale = np.array([cfg.max_speed, cfg.max_speed, cfg.max_yaw_rate])
+        # per-step constants (config properties compute on every call)
+        self._n_substeps, self._control_dt = cfg.n_substeps, cfg.control_dt
+        self._steering_offset = self._noise.steering_offset  # [rad]
         self._world: CasterWorld | None = None
         self._replay: tuple[dict[str, Any], dict[str, Any], list[FloatArray]] | None = None
         self._renderer: Any = None
@@ -212,6 +217,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
                                  f"{cfg.arena_radius} m of the start, got {goal.tolist()}")
         self._vertices_now, self._nominal_now, self._true = vertices, nominal, true
         self._start, self._goal = start, goal
+        self._start_floats, self._goal_floats = start.tolist(), goal.tolist()
         self._world = CasterWorld(WorldSpec(
             vertices=vertices, caster_positions=true, geometry=self._geometry, mass=cfg.mass,
             link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
@@ -229,7 +235,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         self._action[:] = 0.0
         self._commands[:] = 0.0
         self._sense()
-        self._error = pose_error(self._pose, goal, cfg.heading_scale)
+        self._error = pose_error(self._pose_floats, self._goal_floats, cfg.heading_scale)
 
     def step(
         self, action: np.ndarray
@@ -241,17 +247,18 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         cfg = self.config
         self._set_action(action)
         self._replay[2].append(self._action.copy())
-        world.step(self._wheel_commands(), cfg.n_substeps)
+        world.step(self._wheel_commands(), self._n_substeps)
         self._sense()
-        pose, slip = self._pose, world.slip
-        error = pose_error(pose, self._goal, cfg.heading_scale)
-        success = is_success(pose, self._goal, cfg.success_distance, cfg.success_angle)
-        left = math.hypot(pose[0] - self._start[0], pose[1] - self._start[1]) > cfg.arena_radius
+        pose, slip = self._pose_floats, world.slip
+        error = pose_error(pose, self._goal_floats, cfg.heading_scale)
+        success = is_success(pose, self._goal_floats, cfg.success_distance, cfg.success_angle)
+        x0, y0, _ = self._start_floats
+        left = math.hypot(pose[0] - x0, pose[1] - y0) > cfg.arena_radius
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error
         terms = reward_terms(outcome)
         reward = total_reward(terms, self._weights)
-        info = self._info(terms, pose, slip, success)
+        info = self._info(terms, self._pose, slip, success)
         if self.render_mode == "human":
             self.render()
         return self._observation(), reward, success or left, False, info
@@ -269,11 +276,10 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         a = np.asarray(action, dtype=float)
         if a.shape != self._action.shape:
             raise ValueError(f"action must have shape {self._action.shape}, got {a.shape}")
-        finite = np.isfinite(a)
-        if not finite.all():
-            bad = int(np.flatnonzero(~finite)[0])
+        if not all_finite(a.tolist()):
+            bad = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ValueError(f"action has a non-finite value {a[bad]} at index {bad}")
-        np.clip(a, -1.0, 1.0, out=self._action)
+        np.minimum(np.maximum(a, -1.0, out=self._action), 1.0, out=self._action)  # clip
 
     def _wheel_commands(self) -> FloatArray:
         """Wheel-rate commands ``(N, 2)`` [rad/s] for the current action."""
@@ -293,30 +299,34 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         world, est = self._world, self._estimator
         self._reading = self._encoders.read(world.joint_angles)
         # measured steering angles [rad], centred in their count as the estimators take them
-        self._phi = self._reading[2::3] + self._noise.steering_offset
+        self._phi = self._reading[2::3] + self._steering_offset
         self._pose = world.pose  # TRUE pose, for the sensor and the reward only
+        self._pose_floats = self._pose.tolist()
         sample = self._pose_sensor.sample(world.time, self._pose)
-        est.predict(self._reading, self.config.control_dt)
+        est.predict(self._reading, self._control_dt)
         est.update(sample)
         self._pose_arrived = sample is not None
         self._est_pose, self._est_twist = est.pose, est.twist
         self._est_positions, self._est_std = est.positions, est.position_std
 
     def _observation(self) -> np.ndarray:
-        goal, o = self._goal, self._obs
-        x, y, heading = self._est_pose
-        dx, dy = goal[0] - x, goal[1] - y
+        """Assembled in float32 (clipping after the cast to float32 bounds gives the same
+        numbers as before it) and copied once."""
+        (gx, gy, goal_heading), o = self._goal_floats, self._obs
+        x, y, heading = self._est_pose.tolist()
+        dx, dy = gx - x, gy - y
         c, s = math.cos(heading), math.sin(heading)
-        o[0], o[1] = c * dx + s * dy, c * dy - s * dx  # R(-heading) (dx, dy)
-        o[2], o[3] = math.sin(goal[2] - heading), math.cos(goal[2] - heading)
+        turn = goal_heading - heading
+        # R(-heading) (dx, dy), sin and cos of the heading error
+        o[:4] = (c * dx + s * dy, c * dy - s * dx, math.sin(turn), math.cos(turn))
         o[4:7] = self._est_twist
         np.sin(self._phi, out=o[self._sl_sin])
         np.cos(self._phi, out=o[self._sl_cos])
         o[self._sl_pos] = self._est_positions.ravel()
         o[self._sl_std] = self._est_std.ravel()
         o[self._sl_act] = self._action
-        np.clip(o, self._low, self._high, out=o)
-        return o.astype(np.float32)
+        np.minimum(np.maximum(o, self._obs_low, out=o), self._obs_high, out=o)  # clip
+        return o.copy()
 
     def _info(
         self, terms: dict[str, float], pose: FloatArray, slip: FloatArray, success: bool

@@ -59,9 +59,10 @@ from pymunk._chipmunk import ffi
 from pymunk._chipmunk import lib as _cp
 from pymunk.autogeometry import convex_decomposition
 
+from caster_env.scalar import all_finite, wrap
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
-from estimation.kinematics import FloatArray, wrap_angle
+from estimation.kinematics import FloatArray
 
 __all__ = ["MAX_CASTERS", "CasterWorld", "WorldSpec", "wheel_loads"]
 
@@ -103,6 +104,7 @@ class CasterWorld:
         space.iterations = int(spec.solver_iterations)
         x0, y0, heading0 = spec.initial_pose
         self._body = body = _object_body(space, spec.vertices, spec.mass)
+        self._cog = tuple(body.center_of_gravity)  # [m] object frame
         body.angle = heading0  # angle first: Chipmunk turns a body about its mass centre
         body.position = (x0, y0)
         links, grounds, contacts, resistance = [], [], [], []
@@ -142,12 +144,11 @@ class CasterWorld:
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._space_ptr = space._space
         self._batch = _Batch(space, 1 + 3 * n)
-        self._put_rows = self._batch.put
-        self._wheel_angle = np.zeros((n, 2))  # [rad], accumulated
-        self._omega = np.zeros((n, 2))  # [rad/s] wheel spin
+        self._ground = self._batch.put[1 + n:].reshape(-1)  # flat view of the ground rows
+        self._creep_rates: dict[int, list[float]] = {}
+        self._wheel_angle = [0.0] * (2 * n)  # [rad], accumulated, (L, R) per caster
+        self._omega = [0.0] * (2 * n)  # [rad/s] wheel spin
         self._dt_last = spec.physics_dt
-        self._creep_rates: dict[int, FloatArray] = {}
-        self._wheel_link = np.repeat(np.arange(1, n + 1), 2)  # batch row of each wheel's link
         self._read_state()
         if spec.passive:
             self._omega = self._rolling_rate()
@@ -187,35 +188,14 @@ class CasterWorld:
             raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps!r}")
         n, dt = self.n_casters, self.spec.physics_dt
         span = n_substeps * dt  # [s]
-        put = self._put_rows
-        put[:] = self._rows
-        if self.spec.passive:
-            # ground bodies rest at the contacts' mid-step positions (the grooves' lever arms)
-            pos, vel = self._contacts()
-            ground = put[1 + n:].reshape(n, 2, 6)  # view: (caster, L/R, field)
-            ground[..., 1:3] = pos + 0.5 * span * vel
-            ground[..., 3:6] = 0.0
+        passive = self.spec.passive
+        if passive:
+            self._ground[:] = self._passive_ground(span)
         else:
-            if wheel_rate_commands is None:
-                command = np.zeros((n, 2))
-            else:
-                command = _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands")
-            limit = self.spec.max_wheel_speed
-            self._omega = np.minimum(np.maximum(command, -limit), limit)
-            link = self._rows[self._wheel_link]  # (2N, 6): each wheel's link
-            roll = self._r * self._omega.reshape(-1)  # [m/s]
-            # The anchor, 1 m from its ground body's centre turning at w_g = sqrt|roll psi_dot|,
-            # moves at v_g + w_g z x r_g(t) = roll e_mid + roll psi_dot (t - t_mid) n_mid + O(t^2).
-            turn = roll * link[:, 5]  # [m/s^2]
-            w_g = np.sqrt(np.abs(turn))
-            psi_mid = link[:, 0] + (0.5 * span) * link[:, 5]  # link direction at mid-step
-            wheels = put[1 + n:]  # (2N, 6) ground rows
-            wheels[:, 0] = psi_mid - (0.5 * span) * w_g + np.pi * (turn < 0)
-            wheels[:, 5] = w_g
-            speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
-            creep = self._wheel_forces().reshape(-1, 2) * self._creep_rate(n_substeps)  # [m/s]
-            wheels[:, 3] = speed * np.cos(psi_mid) - creep[:, 0]
-            wheels[:, 4] = speed * np.sin(psi_mid) - creep[:, 1]
+            command = ([0.0] * (2 * n) if wheel_rate_commands is None
+                       else _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands"))
+            self._ground[:] = self._driven_ground(command, span, n_substeps)
+        np.copyto(self._batch.put[:1 + n], self._rows[:1 + n])
         self._batch.write()
 
         body, space = self._body, self._space_ptr
@@ -223,8 +203,8 @@ class CasterWorld:
             fx, fy, torque = _finite(wrench, (3,), "wrench")
             lever = body.position - body.local_to_world(body.center_of_gravity)  # mass centre ->
             torque += lever.x * fy - lever.y * fx  # origin, held over the step
-        if self.spec.passive:
-            start, psi_start = self._contacts()[0], self._rows[1:1 + n, 0]
+        if passive:
+            start, psi_start = self._contact_positions(), [row[0] for row in self._state[1:1 + n]]
         for _ in range(n_substeps):
             if wrench is not None:
                 body.force = (fx, fy)
@@ -233,19 +213,68 @@ class CasterWorld:
         self.time += span
         self._dt_last = dt
         self._read_state()
-        if self.spec.passive:
-            # rolled distance: the contact's displacement along e at mid-step (the integrator's
-            # own positions, so wheel angles and pose agree)
-            psi = 0.5 * (psi_start + self._rows[1:1 + n, 0])
-            moved = self._contacts()[0] - start
-            self._wheel_angle += (moved[..., 0] * np.cos(psi)[:, None]
-                                  + moved[..., 1] * np.sin(psi)[:, None]) / self._r
-            self._omega = self._rolling_rate()
+        if passive:
+            self._roll_passive(start, psi_start)
         else:
-            self._wheel_angle += span * self._omega
+            angle = self._wheel_angle
+            for k, omega in enumerate(self._omega):
+                angle[k] += span * omega
 
-    def _creep_rate(self, n_substeps: int) -> FloatArray:
-        """``(2N, 1)`` creep speed per unit force ``1 / c`` [m/(s N)], wheel by wheel.
+    def _driven_ground(self, command: list[float], span: float, n_substeps: int) -> list[float]:
+        """Ground rows (flat) that make each wheel's contact anchor move at ``r omega e``, less
+        the creep; sets the clipped wheel rates :attr:`_omega`.
+
+        The anchor, 1 m from its ground body's centre turning at ``w_g = sqrt|roll psi_dot|``,
+        moves at ``v_g + w_g z x r_g(t) = roll e_mid + roll psi_dot (t - t_mid) n_mid + O(t^2)``
+        (``roll = r omega`` [m/s], ``e_mid`` the link direction at mid-step).
+        """
+        n, limit, r, half = self.n_casters, self.spec.max_wheel_speed, self._r, 0.5 * span
+        state, forces, rate = self._state, self._wheel_forces(), self._creep_rate(n_substeps)
+        omega, rows = [], []
+        for i in range(n):
+            psi, _, _, _, _, psi_dot = state[1 + i]
+            psi_mid = psi + half * psi_dot
+            c, s = math.cos(psi_mid), math.sin(psi_mid)
+            for k in (2 * i, 2 * i + 1):
+                wanted = command[k]
+                omega_k = -limit if wanted < -limit else (limit if wanted > limit else wanted)
+                roll = r * omega_k
+                turn = roll * psi_dot  # [m/s^2]
+                w_g = math.sqrt(abs(turn))
+                angle = psi_mid - half * w_g
+                if turn < 0:
+                    angle += math.pi
+                speed = roll - math.copysign(w_g, turn)  # [m/s] along e_mid
+                fx, fy = forces[k]
+                ground = state[1 + n + k]
+                rows += (angle, ground[1], ground[2], speed * c - fx * rate[k],
+                         speed * s - fy * rate[k], w_g)
+                omega.append(omega_k)
+        self._omega = omega
+        return rows
+
+    def _passive_ground(self, span: float) -> list[float]:
+        """Ground rows (flat): at rest at the contacts' mid-step positions (the grooves' lever
+        arms), angles kept."""
+        pos, vel = self._contact_positions(), self._kinematics()[1]
+        rows = []
+        for k, ((px, py), (vx, vy)) in enumerate(zip(pos, vel, strict=True)):
+            rows += (self._state[1 + self.n_casters + k][0], px + 0.5 * span * vx,
+                     py + 0.5 * span * vy, 0.0, 0.0, 0.0)
+        return rows
+
+    def _roll_passive(self, start: list[tuple[float, float]], psi_start: list[float]) -> None:
+        """Free-rolling wheels: the rolled distance is the contact's displacement along ``e`` at
+        mid-step (the integrator's own positions, so wheel angles and pose agree)."""
+        r, angle = self._r, self._wheel_angle
+        for k, ((x1, y1), (x0, y0)) in enumerate(zip(self._contact_positions(), start,
+                                                      strict=True)):
+            psi = 0.5 * (psi_start[k // 2] + self._state[1 + k // 2][0])
+            angle[k] += ((x1 - x0) * math.cos(psi) + (y1 - y0) * math.sin(psi)) / r
+        self._omega = self._rolling_rate()
+
+    def _creep_rate(self, n_substeps: int) -> list[float]:
+        """Creep speed per unit force ``1 / c`` [m/(s N)], wheel by wheel.
 
         The rigid solver answers a target mismatch with about ``iterations * n_substeps *
         link_mass / dt`` [N s/m]; ``c`` stays above that over ``CREEP_GAIN`` so that the
@@ -254,63 +283,91 @@ class CasterWorld:
         if rate is None:
             stiff = (self._space.iterations * n_substeps * self.spec.link_mass
                      / (CREEP_GAIN * self.spec.physics_dt))
-            rate = 1.0 / np.maximum(self.spec.creep * self.wheel_loads, stiff).reshape(-1, 1)
+            rate = (1.0 / np.maximum(self.spec.creep * self.wheel_loads, stiff)).ravel().tolist()
             self._creep_rates[n_substeps] = rate
         return rate
 
     def _read_state(self) -> None:
-        """One batch read of every body; derived quantities are computed when asked for."""
+        """One batch read of every body; derived quantities are computed once, when asked for."""
         self._rows = self._batch.read()
-        self._forces: FloatArray | None = None
-        self._contact: tuple[FloatArray, FloatArray] | None = None
+        self._state: list[list[float]] = self._rows.tolist()  # rows as Python floats
+        self._forces: list[tuple[float, float]] | None = None
+        self._motion: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None = None
+        self._positions: list[tuple[float, float]] | None = None
+        self._slip: list[float] | None = None
 
-    def _link_direction(self) -> FloatArray:
-        psi = self._rows[1:1 + self.n_casters, 0]
-        return np.column_stack([np.cos(psi), np.sin(psi)])  # e, world frame (N, 2)
+    def _kinematics(self) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+        """Link directions ``e`` per caster and wheel contact velocities [m/s], (L, R) per caster,
+        world frame (computed once a step)."""
+        if self._motion is None:
+            d = self._d
+            e, vel = [], []
+            for psi, _, _, vx, vy, psi_dot in self._state[1:1 + self.n_casters]:
+                c, s = math.cos(psi), math.sin(psi)
+                e.append((c, s))
+                turn = d * psi_dot  # v = v_cog + w z x (-+ d n) = v_cog +- w d e
+                vel += ((vx + turn * c, vy + turn * s), (vx - turn * c, vy - turn * s))
+            self._motion = e, vel
+        return self._motion
 
-    def _contacts(self) -> tuple[FloatArray, FloatArray]:
-        """World positions and velocities ``(N, 2, 2)`` of the wheel contacts."""
-        if self._contact is None:
-            links = self._rows[1:1 + self.n_casters]
-            e = self._link_direction()
-            n = np.column_stack([-e[:, 1], e[:, 0]])
-            side = np.array([-self._d, self._d])[None, :, None]  # L, R along n [m]
-            pos = (links[:, 1:3] + self._s * e)[:, None] + side * n[:, None]
-            # v = v_cog + w z x (+-d n) = v_cog -+ w d e
-            vel = links[:, None, 3:5] - side * links[:, 5, None, None] * e[:, None]
-            self._contact = pos, vel
-        return self._contact
+    def _contact_positions(self) -> list[tuple[float, float]]:
+        """World positions of the wheel contacts [m], (L, R) per caster (computed once a step)."""
+        if self._positions is None:
+            s, d = self._s, self._d
+            pos = []
+            for (_, x, y, *_), (c, sn) in zip(self._state[1:1 + self.n_casters],
+                                              self._kinematics()[0], strict=True):
+                ax, ay = x + s * c, y + s * sn  # axle centre; contacts at -+ d n, n = (-sn, c)
+                pos += ((ax + d * sn, ay - d * c), (ax - d * sn, ay + d * c))
+            self._positions = pos
+        return self._positions
 
-    def _rolling_rate(self) -> FloatArray:
+    def _slips(self) -> list[float]:
+        """``|v_contact - r omega e|`` [m/s] per wheel, (L, R) per caster (computed once a step)."""
+        if self._slip is None:
+            (e, vel), r, slip = self._kinematics(), self._r, []
+            for k, ((vx, vy), omega) in enumerate(zip(vel, self._omega, strict=True)):
+                c, s = e[k // 2]
+                dx, dy = vx - r * omega * c, vy - r * omega * s
+                slip.append(math.sqrt(dx * dx + dy * dy))
+            self._slip = slip
+        return self._slip
+
+    def _rolling_rate(self) -> list[float]:
         """Spin of free-rolling wheels: the contact's velocity along ``e`` over ``r`` [rad/s]."""
-        return np.einsum("nkj,nj->nk", self._contacts()[1], self._link_direction()) / self._r
+        e, vel = self._kinematics()
+        return [(vx * e[k // 2][0] + vy * e[k // 2][1]) / self._r
+                for k, (vx, vy) in enumerate(vel)]
 
-    def _wheel_forces(self) -> FloatArray:
+    def _wheel_forces(self) -> list[tuple[float, float]]:
+        """Ground force on each wheel ``(fx, fy)`` [N], (L, R) per caster, from the impulses
+        on the ground bodies over the last substep."""
         if self._forces is None:
-            n = self.n_casters
-            jacc = np.array(self._jacc)  # impulses on the ground bodies over the last substep
+            n, dt = self.n_casters, self._dt_last
+            jacc = [view.tolist() for view in self._jacc]
             if self.spec.passive:  # the caster's sideways force, shared by its wheels
-                wheels = np.repeat(0.5 * jacc[:n, None], 2, axis=1)
+                wheels = [(0.5 * jx, 0.5 * jy) for jx, jy in jacc[:n] for _ in range(2)]
                 if len(jacc) > n:  # rolling resistance
-                    wheels += jacc[n:].reshape(n, 2, 2)
+                    wheels = [(wx + rx, wy + ry)
+                              for (wx, wy), (rx, ry) in zip(wheels, jacc[n:], strict=True)]
             else:
-                wheels = jacc.reshape(n, 2, 2)
-            self._forces = -wheels / self._dt_last
+                wheels = jacc
+            self._forces = [(-jx / dt, -jy / dt) for jx, jy in wheels]
         return self._forces
 
     # ----------------------------------------------------------------------- accessors
     @property
     def pose(self) -> FloatArray:
         """World pose ``(x, y, Phi)`` of the object frame [m, m, rad], Phi wrapped to (-pi, pi]."""
-        angle, x, y = self._rows[0, :3]
-        return np.array([x, y, wrap_angle(angle)])
+        angle, x, y = self._state[0][:3]
+        return np.array([x, y, wrap(angle)])
 
     @property
     def twist(self) -> FloatArray:
         """Object-frame twist ``(vx, vy, w)`` of the object frame's origin [m/s, m/s, rad/s]."""
-        angle, _, _, vx, vy, w = self._rows[0]
+        angle, _, _, vx, vy, w = self._state[0]
         c, s = math.cos(angle), math.sin(angle)
-        gx, gy = self._body.center_of_gravity
+        gx, gy = self._cog
         ox, oy = -(c * gx - s * gy), -(s * gx + c * gy)  # mass centre -> origin, world frame
         vx, vy = vx - w * oy, vy + w * ox
         return np.array([c * vx + s * vy, -s * vx + c * vy, w])
@@ -318,25 +375,26 @@ class CasterWorld:
     @property
     def joint_angles(self) -> FloatArray:
         """``(N, 3)`` TRUE ``(theta_L, theta_R, phi)`` [rad]; wheels accumulated, phi wrapped."""
-        phi = self._rows[1:1 + self.n_casters, 0] - self._rows[0, 0]
-        return np.column_stack([self._wheel_angle, wrap_angle(phi)])
+        heading, angle = self._state[0][0], self._wheel_angle
+        return np.array([(angle[2 * i], angle[2 * i + 1], wrap(row[0] - heading))
+                         for i, row in enumerate(self._state[1:1 + self.n_casters])])
 
     @property
     def joint_rates(self) -> FloatArray:
         """``(N, 3)`` TRUE ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s]."""
-        phi_dot = self._rows[1:1 + self.n_casters, 5] - self._rows[0, 5]
-        return np.column_stack([self._omega, phi_dot])
+        yaw_rate, omega = self._state[0][5], self._omega
+        return np.array([(omega[2 * i], omega[2 * i + 1], row[5] - yaw_rate)
+                         for i, row in enumerate(self._state[1:1 + self.n_casters])])
 
     @property
     def slip(self) -> FloatArray:
         """``(N, 2)`` slip speed of each wheel contact, ``|v_contact - r omega e|`` [m/s]."""
-        rolling = self._r * self._omega[..., None] * self._link_direction()[:, None, :]
-        return np.linalg.norm(self._contacts()[1] - rolling, axis=-1)
+        return np.array(self._slips()).reshape(self.n_casters, 2)
 
     @property
     def sliding(self) -> np.ndarray:
         """``(N, 2)`` bool: the wheel's ground force is at its friction (or traction) limit."""
-        forces = self._wheel_forces()
+        forces = np.array(self._wheel_forces()).reshape(self.n_casters, 2, 2)
         if self.spec.passive:  # the caster's sideways groove is capped at the pair's friction
             side = np.linalg.norm(forces.sum(axis=1), axis=-1)
             limit = SLIDING * self.traction_limit.sum(axis=1)
@@ -346,13 +404,17 @@ class CasterWorld:
     @property
     def wheel_forces(self) -> FloatArray:
         """``(N, 2, 2)`` horizontal ground force on each wheel, world frame [N] (last substep)."""
-        return self._wheel_forces().copy()
+        return np.array(self._wheel_forces()).reshape(self.n_casters, 2, 2)
 
     @property
     def internal_force(self) -> float:
         """How much the wheels fight each other [N]: ``sum |F_wheel| - |sum F_wheel|``."""
-        forces = self._wheel_forces().reshape(-1, 2)
-        return float(np.linalg.norm(forces, axis=1).sum() - np.linalg.norm(forces.sum(axis=0)))
+        total = sx = sy = 0.0
+        for fx, fy in self._wheel_forces():
+            total += math.sqrt(fx * fx + fy * fy)
+            sx += fx
+            sy += fy
+        return total - math.sqrt(sx * sx + sy * sy)
 
     @property
     def motor_power(self) -> float:
@@ -360,8 +422,10 @@ class CasterWorld:
         passive."""
         if self.spec.passive:
             return 0.0
-        traction = np.einsum("nkj,nj->nk", self._wheel_forces(), self._link_direction())  # [N]
-        return float(np.abs(self._r * traction * self._omega).sum())
+        e = self._kinematics()[0]
+        return sum(abs(self._r * (fx * e[k // 2][0] + fy * e[k // 2][1]) * omega)
+                   for k, ((fx, fy), omega) in enumerate(zip(self._wheel_forces(), self._omega,
+                                                             strict=True)))
 
     @property
     def pivot_points(self) -> FloatArray:
@@ -371,7 +435,7 @@ class CasterWorld:
     @property
     def contact_points(self) -> FloatArray:
         """``(N, 2, 2)`` world positions of the wheel contacts (caster, L/R, xy) [m]."""
-        return self._contacts()[0].copy()
+        return np.array(self._contact_positions()).reshape(self.n_casters, 2, 2)
 
     @property
     def center_of_mass(self) -> FloatArray:
@@ -461,10 +525,13 @@ def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
     return views
 
 
-def _finite(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
+def _finite(value: ArrayLike, shape: tuple[int, ...], name: str) -> list[float]:
+    """``value`` checked for its shape and finiteness, as a flat list of floats."""
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
+    flat = arr.ravel().tolist()
+    if not all_finite(flat):
         raise ValueError(f"{name} must be finite")
-    return arr
+    return flat
+

@@ -12,7 +12,8 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike
 
-from estimation.kinematics import FloatArray, wrap_angle
+from caster_env.scalar import all_finite, wrap
+from estimation.kinematics import FloatArray
 
 
 class Encoders:
@@ -44,11 +45,13 @@ class Encoders:
         angles = np.asarray(joint_angles, dtype=float)
         if angles.ndim != 2 or angles.shape[1] != 3:
             raise ValueError(f"joint_angles must have shape (N, 3), got {angles.shape}")
-        if not np.isfinite(angles).all():
+        flat = angles.ravel().tolist()
+        if not all_finite(flat):
             raise ValueError("joint_angles must be finite")
-        counts = np.floor(angles / self.quantum) * self.quantum
-        counts[:, 2] = wrap_angle(counts[:, 2])
-        return counts.reshape(-1)
+        q = self.quantum
+        counts = [math.floor(angle / q) * q for angle in flat]
+        counts[2::3] = map(wrap, counts[2::3])
+        return np.array(counts)
 
 
 class PoseSensor:
@@ -104,7 +107,7 @@ class PoseSensor:
         self.rng = rng if rng is not None else np.random.default_rng()
         self._period = 1.0 / self.rate  # [s]
         self._count = 0  # samples due so far
-        self._history: deque[tuple[float, FloatArray]] = deque()  # (t, true pose), for latency
+        self._history: deque[tuple[float, list[float]]] = deque()  # (t, true pose), latency
 
     def sample(self, t: float, true_pose: ArrayLike) -> FloatArray | None:
         """Give the sensor the true pose at time ``t``; get a measurement when one is due.
@@ -120,14 +123,15 @@ class PoseSensor:
             neither dropped nor older than the first pose given; ``None`` otherwise.
         """
         pose = np.asarray(true_pose, dtype=float)
-        if pose.shape != (3,) or not np.isfinite(pose).all():
+        values = pose.tolist()
+        if pose.shape != (3,) or not all_finite(values):
             raise ValueError(f"true_pose must be 3 finite numbers, got {true_pose!r}")
         if not _is_number(t):
             raise ValueError(f"t must be a finite time [s], got {t!r}")
-        if self._history and t < self._history[-1][0]:
-            raise ValueError(f"t must not decrease: {t} after {self._history[-1][0]}")
         history = self._history
-        history.append((float(t), pose.copy()))
+        if history and t < history[-1][0]:
+            raise ValueError(f"t must not decrease: {t} after {history[-1][0]}")
+        history.append((float(t), values))
         while len(history) > 2 and history[1][0] <= t - self.latency:
             history.popleft()  # keep one pose at or before t - latency
         if t < self._count * self._period - 1e-9 * self._period:
@@ -144,7 +148,7 @@ class PoseSensor:
         if outlier:
             noise = np.sign(gross) * (0.5 + np.abs(gross)) * self.outlier_scale
         measured = seen + noise
-        measured[2] = wrap_angle(measured[2])
+        measured[2] = wrap(measured[2])
         return measured
 
     def _pose_at(self, when: float) -> FloatArray | None:
@@ -153,14 +157,15 @@ class PoseSensor:
         if when < history[0][0] - 1e-12:
             return None
         if len(history) == 1 or when >= history[-1][0]:
-            return history[-1][1].copy()
+            return np.array(history[-1][1])
         for (t0, p0), (t1, p1) in zip(list(history)[:-1], list(history)[1:], strict=True):
             if when <= t1:
                 u = 0.0 if t1 == t0 else (when - t0) / (t1 - t0)
-                delta = p1 - p0
-                delta[2] = wrap_angle(delta[2])
-                return p0 + max(u, 0.0) * delta
-        return history[-1][1].copy()
+                start = np.array(p0)
+                delta = np.subtract(p1, start)
+                delta[2] = wrap(delta[2])
+                return start + max(u, 0.0) * delta
+        return np.array(history[-1][1])
 
 
 def _is_number(value: object) -> bool:

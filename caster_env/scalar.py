@@ -1,0 +1,19 @@
+"""Python-float helpers for the env's per-step paths, where numpy's call overhead (~1 us a call)
+costs more than the arithmetic on a few numbers."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+_TAU = 2.0 * math.pi
+
+
+def wrap(angle: float) -> float:
+    """:func:`~estimation.kinematics.wrap_angle` of one angle: to (-pi, pi] [rad], same bits."""
+    return math.pi - (math.pi - angle) % _TAU
+
+
+def all_finite(values: Sequence[float]) -> bool:
+    """Whether every value is finite (their sum is, unless one is not or the sum overflows)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
