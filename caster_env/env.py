@@ -153,13 +153,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
-        self._obs = np.zeros(7 + 6 * n + a, np.float32)  # assembly buffer [mixed units]
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
-        self._sl_sin = slice(7, 7 + 2 * n, 2)
-        self._sl_cos = slice(8, 7 + 2 * n, 2)
-        self._sl_pos = slice(7 + 2 * n, 7 + 4 * n)
-        self._sl_std = slice(7 + 4 * n, 7 + 6 * n)
-        self._sl_act = slice(7 + 6 * n, 7 + 6 * n + a)
         self._action = np.zeros(a)  # last applied (clipped) action
         self._commands = np.zeros((n, 2))  # wheel-rate commands [rad/s]
         self._twist_scale = np.array([cfg.max_speed, cfg.max_speed, cfg.max_yaw_rate])
@@ -310,23 +304,23 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         self._est_positions, self._est_std = est.positions, est.position_std
 
     def _observation(self) -> np.ndarray:
-        """Assembled in float32 (clipping after the cast to float32 bounds gives the same
-        numbers as before it) and copied once."""
-        (gx, gy, goal_heading), o = self._goal_floats, self._obs
+        """A fresh float32 array, clipped to the bounds after the cast (the same numbers as
+        clipping before it, to the float64 bounds)."""
+        gx, gy, goal_heading = self._goal_floats
         x, y, heading = self._est_pose.tolist()
         dx, dy = gx - x, gy - y
         c, s = math.cos(heading), math.sin(heading)
         turn = goal_heading - heading
-        # R(-heading) (dx, dy), sin and cos of the heading error
-        o[:4] = (c * dx + s * dy, c * dy - s * dx, math.sin(turn), math.cos(turn))
-        o[4:7] = self._est_twist
-        np.sin(self._phi, out=o[self._sl_sin])
-        np.cos(self._phi, out=o[self._sl_cos])
-        o[self._sl_pos] = self._est_positions.ravel()
-        o[self._sl_std] = self._est_std.ravel()
-        o[self._sl_act] = self._action
-        np.minimum(np.maximum(o, self._obs_low, out=o), self._obs_high, out=o)  # clip
-        return o.copy()
+        # R(-heading) (dx, dy), sin and cos of the heading error, twist, steering, positions
+        values = [c * dx + s * dy, c * dy - s * dx, math.sin(turn), math.cos(turn)]
+        values += self._est_twist.tolist()
+        for phi in self._phi.tolist():
+            values += (math.sin(phi), math.cos(phi))
+        values += self._est_positions.ravel().tolist()
+        values += self._est_std.ravel().tolist()
+        values += self._action.tolist()
+        obs = np.array(values, np.float32)
+        return np.minimum(np.maximum(obs, self._obs_low, out=obs), self._obs_high, out=obs)
 
     def _info(
         self, terms: dict[str, float], pose: FloatArray, slip: FloatArray, success: bool

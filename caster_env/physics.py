@@ -145,6 +145,8 @@ class CasterWorld:
         self._space_ptr = space._space
         self._batch = _Batch(space, 1 + 3 * n)
         self._ground = self._batch.put[1 + n:].reshape(-1)  # flat view of the ground rows
+        self._put_bodies = self._batch.put[:1 + n]  # object and links, written back unchanged
+        self._bodies = self._batch.read()[:1 + n]  # view, refreshed by every read
         self._creep_rates: dict[int, list[float]] = {}
         self._wheel_angle = [0.0] * (2 * n)  # [rad], accumulated, (L, R) per caster
         self._omega = [0.0] * (2 * n)  # [rad/s] wheel spin
@@ -195,7 +197,7 @@ class CasterWorld:
             command = ([0.0] * (2 * n) if wheel_rate_commands is None
                        else _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands"))
             self._ground[:] = self._driven_ground(command, span, n_substeps)
-        np.copyto(self._batch.put[:1 + n], self._rows[:1 + n])
+        np.copyto(self._put_bodies, self._bodies)
         self._batch.write()
 
         body, space = self._body, self._space_ptr
@@ -229,6 +231,7 @@ class CasterWorld:
         (``roll = r omega`` [m/s], ``e_mid`` the link direction at mid-step).
         """
         n, limit, r, half = self.n_casters, self.spec.max_wheel_speed, self._r, 0.5 * span
+        # positions do not matter: the wheel joints constrain velocities only (max_bias = 0)
         state, forces, rate = self._state, self._wheel_forces(), self._creep_rate(n_substeps)
         omega, rows = [], []
         for i in range(n):
@@ -246,21 +249,19 @@ class CasterWorld:
                     angle += math.pi
                 speed = roll - math.copysign(w_g, turn)  # [m/s] along e_mid
                 fx, fy = forces[k]
-                ground = state[1 + n + k]
-                rows += (angle, ground[1], ground[2], speed * c - fx * rate[k],
-                         speed * s - fy * rate[k], w_g)
+                rows += (angle, 0.0, 0.0, speed * c - fx * rate[k], speed * s - fy * rate[k],
+                         w_g)
                 omega.append(omega_k)
         self._omega = omega
         return rows
 
     def _passive_ground(self, span: float) -> list[float]:
-        """Ground rows (flat): at rest at the contacts' mid-step positions (the grooves' lever
-        arms), angles kept."""
+        """Ground rows (flat): at rest, unturned, at the contacts' mid-step positions (the
+        grooves' lever arms)."""
         pos, vel = self._contact_positions(), self._kinematics()[1]
         rows = []
-        for k, ((px, py), (vx, vy)) in enumerate(zip(pos, vel, strict=True)):
-            rows += (self._state[1 + self.n_casters + k][0], px + 0.5 * span * vx,
-                     py + 0.5 * span * vy, 0.0, 0.0, 0.0)
+        for (px, py), (vx, vy) in zip(pos, vel, strict=True):
+            rows += (0.0, px + 0.5 * span * vx, py + 0.5 * span * vy, 0.0, 0.0, 0.0)
         return rows
 
     def _roll_passive(self, start: list[tuple[float, float]], psi_start: list[float]) -> None:
@@ -289,8 +290,8 @@ class CasterWorld:
 
     def _read_state(self) -> None:
         """One batch read of every body; derived quantities are computed once, when asked for."""
-        self._rows = self._batch.read()
-        self._state: list[list[float]] = self._rows.tolist()  # rows as Python floats
+        self._batch.read()
+        self._state: list[list[float]] = self._bodies.tolist()  # object, links: floats
         self._forces: list[tuple[float, float]] | None = None
         self._motion: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None = None
         self._positions: list[tuple[float, float]] | None = None
@@ -430,7 +431,7 @@ class CasterWorld:
     @property
     def pivot_points(self) -> FloatArray:
         """``(N, 2)`` world positions of the steering axes [m]."""
-        return self._rows[1:1 + self.n_casters, 1:3].copy()
+        return self._bodies[1:, 1:3].copy()
 
     @property
     def contact_points(self) -> FloatArray:

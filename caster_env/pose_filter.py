@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg.lapack import dposv
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
 from estimation.kinematics import (
@@ -56,6 +57,7 @@ class FixedPositionFilter(CasterEstimator):
         if self._started:
             self.x[:] = self.initial_pose
         self._std = np.zeros_like(self.nominal)
+        self._rhs = np.hstack([np.zeros((3, 1)), np.eye(3)])  # [J^T rates, I] of the solve
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
         """Dead-reckon over the interval ending with this reading."""
@@ -66,9 +68,13 @@ class FixedPositionFilter(CasterEstimator):
         dt = float(dt)
         J = stacked_inverse_jacobian(self.geometry, self.nominal, phi_mid)
         # least-squares twist of eq. (1) (as twist_from_joint_rates, through the normal
-        # equations so J is built once): v = (J^T J)^-1 J^T rates, Qv = sigma^2 (J^T J)^-1
-        JtJ_inv = np.linalg.inv(J.T @ J)
-        twist = JtJ_inv @ (J.T @ rates.reshape(-1))
+        # equations so J is built once): (J^T J) [v, C] = [J^T rates, I] by one Cholesky solve,
+        # v the twist, C = (J^T J)^-1 and Qv = sigma^2 C
+        self._rhs[:, 0] = J.T @ rates.reshape(-1)
+        _, solution, info = dposv(J.T @ J, self._rhs)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"J^T J not positive definite ({info})")
+        twist, JtJ_inv = solution[:, 0], solution[:, 1:]
         self._twist = twist
         if not self._started:
             return

@@ -12,6 +12,8 @@ import math
 from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
+import numpy as np
+
 from estimation.kinematics import FloatArray
 
 
@@ -52,12 +54,12 @@ def progress(outcome: StepOutcome) -> float:
 def effort(outcome: StepOutcome) -> float:
     """Mean squared normalised action, in [0, 1]."""
     a = outcome.action
-    return float(a @ a) / a.size
+    return float(np.dot(a, a)) / a.size
 
 
 def slip(outcome: StepOutcome) -> float:
     """Mean wheel slip speed [m/s]."""
-    return float(outcome.slip.sum()) / outcome.slip.size
+    return sum(outcome.slip.ravel().tolist()) / outcome.slip.size
 
 
 def success(outcome: StepOutcome) -> float:
@@ -87,7 +89,7 @@ def reward_terms(outcome: StepOutcome) -> dict[str, float]:
 
 def total_reward(terms: Mapping[str, float], weights: Mapping[str, float]) -> float:
     """Weighted sum of the terms; a weight for an unknown term raises ``ValueError``."""
-    unknown = set(weights) - set(terms)
-    if unknown:
-        raise ValueError(f"reward weight for unknown term {sorted(unknown)[0]!r}")
+    if not weights.keys() <= terms.keys():
+        unknown = sorted(set(weights) - set(terms))[0]
+        raise ValueError(f"reward weight for unknown term {unknown!r}")
     return float(sum(weights[name] * terms[name] for name in weights))
