@@ -61,6 +61,8 @@ class DemoSettings:
         paper_seed: its seed.
         experiment_duration: length of the pushed semicircle (part 2) [s].
         experiment_seed: seed of the recording (placement, path, sensor noise).
+        experiment_casters: casters under the object there.
+        experiment_placement_error: largest offset of a true caster from nominal there [m].
         estimator_duration: length of each push-turning log of part 3 [s].
         estimator_seeds: seeds of those logs.
         estimator_placement_error: largest offset of a true caster from nominal there [m].
@@ -73,6 +75,8 @@ class DemoSettings:
     paper_seed: int = 0
     experiment_duration: float = 30.0  # [s]
     experiment_seed: int = 0
+    experiment_casters: int = 4
+    experiment_placement_error: float = 0.06  # [m]
     estimator_duration: float = 30.0  # [s]
     estimator_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     estimator_placement_error: float = 0.06  # [m]
@@ -293,7 +297,9 @@ def experiment(settings: DemoSettings, out: Path) -> Experiment:
 
     recording = record(RecordArgs(out=out, seed=settings.experiment_seed,
                                   scenario="push-semicircle",
-                                  duration=settings.experiment_duration))
+                                  duration=settings.experiment_duration,
+                                  n_casters=settings.experiment_casters,
+                                  placement_error=settings.experiment_placement_error))
     log, geometry, nominal = recording.log, recording.geometry, recording.nominal
     results, covariances = {}, {}
     for name in EXPERIMENT_ESTIMATORS:

@@ -24,7 +24,6 @@ if TYPE_CHECKING:
         PaperSimulation,
     )
 
-CHECK_TIMES = (5.0, 10.0, 20.0, 30.0)  # [s], part 3's table
 FIGURES = {
     "paper_simulation": "paper_simulation.png",
     "experiment_layout": "experiment_layout.png",
@@ -79,6 +78,7 @@ def summarize(settings: DemoSettings, out: Path, paper: PaperSimulation, experim
               seconds: Sequence[float], total: float) -> dict:
     """Every number of the report, JSON-ready (SI units: m, rad, s; ``null`` for NaN)."""
     from estimation.factory import DEFAULT_ESTIMATOR
+    from train.bench_estimators import CHECK_TIMES
 
     default = paper.results[DEFAULT_ESTIMATOR]
     deviation = np.abs(default.delta - paper.delta_true)
@@ -87,6 +87,7 @@ def summarize(settings: DemoSettings, out: Path, paper: PaperSimulation, experim
     return _clean({
         "command": settings.command(out),
         "settings": asdict(settings),
+        "context": _context(experiment),
         "seconds": {"paper_simulation": seconds[0], "experiment": seconds[1],
                     "estimators": seconds[2], "controllers": seconds[3], "total": total},
         "paper_simulation": {
@@ -146,6 +147,8 @@ def markdown(settings: DemoSettings, s: dict) -> str:
 
     p1, p2, p3, p4 = (s[k] for k in ("paper_simulation", "experiment", "estimators",
                                      "controllers"))
+    c = s["context"]
+    sensors, geometry, env = c["sensors"], c["geometry"], c["env"]
     lines = [
         "# active-caster demo",
         "",
@@ -153,25 +156,32 @@ def markdown(settings: DemoSettings, s: dict) -> str:
         f"({'quick' if settings.quick else 'full'} run). Every run is seeded: the same command "
         "gives the same numbers. All numbers are also in `summary.json` (SI units).",
         "",
-        "Sensors everywhere: encoders at 100 Hz with 4096 counts/rev, an external pose sensor at "
-        "10 Hz with 5 mm and 0.3 deg of noise; casters r = 25 mm, l = 56.6 mm, alpha = 45 deg.",
+        f"Sensors everywhere: encoders at {sensors['encoder_rate']:g} Hz with "
+        f"{sensors['counts_per_rev']} counts/rev, an external pose sensor at "
+        f"{sensors['pose_rate']:g} Hz with {1e3 * sensors['pose_position_std']:g} mm and "
+        f"{math.degrees(sensors['pose_heading_std']):g} deg of noise; casters r = "
+        f"{1e3 * geometry['wheel_radius']:g} mm, l = {1e3 * geometry['link_length']:g} mm, "
+        f"alpha = {math.degrees(geometry['link_angle']):g} deg.",
         "",
-        *_part1(settings, p1),
-        *_part2(settings, p2),
-        *_part3(settings, p3),
+        *_part1(settings, p1, c),
+        *_part2(settings, p2, c),
+        *_part3(settings, p3, c),
         "## 4. Controllers on the same episodes",
         "",
         f"Every registered agent ({', '.join(f'`{n}`' for n in p4['agents'])}) on the same "
         f"{p4['episodes']} seeded episodes of `ActiveCaster-v0` (seed {p4['seed']}, default "
-        "config: the 1.2 m x 0.8 m rectangle on 4 casters misplaced by up to 60 mm, goal 0.2-1 m "
-        "away and turned by up to 90 deg, success within 20 mm and 2 deg of it on the TRUE pose). "
+        f"config: the {_size(env['shape_size'])} {env['shape']} on {env['n_casters']} casters "
+        f"misplaced by up to {1e3 * env['placement_error']:g} mm, goal "
+        f"{env['goal_distance'][0]:g}-{env['goal_distance'][1]:g} m away and turned by up to "
+        f"{math.degrees(max(map(abs, env['goal_turn']))):g} deg, success within "
+        f"{1e3 * env['success_distance']:g} mm and {math.degrees(env['success_angle']):g} deg "
+        "of it on the TRUE pose). "
         "The resolved-rate controller drives with the true positions, with the online estimate "
         "of the default estimator, or with the nominal positions.",
         "",
         format_table(p4["agents"], markdown=True),
         "",
         *_estimate_note(p4["agents"]),
-        "",
         f"![controller trajectories]({FIGURES['controllers_trajectories']})",
         "",
         f"![success and time to goal]({FIGURES['controllers_success']})",
@@ -181,9 +191,11 @@ def markdown(settings: DemoSettings, s: dict) -> str:
         "",
         f"- this report: `{s['command']}`",
         f"- part 2 from files: `active-caster record --out rec --seed {settings.experiment_seed} "
-        f"--scenario push-semicircle --duration {settings.experiment_duration:g}` then "
+        f"--scenario push-semicircle --duration {settings.experiment_duration:g} --n-casters "
+        f"{settings.experiment_casters} --placement-error "
+        f"{settings.experiment_placement_error:g}` then "
         "`active-caster calibrate rec/log.csv --geometry rec/geometry.toml --plot rec.png` "
-        "(the log in the CSV holds the same numbers to its printed precision)",
+        "(the same log: it prints the `coupled` positions and odometry figures above)",
         f"- part 4: `active-caster compare --agents {','.join(p4['agents'])} --episodes "
         f"{p4['episodes']} --seed {p4['seed']}`",
         "- a larger part 3 (3-6 casters, NEES, cost per update): `active-caster bench estimators`",
@@ -197,7 +209,7 @@ def markdown(settings: DemoSettings, s: dict) -> str:
     return "\n".join(lines)
 
 
-def _part1(settings: DemoSettings, p: dict) -> list[str]:
+def _part1(settings: DemoSettings, p: dict, c: dict) -> list[str]:
     default = p["default_estimator"]
     truth = p["delta_true"]
     rows = ["| estimator | caster | delta_a | delta_b | std (delta_a, delta_b) |",
@@ -223,7 +235,8 @@ def _part1(settings: DemoSettings, p: dict) -> list[str]:
         "layout is off-centre on purpose: a common scale of a layout symmetric about the "
         "reference point does not change the least-squares twist of eq. (1), so the paper's "
         "filter could not see it. The paper's filter estimates one shared (delta_a, delta_b) "
-        "(eq. (7)) with its fictitious parameter noise S (1 mm/sqrt(s)); the default estimator "
+        f"(eq. (7)) with its fictitious parameter noise S ({1e3 * c['paper_drift']:g} "
+        "mm/sqrt(s)); the default estimator "
         f"(`{default}`) estimates every position, shown as its per-caster ratio a_i / a_i*.",
         "",
         *rows,
@@ -239,7 +252,7 @@ def _part1(settings: DemoSettings, p: dict) -> list[str]:
     ]
 
 
-def _part2(settings: DemoSettings, p: dict) -> list[str]:
+def _part2(settings: DemoSettings, p: dict, c: dict) -> list[str]:
     names = list(p["estimators"])
     head = "| caster | nominal [m] | true [m] | " + " | ".join(
         f"{n} [m] (+-std [mm]) | {n} error [mm]" for n in names) + " | nominal error [mm] |"
@@ -266,12 +279,15 @@ def _part2(settings: DemoSettings, p: dict) -> list[str]:
         "## 2. The paper's experiment, in the simulated world (its Figs. 7-11)",
         "",
         f"The pymunk world (the physics, not the kinematic model) with passive, free-rolling "
-        f"casters under the 1.2 m x 0.8 m object (30 kg, 4 casters, each misplaced by up to "
-        f"60 mm), pushed by a scripted operator along a semicircle for {p['duration']:g} s "
+        f"casters under the {_size(c['object_size'])} rectangle ({c['object_mass']:g} kg, "
+        f"{settings.experiment_casters} casters, each misplaced by up to "
+        f"{1e3 * settings.experiment_placement_error:g} mm), pushed by a scripted operator along "
+        f"a semicircle for {p['duration']:g} s "
         f"(`active-caster record`, seed {settings.experiment_seed}); "
         f"{p['excitation']:.2f} rad of turning, largest wheel slip {1e3 * p['max_slip']:.2f} "
         "mm/s. The pose comes from the external sensor only; the estimators never see the "
-        "truth.",
+        "truth. Both run with their defaults (the paper's filter on the positions directly: "
+        "the misplacement is no common scale here).",
         "",
         *rows,
         "",
@@ -286,7 +302,7 @@ def _part2(settings: DemoSettings, p: dict) -> list[str]:
     ]
 
 
-def _part3(settings: DemoSettings, p: dict) -> list[str]:
+def _part3(settings: DemoSettings, p: dict, c: dict) -> list[str]:
     times = list(p["crlb_rms_at"])
     head = ("| estimator | " + " | ".join(f"t = {t} s [mm]" for t in times)
             + " | final max [mm] | final RMS / bound | seconds per log |")
@@ -298,20 +314,23 @@ def _part3(settings: DemoSettings, p: dict) -> list[str]:
         rows.append("| " + " | ".join(cells) + " |")
     rows.append("| Cramer-Rao bound | " + " | ".join(_mm(p["crlb_rms_at"][t]) for t in times)
                 + " | | 1 | |")
-    seeds = ", ".join(map(str, settings.estimator_seeds))
+    seeds = settings.estimator_seeds
+    single = len(seeds) == 1
     return [
         "## 3. Estimators side by side on the same data",
         "",
-        f"{len(settings.estimator_seeds)} kinematic log(s) of {settings.estimator_duration:g} s "
-        f"(seeds {seeds}): the 1.2 m x 0.8 m rectangle on {p['n_casters']} casters misplaced by "
-        f"up to {1e3 * settings.estimator_placement_error:g} mm, pushed with random turns. The "
+        f"{len(seeds)} kinematic log{'' if single else 's'} of {settings.estimator_duration:g} s "
+        f"(seed{'' if single else 's'} {', '.join(map(str, seeds))}): the "
+        f"{_size(c['object_size'])} rectangle on {p['n_casters']} casters misplaced by up to "
+        f"{1e3 * settings.estimator_placement_error:g} mm, pushed with random turns. The "
         "model holds exactly there, so the Cramer-Rao bound applies. Error: the RMS over logs "
         "and casters of |estimate - true| (a distance per caster); bound: "
         "sqrt(mean trace(CRLB) / N), the same RMS of the per-caster bound sqrt(trace of its 2x2 "
-        "block), with the estimators' prior (100 mm per coordinate) included. `batch` is offline "
+        f"block), with the estimators' prior ({1e3 * c['position_prior_std']:g} mm per "
+        "coordinate) included. `batch` is offline "
         "and solves the log so far at doubling times."
         + (" With a single log the error is one draw, which may fall below the bound (a bound on "
-           "the mean square)." if len(settings.estimator_seeds) == 1 else ""),
+           "the mean square)." if single else ""),
         "",
         *rows,
         "",
@@ -320,16 +339,39 @@ def _part3(settings: DemoSettings, p: dict) -> list[str]:
     ]
 
 
+def _context(experiment: Experiment) -> dict:
+    """The library defaults the report describes: sensors, casters, priors, object, env."""
+    from caster_env.config import EnvConfig
+    from caster_env.shapes import DEFAULT_SIZE
+    from estimation.base import NoiseModel
+    from estimation.simulate import SensorSpec
+    from train.bench_estimators import PAPER_DRIFT
+    from train.record_cmd import OBJECT_MASS
+
+    env = EnvConfig()
+    return {
+        "sensors": asdict(SensorSpec()),
+        "geometry": asdict(experiment.recording.geometry),
+        "position_prior_std": NoiseModel().position_prior_std,
+        "paper_drift": PAPER_DRIFT,
+        "object_mass": OBJECT_MASS,
+        "object_size": DEFAULT_SIZE,
+        "env": {key: getattr(env, key) for key in (
+            "shape", "shape_size", "n_casters", "placement_error", "goal_distance", "goal_turn",
+            "success_distance", "success_angle")},
+    }
+
+
 def _estimate_note(agents: dict) -> list[str]:
     """A sentence setting the online estimate's final error against the placement error."""
     if not {"resolved-rate/estimated", "resolved-rate/nominal"} <= set(agents):
         return []
     estimated = agents["resolved-rate/estimated"]["final_estimator_error"]
     nominal = agents["resolved-rate/nominal"]["final_estimator_error"]
-    return [f"The estimator error of `resolved-rate/nominal` is the placement error itself (it "
-            f"drives with the nominal layout): {_mm(nominal)} mm on average, the largest caster "
-            f"per episode; the online estimate that `resolved-rate/estimated` drives with ends "
-            f"{_mm(estimated)} mm from the truth on the same episodes.", ""]
+    return ["The estimator error of `resolved-rate/nominal` is the placement error itself "
+            f"(it drives with the nominal layout): {1e3 * nominal:.1f} mm on average, the largest "
+            "caster per episode; the online estimate that `resolved-rate/estimated` drives with "
+            f"ends {1e3 * estimated:.1f} mm from the truth on the same episodes.", ""]
 
 
 def _sigmas() -> float:
@@ -357,6 +399,10 @@ def _clean(value: object) -> object:
     if isinstance(value, (float, np.floating)):
         return float(value) if math.isfinite(value) else None
     return value
+
+
+def _size(size: Sequence[float]) -> str:
+    return f"{size[0]:g} m x {size[1]:g} m"
 
 
 def _mm(value: float | None) -> str:
