@@ -2,7 +2,7 @@
 
 This is the "real" system the software is tested against, so it is built from rigid bodies and
 contact constraints, never from the kinematic model: of ``estimation.kinematics`` it takes the
-caster dimensions (:class:`~estimation.kinematics.CasterGeometry`) and the angle wrap only.
+caster dimensions (:class:`~estimation.kinematics.CasterGeometry`) only.
 
 Bodies and constraints (DESIGN.md sections 3 and 5):
 
@@ -36,8 +36,10 @@ Bodies and constraints (DESIGN.md sections 3 and 5):
     velocity; no side slip up to the friction limit.
 
   ``N_w`` is the wheel's static share of the weight (:func:`wheel_loads`).
-* Per control step the ground bodies are written once, vectorised, through ``pymunk.batch``, and
-  all bodies are read back the same way; the substeps run inside Chipmunk with no Python per wheel.
+* Per control step the ground bodies are written once through ``pymunk.batch``, and all bodies
+  are read back the same way; the substeps run inside Chipmunk with no Python per wheel. The
+  arithmetic per wheel between those calls is :mod:`caster_env.contacts`, on Python floats; what
+  the accessors derive from a step's state is computed once, when first asked for.
 
 Ground forces are read from the constraints' accumulated impulse vectors (Chipmunk's ``jAcc``;
 pymunk only exposes its length) through a memory layout that is checked at construction.
@@ -59,7 +61,8 @@ from pymunk._chipmunk import ffi
 from pymunk._chipmunk import lib as _cp
 from pymunk.autogeometry import convex_decomposition
 
-from caster_env.scalar import all_finite, wrap
+from caster_env import contacts
+from caster_env.scalar import finite_floats, wrap
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
 from estimation.kinematics import FloatArray
@@ -107,7 +110,7 @@ class CasterWorld:
         self._cog = tuple(body.center_of_gravity)  # [m] object frame
         body.angle = heading0  # angle first: Chipmunk turns a body about its mass centre
         body.position = (x0, y0)
-        links, grounds, contacts, resistance = [], [], [], []
+        links, grounds, joints, resistance = [], [], [], []
         for a, b, phi in zip(*spec.caster_positions.T, spec.initial_phi, strict=True):
             link = pymunk.Body(spec.link_mass, spec.link_mass * self._d**2)  # mass at the wheels
             link.center_of_gravity = (self._s, 0.0)
@@ -128,7 +131,7 @@ class CasterWorld:
                 limit = float(self.traction_limit[i, side])
                 if spec.passive:
                     if side == 0:  # one sideways groove per caster, through the axle centre
-                        contacts.append(self._groove(link, ground, (self._s, 0.0), (1.0, 0.0),
+                        joints.append(self._groove(link, ground, (self._s, 0.0), (1.0, 0.0),
                                                      float(self.traction_limit[i].sum())))
                     if spec.rolling_resistance > 0:
                         resistance.append(self._groove(
@@ -138,8 +141,8 @@ class CasterWorld:
                     joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # see step()
                     joint.max_bias, joint.max_force = 0.0, limit
                     space.add(joint)
-                    contacts.append(joint)
-        self._jacc = _impulse_views(contacts) + _impulse_views(resistance)
+                    joints.append(joint)
+        self._jacc = _impulse_views(joints) + _impulse_views(resistance)
         self._check_body_order([body, *links, *grounds])
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._space_ptr = space._space
@@ -153,7 +156,7 @@ class CasterWorld:
         self._dt_last = spec.physics_dt
         self._read_state()
         if spec.passive:
-            self._omega = self._rolling_rate()
+            self._omega = contacts.rolling_rates(*self._kinematics(), self._r)
 
     def _groove(self, link: pymunk.Body, ground: pymunk.Body, contact: tuple[float, float],
                 direction: tuple[float, float], limit: float) -> pymunk.GrooveJoint:
@@ -192,21 +195,24 @@ class CasterWorld:
         span = n_substeps * dt  # [s]
         passive = self.spec.passive
         if passive:
-            self._ground[:] = self._passive_ground(span)
+            self._ground[:] = contacts.passive_ground(self._contact_positions(),
+                                                      self._kinematics()[1], span)
         else:
             command = ([0.0] * (2 * n) if wheel_rate_commands is None
-                       else _finite(wheel_rate_commands, (n, 2), "wheel_rate_commands"))
-            self._ground[:] = self._driven_ground(command, span, n_substeps)
+                       else finite_floats(wheel_rate_commands, (n, 2), "wheel_rate_commands"))
+            self._ground[:], self._omega = contacts.driven_ground(
+                self._state[1:], command, self._wheel_forces(), self._creep_rate(n_substeps),
+                self.spec.max_wheel_speed, self._r, span)
         np.copyto(self._put_bodies, self._bodies)
         self._batch.write()
 
         body, space = self._body, self._space_ptr
         if wrench is not None:
-            fx, fy, torque = _finite(wrench, (3,), "wrench")
+            fx, fy, torque = finite_floats(wrench, (3,), "wrench")
             lever = body.position - body.local_to_world(body.center_of_gravity)  # mass centre ->
             torque += lever.x * fy - lever.y * fx  # origin, held over the step
         if passive:
-            start, psi_start = self._contact_positions(), [row[0] for row in self._state[1:1 + n]]
+            start, psi_start = self._contact_positions(), [row[0] for row in self._state[1:]]
         for _ in range(n_substeps):
             if wrench is not None:
                 body.force = (fx, fy)
@@ -216,63 +222,15 @@ class CasterWorld:
         self._dt_last = dt
         self._read_state()
         if passive:
-            self._roll_passive(start, psi_start)
+            psi_end = [row[0] for row in self._state[1:]]
+            for k, turned in enumerate(contacts.rolled(start, self._contact_positions(),
+                                                       psi_start, psi_end, self._r)):
+                self._wheel_angle[k] += turned
+            self._omega = contacts.rolling_rates(*self._kinematics(), self._r)
         else:
             angle = self._wheel_angle
             for k, omega in enumerate(self._omega):
                 angle[k] += span * omega
-
-    def _driven_ground(self, command: list[float], span: float, n_substeps: int) -> list[float]:
-        """Ground rows (flat) that make each wheel's contact anchor move at ``r omega e``, less
-        the creep; sets the clipped wheel rates :attr:`_omega`.
-
-        The anchor, 1 m from its ground body's centre turning at ``w_g = sqrt|roll psi_dot|``,
-        moves at ``v_g + w_g z x r_g(t) = roll e_mid + roll psi_dot (t - t_mid) n_mid + O(t^2)``
-        (``roll = r omega`` [m/s], ``e_mid`` the link direction at mid-step).
-        """
-        n, limit, r, half = self.n_casters, self.spec.max_wheel_speed, self._r, 0.5 * span
-        # positions do not matter: the wheel joints constrain velocities only (max_bias = 0)
-        state, forces, rate = self._state, self._wheel_forces(), self._creep_rate(n_substeps)
-        omega, rows = [], []
-        for i in range(n):
-            psi, _, _, _, _, psi_dot = state[1 + i]
-            psi_mid = psi + half * psi_dot
-            c, s = math.cos(psi_mid), math.sin(psi_mid)
-            for k in (2 * i, 2 * i + 1):
-                wanted = command[k]
-                omega_k = -limit if wanted < -limit else (limit if wanted > limit else wanted)
-                roll = r * omega_k
-                turn = roll * psi_dot  # [m/s^2]
-                w_g = math.sqrt(abs(turn))
-                angle = psi_mid - half * w_g
-                if turn < 0:
-                    angle += math.pi
-                speed = roll - math.copysign(w_g, turn)  # [m/s] along e_mid
-                fx, fy = forces[k]
-                rows += (angle, 0.0, 0.0, speed * c - fx * rate[k], speed * s - fy * rate[k],
-                         w_g)
-                omega.append(omega_k)
-        self._omega = omega
-        return rows
-
-    def _passive_ground(self, span: float) -> list[float]:
-        """Ground rows (flat): at rest, unturned, at the contacts' mid-step positions (the
-        grooves' lever arms)."""
-        pos, vel = self._contact_positions(), self._kinematics()[1]
-        rows = []
-        for (px, py), (vx, vy) in zip(pos, vel, strict=True):
-            rows += (0.0, px + 0.5 * span * vx, py + 0.5 * span * vy, 0.0, 0.0, 0.0)
-        return rows
-
-    def _roll_passive(self, start: list[tuple[float, float]], psi_start: list[float]) -> None:
-        """Free-rolling wheels: the rolled distance is the contact's displacement along ``e`` at
-        mid-step (the integrator's own positions, so wheel angles and pose agree)."""
-        r, angle = self._r, self._wheel_angle
-        for k, ((x1, y1), (x0, y0)) in enumerate(zip(self._contact_positions(), start,
-                                                      strict=True)):
-            psi = 0.5 * (psi_start[k // 2] + self._state[1 + k // 2][0])
-            angle[k] += ((x1 - x0) * math.cos(psi) + (y1 - y0) * math.sin(psi)) / r
-        self._omega = self._rolling_rate()
 
     def _creep_rate(self, n_substeps: int) -> list[float]:
         """Creep speed per unit force ``1 / c`` [m/(s N)], wheel by wheel.
@@ -292,55 +250,31 @@ class CasterWorld:
         """One batch read of every body; derived quantities are computed once, when asked for."""
         self._batch.read()
         self._state: list[list[float]] = self._bodies.tolist()  # object, links: floats
-        self._forces: list[tuple[float, float]] | None = None
-        self._motion: tuple[list[tuple[float, float]], list[tuple[float, float]]] | None = None
-        self._positions: list[tuple[float, float]] | None = None
+        self._forces: list[contacts.Vec] | None = None
+        self._motion: tuple[list[contacts.Vec], list[contacts.Vec]] | None = None
+        self._positions: list[contacts.Vec] | None = None
         self._slip: list[float] | None = None
 
-    def _kinematics(self) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
-        """Link directions ``e`` per caster and wheel contact velocities [m/s], (L, R) per caster,
-        world frame (computed once a step)."""
+    def _kinematics(self) -> tuple[list[contacts.Vec], list[contacts.Vec]]:
+        """Link directions and contact velocities (:func:`contacts.contact_motion`), once."""
         if self._motion is None:
-            d = self._d
-            e, vel = [], []
-            for psi, _, _, vx, vy, psi_dot in self._state[1:1 + self.n_casters]:
-                c, s = math.cos(psi), math.sin(psi)
-                e.append((c, s))
-                turn = d * psi_dot  # v = v_cog + w z x (-+ d n) = v_cog +- w d e
-                vel += ((vx + turn * c, vy + turn * s), (vx - turn * c, vy - turn * s))
-            self._motion = e, vel
+            self._motion = contacts.contact_motion(self._state[1:], self._d)
         return self._motion
 
-    def _contact_positions(self) -> list[tuple[float, float]]:
-        """World positions of the wheel contacts [m], (L, R) per caster (computed once a step)."""
+    def _contact_positions(self) -> list[contacts.Vec]:
+        """World positions of the wheel contacts [m] (computed once a step)."""
         if self._positions is None:
-            s, d = self._s, self._d
-            pos = []
-            for (_, x, y, *_), (c, sn) in zip(self._state[1:1 + self.n_casters],
-                                              self._kinematics()[0], strict=True):
-                ax, ay = x + s * c, y + s * sn  # axle centre; contacts at -+ d n, n = (-sn, c)
-                pos += ((ax + d * sn, ay - d * c), (ax - d * sn, ay + d * c))
-            self._positions = pos
+            self._positions = contacts.contact_positions(self._state[1:], self._kinematics()[0],
+                                                         self._s, self._d)
         return self._positions
 
     def _slips(self) -> list[float]:
-        """``|v_contact - r omega e|`` [m/s] per wheel, (L, R) per caster (computed once a step)."""
+        """``|v_contact - r omega e|`` [m/s] per wheel (computed once a step)."""
         if self._slip is None:
-            (e, vel), r, slip = self._kinematics(), self._r, []
-            for k, ((vx, vy), omega) in enumerate(zip(vel, self._omega, strict=True)):
-                c, s = e[k // 2]
-                dx, dy = vx - r * omega * c, vy - r * omega * s
-                slip.append(math.sqrt(dx * dx + dy * dy))
-            self._slip = slip
+            self._slip = contacts.slips(*self._kinematics(), self._omega, self._r)
         return self._slip
 
-    def _rolling_rate(self) -> list[float]:
-        """Spin of free-rolling wheels: the contact's velocity along ``e`` over ``r`` [rad/s]."""
-        e, vel = self._kinematics()
-        return [(vx * e[k // 2][0] + vy * e[k // 2][1]) / self._r
-                for k, (vx, vy) in enumerate(vel)]
-
-    def _wheel_forces(self) -> list[tuple[float, float]]:
+    def _wheel_forces(self) -> list[contacts.Vec]:
         """Ground force on each wheel ``(fx, fy)`` [N], (L, R) per caster, from the impulses
         on the ground bodies over the last substep."""
         if self._forces is None:
@@ -378,14 +312,14 @@ class CasterWorld:
         """``(N, 3)`` TRUE ``(theta_L, theta_R, phi)`` [rad]; wheels accumulated, phi wrapped."""
         heading, angle = self._state[0][0], self._wheel_angle
         return np.array([(angle[2 * i], angle[2 * i + 1], wrap(row[0] - heading))
-                         for i, row in enumerate(self._state[1:1 + self.n_casters])])
+                         for i, row in enumerate(self._state[1:])])
 
     @property
     def joint_rates(self) -> FloatArray:
         """``(N, 3)`` TRUE ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s]."""
         yaw_rate, omega = self._state[0][5], self._omega
         return np.array([(omega[2 * i], omega[2 * i + 1], row[5] - yaw_rate)
-                         for i, row in enumerate(self._state[1:1 + self.n_casters])])
+                         for i, row in enumerate(self._state[1:])])
 
     @property
     def slip(self) -> FloatArray:
@@ -410,12 +344,7 @@ class CasterWorld:
     @property
     def internal_force(self) -> float:
         """How much the wheels fight each other [N]: ``sum |F_wheel| - |sum F_wheel|``."""
-        total = sx = sy = 0.0
-        for fx, fy in self._wheel_forces():
-            total += math.sqrt(fx * fx + fy * fy)
-            sx += fx
-            sy += fy
-        return total - math.sqrt(sx * sx + sy * sy)
+        return contacts.internal_force(self._wheel_forces())
 
     @property
     def motor_power(self) -> float:
@@ -423,10 +352,8 @@ class CasterWorld:
         passive."""
         if self.spec.passive:
             return 0.0
-        e = self._kinematics()[0]
-        return sum(abs(self._r * (fx * e[k // 2][0] + fy * e[k // 2][1]) * omega)
-                   for k, ((fx, fy), omega) in enumerate(zip(self._wheel_forces(), self._omega,
-                                                             strict=True)))
+        return contacts.motor_power(self._kinematics()[0], self._wheel_forces(), self._omega,
+                                    self._r)
 
     @property
     def pivot_points(self) -> FloatArray:
@@ -524,15 +451,3 @@ def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
         offset = _GROOVE_JACC if groove else _PIVOT_JACC
         views.append(words[offset:offset + 2])
     return views
-
-
-def _finite(value: ArrayLike, shape: tuple[int, ...], name: str) -> list[float]:
-    """``value`` checked for its shape and finiteness, as a flat list of floats."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    flat = arr.ravel().tolist()
-    if not all_finite(flat):
-        raise ValueError(f"{name} must be finite")
-    return flat
-

@@ -1,0 +1,142 @@
+"""The world's wheel-ground contacts, once per control step, on Python floats (no pymunk).
+
+:class:`~caster_env.physics.CasterWorld` keeps the bodies; this is the arithmetic between its
+batch reads and writes, a few numbers per wheel (numpy's call overhead would cost more than the
+arithmetic). Wheels are ordered (L, R) per caster; vectors are world-frame ``(x, y)`` tuples.
+A link row is the link body's batch row ``(psi, x, y, vx, vy, psi_dot)``: angle [rad], origin
+(the steering axis) [m], velocity of its mass centre (the axle centre) [m/s], angular velocity
+[rad/s]. ``s``, ``d``, ``r``: caster offset, half track and wheel radius [m].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+Vec = tuple[float, float]
+Link = Sequence[float]
+
+
+def driven_ground(links: Sequence[Link], command: Sequence[float], forces: Sequence[Vec],
+                  creep_rate: Sequence[float], max_speed: float, r: float,
+                  span: float) -> tuple[list[float], list[float]]:
+    """Ground-body rows (flat, ``(angle, x, y, vx, vy, w)`` per wheel) that move each driven
+    wheel's contact anchor at ``r omega e``, less its creep, and the clipped wheel rates.
+
+    The anchor sits 1 m from its ground body's centre, which turns at ``w_g = sqrt|roll
+    psi_dot|`` (``roll = r omega`` [m/s]), so it moves at ``v_g + w_g z x r_g(t) = roll e_mid +
+    roll psi_dot (t - t_mid) n_mid + O(t^2)``: its velocity turns with the link over the step
+    (``e_mid``, ``n_mid``: link direction and its normal at mid-step). The creep is the last
+    substep's ground force times ``creep_rate`` [m/(s N)]. Positions are left at 0: the wheel
+    joints constrain velocities only.
+
+    Args:
+        links: the N link rows.
+        command: ``2N`` commanded wheel rates [rad/s], clipped to ``+-max_speed``.
+        forces: ``2N`` ground forces on the wheels [N].
+        creep_rate: ``2N`` creep speeds per unit force [m/(s N)].
+        max_speed: wheel speed limit [rad/s].
+        r: wheel radius [m].
+        span: the control step [s].
+
+    Returns:
+        ``(rows, omega)``: ``12 N`` floats and the ``2N`` clipped wheel rates [rad/s].
+    """
+    half, omega, rows = 0.5 * span, [], []
+    for i, (psi, _, _, _, _, psi_dot) in enumerate(links):
+        psi_mid = psi + half * psi_dot
+        c, s = math.cos(psi_mid), math.sin(psi_mid)
+        for k in (2 * i, 2 * i + 1):
+            wanted = command[k]
+            omega_k = -max_speed if wanted < -max_speed else (
+                max_speed if wanted > max_speed else wanted)
+            roll = r * omega_k
+            turn = roll * psi_dot  # [m/s^2]
+            w_g = math.sqrt(abs(turn))
+            angle = psi_mid - half * w_g
+            if turn < 0:
+                angle += math.pi
+            speed = roll - math.copysign(w_g, turn)  # [m/s] along e_mid
+            fx, fy = forces[k]
+            rows += (angle, 0.0, 0.0, speed * c - fx * creep_rate[k],
+                     speed * s - fy * creep_rate[k], w_g)
+            omega.append(omega_k)
+    return rows, omega
+
+
+def passive_ground(positions: Sequence[Vec], velocities: Sequence[Vec],
+                   span: float) -> list[float]:
+    """Ground-body rows (flat) of free-rolling wheels: at rest, unturned, at the contacts'
+    mid-step positions (the grooves' lever arms)."""
+    rows: list[float] = []
+    for (px, py), (vx, vy) in zip(positions, velocities, strict=True):
+        rows += (0.0, px + 0.5 * span * vx, py + 0.5 * span * vy, 0.0, 0.0, 0.0)
+    return rows
+
+
+def contact_motion(links: Sequence[Link], d: float) -> tuple[list[Vec], list[Vec]]:
+    """Link directions ``e`` (one per caster) and contact velocities [m/s] (one per wheel):
+    ``v = v_cog + w z x (-+ d n) = v_cog +- w d e`` with ``n`` the left normal of ``e``."""
+    e: list[Vec] = []
+    vel: list[Vec] = []
+    for psi, _, _, vx, vy, psi_dot in links:
+        c, s = math.cos(psi), math.sin(psi)
+        e.append((c, s))
+        turn = d * psi_dot
+        vel += ((vx + turn * c, vy + turn * s), (vx - turn * c, vy - turn * s))
+    return e, vel
+
+
+def contact_positions(links: Sequence[Link], directions: Sequence[Vec], s: float,
+                      d: float) -> list[Vec]:
+    """Contact positions [m]: the axle centre ``p + s e`` -+ ``d n``."""
+    pos: list[Vec] = []
+    for (_, x, y, *_), (c, sn) in zip(links, directions, strict=True):
+        ax, ay = x + s * c, y + s * sn
+        pos += ((ax + d * sn, ay - d * c), (ax - d * sn, ay + d * c))
+    return pos
+
+
+def slips(directions: Sequence[Vec], velocities: Sequence[Vec], omega: Sequence[float],
+          r: float) -> list[float]:
+    """Slip speed of each contact, ``|v_contact - r omega e|`` [m/s]."""
+    out = []
+    for k, ((vx, vy), omega_k) in enumerate(zip(velocities, omega, strict=True)):
+        c, s = directions[k // 2]
+        dx, dy = vx - r * omega_k * c, vy - r * omega_k * s
+        out.append(math.sqrt(dx * dx + dy * dy))
+    return out
+
+
+def rolling_rates(directions: Sequence[Vec], velocities: Sequence[Vec], r: float) -> list[float]:
+    """Spin of free-rolling wheels: the contact velocity along ``e`` over ``r`` [rad/s]."""
+    return [(vx * directions[k // 2][0] + vy * directions[k // 2][1]) / r
+            for k, (vx, vy) in enumerate(velocities)]
+
+
+def rolled(start: Sequence[Vec], end: Sequence[Vec], psi_start: Sequence[float],
+           psi_end: Sequence[float], r: float) -> list[float]:
+    """Wheel angle increments [rad] of free-rolling wheels over a step: each contact's
+    displacement along ``e`` at mid-step, over ``r``."""
+    out = []
+    for k, ((x1, y1), (x0, y0)) in enumerate(zip(end, start, strict=True)):
+        psi = 0.5 * (psi_start[k // 2] + psi_end[k // 2])
+        out.append(((x1 - x0) * math.cos(psi) + (y1 - y0) * math.sin(psi)) / r)
+    return out
+
+
+def internal_force(forces: Sequence[Vec]) -> float:
+    """How much the wheels fight each other [N]: ``sum |F_wheel| - |sum F_wheel|``."""
+    total = sx = sy = 0.0
+    for fx, fy in forces:
+        total += math.sqrt(fx * fx + fy * fy)
+        sx += fx
+        sy += fy
+    return total - math.sqrt(sx * sx + sy * sy)
+
+
+def motor_power(directions: Sequence[Vec], forces: Sequence[Vec], omega: Sequence[float],
+                r: float) -> float:
+    """``sum |tau omega|`` [W] with the wheel torque ``tau = r F.e`` [N m]."""
+    return sum(abs(r * (fx * directions[k // 2][0] + fy * directions[k // 2][1]) * omega_k)
+               for k, ((fx, fy), omega_k) in enumerate(zip(forces, omega, strict=True)))
