@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import inspect
+import os
 import shlex
 import sys
 import time
@@ -90,8 +91,10 @@ def breakdown(
     """Where an env step's time goes: microseconds per step in each component.
 
     Each component's functions are wrapped in a ``perf_counter`` timer for the run (about 0.3 us
-    per wrapped call, so the total is slightly above the unwrapped loop's); ``other`` is the rest
-    of the loop (the env's own glue, Gymnasium's wrappers, resets).
+    per wrapped call, so the total is slightly above the unwrapped loop's). A component's time is
+    exclusive: what a timed function spends in another component's functions counts there (the
+    estimator's work inside a reset is the estimator's). ``other`` is the rest of the loop (the
+    env's own glue, Gymnasium's wrappers).
     """
     import caster_env  # noqa: F401
     from caster_env import env as env_module
@@ -103,17 +106,20 @@ def breakdown(
     env.reset(seed=seed)
     est_cls = type(env.unwrapped._estimator)
     world_reads = ["pose", "joint_angles", "slip", "internal_force"]  # what the env reads
+    views = ["pose", "twist", "positions", "position_std"]  # what the env takes from the estimator
     components = {
         "physics: CasterWorld.step": [(physics.CasterWorld, "step")],
         "physics: state reads": [(physics.CasterWorld, name) for name in world_reads],
         "sensors (encoders, pose)": [(sensors.Encoders, "read"), (sensors.PoseSensor, "sample")],
         f"estimator predict ({est_cls.__name__})": [(est_cls, "predict")],
         f"estimator update ({est_cls.__name__})": [(est_cls, "update")],
+        "estimator views (pose, twist, positions)": [(est_cls, name) for name in views],
         "observation": [(env_module.ActiveCasterEnv, "_observation")],
-        "info dict (world reads excluded)": [(env_module.ActiveCasterEnv, "_info")],
+        "info dict": [(env_module.ActiveCasterEnv, "_info")],
         "reward": [(env_module, "reward_terms"), (env_module, "total_reward")],
         "action -> wheel commands": [(env_module.ActiveCasterEnv, "_set_action"),
                                      (env_module.ActiveCasterEnv, "_wheel_commands")],
+        "reset (new world, estimator)": [(env_module.ActiveCasterEnv, "reset")],
     }
     with _timers(components) as seconds:
         start = time.perf_counter()
@@ -123,7 +129,6 @@ def breakdown(
                 env.reset()
         total = time.perf_counter() - start
     env.close()
-    seconds["info dict (world reads excluded)"] -= seconds.pop("_info world reads", 0.0)
     out = {"total": 1e6 * total / steps}
     out.update({label: 1e6 * seconds[label] / steps for label in components})
     out["other"] = out["total"] - sum(out[label] for label in components)
@@ -134,27 +139,22 @@ def breakdown(
 def _timers(
     components: dict[str, list[tuple[object, str]]],
 ) -> Iterator[dict[str, float]]:
-    """Wrap each ``(owner, attribute)`` (function, method or property) in a timer adding to its
-    component's seconds; world reads made inside ``_info`` are also counted apart."""
+    """Wrap each ``(owner, attribute)`` (function, method or property) in a timer adding its
+    exclusive time (less that of timed calls inside it) to its component's seconds."""
     seconds = dict.fromkeys(components, 0.0)
-    seconds["_info world reads"] = 0.0
-    inside_info = [False]
+    inner = [0.0]  # time of the timed calls inside the running one
     saved = []
 
     def timed(fn: Callable[..., object], label: str) -> Callable[..., object]:
         def wrapper(*args: object, **kwargs: object) -> object:
-            if label == "info dict (world reads excluded)":
-                inside_info[0] = True
+            outer, inner[0] = inner[0], 0.0
             begin = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
                 spent = time.perf_counter() - begin
-                seconds[label] += spent
-                if label == "physics: state reads" and inside_info[0]:
-                    seconds["_info world reads"] += spent
-                if label == "info dict (world reads excluded)":
-                    inside_info[0] = False
+                seconds[label] += spent - inner[0]
+                inner[0] = outer + spent
 
         return wrapper
 
@@ -189,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             ratio = row.steps_per_second / reference.steps_per_second
             print(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f}")
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"load average (1, 5, 15 min) at the end: {load} on {os.cpu_count()} cores")
     if args.profile is not None:
         parts = breakdown(args.profile, args.steps, args.estimator, args.seed)
         total = parts.pop("total")
