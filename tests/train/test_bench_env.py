@@ -1,6 +1,7 @@
 """The env benchmark runs end to end and prints its figures (speed is shown, never asserted)."""
 
 import argparse
+import time
 
 import pytest
 
@@ -33,3 +34,24 @@ def test_breakdown_parts_add_up_to_the_total():
 def test_bench_env_rejects_bad_arguments():
     with pytest.raises(ValueError, match="--casters value in 1..8"):
         bench_env.run(parse(["--casters", "9"]))
+
+
+def test_timers_count_a_nested_call_in_its_own_component_only():
+    class Probe:
+        def outer(self):
+            time.sleep(0.002)
+            return self.inner() + 1
+
+        def inner(self):
+            time.sleep(0.003)
+            return 1
+
+    components = {"outer": [(Probe, "outer")], "inner": [(Probe, "inner")]}
+    with bench_env._timers(components) as seconds:
+        start = time.perf_counter()
+        assert Probe().outer() == 2
+        wall = time.perf_counter() - start
+    # exclusive times: each at least its own sleep, together no more than the call took
+    assert seconds["outer"] >= 0.002 and seconds["inner"] >= 0.003
+    assert seconds["outer"] + seconds["inner"] <= wall
+    assert Probe.outer.__name__ == "outer"  # the originals are back
