@@ -1,26 +1,43 @@
-"""The project's default estimator: one EKF in which the encoder rates are measurements too.
+"""The project's default estimator: one EKF in which every module's encoders are measurements.
 
 The paper (Ohara, Lee, Okamoto, eqs. (3)-(13)) turns the encoders into one least-squares twist
 and compares the dead-reckoned pose with the external sensor; the redundancy between the casters
-is lost. Here every module's own three encoders are a measurement of the object twist through
-that module's unknown position (DESIGN.md section 3):
+is lost. Here every module's own three encoders measure the object's motion through that
+module's unknown position (DESIGN.md section 3), fused once per interval (``fusion_interval``,
+and always when a pose sample arrives). Over an interval, module i's increment
+(:func:`~estimation.kinematics.module_increments`) obeys exactly, for a rigid object,
 
-    z_i = (v_Px, v_Py, w)_i = h_i(x) = (vx - w b_i, vy + w a_i, w)
+    D_i = (Ux - Uw b_i, Uy + Uw a_i, Uw) = A(a_i, b_i) U,   U = integral of the object twist
 
-so whenever the object turns, the casters' positions relative to each other follow from the
-encoders alone, and only their common offset from the object's reference point needs the pose
-sensor. State ``x = (X, Y, Phi, vx, vy, w, a_0, b_0, ..., a_{N-1}, b_{N-1})``.
+and its error is the quantisation of the interval's first and last readings only (the
+intermediate ones cancel) plus a slip allowance (:meth:`NoiseModel.module_increment_covariance`).
+``U`` is a nuisance without a process model: ``u_i = A_i^-1 D_i = U + Uw (-db_i, da_i, 0) + n_i``
+(``da, db``: position errors) makes every module a direct measurement of ``U``, so the
+differences ``u_i - u_ref`` measure the positions relative to each other (3N - 3 equations,
+exact elimination of ``U``), and the weighted mean of the ``u_i`` is ``U``, whose error
+``-Gamma e_p - L n`` carries the positions into the pose integrated over the interval (eq. (4),
+midpoint heading), where the pose sensor sees their common offset. State
+``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1})`` at the last fusion.
 
-Per encoder interval:
+Per fusion:
 
-1. twist random walk (``acceleration_std``), positions constant up to ``position_drift_std``;
-2. the N module measurements of the interval (``R_i = M(phi) sigma^2 M(phi)^T``), with a
-   per-caster residual check against wheel slip;
-3. the pose integrated with the interval's twist (eq. (4)), ``P = F P F^T``.
+1. the module differences ``y = u_i - u_ref``, ``H = d y / d x``, ``R = Q_i + Q_ref``, EKF update;
+   their NIS is the slip check: mutually inconsistent encoders (wheel slip, tyre creep at hard
+   acceleration, casters fighting) fail the chi-square gate (``gate_probability``, 3N - 3 dof).
+   Then the one module whose removal makes the others consistent is left out of the interval
+   (counted in :attr:`~CoupledEstimator.slipped`); if none does, the positions are not updated
+   at all, and ``U`` keeps the noise scaled by the observed scatter (NIS per dof), so the pose
+   is still dead-reckoned with honest uncertainty and tracked by the pose sensor (counted in
+   :attr:`~CoupledEstimator.inconsistent`);
+2. ``U = sum L_i u_i`` with ``L_i = (sum W)^-1 W_i``, ``W_i = Q_i^-1`` over the modules used;
+3. the pose step ``x = f(x, U)``, ``P = T P T^T + B cov(L n) B^T`` with
+   ``T = [[F, -B Gamma], [0, I]]``; the positions drift by ``position_drift_std``.
 
 Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 
-Hand-written numpy on preallocated arrays (filterpy's class methods deep-copy ``z`` and cost more
+Between fusions the readings are only stored (the cost per sample is a copy); :attr:`pose` and
+:attr:`twist` dead-reckon the readings since the last fusion with the current positions.
+Hand-written numpy on small dense arrays (filterpy's class methods deep-copy ``z`` and cost more
 than the whole step here); the vocabulary is filterpy's and each equation is written above the
 line computing it.
 """
@@ -32,22 +49,25 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
+from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
     integrate_pose_step,
-    module_motion_matrix,
+    module_increments,
     wrap_angle,
 )
 
-_POSE, _TWIST = slice(0, 3), slice(3, 6)
-_INITIAL_TWIST_STD = 1.0  # [m/s, rad/s] the object may already move at the first reading
+_POSE = slice(0, 3)
+_MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
+_CONVERGED = 1e-4  # [m] position change below which relinearising changes nothing that matters
+# (the neglected second-order term is ~ yaw noise 3e-4 rad x 1e-4 m, far below the 1e-5 m noise)
 
 
 class CoupledEstimator(CasterEstimator):
-    """EKF over pose, twist and all caster positions, fusing every module's encoders.
+    """EKF over the pose and all caster positions, fusing every module's encoders per interval.
 
     Args:
         geometry: caster dimensions.
@@ -55,9 +75,15 @@ class CoupledEstimator(CasterEstimator):
         noise: sensor and prior assumptions.
         initial_pose: ``(3,)`` known starting pose (given the pose sensor's uncertainty);
             ``None`` takes the first pose sample.
-        slip_check: with N >= 3, drop for one interval the measurement of the module whose
-            post-fit residual is worst when it is beyond the chi-square gate (wheel slip);
-            counted in :attr:`slipped`.
+        fusion_interval: the encoders are fused when their readings span this long [s] (to
+            the nearest sample), and whenever a pose sample arrives; 0 fuses every sample.
+            Longer intervals cost less and lose nothing to quantisation; they are bounded by
+            the midpoint heading of the pose step and by how long a slip spoils a measurement.
+        slip_check: test the modules' mutual consistency every fusion (see the module
+            docstring): drop the one module that explains a failure (N >= 3, counted in
+            :attr:`slipped`) or, if none does, update no position from that interval and
+            inflate its motion noise by the observed scatter (counted in :attr:`inconsistent`).
+            ``False`` fuses every module always.
     """
 
     name = "coupled"
@@ -69,137 +95,79 @@ class CoupledEstimator(CasterEstimator):
         noise: NoiseModel | None = None,
         initial_pose: ArrayLike | None = None,
         *,
+        fusion_interval: float = 0.1,
         slip_check: bool = True,
     ) -> None:
         super().__init__(geometry, nominal, noise, initial_pose)
+        if isinstance(fusion_interval, bool) or not isinstance(
+            fusion_interval, (int, float, np.floating, np.integer)
+        ) or not (math.isfinite(fusion_interval) and fusion_interval >= 0):
+            raise ValueError(
+                f"fusion_interval must be a non-negative number of seconds, got {fusion_interval!r}"
+            )
         n = self.n_casters
-        self.dim_x = 6 + 2 * n
-        self.dim_z = 3 * n
+        self.dim_x = 3 + 2 * n
+        self.fusion_interval = float(fusion_interval)
         self.slip_check = bool(slip_check)
-        self.slipped: int = 0  # module-intervals dropped by the slip check
-        self.x: FloatArray = np.zeros(self.dim_x)
-        self.x[6:] = self.nominal.ravel()
-        self.P: FloatArray = np.diag(
-            [0.0] * 3 + [_INITIAL_TWIST_STD**2] * 3 + [self.noise.position_prior_std**2] * 2 * n
-        )
+        self.slipped: int = 0  # module-intervals left out by the slip check
+        self.inconsistent: int = 0  # intervals whose modules updated no position
+        self.fusions: int = 0  # intervals fused
+        self.position_restarts: int = 0  # module positions set back to the prior variance
+        self._failures = np.zeros(n, dtype=int)  # intervals in a row each module was left out
+        self.x: FloatArray = np.concatenate([np.zeros(3), self.nominal.ravel()])
+        self.P: FloatArray = np.diag([0.0] * 3 + [self.noise.position_prior_std**2] * 2 * n)
         self.R_pose = self.noise.pose_covariance
         self._started = False
         if self.initial_pose is not None:
             self._restart_pose(self.initial_pose)
         self._I = np.eye(self.dim_x)
-        self._F = np.eye(self.dim_x)
-        self._H = np.zeros((self.dim_z, self.dim_x))
-        rows = 3 * np.arange(n)
-        self._H[rows, 3] = self._H[rows + 1, 4] = self._H[rows + 2, 5] = 1.0
-        # H entries that depend on the state, H.flat[_h_index] = x[_h_source] * _h_sign:
-        # H[3i, w] = -b_i, H[3i + 1, w] = a_i, H[3i, b_i] = -w, H[3i + 1, a_i] = w.
-        cols_a, cols_b, cols_w = 6 + 2 * np.arange(n), 7 + 2 * np.arange(n), np.full(n, 5)
-        self._h_index = np.concatenate(
-            [rows * self.dim_x + 5, (rows + 1) * self.dim_x + 5, rows * self.dim_x + cols_b,
-             (rows + 1) * self.dim_x + cols_a]
-        )
-        self._h_source = np.concatenate([cols_b, cols_a, cols_w, cols_w])
-        self._h_sign = np.repeat([-1.0, 1.0, -1.0, 1.0], n)
-        self._R = np.zeros((self.dim_z, self.dim_z))
-        # writable (N, 3, 3) view of the diagonal blocks of R
-        item = self._R.itemsize
-        self._R_blocks = np.lib.stride_tricks.as_strided(
-            self._R, (n, 3, 3), (3 * (self.dim_z + 1) * item, self.dim_z * item, item)
-        )
-        # [P H^T]^T and y side by side: one solve with S gives K^T and S^-1 y
-        self._rhs = np.empty((self.dim_z, self.dim_x + 1))
-        # Q: diagonal, twist random walk [m^2/s^3] and parameter drift [m^2/s], per second
-        self._q_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
-        self._q_rate = np.array(
-            [self.noise.acceleration_std**2] * 3 + [self.noise.position_drift_std**2] * 2 * n
-        )
-        self._per_module = np.repeat(np.eye(n), 3, axis=0)  # (3N, N): sums each module's rows
-        self._gate = self.noise.gate
+        self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
+        # readings since the last fusion (row 0: the one fused last), and the time they span
+        self._readings = np.empty((16, 3 * n))
+        self._rows = 0
+        self._span = 0.0  # [s]
+        # the last fusion's U, its duration and its weights L_i (for dead reckoning after it)
+        self._increment = np.zeros(3)
+        self._increment_span = 0.0  # [s]
+        self._weights = np.repeat(np.eye(3)[None] / n, n, axis=0)
+        self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
+        self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
+        self._no_innovation.flags.writeable = False
+        p = self.noise.gate_probability
+        self._gates = {
+            m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1))) for m in range(2, n + 1)
+        }
+
+    # ---- filter steps ---------------------------------------------------------------------
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
-        """Fuse the encoders of the interval ending now and dead-reckon the pose over it."""
-        step = self.encoder_step(encoders, dt)
-        if step is None:
+        """Store one encoder reading; fuse the interval when it spans ``fusion_interval``."""
+        reading = self.check_encoders(encoders)
+        if self._rows == 0:  # the first reading only starts the first interval
+            self._readings[0] = reading
+            self._rows = 1
             return
-        rates, phi_mid = step
-        dt = float(dt)
-        # (1) twist random walk, positions (nearly) constant: P = P + Q
-        self.P.flat[self._q_index] += self._q_rate * dt
-        # (2) module measurements z_i = M(phi_i) rates_i, R_i = sigma^2 M M^T
-        M = module_motion_matrix(self.geometry, phi_mid)
-        z = (M @ rates[:, :, None]).ravel()
-        self._R_blocks[...] = self.noise.joint_rate_std(dt) ** 2 * M @ M.transpose(0, 2, 1)
-        keep = self._fuse_modules(z, self._R)
-        if keep is not None:
-            self._fuse_modules(z[keep], self._R[np.ix_(keep, keep)], keep)
-        # (3) pose step of eq. (4): x = f(x), P = F P F^T
-        if self._started:
-            x, F = self.x, self._F
-            x[_POSE], F[_POSE, _POSE], F[_POSE, _TWIST] = integrate_pose_step(
-                x[_POSE], x[_TWIST], dt
-            )
-            self.P = F @ self.P @ F.T
-
-    def _fuse_modules(
-        self, z: FloatArray, R: FloatArray, rows: np.ndarray | None = None
-    ) -> np.ndarray | None:
-        """EKF update with the module measurements (all of them, or the given rows).
-
-        Returns the rows to keep when a module fails the slip check (nothing is changed then,
-        and the update must be repeated with those rows), else ``None``.
-        """
-        x, P, H = self.x, self.P, self._H
-        # H: d h_i / d(vx, vy, w) = [[1, 0, -b_i], [0, 1, a_i], [0, 0, 1]],
-        #    d h_i / d(a_i, b_i) = [[0, -w], [w, 0], [0, 0]]
-        H.flat[self._h_index] = x[self._h_source] * self._h_sign
-        rhs = self._rhs
-        if rows is not None:
-            H, rhs = H[rows], rhs[rows]
-        # y = z - h(x), h(x) = (vx - w b_i, vy + w a_i, w) = H[:, twist] (vx, vy, w)
-        y = z - H[:, _TWIST] @ x[_TWIST]
-        PHT = P @ H.T
-        # S = H P H^T + R
-        S = H @ PHT + R
-        rhs[:, :-1], rhs[:, -1] = PHT.T, y
-        # K^T = S^-1 H P,  u = S^-1 y  (Cholesky solve; S is SPD while P is)
-        _, solution, info = dposv(S, rhs)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"innovation covariance S not positive definite ({info})")
-        KT, u = solution[:, :-1], solution[:, -1]
-        if rows is None and self.slip_check:
-            keep = self._slip_rows(R @ u, u)
-            if keep is not None:
-                return keep
-        # x = x + K y = x + P H^T S^-1 y
-        self.x = x + PHT @ u
-        # P = P - K S K^T = P - K H P, symmetrised
-        P = P - KT.T @ PHT.T
-        self.P = 0.5 * (P + P.T)
-        return None
-
-    def _slip_rows(self, e: FloatArray, u: FloatArray) -> np.ndarray | None:
-        """Rows without the worst module, if its post-fit residual fails the gate (N >= 3).
-
-        ``e = R S^-1 y`` is the post-fit residual ``z - h(x+)`` of the linearised update; the
-        statistic ``e_i^T R_i^-1 e_i = e_i . (S^-1 y)_i`` (R is block-diagonal) uses ``R_i`` for
-        the residual covariance, which bounds the true one from above, so good modules are
-        rarely dropped.
-        """
-        stat = (e * u) @ self._per_module
-        worst = int(np.argmax(stat))
-        if stat[worst] <= self._gate or self.n_casters < 3:
-            return None
-        # one slipping module drags the fit and inflates the others' residuals: drop the worst
-        self.slipped += 1
-        return np.delete(np.arange(self.dim_z), np.s_[3 * worst : 3 * worst + 3])
+        dt = self.check_dt(dt)
+        if self._rows == self._readings.shape[0]:
+            self._readings = np.concatenate([self._readings, np.empty_like(self._readings)])
+        self._readings[self._rows] = reading
+        self._rows += 1
+        self._span += dt
+        self._current = None
+        if self._span + 0.5 * dt >= self.fusion_interval:
+            self._fuse()
 
     def update(self, pose: ArrayLike | None) -> bool:
-        """Fuse one external pose sample (``H = [I 0]``); ``None`` is a skip."""
+        """Fuse the encoders up to now, then one external pose sample (``H = [I 0]``);
+        ``None`` is a skip."""
         if pose is None:
-            self.y = np.full(3, np.nan)
+            self.y = self._no_innovation
             self.nis = math.nan
             return False
         z = self.check_pose(pose)
+        if self._rows > 1:
+            self._fuse()
+        self._current = None
         if not self._started:
             self._restart_pose(z)
             self.y, self.nis = np.zeros(3), math.nan
@@ -226,6 +194,165 @@ class CoupledEstimator(CasterEstimator):
         self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
         return True
 
+    def _fuse(self) -> None:
+        """Fuse the stored interval: module differences, slip check, pose step (module doc)."""
+        n, readings, span = self.n_casters, self._readings[: self._rows], self._span
+        offset = self.noise.steering_offset
+        D = module_increments(self.geometry, readings, offset)
+        R = self.noise.module_increment_covariance(
+            self.geometry, readings[0, 2::3] + offset, readings[-1, 2::3] + offset, D, span
+        )
+        prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
+        used, scale, fit = np.arange(n), 1.0, None
+        if n >= 2:
+            nis, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
+            if fit is None:
+                used, fit, scale = self._isolate_slip(D, prior, nis)
+        if fit is not None:
+            self.x, self.P, W = fit
+        else:
+            W = prior[2]
+        self._count_failures(used, fit is not None)
+        # U = sum L_i u_i, L_i = (sum W)^-1 W_i over the modules used, at the updated positions
+        u = _reference_increments(self.x[3:].reshape(n, 2), D)
+        cov_u = np.linalg.inv(W[used].sum(axis=0))
+        L = np.zeros((n, 3, 3))
+        L[used] = cov_u @ W[used]
+        U = np.einsum("nij,nj->i", L, u)
+        if fit is None and n >= 2 and self.slip_check:
+            # no consistent modules: U is the mean of encoders that disagree. Its error is the
+            # quantisation scaled by the excess scatter (NIS per dof), plus the modules' own
+            # scatter around it (modules fighting each other err together, not independently)
+            spread = u - U
+            cov_u = scale * cov_u + spread.T @ spread / (n - 1)
+        if self._started:
+            # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
+            gamma = np.empty((3, n, 2))
+            gamma[:, :, 0], gamma[:, :, 1] = U[2] * L[:, :, 1].T, -U[2] * L[:, :, 0].T
+            pose, F, B = integrate_pose_step(self.x[_POSE], U, 1.0)
+            T = self._I.copy()
+            T[_POSE, _POSE], T[_POSE, 3:] = F, -B @ gamma.reshape(3, -1)
+            # x = f(x, U);  P = T P T^T + B cov(L n) B^T
+            self.x[_POSE] = pose
+            P = T @ self.P @ T.T
+            P[_POSE, _POSE] += B @ cov_u @ B.T
+            self.P = P
+        self.P.flat[self._drift_index] += self.noise.position_drift_std**2 * span
+        self._increment, self._increment_span, self._weights = U, span, L
+        self._readings[0] = readings[-1]
+        self._rows, self._span, self._current = 1, 0.0, None
+        self.fusions += 1
+
+    def _fit(
+        self,
+        used: np.ndarray,
+        D: FloatArray,
+        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+        gate: float,
+    ) -> tuple[float, tuple[FloatArray, FloatArray, FloatArray] | None]:
+        """Iterated EKF update with the differences of the modules ``used``, if they pass.
+
+        The model is bilinear in ``U`` and the positions, and the first intervals move the
+        positions by up to the prior spread: one linearisation at the prior leaves a misfit
+        that later intervals see as slip, so an accepted update is relinearised at its own
+        result (Gauss-Newton) until the positions move by less than ``_CONVERGED``.
+
+        Args:
+            used: indices of the modules.
+            D: ``(N, 3)`` module increments.
+            prior: :func:`_linearisation` at the current state.
+            gate: NIS beyond which the modules are inconsistent (no update is computed).
+
+        Returns:
+            ``(nis, fit)``: the NIS of the differences at the current state (chi-square with
+            ``3 (m - 1)`` dof for ``m`` consistent modules) and ``(x, P, W)``, the updated
+            state and the modules' weights there, or ``None`` beyond the gate.
+        """
+        x_hat, P, R = self.x, self.P, prior[3]
+        ref, others = used[-1], used[:-1]
+        m = others.size
+        rows = 3 * np.arange(m)
+        x_lin, (u, Q, W, _) = x_hat, prior
+        for iteration in range(_MAX_ITERATIONS):
+            if iteration:
+                u, Q, W, _ = _linearisation(x_lin[3:].reshape(-1, 2), D, R)
+            # linearisation of Uw: the weighted mean of these modules
+            w = dposv(W[used].sum(axis=0), np.einsum("nij,nj->i", W[used], u[used]))[1][2]
+            # H: d(u_i - u_ref)/d(a, b) = Uw [[0, -1], [1, 0], [0, 0]] (+ for i, - for ref)
+            H = np.zeros((3 * m, self.dim_x))
+            H[rows, 4 + 2 * others], H[rows + 1, 3 + 2 * others] = -w, w
+            H[rows, 4 + 2 * ref], H[rows + 1, 3 + 2 * ref] = w, -w
+            # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
+            y = (u[others] - u[ref]).ravel() - H @ (x_hat - x_lin)
+            # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
+            Rd = np.tile(Q[ref], (m, m))
+            Rd.reshape(m, 3, m, 3)[np.arange(m), :, np.arange(m), :] += Q[others]
+            PHT = P @ H.T
+            # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]  (Cholesky: S is SPD while P is)
+            S = H @ PHT + Rd
+            _, solution, info = dposv(S, np.column_stack([PHT.T, y]))
+            if info != 0:
+                raise np.linalg.LinAlgError(f"innovation covariance S not positive definite "
+                                            f"({info})")
+            if not iteration:
+                # NIS = y^T S^-1 y at the current state: the slip check
+                nis = float(y @ solution[:, -1])
+                if nis > gate:
+                    return nis, None
+            # x = x_hat + K y
+            x_next = x_hat + PHT @ solution[:, -1]
+            moved = np.abs(x_next[3:] - x_lin[3:]).max()
+            x_lin = x_next
+            if moved < _CONVERGED:
+                break
+        # P = P - K S K^T = P - P H^T S^-1 H P, symmetrised
+        P = P - PHT @ solution[:, :-1]
+        return nis, (x_lin, 0.5 * (P + P.T), W)
+
+    def _isolate_slip(
+        self,
+        D: FloatArray,
+        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+        nis: float,
+    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None, float]:
+        """The modules to use, their update (``None``: none) and the noise scale of ``U``,
+        after the modules failed the slip check with ``nis``.
+
+        Leave-one-out: the module whose removal gives the smallest NIS is dropped if the others
+        then pass the gate (N >= 3). Otherwise all modules give ``U``, no position is updated,
+        and the noise of ``U`` is scaled by the NIS per degree of freedom (Birge ratio).
+        """
+        n = self.n_casters
+        if n >= 3:
+            everyone = np.arange(n)
+            trials = [self._fit(np.delete(everyone, j), D, prior, self._gates[n - 1])
+                      for j in range(n)]
+            passed = [j for j, trial in enumerate(trials) if trial[1] is not None]
+            if passed:
+                best = min(passed, key=lambda j: trials[j][0])
+                self.slipped += 1
+                return np.delete(everyone, best), trials[best][1], 1.0
+        self.inconsistent += 1
+        return np.arange(n), None, max(1.0, nis / (3 * (n - 1)))
+
+    def _count_failures(self, used: np.ndarray, updated: bool) -> None:
+        """Runs of intervals in which each module was left out (all, when none was used).
+
+        A module failing :attr:`restart_after` intervals in a row is more likely placed wrongly
+        with too small a variance (after an undetected slip) than slipping all along: its
+        coordinates' variances are raised back to the prior (a PSD addition, so ``P`` stays an
+        honest bound), and the next clean intervals place it again. Counted in
+        :attr:`position_restarts`.
+        """
+        self._failures += 1
+        if updated:
+            self._failures[used] = 0
+        for i in np.flatnonzero(self._failures >= self.restart_after):
+            index = self._drift_index[2 * i : 2 * i + 2]
+            self.P.flat[index] = np.maximum(self.P.flat[index], self.noise.position_prior_std**2)
+            self._failures[i] = 0
+            self.position_restarts += 1
+
     def _restart_pose(self, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
         self.x[_POSE] = z
@@ -233,28 +360,80 @@ class CoupledEstimator(CasterEstimator):
         self.P[_POSE, _POSE] = self.R_pose
         self._started = True
 
+    def _dead_reckoned(self) -> tuple[FloatArray, FloatArray]:
+        """``(pose, twist)`` now: the last fusion's pose moved by the readings since, with the
+        current positions and the last fusion's module weights."""
+        if self._current is None:
+            if self._rows >= 2:
+                readings = self._readings[: self._rows]
+                D = module_increments(self.geometry, readings, self.noise.steering_offset)
+                a_inv = _reference_maps(self.x[3:].reshape(self.n_casters, 2))
+                U = np.einsum("nij,njk,nk->i", self._weights, a_inv, D)
+                span = self._span
+            else:
+                U, span = self._increment, self._increment_span
+            if not self._started:
+                pose = np.full(3, np.nan)
+            elif self._rows >= 2:
+                pose = integrate_pose_step(self.x[_POSE], U, 1.0)[0]
+            else:
+                pose = self.x[_POSE].copy()
+            pose[2] = wrap_angle(pose[2])
+            self._current = pose, (U / span if span > 0 else np.zeros(3))
+        return self._current
+
+    # ---- views ----------------------------------------------------------------------------
+
     @property
     def positions(self) -> FloatArray:
-        return self.x[6:].reshape(self.n_casters, 2).copy()
+        return self.x[3:].reshape(self.n_casters, 2).copy()
 
     @property
     def position_std(self) -> FloatArray:
-        return np.sqrt(np.diag(self.P)[6:]).reshape(self.n_casters, 2)
+        return np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
 
     @property
     def position_covariance(self) -> FloatArray:
         """``(2N, 2N)`` full covariance of ``positions.ravel()`` [m^2]."""
-        return self.P[6:, 6:].copy()
+        return self.P[3:, 3:].copy()
 
     @property
     def pose(self) -> FloatArray:
-        """World pose, heading wrapped to (-pi, pi]; NaN before the first pose sample."""
-        if not self._started:
-            return np.full(3, np.nan)
-        out = self.x[_POSE].copy()
-        out[2] = wrap_angle(out[2])
-        return out
+        """World pose now (dead-reckoned since the last fusion), heading wrapped to (-pi, pi];
+        NaN before the first pose sample."""
+        return self._dead_reckoned()[0].copy()
 
     @property
     def twist(self) -> FloatArray:
-        return self.x[_TWIST].copy()
+        """Mean object-frame twist since the last fusion (of the last fused interval just after
+        one) [m/s, m/s, rad/s]."""
+        return self._dead_reckoned()[1].copy()
+
+
+def _reference_increments(positions: FloatArray, D: FloatArray) -> FloatArray:
+    """``u_i = A_i^-1 D_i`` per module, ``(N, 3)``: the reference point's increment told by
+    module i's increment ``D_i`` if it sits at ``positions[i]``."""
+    return np.einsum("nij,nj->ni", _reference_maps(positions), D)
+
+
+def _linearisation(
+    positions: FloatArray, D: FloatArray, R: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """What the modules say about ``U`` if they sit at ``positions``: ``(u, Q, W, R)`` with
+    ``u_i = A_i^-1 D_i`` ``(N, 3)``, its noise ``Q_i = A_i^-1 R_i A_i^-T`` and weight
+    ``W_i = Q_i^-1`` ``(N, 3, 3)``, and the increments' own noise ``R``."""
+    a_inv = _reference_maps(positions)
+    Q = a_inv @ R @ a_inv.transpose(0, 2, 1)
+    return np.einsum("nij,nj->ni", a_inv, D), Q, np.linalg.inv(Q), R
+
+
+def _reference_maps(positions: FloatArray) -> FloatArray:
+    """``A_i^-1`` per module, ``(N, 3, 3)``: module increment -> reference point increment.
+
+    ``A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)`` (the rigid-body lever arm of DESIGN.md section 3,
+    integrated over the interval), so ``A^-1 D = (Dx + Dw b, Dy - Dw a, Dw)``.
+    """
+    out = np.zeros((positions.shape[0], 3, 3))
+    out[:, 0, 0] = out[:, 1, 1] = out[:, 2, 2] = 1.0
+    out[:, 0, 2], out[:, 1, 2] = positions[:, 1], -positions[:, 0]
+    return out

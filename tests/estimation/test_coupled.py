@@ -88,7 +88,10 @@ def test_wheel_slip_is_detected_and_dropped(make, sim, replay_log):
     )
     est = make("coupled")
     replay_log(est, slipped)
-    assert 45 <= est.slipped <= 55  # the 50 slipping intervals, give or take the edges
+    # the 0.5 s of slip lie in 5 fusion intervals (0.1 s, the pose period), give or take one at
+    # either edge; one module is left out of each, the others still place the casters
+    assert 4 <= est.slipped <= 7
+    assert est.inconsistent == 0
     assert np.abs(est.positions - run.true_positions).max() <= 0.003
     blind = make("coupled", slip_check=False)
     replay_log(blind, slipped)
