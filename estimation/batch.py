@@ -1,16 +1,19 @@
 """Offline reference estimator: maximum-likelihood caster positions from a whole log.
 
-The model (unknowns, residuals, noise) is :mod:`estimation.batch_model`, the maximum-likelihood
-problem of the noise model the filters assume, so its optimum is the reference.
+The model (unknowns, residuals, noise) is :mod:`estimation.batch_model`: the filters' interval
+measurements (:mod:`estimation.intervals`) with the boundary readings shared by consecutive
+intervals modelled exactly, so its optimum is the reference and its covariance the Cramer-Rao
+bound of that model at the estimate.
 
 Solver: variable projection. ``scipy.optimize.least_squares`` runs over the 2N positions only; for
-each trial ``p`` the poses are solved by Gauss-Newton with a banded Cholesky factor (O(T)), and
-the reduced Jacobian is ``(I - P_n) J_p`` (Kaufman), the same Schur complement that gives the
-covariance and the Cramer-Rao bound. Chosen for speed: the outer problem has 2N unknowns and
-converges in a handful of iterations, each costing a few banded factorisations; a 30 s, 100 Hz,
-N = 4 log solves in 0.7-1.5 s (``active-caster bench estimators``). Handing all 3T + 2N unknowns
-to ``least_squares`` instead leaves only its iterative sparse path (``tr_solver="lsmr"``) on a
-chain-conditioned system: on the same log it had not converged after 200 evaluations (47 s).
+each trial ``p`` the nuisance (boundary poses and boundary readings' errors) is solved by
+Gauss-Newton with a banded Cholesky factor (O(L)), and the reduced Jacobian is ``(I - P_n) J_p``
+(Kaufman), the same Schur complement that gives the covariance and the Cramer-Rao bound. Chosen
+for speed: the outer problem has 2N unknowns and converges in a handful of iterations, each costing
+a few banded factorisations (``active-caster bench estimators`` prints the seconds per solve of a
+30 s, 100 Hz, N = 4 log). Handing all the unknowns to ``least_squares`` instead leaves only its
+iterative sparse path (``tr_solver="lsmr"``) on a chain-conditioned system, which did not converge
+in 200 evaluations on the per-sample model this replaced.
 
 Outlier poses: a first pass with every pose sample, then chi-square rejection of the samples whose
 whitened residual exceeds ``NoiseModel.gate`` (3 dof), re-solved until the rejected set is stable
@@ -32,11 +35,13 @@ from estimation.batch_model import (
     BatchProblem,
     Marginal,
     WhitenedSystem,
+    full_nuisance,
+    interval_displacement,
     marginalise,
     problem_from_log,
-    twist_between,
     whitened_system,
 )
+from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
 from estimation.logio import CalibrationLog
 
@@ -53,10 +58,14 @@ class BatchResult:
         position_std: ``(N, 2)`` their standard deviations [m].
         covariance: ``(2N, 2N)`` covariance of ``positions.ravel()`` [m^2].
         initial_pose: ``(3,)`` estimated pose at the first row.
-        poses: ``(T, 3)`` estimated pose at every row (heading not wrapped).
-        twists: ``(T-1, 3)`` object-frame twist of every interval.
+        rows: ``(L + 1,)`` log rows of the interval boundaries (the first and the last row, every
+            pose row, at least every ``fusion_interval``).
+        poses: ``(L + 1, 3)`` estimated pose at those rows (heading not wrapped).
+        twists: ``(L, 3)`` mean object-frame twist of every interval, ``U / duration``.
         state_covariance: ``(3 + 2N, 3 + 2N)`` covariance of (last pose, positions).
-        encoder_rms: RMS whitened encoder residual (about 1 when the noise model holds).
+        encoder_rms: RMS whitened encoder residual per interval measurement value, in the metric
+            of their banded covariance (about ``sqrt(1 - 1/N)`` when the noise model holds: the
+            poses absorb 3 of the 3N values of each interval).
         pose_rms: RMS whitened residual of the pose samples used (about 1 likewise).
         cost: half the sum of squared whitened residuals.
         rejected_rows: log rows whose pose sample was rejected as an outlier.
@@ -68,6 +77,7 @@ class BatchResult:
     position_std: FloatArray
     covariance: FloatArray
     initial_pose: FloatArray
+    rows: NDArray[np.int64]
     poses: FloatArray
     twists: FloatArray
     state_covariance: FloatArray
@@ -85,6 +95,7 @@ def batch_estimate(
     nominal: ArrayLike,
     noise: NoiseModel | None = None,
     initial_pose: ArrayLike | None = None,
+    fusion_interval: float = FUSION_INTERVAL,
 ) -> BatchResult:
     """Maximum-likelihood caster positions of a whole log (the reference optimum).
 
@@ -94,14 +105,16 @@ def batch_estimate(
         nominal: ``(N, 2)`` nominal positions [m], the prior mean and the starting point.
         noise: the noise model (the filters' defaults when ``None``).
         initial_pose: a known pose at row 0, used as one more pose sample.
+        fusion_interval: longest encoder interval [s]
+            (:func:`~estimation.intervals.interval_boundaries`).
 
     Returns:
         The estimate, its covariance and the residual statistics.
     """
     noise = noise if noise is not None else NoiseModel()
-    problem = problem_from_log(log, geometry, nominal, noise, initial_pose)
+    problem = problem_from_log(log, geometry, nominal, noise, initial_pose, fusion_interval)
     solver = _Solver(problem, _interpolated_poses(log.t, problem))
-    keep = np.ones(problem.pose_rows.size, bool)
+    keep = np.ones(problem.pose_index.size, bool)
     p = problem.nominal.ravel().copy()
     iterations = passes = 0
     while True:
@@ -122,11 +135,12 @@ def batch_estimate(
 
 
 class _Solver:
-    """Variable projection: poses solved by banded Gauss-Newton for each trial position vector."""
+    """Variable projection: the nuisance (boundary poses and readings' errors) solved by banded
+    Gauss-Newton for each trial position vector."""
 
     def __init__(self, problem: BatchProblem, poses: FloatArray) -> None:
         self.problem = problem
-        self.poses = poses.copy()
+        self.nuisance = full_nuisance(problem, poses)
         self._key: tuple[bytes, bytes] | None = None
         self._system: WhitenedSystem | None = None
         self._marginal: Marginal | None = None
@@ -135,25 +149,25 @@ class _Solver:
         key = (p.tobytes(), keep.tobytes())
         if key == self._key:
             return
-        poses = self.poses
-        system = whitened_system(self.problem, p, poses, keep)
+        nuisance = self.nuisance
+        system = whitened_system(self.problem, p, nuisance, keep)
         cost = system.residual @ system.residual
         for _ in range(50):
             marginal = marginalise(system)
-            # Gauss-Newton on the poses: (Jn^T Jn) step = -Jn^T e, halved while the cost rises.
-            step = -marginal.solve(system.jn.T @ system.residual).reshape(-1, 3)
+            # Gauss-Newton on the nuisance: (Jn^T Jn) step = -Jn^T e, halved while the cost rises.
+            step = -marginal.solve(system.jn.T @ system.residual).reshape(nuisance.shape)
             for _halving in range(30):
-                trial = whitened_system(self.problem, p, poses + step, keep)
+                trial = whitened_system(self.problem, p, nuisance + step, keep)
                 trial_cost = trial.residual @ trial.residual
                 if trial_cost <= cost * (1 + 1e-12):
                     break
                 step *= 0.5
-            poses, system = poses + step, trial
-            converged = cost - trial_cost <= 1e-10 * cost or np.abs(step).max() < 1e-12
+            nuisance, system = nuisance + step, trial
+            converged = cost - trial_cost <= 1e-10 * cost or np.abs(step[:, :3]).max() < 1e-12
             cost = trial_cost
             if converged:
                 break
-        self.poses, self._system, self._marginal = poses, system, marginalise(system)
+        self.nuisance, self._system, self._marginal = nuisance, system, marginalise(system)
         self._key = key
 
     def residual(self, p: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
@@ -167,8 +181,8 @@ class _Solver:
 
     def pose_residuals(self, p: FloatArray) -> FloatArray:
         """``(M, 3)`` whitened residuals of ALL pose samples at the current poses."""
-        everything = np.ones(self.problem.pose_rows.size, bool)
-        system = whitened_system(self.problem, p, self.poses, everything, prior=False)
+        everything = np.ones(self.problem.pose_index.size, bool)
+        system = whitened_system(self.problem, p, self.nuisance, everything, prior=False)
         return system.residual[system.n_encoder:].reshape(-1, 3)
 
     def result(
@@ -178,8 +192,9 @@ class _Solver:
         system, marginal, problem = self._system, self._marginal, self.problem
         covariance = np.linalg.inv(marginal.information)
         covariance = 0.5 * (covariance + covariance.T)
-        last = slice(3 * problem.n_rows - 3, 3 * problem.n_rows)
-        unit = np.zeros((3 * problem.n_rows, 3))
+        start = problem.block * (problem.n_boundaries - 1)
+        last = slice(start, start + 3)
+        unit = np.zeros((problem.block * problem.n_boundaries, 3))
         unit[last] = np.eye(3)
         # Joint covariance of (last pose, p): [[Hnn^-1 + Y C Y^T, -Y C], [-C Y^T, C]] restricted.
         y = marginal.coupling[last]
@@ -190,17 +205,20 @@ class _Solver:
         state[3:, 3:] = covariance
         e = system.residual
         e_enc, e_pose = e[:system.n_encoder], e[system.n_encoder:system.n_encoder + system.n_pose]
-        twists = twist_between(self.poses[:-1], self.poses[1:], problem.dt)
-        rejected = np.unique(problem.pose_rows[~keep])
+        poses = self.nuisance[:, :3]
+        twists = interval_displacement(poses[:-1], poses[1:]) / problem.duration[:, None]
+        rejected = np.unique(problem.rows[problem.pose_index[~keep]])
+        measured = problem.measured.size
         return BatchResult(
             positions=p.reshape(-1, 2).copy(),
             position_std=np.sqrt(np.diag(covariance)).reshape(-1, 2),
             covariance=covariance,
-            initial_pose=self.poses[0].copy(),
-            poses=self.poses.copy(),
+            initial_pose=poses[0].copy(),
+            rows=problem.rows.copy(),
+            poses=poses.copy(),
             twists=twists,
             state_covariance=state,
-            encoder_rms=float(np.sqrt(np.mean(e_enc**2))),
+            encoder_rms=float(np.sqrt(np.sum(e_enc**2) / measured)),
             pose_rms=float(np.sqrt(np.mean(e_pose**2))) if e_pose.size else math.nan,
             cost=float(0.5 * e @ e),
             rejected_rows=rejected,
@@ -210,12 +228,12 @@ class _Solver:
 
 
 def _interpolated_poses(t: FloatArray, problem: BatchProblem) -> FloatArray:
-    """Starting poses: the pose samples interpolated linearly in time (heading unwrapped), held
-    constant beyond the first and last sample."""
-    order = np.argsort(problem.pose_rows, kind="stable")
-    rows, pose = problem.pose_rows[order], problem.pose[order].copy()
+    """Starting poses at the boundary rows: the pose samples interpolated linearly in time
+    (heading unwrapped), held constant beyond the first and last sample."""
+    order = np.argsort(problem.pose_index, kind="stable")
+    rows, pose = problem.rows[problem.pose_index[order]], problem.pose[order].copy()
     pose[:, 2] = np.unwrap(pose[:, 2])
-    return np.column_stack([np.interp(t, t[rows], pose[:, j]) for j in range(3)])
+    return np.column_stack([np.interp(t[problem.rows], t[rows], pose[:, j]) for j in range(3)])
 
 
 class BatchEstimator(CasterEstimator):

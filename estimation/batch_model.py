@@ -1,23 +1,32 @@
 """The whitened least-squares model of a whole calibration log: one home for the batch estimator
 (:mod:`estimation.batch`) and the Cramer-Rao bound (:mod:`estimation.crlb`).
 
-The noise model is the one every filter assumes (:class:`~estimation.base.NoiseModel`), so the
-optimum of this problem IS the reference the online estimators are measured against:
+The measurements are the filters' interval measurements (:mod:`estimation.intervals`): over each
+interval between two boundary rows (every pose row, at least every ``fusion_interval``), each
+module's increments ``z_i = (dx_P, dy_P, dPhi)`` against ``h_i = (Ux - Uw b_i, Uy + Uw a_i, Uw)``.
 
-* Unknowns: the caster positions ``p = (a_0, b_0, ...)`` (2N) and, as nuisance, the object pose
-  ``X_k`` at every log row (3T). The pose chain is a one-to-one re-parameterisation of "initial
-  pose + one twist per encoder interval": the twist of interval k is the one that carries
-  ``X_k`` to ``X_{k+1}`` by :func:`~estimation.kinematics.integrate_pose` (eq. (4)), see
-  :func:`twist_between`. With poses as unknowns every residual touches two neighbouring rows, so
-  the normal matrix of the nuisance is banded (bandwidth 5) instead of dense, and eliminating it
-  (Schur complement, :func:`marginalise`) costs O(T).
-* Encoder residuals, per caster and interval, in pivot-velocity space (DESIGN.md section 3):
-  ``z = module_motion(rates, phi_mid)`` against ``h = (vx - w b, vy + w a, w)``, whitened with
-  ``R = sigma^2 M(phi) M(phi)^T`` (``M``: :func:`~estimation.kinematics.module_motion_matrix`,
-  ``sigma``: :meth:`NoiseModel.joint_rate_std`), i.e. eq. (1) per caster with white joint-rate
-  noise.
+* Unknowns: the caster positions ``p = (a_0, b_0, ...)`` (2N) and, as nuisance, one block per
+  boundary row ``b``: the object pose ``X_b`` and (``shared_readings``, the default) the
+  quantisation errors of that row's readings, ``u_b,i = eps_b,i / sigma_q`` (3 per module). The
+  poses re-parameterise "initial pose + one displacement ``U`` per interval" one to one
+  (:func:`interval_displacement`, exact for a twist constant over the interval; over 0.1 s of
+  the push-turning logs the twist's change makes it err by up to ~10 um, which moved the optimum
+  by at most 0.15 of its standard deviation against 0.02 s intervals).
+* Interval residuals per module: ``e = W (z - h - sigma_q (G_first u_l + G_last u_l+1))`` with
+  ``W^T W = independent^-1`` (:class:`~estimation.intervals.IntervalNoise`), and prior rows
+  ``e = u``. Eliminating the ``u`` gives exactly the likelihood of the banded (MA(1)) covariance of
+  the intervals: a boundary reading's error is shared by the two intervals it separates. So that
+  ``W`` stays finite when ``wheel_rate_std = 0`` and the link does not turn (nothing else is
+  independent then), ``independent`` is floored at :data:`INDEPENDENT_FLOOR` times the boundary
+  readings' part.
+* ``shared_readings=False``: intervals independent, ``W^T W = covariance^-1`` and no ``u``: what a
+  filter fusing one interval at a time assumes (for comparison).
 * Pose residuals at sensor rows (heading wrapped), whitened with ``NoiseModel.pose_covariance``.
 * A weak prior ``N(nominal, position_prior_std^2)`` on every caster coordinate.
+
+Every residual touches two neighbouring blocks, so the normal matrix of the nuisance is banded
+(half bandwidth ``2 m - 1`` for blocks of ``m`` unknowns) and eliminating it (Schur complement,
+:func:`marginalise`) costs O(L).
 """
 
 from __future__ import annotations
@@ -27,142 +36,173 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.sparse.linalg import SuperLU, splu
 
 from estimation.base import NoiseModel
-from estimation.kinematics import (
-    CasterGeometry,
-    FloatArray,
-    encoder_rates,
-    module_motion,
-    module_motion_matrix,
-    rotation,
-    wrap_angle,
+from estimation.intervals import (
+    FUSION_INTERVAL,
+    interval_boundaries,
+    log_interval_noise,
+    log_measurements,
 )
+from estimation.kinematics import CasterGeometry, FloatArray, rotation, wrap_angle
 from estimation.logio import CalibrationLog
 
-BANDWIDTH = 5
-"""Upper bandwidth of the pose normal matrix: rows k and k+1 hold indices 3k .. 3k + 5."""
+INDEPENDENT_FLOOR = 1e-4
+"""Least independent interval variance, as a fraction of the boundary readings' part (1 % in
+standard deviation): keeps the whitening finite; negligible next to any real slip allowance."""
+
+
 @dataclass(frozen=True)
 class BatchProblem:
     """The data of the whitened least-squares problem (everything but the unknowns).
 
     Attributes:
-        dt: ``(K,)`` encoder intervals [s], ``K = T - 1``.
-        measured: ``(K, N, 3)`` what each module's encoders say, ``(v_Px, v_Py, w)``
-            [m/s, m/s, rad/s] (:func:`~estimation.kinematics.module_motion`).
-        whitening: ``(K, N, 3, 3)`` ``W`` with ``W^T W = R^-1`` for each of them.
-        pose_rows: ``(M,)`` log rows of the pose samples.
+        rows: ``(L + 1,)`` log rows of the interval boundaries (the pose unknowns).
+        duration: ``(L,)`` interval lengths [s].
+        measured: ``(L, N, 3)`` module increments ``(dx_P, dy_P, dPhi)`` [m, m, rad].
+        whitening: ``(L, N, 3, 3)`` ``W`` of each interval measurement.
+        first, last: ``(L, N, 3, 3)`` ``W sigma_q G_first`` and ``W sigma_q G_last``: whitened
+            sensitivity to the boundary readings' normalised errors (zero without
+            ``shared_readings``).
+        shared_readings: whether the boundary readings' errors are unknowns (exact model).
+        pose_index: ``(M,)`` boundary index (into ``rows``) of each pose sample.
         pose: ``(M, 3)`` pose samples ``(x, y, Phi)`` [m, m, rad].
         pose_weight: ``(3,)`` inverse standard deviations of a pose sample [1/m, 1/m, 1/rad].
         nominal: ``(N, 2)`` prior mean of the positions [m].
         prior_weight: inverse prior standard deviation of a coordinate [1/m].
     """
 
-    dt: FloatArray
+    rows: NDArray[np.int64]
+    duration: FloatArray
     measured: FloatArray
     whitening: FloatArray
-    pose_rows: NDArray[np.int64]
+    first: FloatArray
+    last: FloatArray
+    shared_readings: bool
+    pose_index: NDArray[np.int64]
     pose: FloatArray
     pose_weight: FloatArray
     nominal: FloatArray
     prior_weight: float
 
     @property
-    def n_rows(self) -> int:
-        """T, the number of log rows (pose unknowns)."""
-        return self.dt.size + 1
+    def n_boundaries(self) -> int:
+        """L + 1, the number of nuisance blocks."""
+        return self.rows.size
 
     @property
     def n_casters(self) -> int:
         return self.nominal.shape[0]
 
+    @property
+    def block(self) -> int:
+        """Unknowns per nuisance block: the pose, and the readings' errors when shared."""
+        return 3 + (3 * self.n_casters if self.shared_readings else 0)
+
 
 @dataclass(frozen=True)
 class WhitenedSystem:
-    """Whitened residuals ``e`` and their Jacobians at one point (rows: encoder, pose, prior).
+    """Whitened residuals ``e`` and their Jacobians at one point (rows: interval, reading prior,
+    pose, position prior).
 
     Attributes:
         residual: ``(m,)`` whitened residuals (``~ N(0, I)`` at the truth).
-        jn: ``(m, 3T)`` sparse Jacobian with respect to the poses (nuisance).
+        jn: ``(m, block (L + 1))`` sparse Jacobian with respect to the nuisance.
         jp: ``(m, 2N)`` dense Jacobian with respect to the positions.
-        n_encoder: number of encoder residual rows (they come first).
+        block: nuisance unknowns per boundary.
+        n_encoder: number of encoder rows (interval and reading prior rows; they come first).
         n_pose: number of pose residual rows (next; the prior rows, if any, are last).
     """
 
     residual: FloatArray
     jn: sp.csr_matrix
     jp: FloatArray
+    block: int
     n_encoder: int
     n_pose: int
 
 
 @dataclass(frozen=True)
 class Marginal:
-    """The nuisance (poses) eliminated from the normal equations by a Schur complement.
+    """The nuisance eliminated from the normal equations by a Schur complement.
 
     Attributes:
         information: ``(2N, 2N)`` ``S = Jp^T Jp - Jp^T Jn (Jn^T Jn)^-1 Jn^T Jp``, the information
-            about the positions with the poses unknown.
-        coupling: ``(3T, 2N)`` ``Y = (Jn^T Jn)^-1 Jn^T Jp``.
-        factor: upper banded Cholesky factor of ``Jn^T Jn``.
+            about the positions with the nuisance unknown.
+        coupling: ``(n, 2N)`` ``Y = (Jn^T Jn)^-1 Jn^T Jp``.
+        factor: sparse factorisation of ``Jn^T Jn``.
     """
 
     information: FloatArray
     coupling: FloatArray
-    factor: FloatArray
+    factor: SuperLU
 
     def solve(self, rhs: FloatArray) -> FloatArray:
         """``(Jn^T Jn)^-1 rhs``."""
-        return cho_solve_banded((self.factor, False), rhs)
+        return self.factor.solve(rhs)
+
 
 def build_problem(
     geometry: CasterGeometry,
     nominal: ArrayLike,
-    phis: ArrayLike,
-    dt: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
     pose_rows: ArrayLike,
     noise: NoiseModel | None = None,
-    rates: ArrayLike | None = None,
     pose: ArrayLike | None = None,
+    fusion_interval: float = FUSION_INTERVAL,
+    shared_readings: bool = True,
 ) -> BatchProblem:
-    """Assemble the problem from mid-interval link angles and (optionally) measurements.
+    """Assemble the problem from encoder readings and (optionally) pose samples.
 
     Args:
         geometry: caster dimensions.
         nominal: ``(N, 2)`` prior mean of the positions [m].
-        phis: ``(K, N)`` link angles at the middle of every interval [rad].
-        dt: ``(K,)`` or scalar interval lengths [s].
-        pose_rows: ``(M,)`` rows (0..K) that hold a pose sample.
+        encoders: ``(T, 3N)`` encoder readings [rad] (log column order).
+        t: ``(T,)`` increasing sample times [s].
+        pose_rows: ``(M,)`` rows (0..T-1) that hold a pose sample (repeats allowed).
         noise: the noise model (defaults when ``None``).
-        rates: ``(K, N, 3)`` measured joint rates [rad/s]; ``None`` for zeros (Fisher
-            information needs the Jacobian only).
-        pose: ``(M, 3)`` pose samples; ``None`` for zeros.
+        pose: ``(M, 3)`` pose samples; ``None`` for zeros (Fisher information needs none).
+        fusion_interval: longest interval [s] (:func:`~estimation.intervals.interval_boundaries`).
+        shared_readings: model the boundary readings shared by consecutive intervals exactly.
     """
     noise = noise if noise is not None else NoiseModel()
     nominal = np.asarray(nominal, float)
-    phis = np.asarray(phis, float)
-    k, n = phis.shape
-    if n != nominal.shape[0]:
-        raise ValueError(f"phis hold {n} casters but nominal has {nominal.shape[0]}")
-    dt = np.broadcast_to(np.asarray(dt, float), (k,)).copy()
-    if not np.all(np.isfinite(dt) & (dt > 0)):
-        raise ValueError("dt must be positive and finite in every interval")
+    encoders = np.asarray(encoders, float)
+    t = np.asarray(t, float)
+    if encoders.shape[1] != 3 * nominal.shape[0]:
+        raise ValueError(f"encoders hold {encoders.shape[1] // 3} casters but nominal has "
+                         f"{nominal.shape[0]}")
     pose_rows = np.asarray(pose_rows, dtype=np.int64)
-    if pose_rows.size == 0 or pose_rows.min() < 0 or pose_rows.max() > k:
-        raise ValueError(f"pose_rows must be a non-empty set of rows in 0..{k}")
-    sigma = np.array([noise.joint_rate_std(float(h)) for h in np.unique(dt)])
-    sigma = sigma[np.searchsorted(np.unique(dt), dt)]
-    # R = sigma^2 M M^T  ->  W = (sigma M)^-1.
-    whitening = np.linalg.inv(module_motion_matrix(geometry, phis)) / sigma[:, None, None, None]
-    measured = np.zeros((k, n, 3))
-    if rates is not None:
-        pivot, yaw = module_motion(geometry, np.asarray(rates, float).reshape(k, n, 3), phis)
-        measured[..., :2], measured[..., 2] = pivot, yaw
+    if pose_rows.size == 0 or pose_rows.min() < 0 or pose_rows.max() >= t.size:
+        raise ValueError(f"pose_rows must be a non-empty set of rows in 0..{t.size - 1}")
+    has_pose = np.zeros(t.size, bool)
+    has_pose[pose_rows] = True
+    rows = interval_boundaries(t, has_pose, fusion_interval)
+    steps = np.diff(t)
+    interval_noise = log_interval_noise(geometry, encoders, steps, rows, noise)
+    n = nominal.shape[0]
+    sigma = noise.encoder_angle_std
+    if shared_readings:
+        boundary = interval_noise.covariance - interval_noise.independent
+        independent = interval_noise.independent + INDEPENDENT_FLOOR * boundary
+    else:
+        independent = interval_noise.covariance
+    # W = L^-1 for independent = L L^T, so that W^T W = independent^-1.
+    whitening = np.linalg.inv(np.linalg.cholesky(independent))
+    if shared_readings:
+        first = sigma * whitening @ interval_noise.first
+        last = sigma * whitening @ interval_noise.last
+    else:
+        first = last = np.zeros_like(whitening)
     pose = np.zeros((pose_rows.size, 3)) if pose is None else np.asarray(pose, float)
     return BatchProblem(
-        dt=dt, measured=measured, whitening=whitening, pose_rows=pose_rows, pose=pose,
-        pose_weight=1.0 / np.sqrt(np.diag(noise.pose_covariance)), nominal=nominal,
+        rows=rows, duration=t[rows[1:]] - t[rows[:-1]],
+        measured=log_measurements(geometry, encoders, rows, noise.steering_offset),
+        whitening=whitening, first=first, last=last, shared_readings=bool(shared_readings),
+        pose_index=np.searchsorted(rows, pose_rows), pose=pose,
+        pose_weight=1.0 / np.sqrt(np.diag(noise.pose_covariance)), nominal=nominal.reshape(n, 2),
         prior_weight=1.0 / noise.position_prior_std,
     )
 
@@ -173,6 +213,8 @@ def problem_from_log(
     nominal: ArrayLike,
     noise: NoiseModel | None = None,
     initial_pose: ArrayLike | None = None,
+    fusion_interval: float = FUSION_INTERVAL,
+    shared_readings: bool = True,
 ) -> BatchProblem:
     """The batch problem of a calibration log; a known ``initial_pose`` counts as one more pose
     sample of row 0 (with the sensor's noise)."""
@@ -194,137 +236,167 @@ def problem_from_log(
         rows, pose = np.concatenate([[0], rows]), np.vstack([initial_pose, pose])
     if rows.size == 0:
         raise ValueError("log has no sensor rows (x, y, Phi empty everywhere)")
-    dt, rates, phis = log_intervals(log)
-    return build_problem(geometry, nominal, phis, dt, rows, noise, rates=rates, pose=pose)
+    return build_problem(geometry, nominal, log.encoders, log.t, rows, noise, pose,
+                         fusion_interval, shared_readings)
 
 
-def log_intervals(log: CalibrationLog) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Every encoder interval of a log at once (:func:`~estimation.kinematics.encoder_rates`).
-
-    Returns:
-        ``(dt, rates, phi_mid)``: ``(K,)`` intervals [s], ``(K, N, 3)`` joint rates [rad/s] and
-        ``(K, N)`` mid-interval link angles [rad].
-    """
-    dt = np.diff(log.t)
-    n = log.n_casters
-    rates, phis = encoder_rates(log.encoders[:-1].ravel(), log.encoders[1:].ravel(),
-                                np.repeat(dt, n)[:, None])
-    return dt, rates.reshape(-1, n, 3), phis.reshape(-1, n)
-
-
-def twist_between(pose0: ArrayLike, pose1: ArrayLike, dt: ArrayLike) -> FloatArray:
-    """The twist that :func:`~estimation.kinematics.integrate_pose` needs to carry ``pose0`` to
-    ``pose1`` in ``dt`` (its exact inverse; headings not wrapped).
+def interval_displacement(pose0: ArrayLike, pose1: ArrayLike) -> FloatArray:
+    """``U``, the object-frame integral of the twist that carries ``pose0`` to ``pose1`` (headings
+    not wrapped), exact for a twist constant over the interval:
+    ``Uw = dPhi``, ``(Ux, Uy) = R(-Phi_mid) (dx, dy) / sinc(dPhi / 2)``.
 
     Returns:
-        ``(..., 3)`` object-frame twists ``(vx, vy, w)``.
+        ``(..., 3)`` displacements ``(Ux, Uy, Uw)`` [m, m, rad].
     """
-    return _twists_and_jacobians(np.asarray(pose0, float), np.asarray(pose1, float),
-                                 np.asarray(dt, float))[0]
+    return _displacements_and_jacobians(np.asarray(pose0, float), np.asarray(pose1, float))[0]
 
 
-def _twists_and_jacobians(
-    pose0: FloatArray, pose1: FloatArray, dt: FloatArray
+def _displacements_and_jacobians(
+    pose0: FloatArray, pose1: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`twist_between` and its Jacobians with respect to ``pose0`` and ``pose1``."""
-    dt = dt[..., None]
-    heading = 0.5 * (pose0[..., 2] + pose1[..., 2])
-    back = np.swapaxes(rotation(heading), -1, -2)  # R(-heading)
-    twist = np.empty(pose0.shape)
-    twist[..., :2] = np.einsum("...ij,...j->...i", back, pose1[..., :2] - pose0[..., :2]) / dt
-    twist[..., 2] = (pose1[..., 2] - pose0[..., 2]) / dt[..., 0]
+    """:func:`interval_displacement` and its Jacobians with respect to ``pose0`` and ``pose1``."""
+    turn = pose1[..., 2] - pose0[..., 2]
+    half = 0.5 * turn
+    back = np.swapaxes(rotation(pose0[..., 2] + half), -1, -2)  # R(-Phi_mid)
+    scale = 1.0 / np.sinc(half / np.pi)  # 1 / (sin(x) / x) at x = dPhi / 2
+    out = np.empty(pose0.shape)
+    out[..., :2] = scale[..., None] * np.einsum("...ij,...j->...i", back,
+                                                pose1[..., :2] - pose0[..., :2])
+    out[..., 2] = turn
+    # d ln(sinc(x))/d dPhi = (cot x - 1/x) / 2, series -x/6 - x^3/90 near 0.
+    small = np.abs(half) < 1e-3
+    safe = np.where(small, 1.0, half)
+    log_slope = np.where(small, -half / 6 - half**3 / 90, 0.5 * (1 / np.tan(safe) - 1 / safe))
     d1 = np.zeros(pose0.shape + (3,))
-    d1[..., :2, :2] = back / dt[..., None]
-    # d/dheading R(-h) d = (vy, -vx) dt; heading = (Phi0 + Phi1) / 2.
-    d1[..., 0, 2], d1[..., 1, 2] = 0.5 * twist[..., 1], -0.5 * twist[..., 0]
-    d1[..., 2, 2] = 1.0 / dt[..., 0]
+    d1[..., :2, :2] = scale[..., None, None] * back
+    # d/dPhi1: R(-Phi_mid) turns with half the rate, (Uy, -Ux) / 2; 1 / sinc with the full rate.
+    rot = 0.5 * np.stack([out[..., 1], -out[..., 0]], -1)
+    d1[..., :2, 2] = rot - log_slope[..., None] * out[..., :2]
+    d1[..., 2, 2] = 1.0
     d0 = -d1
-    d0[..., :2, 2] = d1[..., :2, 2]
-    return twist, d0, d1
+    d0[..., :2, 2] = rot + log_slope[..., None] * out[..., :2]
+    return out, d0, d1
 
 
 def whitened_system(
     problem: BatchProblem,
     positions: ArrayLike,
-    poses: ArrayLike,
+    nuisance: ArrayLike,
     keep: NDArray[np.bool_] | None = None,
     prior: bool = True,
 ) -> WhitenedSystem:
-    """Whitened residuals and Jacobians at ``(positions, poses)``: the one home of the model's
+    """Whitened residuals and Jacobians at ``(positions, nuisance)``: the one home of the model's
     derivatives, used by the solver, the covariance and the Cramer-Rao bound.
 
     Args:
         problem: the data.
         positions: ``(N, 2)`` caster positions [m].
-        poses: ``(T, 3)`` pose at every row.
+        nuisance: ``(L + 1, block)`` pose and reading errors at every boundary, or ``(L + 1, 3)``
+            poses alone (reading errors zero).
         keep: ``(M,)`` which pose samples take part (all when ``None``).
         prior: include the prior rows on the positions.
     """
     p = np.asarray(positions, float).reshape(-1, 2)
-    poses = np.asarray(poses, float)
-    n = problem.n_casters
-    e_enc, (enc_row, enc_col, enc_val), jp_enc = _encoder_rows(problem, p, poses)
-    keep = np.ones(problem.pose_rows.size, bool) if keep is None else keep
-    rows = problem.pose_rows[keep]
-    diff = problem.pose[keep] - poses[rows]
+    nuisance = full_nuisance(problem, nuisance)
+    n, m, blocks = problem.n_casters, problem.block, problem.n_boundaries
+    e_int, (int_row, int_col, int_val), jp_int = _interval_rows(problem, p, nuisance)
+    parts_e, parts_row, parts_col, parts_val = [e_int], [int_row], [int_col], [int_val]
+    offset = e_int.size
+    if problem.shared_readings:
+        # reading prior rows e = u (unit variance by construction)
+        parts_e.append(nuisance[:, 3:].ravel())
+        parts_row.append(offset + np.arange(3 * n * blocks))
+        parts_col.append((m * np.arange(blocks)[:, None] + 3 + np.arange(3 * n)).ravel())
+        parts_val.append(np.ones(3 * n * blocks))
+        offset += 3 * n * blocks
+    n_encoder = offset
+    keep = np.ones(problem.pose_index.size, bool) if keep is None else keep
+    index = problem.pose_index[keep]
+    diff = problem.pose[keep] - nuisance[index, :3]
     diff[:, 2] = wrap_angle(diff[:, 2])
     e_pose = (diff * problem.pose_weight).ravel()  # e = W (z - X): de/dX = -W
-    n_enc, n_pose, n_prior = e_enc.size, e_pose.size, 2 * n if prior else 0
-    m = n_enc + n_pose + n_prior
-    jn = sp.csr_matrix(
-        (np.concatenate([enc_val, -np.tile(problem.pose_weight, rows.size)]),
-         (np.concatenate([enc_row, n_enc + np.arange(n_pose)]),
-          np.concatenate([enc_col, (3 * rows[:, None] + np.arange(3)).ravel()]))),
-        shape=(m, 3 * problem.n_rows),
-    )
-    jp = np.zeros((m, 2 * n))
-    jp[:n_enc] = jp_enc
-    residual = [e_enc, e_pose]
+    parts_e.append(e_pose)
+    parts_row.append(offset + np.arange(e_pose.size))
+    parts_col.append((m * index[:, None] + np.arange(3)).ravel())
+    parts_val.append(-np.tile(problem.pose_weight, index.size))
+    rows = offset + e_pose.size + (2 * n if prior else 0)
+    jn = sp.csr_matrix((np.concatenate(parts_val),
+                        (np.concatenate(parts_row), np.concatenate(parts_col))),
+                       shape=(rows, m * blocks))
+    jp = np.zeros((rows, 2 * n))
+    jp[:e_int.size] = jp_int
     if prior:
-        jp[n_enc + n_pose:] = problem.prior_weight * np.eye(2 * n)
-        residual.append(problem.prior_weight * (p - problem.nominal).ravel())
-    return WhitenedSystem(np.concatenate(residual), jn, jp, n_enc, n_pose)
+        jp[offset + e_pose.size:] = problem.prior_weight * np.eye(2 * n)
+        parts_e.append(problem.prior_weight * (p - problem.nominal).ravel())
+    return WhitenedSystem(np.concatenate(parts_e), jn, jp, m, n_encoder, e_pose.size)
 
 
-def _encoder_rows(
-    problem: BatchProblem, p: FloatArray, poses: FloatArray
+def full_nuisance(problem: BatchProblem, nuisance: ArrayLike) -> FloatArray:
+    """``(L + 1, block)`` nuisance from either that or ``(L + 1, 3)`` poses (reading errors 0)."""
+    nuisance = np.asarray(nuisance, float)
+    if nuisance.shape == (problem.n_boundaries, 3) and problem.block > 3:
+        nuisance = np.hstack([nuisance, np.zeros((problem.n_boundaries, problem.block - 3))])
+    if nuisance.shape != (problem.n_boundaries, problem.block):
+        raise ValueError(f"nuisance must have shape ({problem.n_boundaries}, {problem.block}) or "
+                         f"({problem.n_boundaries}, 3), got {nuisance.shape}")
+    return nuisance
+
+
+def _interval_rows(
+    problem: BatchProblem, p: FloatArray, nuisance: FloatArray
 ) -> tuple[FloatArray, tuple[NDArray[np.int64], NDArray[np.int64], FloatArray], FloatArray]:
-    """Encoder residuals ``e = W (z - h)`` (row ``3 (k N + i) + r``), their pose Jacobian as
-    sparse triplets ``(row, col, value)`` and their dense ``(3KN, 2N)`` position Jacobian."""
-    k, n = problem.dt.size, problem.n_casters
-    twist, d0, d1 = _twists_and_jacobians(poses[:-1], poses[1:], problem.dt)
+    """Interval residuals (row ``3 (l N + i) + r``), their nuisance Jacobian as sparse triplets
+    ``(row, col, value)`` and their dense ``(3LN, 2N)`` position Jacobian."""
+    n, m = problem.n_casters, problem.block
+    count = problem.duration.size
+    poses = nuisance[:, :3]
+    disp, d0, d1 = _displacements_and_jacobians(poses[:-1], poses[1:])
     w = problem.whitening
-    vx, vy, om = twist[:, None, 0], twist[:, None, 1], twist[:, None, 2]
-    # h = (vx - w b, vy + w a, w) of each caster and dh/dV = [[1, 0, -b], [0, 1, a], [0, 0, 1]].
-    h = np.stack([vx - om * p[:, 1], vy + om * p[:, 0], np.broadcast_to(om, (k, n))], -1)
-    e = np.einsum("knrs,kns->knr", w, problem.measured - h)
-    dh_dv = np.zeros((n, 3, 3))
-    dh_dv[:, 0, 0] = dh_dv[:, 1, 1] = dh_dv[:, 2, 2] = 1.0
-    dh_dv[:, 0, 2], dh_dv[:, 1, 2] = -p[:, 1], p[:, 0]
-    de_dv = -np.einsum("knrs,nsc->knrc", w, dh_dv)
-    # blocks[k, i, j, r, c] = de_{k,i,r} / dX_{k+j, c}
-    blocks = np.stack([np.einsum("knrc,kcd->knrd", de_dv, d) for d in (d0, d1)], 2)
-    block_row = 3 * (np.arange(k)[:, None] * n + np.arange(n))
-    row = block_row[:, :, None, None, None] + np.arange(3)[:, None]
-    col = 3 * (np.arange(k)[:, None, None, None, None] + np.arange(2)[:, None, None]) + np.arange(3)
+    ux, uy, uw = disp[:, None, 0], disp[:, None, 1], disp[:, None, 2]
+    # h = (Ux - Uw b, Uy + Uw a, Uw) of each caster and dh/dU = [[1, 0, -b], [0, 1, a], [0, 0, 1]].
+    h = np.stack([ux - uw * p[:, 1], uy + uw * p[:, 0], np.broadcast_to(uw, (count, n))], -1)
+    e = np.einsum("lnrs,lns->lnr", w, problem.measured - h)
+    dh_du = np.zeros((n, 3, 3))
+    dh_du[:, 0, 0] = dh_du[:, 1, 1] = dh_du[:, 2, 2] = 1.0
+    dh_du[:, 0, 2], dh_du[:, 1, 2] = -p[:, 1], p[:, 0]
+    de_du = -np.einsum("lnrs,nsc->lnrc", w, dh_du)
+    # blocks[l, i, j, r, c]: de_{l,i,r} / d(pose l, pose l+1, u_l,i, u_l+1,i)_c
+    parts = [np.einsum("lnrc,lcd->lnrd", de_du, d) for d in (d0, d1)]
+    col_start = [m * np.arange(count)[:, None] + np.zeros(n, np.int64),
+                 m * np.arange(1, count + 1)[:, None] + np.zeros(n, np.int64)]
+    if problem.shared_readings:
+        u = nuisance[:, 3:].reshape(-1, n, 3)
+        e -= np.einsum("lnrs,lns->lnr", problem.first, u[:-1])
+        e -= np.einsum("lnrs,lns->lnr", problem.last, u[1:])
+        parts += [-problem.first, -problem.last]
+        reading = 3 + 3 * np.arange(n)
+        col_start += [m * np.arange(count)[:, None] + reading,
+                      m * np.arange(1, count + 1)[:, None] + reading]
+    blocks = np.stack(parts, 2)  # (L, N, J, 3, 3)
+    starts = np.stack(col_start, 2)  # (L, N, J)
+    row = (3 * (np.arange(count)[:, None] * n + np.arange(n)))[:, :, None, None, None] + np.arange(
+        3)[:, None]
+    col = starts[..., None, None] + np.arange(3)
     row, col = np.broadcast_arrays(row, col)
-    jp = np.zeros((k, n, 3, 2 * n))
+    jp = np.zeros((count, n, 3, 2 * n))
     for i in range(n):
-        # dh_i/d(a_i, b_i) = w [[0, -1], [1, 0], [0, 0]]: de/da = -w W[:, 1], de/db = w W[:, 0].
-        jp[:, i, :, 2 * i] = -om * w[:, i, :, 1]
-        jp[:, i, :, 2 * i + 1] = om * w[:, i, :, 0]
-    return e.ravel(), (row.ravel(), col.ravel(), blocks.ravel()), jp.reshape(3 * k * n, 2 * n)
+        # dh_i/d(a_i, b_i) = Uw [[0, -1], [1, 0], [0, 0]]: de/da = -Uw W[:, 1], de/db = Uw W[:, 0].
+        jp[:, i, :, 2 * i] = -uw * w[:, i, :, 1]
+        jp[:, i, :, 2 * i + 1] = uw * w[:, i, :, 0]
+    return e.ravel(), (row.ravel(), col.ravel(), blocks.ravel()), jp.reshape(3 * count * n, 2 * n)
 
 
 def marginalise(system: WhitenedSystem) -> Marginal:
-    """Eliminate the poses: banded Cholesky of ``Jn^T Jn`` and the Schur complement onto the
-    positions (the normal matrix of the poses is banded, so this costs O(T))."""
-    hnn = (system.jn.T @ system.jn).tocsr()
-    band = np.zeros((BANDWIDTH + 1, hnn.shape[0]))
-    for offset in range(BANDWIDTH + 1):
-        band[BANDWIDTH - offset, offset:] = hnn.diagonal(offset)
-    factor = cholesky_banded(band, lower=False)
+    """Eliminate the nuisance: factorise ``Jn^T Jn`` and take the Schur complement onto the
+    positions (the normal matrix of the nuisance is banded, so this costs O(L)).
+
+    The factorisation is SuperLU's in the natural order without pivoting (a banded Cholesky in
+    effect: no fill outside the band). LAPACK's banded Cholesky, 5x faster alone, runs its
+    blocked kernels on OpenBLAS threads, which on a loaded machine stalled it 100-fold."""
+    hnn = (system.jn.T @ system.jn).tocsc()
+    factor = splu(hnn, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
     hnp = system.jn.T @ system.jp
-    coupling = cho_solve_banded((factor, False), hnp)
+    coupling = factor.solve(hnp)
     information = system.jp.T @ system.jp - hnp.T @ coupling
     return Marginal(0.5 * (information + information.T), coupling, factor)

@@ -1,12 +1,16 @@
 """Cramer-Rao bound on the caster positions for a given motion, sensing schedule and noise model.
 
 The Fisher information is that of the batch residual model (:mod:`estimation.batch_model`, the
-same whitened Jacobian the batch estimator uses) evaluated at the truth, with the nuisance (the
-pose at every row, equivalently the initial pose and every interval's twist) eliminated by the
-banded Schur complement. Any unbiased estimator under that noise model has a position covariance
-at least this large; the ratio of an estimator's error to ``sqrt(crlb)`` states how close to the
-limit it gets. The information about ``(a_i, b_i)`` is proportional to the yaw rate: a log
-without turning carries none (DESIGN.md section 3), and the bound then falls back to the prior.
+same whitened Jacobian the batch estimator uses): the filters' interval measurements
+(:mod:`estimation.intervals`), the readings at the interval boundaries shared by the two intervals
+they separate, and the pose samples. It is evaluated at the truth, with the nuisance (the pose at
+every boundary and the boundary readings' errors) eliminated by the banded Schur complement. Any
+unbiased estimator under that noise model has a position covariance at least this large; the ratio
+of an estimator's error to ``sqrt(crlb)`` states how close to the limit it gets.
+``shared_readings=False`` gives the bound of the model a filter fusing each interval on its own
+assumes (intervals independent), which is larger. The information about ``(a_i, b_i)`` is
+proportional to the yaw: a log without turning carries none (DESIGN.md section 3), and the bound
+then falls back to the prior.
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from estimation.base import NoiseModel
-from estimation.batch_model import build_problem, log_intervals, marginalise, whitened_system
+from estimation.batch_model import build_problem, marginalise, whitened_system
+from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose
 from estimation.simulate import SimulatedRun
 
@@ -24,30 +29,38 @@ def position_information(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
     true_poses: ArrayLike,
-    phis: ArrayLike,
-    dt: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
     pose_rows: ArrayLike,
     noise: NoiseModel | None = None,
     include_prior: bool = True,
+    fusion_interval: float = FUSION_INTERVAL,
+    shared_readings: bool = True,
 ) -> FloatArray:
-    """Fisher information about the positions with the poses marginalised (Schur complement).
+    """Fisher information about the positions with the nuisance marginalised (Schur complement).
 
     Args:
         geometry: caster dimensions.
         true_positions: ``(N, 2)`` caster positions [m].
         true_poses: ``(T, 3)`` pose at every row (heading not wrapped).
-        phis: ``(T-1, N)`` link angles at the middle of every interval [rad].
-        dt: ``(T-1,)`` or scalar interval lengths [s].
+        encoders: ``(T, 3N)`` encoder readings [rad]: they set the link angles and the
+            sensitivities of the interval measurements to each reading.
+        t: ``(T,)`` increasing sample times [s].
         pose_rows: rows holding a pose sample.
         noise: the noise model (defaults when ``None``).
         include_prior: add the prior ``position_prior_std`` on every coordinate.
+        fusion_interval: longest encoder interval [s].
+        shared_readings: model the readings shared by consecutive intervals (``False``: the
+            intervals are independent, as in a filter fusing one interval at a time).
 
     Returns:
         ``(2N, 2N)`` information matrix of ``positions.ravel()`` [1/m^2].
     """
     positions = np.asarray(true_positions, float)
-    problem = build_problem(geometry, positions, phis, dt, pose_rows, noise)
-    system = whitened_system(problem, positions, true_poses, prior=include_prior)
+    problem = build_problem(geometry, positions, encoders, t, pose_rows, noise,
+                            fusion_interval=fusion_interval, shared_readings=shared_readings)
+    poses = np.asarray(true_poses, float)[problem.rows]
+    system = whitened_system(problem, positions, poses, prior=include_prior)
     return marginalise(system).information
 
 
@@ -55,24 +68,27 @@ def crlb(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
     true_twists: ArrayLike,
-    phis: ArrayLike,
+    encoders: ArrayLike,
     dt: ArrayLike,
     pose_rows: ArrayLike,
     noise: NoiseModel | None = None,
     include_prior: bool = True,
+    fusion_interval: float = FUSION_INTERVAL,
+    shared_readings: bool = True,
 ) -> FloatArray:
-    """Cramer-Rao bound on the caster positions for a motion given by its interval twists.
+    """Cramer-Rao bound on the caster positions for a motion given by its per-sample twists.
 
     Args:
         geometry: caster dimensions.
         true_positions: ``(N, 2)`` caster positions [m].
-        true_twists: ``(K, 3)`` object-frame twist of every encoder interval.
-        phis: ``(K, N)`` link angles at the middle of every interval [rad].
-        dt: ``(K,)`` or scalar interval lengths [s].
+        true_twists: ``(K, 3)`` object-frame twist of every encoder sample interval.
+        encoders: ``(K + 1, 3N)`` encoder readings [rad].
+        dt: ``(K,)`` or scalar sample intervals [s].
         pose_rows: rows (0..K) holding a pose sample.
         noise: the noise model (defaults when ``None``).
         include_prior: include the prior on the positions (the batch estimator's own model).
             Without it the bound of an unexcited log is infinite and a ``ValueError`` is raised.
+        fusion_interval, shared_readings: see :func:`position_information`.
 
     Returns:
         ``(2N, 2N)`` covariance bound of ``positions.ravel()`` [m^2].
@@ -83,8 +99,9 @@ def crlb(
     poses = np.zeros((twists.shape[0] + 1, 3))
     for k, (twist, step) in enumerate(zip(twists, steps, strict=True)):
         poses[k + 1] = integrate_pose(poses[k], twist, float(step))
-    info = position_information(geometry, true_positions, poses, phis, steps, pose_rows, noise,
-                                include_prior)
+    t = np.concatenate([[0.0], np.cumsum(steps)])
+    info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, noise,
+                                include_prior, fusion_interval, shared_readings)
     return _inverse(info)
 
 
@@ -93,20 +110,22 @@ def crlb_for_run(
     geometry: CasterGeometry,
     noise: NoiseModel | None = None,
     include_prior: bool = True,
+    fusion_interval: float = FUSION_INTERVAL,
+    shared_readings: bool = True,
 ) -> FloatArray:
-    """Cramer-Rao bound for a simulated log: its true poses and positions, the link angles its
-    encoders report, and its pose samples except the injected outliers.
+    """Cramer-Rao bound for a simulated log: its true poses and positions, its encoder readings,
+    and its pose samples except the injected outliers (whose rows then cut intervals only through
+    ``fusion_interval``: the same intervals as with them when the sensor period is no longer).
 
     Returns:
         ``(2N, 2N)`` covariance bound of ``run.true_positions.ravel()`` [m^2].
     """
     log = run.log
-    dt, _, phis = log_intervals(log)
-    rows = np.setdiff1d(np.flatnonzero(log.has_pose), run.outliers)
     true_poses = run.true_pose.copy()
     true_poses[:, 2] = np.unwrap(true_poses[:, 2])
-    info = position_information(geometry, run.true_positions, true_poses, phis, dt,
-                                rows, noise, include_prior)
+    rows = np.setdiff1d(np.flatnonzero(log.has_pose), run.outliers)
+    info = position_information(geometry, run.true_positions, true_poses, log.encoders, log.t,
+                                rows, noise, include_prior, fusion_interval, shared_readings)
     return _inverse(info)
 
 

@@ -8,7 +8,12 @@ import pytest
 
 from estimation.base import NoiseModel
 from estimation.batch import BatchEstimator, batch_estimate
-from estimation.batch_model import problem_from_log, twist_between, whitened_system
+from estimation.batch_model import (
+    full_nuisance,
+    interval_displacement,
+    problem_from_log,
+    whitened_system,
+)
 from estimation.factory import make_estimator
 from estimation.kinematics import CasterGeometry, integrate_pose
 from estimation.simulate import SensorSpec, displaced_positions, simulate_log
@@ -34,44 +39,49 @@ def clean_result(clean_run):
     return batch_estimate(clean_run.log, GEOMETRY, NOMINAL)
 
 
-def _tolerance(result, counts_per_rev=4096):
-    """Per-coordinate error bound [m]: 4 standard deviations of the estimate, plus the systematic
-    error of floored steering encoders. The simulator floors readings, so the link angle reads
-    q/2 low on average; that turns each measured pivot velocity by q/2 rad, which moves a caster
-    by about q/2 * |(a, b)| (0.45 mm at 0.6 m from the reference point with 4096 counts/rev)."""
-    quantisation = math.pi / counts_per_rev * np.linalg.norm(result.positions, axis=1)
-    return 4 * result.position_std + quantisation[:, None]
+def _tolerance(result):
+    """Per-coordinate error bound [m]: 4 standard deviations of the estimate (floored steering
+    readings are centred, so no systematic error is left to allow for)."""
+    return 4 * result.position_std
 
 
-def test_twist_between_inverts_integrate_pose():
+def test_interval_displacement_is_exact_for_a_constant_twist():
     rng = np.random.default_rng(0)
     pose = rng.normal(size=(50, 3))
-    twist = rng.normal(size=(50, 3))
-    dt = rng.uniform(0.001, 0.1, size=50)
-    end = integrate_pose(pose, twist, dt)
-    assert twist_between(pose, end, dt) == pytest.approx(twist, rel=1e-9, abs=1e-12)
+    twist = rng.normal(size=(50, 3)) * [0.3, 0.3, 2.0]
+    duration = rng.uniform(0.01, 0.5, size=50)
+    end = pose
+    for _ in range(10000):  # fine midpoint steps: relative error ~ (w dt)^2 / 24, < 1e-9 here
+        end = integrate_pose(end, twist, duration / 10000)
+    assert interval_displacement(pose, end) == pytest.approx(twist * duration[:, None], abs=1e-9)
 
 
 def test_whitened_jacobians_match_finite_differences():
     run = _run(3, duration=1.0)
     problem = problem_from_log(run.log, GEOMETRY, NOMINAL)
     rng = np.random.default_rng(1)
-    poses = run.true_pose + rng.normal(scale=[0.01, 0.01, 0.05], size=run.true_pose.shape)
+    poses = run.true_pose[problem.rows] + rng.normal(scale=[0.01, 0.01, 0.05],
+                                                     size=(problem.n_boundaries, 3))
+    nuisance = full_nuisance(problem, poses)
+    nuisance[:, 3:] = rng.normal(size=nuisance[:, 3:].shape)  # boundary readings' errors
     positions = run.true_positions
-    system = whitened_system(problem, positions, poses)
+    system = whitened_system(problem, positions, nuisance)
     jn = system.jn.toarray()
     step = 1e-7
-    for column in rng.choice(poses.size, size=20, replace=False):
-        moved = poses.ravel().copy()
-        moved[column] += step
-        numeric = (whitened_system(problem, positions, moved.reshape(-1, 3)).residual
-                   - system.residual) / step
+    for column in rng.choice(nuisance.size, size=40, replace=False):
+        # the residuals are linear in the readings' errors: a large step is exact and keeps
+        # rounding (residuals ~1e4 here) out of the difference
+        h = step if column % problem.block < 3 else 1e-2
+        moved = nuisance.ravel().copy()
+        moved[column] += h
+        numeric = (whitened_system(problem, positions, moved.reshape(nuisance.shape)).residual
+                   - system.residual) / h
         # Forward differences: error ~ step * curvature, far below 1e-5 of the column's scale.
         assert np.abs(numeric - jn[:, column]).max() <= 1e-5 * np.abs(jn[:, column]).max()
     for column in range(positions.size):
         moved = positions.ravel().copy()
         moved[column] += step
-        numeric = (whitened_system(problem, moved.reshape(-1, 2), poses).residual
+        numeric = (whitened_system(problem, moved.reshape(-1, 2), nuisance).residual
                    - system.residual) / step
         scale = np.abs(system.jp[:, column]).max()
         assert np.abs(numeric - system.jp[:, column]).max() <= 1e-5 * scale
@@ -85,12 +95,34 @@ def test_batch_finds_displaced_casters_within_its_uncertainty(clean_run, clean_r
     assert clean_result.rejected_rows.size == 0
 
 
-def test_residuals_have_the_scale_of_the_noise_model(clean_result):
+def test_residuals_have_the_scale_of_the_noise_model(clean_run, clean_result):
     # Pose noise is simulated exactly as modelled: whitened residuals have unit RMS, up to the
     # ~sqrt(1/(3M)) sampling spread (M ~ 100 samples) and the few degrees of freedom fitted.
     assert clean_result.pose_rms == pytest.approx(1.0, abs=0.15)
-    # Encoder noise is pure quantisation, below the model's quantisation + slip allowance.
-    assert 0.3 < clean_result.encoder_rms < 1.0
+    # Encoder residuals: the poses absorb 3 of the 3N values of each interval, so
+    # sqrt(1 - 1/N) when the model's noise is the simulator's (quantisation only: no slip),
+    # within 4 x 1/sqrt(2 x 1200 values) ~ 0.08; the default slip allowance exceeds the
+    # simulated noise, so less.
+    exact = batch_estimate(clean_run.log, GEOMETRY, NOMINAL, NoiseModel(wheel_rate_std=0.0))
+    expected = math.sqrt(1 - 1 / NOMINAL.shape[0])
+    assert exact.encoder_rms == pytest.approx(expected, abs=0.08)
+    assert 0.3 < clean_result.encoder_rms < expected
+
+
+def test_floored_and_centred_steering_readings_give_the_same_answer(clean_run, clean_result):
+    """A floored steering reading is centred with NoiseModel.steering_offset: the same log read
+    by encoders that round gives the same positions, and forgetting the offset does not."""
+    log = clean_run.log
+    q = 2 * math.pi / NoiseModel().counts_per_rev
+    rounded = log.encoders.copy()
+    rounded[:, 2::3] += q / 2
+    centred = batch_estimate(replace(log, encoders=rounded), GEOMETRY, NOMINAL,
+                             NoiseModel(encoder_reading="round"))
+    assert centred.positions == pytest.approx(clean_result.positions, abs=1e-9)
+    ignored = batch_estimate(log, GEOMETRY, NOMINAL, NoiseModel(encoder_reading="round"))
+    # q/2 = 0.77 mrad turns every pivot velocity: ~ q/2 x 0.6 m ~ 0.45 mm on the casters
+    shift = np.abs(ignored.positions - clean_result.positions).max()
+    assert 0.5 * q / 2 * 0.5 < shift < 2 * q / 2 * 0.8
 
 
 def test_covariance_is_symmetric_positive_definite(clean_result):
@@ -138,6 +170,7 @@ def test_estimator_interface_solves_lazily_and_matches_batch_estimate(clean_run,
     assert est.x.shape == (3 + NOMINAL.size,)
     assert est.P.shape == (3 + NOMINAL.size, 3 + NOMINAL.size)
     assert est.pose == pytest.approx(clean_run.true_pose[-1], abs=0.01)
+    # the mean twist of the last interval (0.1 s) as the object comes to rest
     assert est.twist == pytest.approx(clean_run.true_twist[-1], abs=0.01)
     before = est.result
     est.predict(log.encoders[-1], 0.01)

@@ -2,6 +2,7 @@
 excitation and log length, and unbounded without turning."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ from scipy.stats import chi2
 
 from estimation.base import NoiseModel
 from estimation.batch import batch_estimate
-from estimation.batch_model import log_intervals, twist_between
+from estimation.batch_model import interval_displacement
 from estimation.crlb import crlb, crlb_for_run, position_information
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import displaced_positions, simulate_log
@@ -30,12 +31,20 @@ def _true(seed):
     return displaced_positions(NOMINAL, PLACEMENT_ERROR, np.random.default_rng(seed))
 
 
+def _information(run, **options):
+    log = run.log
+    return position_information(GEOMETRY, run.true_positions, run.true_pose, log.encoders, log.t,
+                                np.flatnonzero(log.has_pose), **options)
+
+
 def test_twist_form_and_run_form_agree():
     run = simulate_log(GEOMETRY, _true(0), duration=3.0, seed=0)
-    dt, _, phis = log_intervals(run.log)
-    twists = twist_between(run.true_pose[:-1], run.true_pose[1:], dt)
-    bound = crlb(GEOMETRY, run.true_positions, twists, phis, dt, np.flatnonzero(run.log.has_pose))
-    assert bound == pytest.approx(crlb_for_run(run, GEOMETRY), rel=1e-6)
+    dt = np.diff(run.log.t)
+    # per-sample twists that carry the true poses along (to ~1e-7 m: midpoint vs exact arc)
+    twists = interval_displacement(run.true_pose[:-1], run.true_pose[1:]) / dt[:, None]
+    bound = crlb(GEOMETRY, run.true_positions, twists, run.log.encoders, dt,
+                 np.flatnonzero(run.log.has_pose))
+    assert bound == pytest.approx(crlb_for_run(run, GEOMETRY), rel=1e-4)
 
 
 def test_bound_shrinks_with_more_turning_and_a_longer_log():
@@ -60,35 +69,69 @@ def test_pure_translation_carries_no_information():
     assert np.sqrt(np.diag(bound)) == pytest.approx(np.full(NOMINAL.size, prior), rel=1e-6)
     with pytest.raises(ValueError, match="unobservable"):
         crlb_for_run(translation, GEOMETRY, include_prior=False)
-    dt, _, phis = log_intervals(translation.log)
-    rows = np.flatnonzero(translation.log.has_pose)
-    none = position_information(GEOMETRY, translation.true_positions, translation.true_pose, phis,
-                                dt, rows, include_prior=False)
-    dt, _, phis = log_intervals(turning.log)
-    some = position_information(GEOMETRY, turning.true_positions, turning.true_pose, phis, dt,
-                                np.flatnonzero(turning.log.has_pose), include_prior=False)
+    none = _information(translation, include_prior=False)
+    some = _information(turning, include_prior=False)
     assert np.abs(none).max() < 1e-9 * np.abs(some).max()
 
 
+def test_shared_readings_sharpen_the_relative_layout():
+    """Consecutive intervals share a reading (negatively correlated errors), so a sum of
+    intervals is as precise as its two end readings: treating the intervals as independent (a
+    filter fusing one at a time) overstates the slowly varying encoder noise, which is what the
+    casters' layout relative to each other depends on. The common offset comes from the pose
+    sensor and barely changes."""
+    run = simulate_log(GEOMETRY, _true(3), duration=10.0, seed=3)
+    exact = crlb_for_run(run, GEOMETRY)
+    independent = crlb_for_run(run, GEOMETRY, shared_readings=False)
+    n = NOMINAL.shape[0]
+    relative = np.kron(np.eye(n) - np.ones((n, n)) / n, np.eye(2))  # removes the common offset
+    std_exact = np.sqrt(np.diag(relative @ exact @ relative))
+    std_independent = np.sqrt(np.diag(relative @ independent @ relative))
+    assert np.all(std_exact < 0.8 * std_independent)
+    assert np.sqrt(np.diag(exact)) == pytest.approx(np.sqrt(np.diag(independent)), rel=0.1)
+
+
+def _with_slip(run, std, seed):
+    """The log read by wheels slipping as the noise model allows: white rate noise of ``std``
+    [rad/s] on every wheel at every sample."""
+    log = run.log
+    rng = np.random.default_rng(seed)
+    dt = np.diff(log.t)
+    encoders = log.encoders.copy()
+    wheels = [c for c in range(encoders.shape[1]) if c % 3 != 2]
+    encoders[1:, wheels] += np.cumsum(rng.normal(size=(dt.size, len(wheels))) * std
+                                      * dt[:, None], axis=0)
+    return replace(run, log=replace(log, encoders=encoders))
+
+
 @pytest.mark.slow
-def test_batch_error_spread_matches_the_bound_over_seeds():
-    seeds = range(8)
-    ratios, std_ratio = [], []
+@pytest.mark.parametrize("slip", [0.0, NoiseModel().wheel_rate_std])
+def test_batch_error_spread_matches_the_bound_over_seeds(slip):
+    """Logs whose noise is the model's (quantised encoders, plus slip when the model allows it):
+    the batch optimum is efficient, so its errors over seeds follow the bound."""
+    noise = NoiseModel(wheel_rate_std=slip)
+    seeds = range(16)
+    n = NOMINAL.shape[0]
+    relative = np.kron(np.eye(n) - np.ones((n, n)) / n, np.eye(2))
+    ratios, relative_ratios, std_ratio = [], [], []
     for seed in seeds:
         run = simulate_log(GEOMETRY, _true(seed), duration=10.0, seed=100 + seed)
-        result = batch_estimate(run.log, GEOMETRY, NOMINAL)
-        bound = np.diag(crlb_for_run(run, GEOMETRY))
-        ratios.append((result.positions - run.true_positions).ravel() ** 2 / bound)
-        std_ratio.append(result.position_std.ravel() / np.sqrt(bound))
+        run = _with_slip(run, slip, 500 + seed)
+        result = batch_estimate(run.log, GEOMETRY, NOMINAL, noise)
+        bound = crlb_for_run(run, GEOMETRY, noise)
+        error = (result.positions - run.true_positions).ravel()
+        ratios.append(error**2 / np.diag(bound))
+        relative_ratios.append((relative @ error) ** 2 / np.diag(relative @ bound @ relative))
+        std_ratio.append(result.position_std.ravel() / np.sqrt(np.diag(bound)))
     # The batch's own covariance is the bound evaluated at its estimate instead of the truth
     # (millimetres apart on a metre-sized layout, so the Jacobians differ by parts per thousand).
     assert np.array(std_ratio) == pytest.approx(1.0, abs=0.03)
     # err^2 / bound of one coordinate averaged over S seeds is chi2(S) / S for an efficient
-    # estimator; the coordinates of one seed are strongly correlated (the common offset
-    # dominates), so the average over coordinates gets no narrower than that. Two-sided 99.8 %
-    # interval, widened by 2 for what the white-noise model leaves out: quantised (not white)
-    # encoder noise and the q/2 bias of floored steering readings (about 0.5 mm next to the
-    # ~1-2 mm bound).
+    # estimator; the coordinates of one seed are correlated, and an average of correlated
+    # chi2(1) / 1 variables spreads no wider than one of them: the two-sided 99.8 % interval of
+    # chi2(S) / S holds for the average over coordinates too. Checked for the positions (mostly
+    # their common offset, which the pose sensor fixes) and for the layout relative to each other
+    # (which the encoders fix, through the interval model).
     s = len(seeds)
-    mean = np.mean(ratios)
-    assert chi2.ppf(0.001, s) / s / 2 < mean < 2 * chi2.ppf(0.999, s) / s
+    for values in (ratios, relative_ratios):
+        assert chi2.ppf(0.001, s) / s < np.mean(values) < chi2.ppf(0.999, s) / s
