@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, str] = {
     "record": "train.record_cmd",
     "evaluate": "train.evaluate_cmd",
     "compare": "train.compare_cmd",
+    "train": "train.train_cmd",
     "demo": "train.demo",
 }
 

@@ -1,0 +1,447 @@
+"""Training Stable-Baselines3 agents on ``ActiveCaster-v0`` into a run folder
+(:mod:`agents.run_folder`) that a killed run resumes from.
+
+:func:`train` builds the vectorised envs (subprocesses when more than one), their ``VecNormalize``
+and the algorithm from a hyperparameter file (:mod:`agents.hyperparams`), evaluates on held-out
+episodes every ``eval_freq`` timesteps (a row of ``eval.csv``), checkpoints every
+``checkpoint_freq`` timesteps, logs through SB3's logger (TensorBoard only if it is installed) and
+shows a progress bar on request; or continues a run from its newest checkpoint.
+
+Seeding: SB3 is seeded with the run's seed (``seed=``: python, numpy, torch, the action space);
+training env ``i`` of a segment that starts at ``T`` timesteps is reset once with ``base + i``,
+``base = 2**32 + SeedSequence([seed, T])`` (:func:`segment_seeds`), and its later episodes follow
+its own random stream. Evaluation episode ``k`` is reset with
+``agents.evaluation.episode_seeds(seed, n_eval_episodes)[k]``, a 32-bit number: no training reset
+seed is ever an evaluation seed, and the rows of ``eval.csv`` are the episodes of
+``active-caster evaluate --agent RUN/model.zip --seed SEED --episodes N``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import shutil
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    SubprocVecEnv,
+    VecEnv,
+    VecMonitor,
+    VecNormalize,
+)
+
+import caster_env
+from agents.evaluation import episode_seeds, run_episode, summarize
+from agents.hyperparams import (
+    ALGORITHMS,
+    BUDGET_KEYS,
+    algorithm_kwargs,
+    check_algo,
+    read_hyperparams,
+)
+from agents.registry import VECNORMALIZE_FILE, PolicyAgent
+from agents.run_folder import (
+    MODEL_FILE,
+    REPLAY_FILE,
+    RunConfig,
+    latest_checkpoint,
+    one_line,
+    read_eval,
+    save_checkpoint,
+    start_segment,
+    write_atomically,
+    write_eval,
+)
+from caster_env.config import EnvConfig
+
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """What a call of :func:`train` did.
+
+    Args:
+        folder: the run folder.
+        start: timesteps done before this call.
+        timesteps: timesteps done after it.
+        seconds: wall time of the training loop [s], evaluations and checkpoints excluded.
+        eval_seconds: wall time of the evaluations [s].
+        last_eval: the last row of ``eval.csv``.
+    """
+
+    folder: Path
+    start: int
+    timesteps: int
+    seconds: float
+    eval_seconds: float
+    last_eval: dict[str, float]
+
+    @property
+    def steps_per_second(self) -> float:
+        """Env steps per second of the training loop (all envs together) [1/s]."""
+        return (self.timesteps - self.start) / self.seconds if self.seconds > 0 else math.nan
+
+
+def train(
+    *,
+    algo: str | None = None,
+    timesteps: int | None = None,
+    hyperparameters: Path | None = None,
+    default_hyperparameters: Callable[[str], Any] | None = None,
+    env_config: Mapping[str, Any] | None = None,
+    n_envs: int | None = None,
+    seed: int | None = None,
+    out: Path | None = None,
+    resume: Path | None = None,
+    command: str = "",
+    progress: bool = False,
+    log: Log = print,
+) -> TrainSummary:
+    """Train a new run into ``out``, or continue the run in ``resume`` from its last checkpoint.
+
+    Everything the user gave is checked before anything is written: a bad option leaves no
+    folder behind. A resumed run keeps its config; only ``timesteps`` (a new target) may differ.
+
+    Args:
+        algo: ``"ppo"`` or ``"sac"`` (required for a new run).
+        timesteps: target env steps; default the hyperparameter file's ``n_timesteps``.
+        hyperparameters: a hyperparameter YAML file (:mod:`agents.hyperparams`).
+        default_hyperparameters: ``algo -> file`` used when ``hyperparameters`` is None.
+        env_config: :class:`~caster_env.config.EnvConfig` fields to set.
+        n_envs: parallel training envs; default the file's ``n_envs``, else 1.
+        seed: the run's seed (default 0).
+        out: the new run folder (must not exist or be empty); default
+            ``runs/ALGO-ACTIONMODE-seedSEED-TIME``.
+        resume: a run folder to continue.
+        command: the command line, recorded in ``command.txt``.
+        progress: show a progress bar on stderr.
+        log: where progress lines go.
+
+    Raises:
+        ValueError: a bad option, file or folder, or an option conflicting with the resumed run.
+    """
+    if resume is not None:
+        given = {"algo": algo, "hyperparameters": hyperparameters, "env_config": env_config,
+                 "n_envs": n_envs, "seed": seed, "out": out}
+        run, start, checkpoint = _resume_config(Path(resume), timesteps, given)
+        folder = Path(resume)
+    else:
+        run = _new_config(algo, timesteps, hyperparameters, default_hyperparameters,
+                          env_config or {}, n_envs, seed)
+        start, checkpoint = 0, None
+        folder = Path(out) if out is not None else _default_folder(run)
+        if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+            raise ValueError(f"--out {folder}: exists and is not empty "
+                             "(continue a run with --resume)")
+    torch.set_num_threads(1)
+    model = _build_model(run, start, checkpoint)
+    try:
+        created = start_segment(folder, run, start, command)
+        try:
+            return _learn(model, folder, run, start, progress, log)
+        except BaseException:
+            if start == 0 and latest_checkpoint(folder) is None:  # nothing to resume from
+                shutil.rmtree(folder, ignore_errors=True)
+                if not created:
+                    folder.mkdir()  # it was there, empty
+            raise
+    finally:
+        model.env.close()
+
+
+def segment_seeds(seed: int, start: int) -> tuple[int, int]:
+    """``(generator seed, env reset seed base)`` of a training segment starting at ``start``
+    timesteps: the run's own ``seed`` and ``base >= 2**32`` (env ``i`` resets with ``base + i``)."""
+    state = np.random.SeedSequence([seed, start]).generate_state(2)
+    return (seed if start == 0 else int(state[0])), 2**32 + int(state[1])
+
+
+def make_vec_env(config: EnvConfig, n_envs: int) -> VecEnv:
+    """``n_envs`` training envs (subprocesses when more than one) recording episode statistics."""
+    fns = [_EnvFactory(config) for _ in range(n_envs)]
+    return VecMonitor(SubprocVecEnv(fns) if n_envs > 1 else DummyVecEnv(fns))
+
+
+class HeldOutEvaluation:
+    """Deterministic episodes of a model's policy on the held-out seeds of a run.
+
+    Args:
+        config: the env of the run.
+        seeds: reset seed of each episode.
+    """
+
+    def __init__(self, config: EnvConfig, seeds: list[int]) -> None:
+        self.env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID, config=config))
+        self.seeds = seeds
+
+    def __call__(self, model: BaseAlgorithm) -> dict[str, float]:
+        """One ``eval.csv`` row (without ``timesteps``) for the model as it is now."""
+        agent = PolicyAgent(model.policy, model.get_vec_normalize_env())
+        results, returns = [], []
+        for k, seed in enumerate(self.seeds):
+            results.append(run_episode(agent, self.env, seed, episode=k))
+            returns.append(float(self.env.return_queue[-1]))
+        metrics = summarize(results)
+        return {"mean_reward": float(np.mean(returns)), "std_reward": float(np.std(returns)),
+                "success_rate": metrics["success_rate"],
+                "mean_episode_length": float(np.mean([r.steps for r in results])),
+                "mean_time_to_goal": metrics["mean_time_to_goal"]}
+
+
+# ---- the run config --------------------------------------------------------------------------
+
+
+def _new_config(algo: str | None, timesteps: int | None, hyperparameters: Path | None,
+                default: Callable[[str], Any] | None, env_config: Mapping[str, Any],
+                n_envs: int | None, seed: int | None) -> RunConfig:
+    if algo is None:
+        raise ValueError(f"--algo is required for a new run ({' or '.join(ALGORITHMS)})")
+    check_algo(algo)
+    try:
+        config = EnvConfig.from_mapping(env_config)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"--env-config: {one_line(exc)}") from None
+    if hyperparameters is None and default is None:
+        raise ValueError("no hyperparameter file given")
+    source = hyperparameters if hyperparameters is not None else default(algo)  # type: ignore[misc]
+    hyper = read_hyperparams(source, algo, config.action_mode)
+    budget = {key: hyper.pop(key) for key in BUDGET_KEYS if key in hyper}
+    if timesteps is None and "n_timesteps" not in budget:
+        raise ValueError(f"give --timesteps ({source} has no n_timesteps)")
+    timesteps = budget["n_timesteps"] if timesteps is None else timesteps
+    run = RunConfig(algo=algo, seed=0 if seed is None else seed, timesteps=timesteps,
+                    n_envs=budget.get("n_envs", 1) if n_envs is None else n_envs,
+                    env_config=config, hyperparameters=hyper, hyperparameters_file=str(source))
+    _check_count("--timesteps", run.timesteps, 1)
+    _check_count("--n-envs", run.n_envs, 1)
+    _check_count("--seed", run.seed, 0)
+    return run
+
+
+def _resume_config(folder: Path, timesteps: int | None,
+                   given: Mapping[str, Any]) -> tuple[RunConfig, int, Path]:
+    """The resumed run's config (with its new target), the timesteps done and the checkpoint."""
+    run = RunConfig.read(folder)
+    conflict = _conflict(run, folder, given)
+    if conflict:
+        raise ValueError(f"--resume {folder}: {conflict} conflicts with the run's config")
+    found = latest_checkpoint(folder)
+    if found is None:
+        raise ValueError(f"--resume {folder}: no checkpoint to resume from")
+    done, checkpoint = found
+    target = run.timesteps if timesteps is None else timesteps
+    _check_count("--timesteps", target, 1)
+    if target <= done:
+        raise ValueError(f"--resume {folder}: {done} timesteps done already, target {target}; "
+                         "give a larger --timesteps to continue")
+    return replace(run, timesteps=target), done, checkpoint
+
+
+def _conflict(run: RunConfig, folder: Path, given: Mapping[str, Any]) -> str:
+    """The first given option that differs from the run's config ('' if none)."""
+    for key, option in (("algo", "--algo"), ("n_envs", "--n-envs"), ("seed", "--seed")):
+        if given[key] is not None and given[key] != getattr(run, key):
+            return f"{option} {given[key]} (the run's is {getattr(run, key)})"
+    if given["out"] is not None and Path(given["out"]).resolve() != folder.resolve():
+        return f"--out {given['out']}"
+    for key, value in (given["env_config"] or {}).items():
+        try:
+            changed = EnvConfig.from_mapping({**asdict(run.env_config), key: value})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"--env-config: {one_line(exc)}") from None
+        if changed != run.env_config:
+            return f"--env-config {key}={value} (the run's is {getattr(run.env_config, key)!r})"
+    if given["hyperparameters"] is not None:
+        hyper = read_hyperparams(given["hyperparameters"], run.algo, run.env_config.action_mode)
+        if {k: v for k, v in hyper.items() if k not in BUDGET_KEYS} != run.hyperparameters:
+            return f"--config {given['hyperparameters']} (other hyperparameters)"
+    return ""
+
+
+def _default_folder(run: RunConfig) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{run.algo}-{run.env_config.action_mode}-seed{run.seed}-{stamp}"
+
+
+# ---- model, files, loop ----------------------------------------------------------------------
+
+
+def _build_model(run: RunConfig, start: int, checkpoint: Path | None) -> BaseAlgorithm:
+    """The algorithm over fresh training envs, new or from ``checkpoint``, with the segment's
+    seeds set (its envs are reset when learning starts)."""
+    cls = ALGORITHMS[run.algo]
+    kwargs = algorithm_kwargs(run.algo, run.hyperparameters, run.hyperparameters_file)
+    policy, normalize = kwargs.pop("policy"), run.hyperparameters["normalize"]
+    venv = make_vec_env(run.env_config, run.n_envs)
+    try:
+        if checkpoint is None:
+            if normalize:
+                options = normalize if isinstance(normalize, Mapping) else {}
+                venv = VecNormalize(venv, gamma=kwargs.get("gamma", 0.99), **options)
+            try:
+                model = cls(policy, venv, seed=run.seed, device="cpu", verbose=0, **kwargs)
+            except (TypeError, ValueError, AssertionError, KeyError) as exc:
+                raise ValueError(f"{run.hyperparameters_file}: bad hyperparameters for "
+                                 f"{cls.__name__} ({one_line(exc)})") from None
+        else:
+            if (checkpoint / VECNORMALIZE_FILE).is_file():
+                venv = VecNormalize.load(str(checkpoint / VECNORMALIZE_FILE), venv)
+            model = cls.load(checkpoint / MODEL_FILE, env=venv, device="cpu")
+            if isinstance(model, OffPolicyAlgorithm) and (checkpoint / REPLAY_FILE).is_file():
+                model.load_replay_buffer(checkpoint / REPLAY_FILE)
+    except BaseException:
+        venv.close()
+        raise
+    generator_seed, env_base = segment_seeds(run.seed, start)
+    if start:
+        model.set_random_seed(generator_seed)
+    model.env.seed(env_base)
+    return model
+
+
+def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progress: bool,
+           log: Log) -> TrainSummary:
+    """Train to the run's target with evaluations and checkpoints, then publish the model."""
+    steps = f"from {start} to {run.timesteps}" if start else f"target {run.timesteps}"
+    log(f"run {folder}: {run.algo} on {run.env_id} ({run.env_config.action_mode}), {steps} "
+        f"timesteps, {run.n_envs} env{'s' if run.n_envs > 1 else ''}, seed {run.seed}")
+    logger = _logger(folder, start, log)
+    model.set_logger(logger)
+    run_callback = _RunCallback(folder, run, start, log)
+    callbacks: list[BaseCallback] = [run_callback]
+    if progress:
+        callbacks.append(_progress_bar())
+    began = time.perf_counter()
+    model.learn(run.timesteps - start, callback=CallbackList(callbacks),
+                reset_num_timesteps=start == 0)
+    seconds = time.perf_counter() - began - run_callback.eval_seconds - run_callback.save_seconds
+    if not run_callback.rows or int(run_callback.rows[-1]["timesteps"]) != model.num_timesteps:
+        run_callback.evaluate()
+    final = save_checkpoint(model, folder)
+    for name in (MODEL_FILE, VECNORMALIZE_FILE):
+        if (final / name).is_file():
+            write_atomically(folder / name, (final / name).read_bytes())
+    logger.close()
+    summary = TrainSummary(folder, start, model.num_timesteps, seconds, run_callback.eval_seconds,
+                           {k: float(v) for k, v in run_callback.rows[-1].items()})
+    log(f"trained {summary.timesteps - start} timesteps in {seconds:.1f} s: "
+        f"{summary.steps_per_second:.0f} env steps/s ({run_callback.eval_seconds:.1f} s of "
+        f"evaluation not counted); model {folder / MODEL_FILE}")
+    return summary
+
+
+class _RunCallback(BaseCallback):
+    """Evaluate every ``eval_freq`` timesteps (a row of ``eval.csv``), then checkpoint every
+    ``checkpoint_freq`` timesteps."""
+
+    def __init__(self, folder: Path, run: RunConfig, start: int, log: Log) -> None:
+        super().__init__()
+        hyper = run.hyperparameters
+        self.folder, self.log = folder, log
+        self.eval_freq, self.checkpoint_freq = hyper["eval_freq"], hyper["checkpoint_freq"]
+        self.next_eval = _next_multiple(start, self.eval_freq)
+        self.next_checkpoint = _next_multiple(start, self.checkpoint_freq)
+        self.evaluation = HeldOutEvaluation(run.env_config,
+                                            episode_seeds(run.seed, hyper["n_eval_episodes"]))
+        self.rows = read_eval(folder)
+        self.eval_seconds = self.save_seconds = 0.0
+
+    def _on_step(self) -> bool:
+        done = self.num_timesteps
+        if done >= self.next_eval:
+            self.evaluate()
+            self.next_eval = _next_multiple(done, self.eval_freq)
+        if done >= self.next_checkpoint:
+            began = time.perf_counter()
+            save_checkpoint(self.model, self.folder)
+            self.save_seconds += time.perf_counter() - began
+            self.next_checkpoint = _next_multiple(done, self.checkpoint_freq)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.evaluation.env.close()
+
+    def evaluate(self) -> None:
+        """Evaluate the model now, append the row to ``eval.csv`` and log it."""
+        began = time.perf_counter()
+        row = {"timesteps": self.model.num_timesteps, **self.evaluation(self.model)}
+        self.rows.append({key: repr(value) for key, value in row.items()})
+        write_eval(self.folder, self.rows)
+        self.eval_seconds += time.perf_counter() - began
+        self.log(f"{row['timesteps']} timesteps: success {100 * row['success_rate']:.0f} %, "
+                 f"mean reward {row['mean_reward']:.2f}, mean length "
+                 f"{row['mean_episode_length']:.0f} steps, time to goal "
+                 f"{row['mean_time_to_goal']:.2f} s")
+
+
+class _TqdmBar(BaseCallback):
+    """A plain tqdm progress bar of timesteps on stderr (SB3's own needs rich)."""
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        total = self.locals["total_timesteps"] - self.model.num_timesteps
+        self.bar = tqdm(total=total, unit="step", file=sys.stderr, dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def _progress_bar() -> BaseCallback:
+    if importlib.util.find_spec("rich") is not None:
+        from stable_baselines3.common.callbacks import ProgressBarCallback
+
+        return ProgressBarCallback()
+    return _TqdmBar()
+
+
+def _logger(folder: Path, start: int, log: Log) -> Any:
+    """SB3's logger into ``logs/from_START``: csv and text, TensorBoard when it is installed."""
+    tensorboard = importlib.util.find_spec("tensorboard") is not None
+    formats = ["csv", "log"] + (["tensorboard"] if tensorboard else [])
+    logger = configure(str(folder / "logs" / f"from_{start:09d}"), formats)
+    if not tensorboard:
+        note = "tensorboard is not installed: no TensorBoard logs (pip install tensorboard)"
+        logger.log(note)
+        log(note)
+    return logger
+
+
+class _EnvFactory:
+    """A picklable factory of one training env (SubprocVecEnv workers import the registration
+    through the ``caster_env:`` prefix)."""
+
+    def __init__(self, config: EnvConfig) -> None:
+        self.config = config
+
+    def __call__(self) -> gym.Env:
+        return gym.make(f"caster_env:{caster_env.ENV_ID}", config=self.config)
+
+
+def _next_multiple(done: int, every: int) -> int:
+    return (done // every + 1) * every
+
+
+def _check_count(option: str, value: object, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{option} must be an integer >= {low}, got {value!r}")
+
+
