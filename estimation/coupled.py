@@ -21,14 +21,16 @@ midpoint heading), where the pose sensor sees their common offset. State
 
 Per fusion:
 
-1. the module differences ``y = u_i - u_ref``, ``H = d y / d x``, ``R = Q_i + Q_ref``, EKF update;
-   their NIS is the slip check: mutually inconsistent encoders (wheel slip, tyre creep at hard
-   acceleration, casters fighting) fail the chi-square gate (``gate_probability``, 3N - 3 dof).
-   Then the one module whose removal makes the others consistent is left out of the interval
-   (counted in :attr:`~CoupledEstimator.slipped`); if none does, the positions are not updated
-   at all, and ``U`` keeps the noise scaled by the observed scatter (NIS per dof), so the pose
-   is still dead-reckoned with honest uncertainty and tracked by the pose sensor (counted in
-   :attr:`~CoupledEstimator.inconsistent`);
+1. the module differences ``y = u_i - u_ref``, ``H = d y / d x``, ``R = Q_i + Q_ref``, iterated
+   EKF update; their NIS is the slip check: mutually inconsistent encoders (wheel slip, tyre
+   creep at hard acceleration, casters fighting) fail the chi-square gate (``gate_probability``,
+   3N - 3 dof). Then the one module whose removal makes the others consistent is left out of
+   the interval (counted in :attr:`~CoupledEstimator.slipped`); if none does, no position is
+   updated, and ``U`` comes from the pivot displacements alone with the noise of their scatter
+   (:func:`_slipping_motion`), so the pose is still dead-reckoned with honest uncertainty and
+   tracked by the pose sensor (counted in :attr:`~CoupledEstimator.inconsistent`). A module left
+   out ``restart_after`` intervals in a row gets its prior variance back (it is more likely
+   misplaced than slipping all along), so the filter recovers from an undetected slip;
 2. ``U = sum L_i u_i`` with ``L_i = (sum W)^-1 W_i``, ``W_i = Q_i^-1`` over the modules used;
 3. the pose step ``x = f(x, U)``, ``P = T P T^T + B cov(L n) B^T`` with
    ``T = [[F, -B Gamma], [0, I]]``; the positions drift by ``position_drift_std``.
@@ -61,6 +63,7 @@ from estimation.kinematics import (
 )
 
 _POSE = slice(0, 3)
+_TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
 _CONVERGED = 1e-4  # [m] position change below which relinearising changes nothing that matters
 # (the neglected second-order term is ~ yaw noise 3e-4 rad x 1e-4 m, far below the 1e-5 m noise)
@@ -126,10 +129,15 @@ class CoupledEstimator(CasterEstimator):
         self._readings = np.empty((16, 3 * n))
         self._rows = 0
         self._span = 0.0  # [s]
-        # the last fusion's U, its duration and its weights L_i (for dead reckoning after it)
+        # the last fusion's U, its duration and its map G_i (for dead reckoning after it)
         self._increment = np.zeros(3)
         self._increment_span = 0.0  # [s]
-        self._weights = np.repeat(np.eye(3)[None] / n, n, axis=0)
+        # U = sum G_i D_i; before the first fusion, the rigid fit of the pivots (the yaw of a
+        # module swinging into line at start-up is what slips most)
+        self._motion_map = (
+            _slipping_motion(np.zeros((n, 3)), self.nominal, self.P[3:, 3:])[0]
+            if n >= 2 else _reference_maps(self.nominal)
+        )
         self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
         self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
         self._no_innovation.flags.writeable = False
@@ -203,42 +211,43 @@ class CoupledEstimator(CasterEstimator):
             self.geometry, readings[0, 2::3] + offset, readings[-1, 2::3] + offset, D, span
         )
         prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
-        used, scale, fit = np.arange(n), 1.0, None
+        used, fit = np.arange(n), None
         if n >= 2:
             nis, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
             if fit is None:
-                used, fit, scale = self._isolate_slip(D, prior, nis)
+                used, fit = self._isolate_slip(D, prior)
         if fit is not None:
             self.x, self.P, W = fit
-        else:
-            W = prior[2]
         self._count_failures(used, fit is not None)
-        # U = sum L_i u_i, L_i = (sum W)^-1 W_i over the modules used, at the updated positions
-        u = _reference_increments(self.x[3:].reshape(n, 2), D)
-        cov_u = np.linalg.inv(W[used].sum(axis=0))
-        L = np.zeros((n, 3, 3))
-        L[used] = cov_u @ W[used]
-        U = np.einsum("nij,nj->i", L, u)
-        if fit is None and n >= 2 and self.slip_check:
-            # no consistent modules: U is the mean of encoders that disagree. Its error is the
-            # quantisation scaled by the excess scatter (NIS per dof), plus the modules' own
-            # scatter around it (modules fighting each other err together, not independently)
-            spread = u - U
-            cov_u = scale * cov_u + spread.T @ spread / (n - 1)
-        if self._started:
+        positions = self.x[3:].reshape(n, 2)
+        if n >= 2 and fit is None:
+            # encoders that disagree: U from the pivots alone, noise from their scatter
+            G, U, cov_u = _slipping_motion(D, positions, self.P[3:, 3:])
+            gamma = np.zeros((3, 2 * n))
+        else:
+            if fit is None:
+                W = prior[2]
+            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
+            cov_u = np.linalg.inv(W[used].sum(axis=0))
+            L = np.zeros((n, 3, 3))
+            L[used] = cov_u @ W[used]
+            G = L @ _reference_maps(positions)
+            U = np.einsum("nij,nj->i", G, D)
             # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
             gamma = np.empty((3, n, 2))
             gamma[:, :, 0], gamma[:, :, 1] = U[2] * L[:, :, 1].T, -U[2] * L[:, :, 0].T
+            gamma = gamma.reshape(3, -1)
+        if self._started:
             pose, F, B = integrate_pose_step(self.x[_POSE], U, 1.0)
             T = self._I.copy()
-            T[_POSE, _POSE], T[_POSE, 3:] = F, -B @ gamma.reshape(3, -1)
-            # x = f(x, U);  P = T P T^T + B cov(L n) B^T
+            T[_POSE, _POSE], T[_POSE, 3:] = F, -B @ gamma
+            # x = f(x, U);  P = T P T^T + B cov(U) B^T
             self.x[_POSE] = pose
             P = T @ self.P @ T.T
             P[_POSE, _POSE] += B @ cov_u @ B.T
             self.P = P
         self.P.flat[self._drift_index] += self.noise.position_drift_std**2 * span
-        self._increment, self._increment_span, self._weights = U, span, L
+        self._increment, self._increment_span, self._motion_map = U, span, G
         self._readings[0] = readings[-1]
         self._rows, self._span, self._current = 1, 0.0, None
         self.fusions += 1
@@ -310,17 +319,13 @@ class CoupledEstimator(CasterEstimator):
         return nis, (x_lin, 0.5 * (P + P.T), W)
 
     def _isolate_slip(
-        self,
-        D: FloatArray,
-        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-        nis: float,
-    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None, float]:
-        """The modules to use, their update (``None``: none) and the noise scale of ``U``,
-        after the modules failed the slip check with ``nis``.
+        self, D: FloatArray, prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None]:
+        """The modules to use and their update (``None``: none) after all of them failed the
+        slip check.
 
         Leave-one-out: the module whose removal gives the smallest NIS is dropped if the others
-        then pass the gate (N >= 3). Otherwise all modules give ``U``, no position is updated,
-        and the noise of ``U`` is scaled by the NIS per degree of freedom (Birge ratio).
+        then pass the gate (N >= 3); otherwise no module is used for the positions.
         """
         n = self.n_casters
         if n >= 3:
@@ -331,9 +336,9 @@ class CoupledEstimator(CasterEstimator):
             if passed:
                 best = min(passed, key=lambda j: trials[j][0])
                 self.slipped += 1
-                return np.delete(everyone, best), trials[best][1], 1.0
+                return np.delete(everyone, best), trials[best][1]
         self.inconsistent += 1
-        return np.arange(n), None, max(1.0, nis / (3 * (n - 1)))
+        return np.arange(n), None
 
     def _count_failures(self, used: np.ndarray, updated: bool) -> None:
         """Runs of intervals in which each module was left out (all, when none was used).
@@ -361,14 +366,13 @@ class CoupledEstimator(CasterEstimator):
         self._started = True
 
     def _dead_reckoned(self) -> tuple[FloatArray, FloatArray]:
-        """``(pose, twist)`` now: the last fusion's pose moved by the readings since, with the
-        current positions and the last fusion's module weights."""
+        """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through
+        the last fusion's map from module increments to ``U`` (its positions and weights)."""
         if self._current is None:
             if self._rows >= 2:
                 readings = self._readings[: self._rows]
                 D = module_increments(self.geometry, readings, self.noise.steering_offset)
-                a_inv = _reference_maps(self.x[3:].reshape(self.n_casters, 2))
-                U = np.einsum("nij,njk,nk->i", self._weights, a_inv, D)
+                U = np.einsum("nij,nj->i", self._motion_map, D)
                 span = self._span
             else:
                 U, span = self._increment, self._increment_span
@@ -425,6 +429,48 @@ def _linearisation(
     a_inv = _reference_maps(positions)
     Q = a_inv @ R @ a_inv.transpose(0, 2, 1)
     return np.einsum("nij,nj->ni", a_inv, D), Q, np.linalg.inv(Q), R
+
+
+def _slipping_motion(
+    D: FloatArray, positions: FloatArray, P_positions: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``U`` of an interval whose modules disagree, from the pivot displacements alone.
+
+    A slipping module's own yaw increment is what slips most (its wheels' difference over the
+    half track), and ``u_i`` carries it times the lever arm, so here ``D_i = (Ux, Uy) +
+    Uw J p_i`` is fitted by least squares over the pivots: ``Uw = sum (J q_i) . D_i / sum |q_i|^2``
+    with ``q_i = p_i - mean p``, ``(Ux, Uy) = mean D - Uw J mean p``. Its noise: the residual
+    scatter, as if the modules' slips were fully correlated (N times the independent figure;
+    modules fighting each other err together), plus the scatter of the modules' own yaw
+    increments about ``Uw`` (slipping wheels can move the pivots consistently with a wrong
+    turn, which the fit cannot see), plus the mean position's uncertainty through ``Uw``. The
+    positions are not coupled to the pose through this interval.
+
+    Args:
+        D: ``(N, 3)`` module increments (N >= 2).
+        positions: ``(N, 2)`` current positions [m].
+        P_positions: ``(2N, 2N)`` their covariance.
+
+    Returns:
+        ``(G, U, cov_U)``: ``U = sum G_i D_i`` with ``G`` ``(N, 3, 3)``, and ``cov_U`` ``(3, 3)``.
+    """
+    n = positions.shape[0]
+    centre = positions.mean(axis=0)
+    turned = (positions - centre) @ _TURN.T  # J q_i
+    spread = float(np.sum(turned**2))
+    G = np.zeros((n, 3, 3))
+    G[:, 2, :2] = turned / spread
+    G[:, :2, :2] = np.eye(2) / n - (_TURN @ centre)[None, :, None] * G[:, None, 2, :2]
+    U = np.einsum("nij,nj->i", G, D)
+    residual = D[:, :2] - U[:2] - U[2] * (positions @ _TURN.T)
+    var = float(np.sum(residual**2)) / max(2 * n - 3, 1)
+    cov_u = n * var * np.einsum("nij,nkj->ik", G[:, :, :2], G[:, :, :2])
+    # the modules' own yaw increments bound how wrong a rigid fit of slipping pivots may turn
+    cov_u[2, 2] += float(np.sum((D[:, 2] - U[2]) ** 2)) / (n - 1)
+    mean_map = np.tile(np.eye(2) / n, (1, n))
+    turn_w = U[2] * _TURN
+    cov_u[:2, :2] += turn_w @ mean_map @ P_positions @ mean_map.T @ turn_w.T
+    return G, U, cov_u
 
 
 def _reference_maps(positions: FloatArray) -> FloatArray:
