@@ -2,8 +2,10 @@
 
 Both envs are made with ``gym.make`` (so both carry Gymnasium's default wrappers), stepped with
 seeded random actions, no rendering, reset when an episode ends (reset time included), in the
-same process. LunarLander-v3 needs Box2D (``pip install swig box2d``), which is not a dependency
-of this project: without it the comparison is skipped with a message.
+same process. Steps/s are wall-clock; the CPU time of the stepping thread is shown beside it, as
+on a machine shared with other work the wall clock also counts their load. LunarLander-v3 needs
+Box2D (``pip install swig box2d``), which is not a dependency of this project: without it the
+comparison is skipped with a message.
 
 ``--profile N`` adds where the time of one env step goes (physics, sensors, estimator,
 observation, info, reward, action), measured with timers around those functions.
@@ -33,10 +35,15 @@ class Throughput:
     label: str
     steps: int
     seconds: float  # wall time of the loop [s]
+    cpu_seconds: float  # the loop's thread CPU time [s]: what other processes' load leaves out
 
     @property
     def steps_per_second(self) -> float:
         return self.steps / self.seconds
+
+    @property
+    def cpu_steps_per_second(self) -> float:
+        return self.steps / self.cpu_seconds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,14 +63,14 @@ def measure(env_id: str, steps: int, seed: int = 0, **make_kwargs: object) -> Th
     env.action_space.seed(seed)
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.thread_time()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    seconds = time.perf_counter() - start
+    cpu_seconds, seconds = time.thread_time() - cpu_start, time.perf_counter() - start
     env.close()
-    return Throughput(env_id, steps, seconds)
+    return Throughput(env_id, steps, seconds, cpu_seconds)
 
 
 def figures(
@@ -77,7 +84,8 @@ def figures(
     for n in casters:
         result = measure("ActiveCaster-v0", steps, seed,
                          config={"n_casters": n, "estimator": estimator})
-        rows.append(Throughput(f"ActiveCaster-v0 N={n}", result.steps, result.seconds))
+        rows.append(Throughput(f"ActiveCaster-v0 N={n}", result.steps, result.seconds,
+                               result.cpu_seconds))
     try:
         reference = measure(REFERENCE_ENV, steps, seed, continuous=True)
     except gym.error.DependencyNotInstalled:
@@ -180,15 +188,17 @@ def run(args: argparse.Namespace) -> int:
     if args.steps < 1 or any(n < 1 or n > 8 for n in args.casters):
         raise ValueError("--steps must be >= 1 and every --casters value in 1..8")
     rows, reference = figures(args.steps, tuple(args.casters), args.estimator, args.seed)
-    print(f"{'env':<28} {'steps/s':>10} {'us/step':>9}")
+    print(f"{'env':<28} {'steps/s':>10} {'us/step':>9} {'cpu us/step':>12}")
     for row in [*rows, *([reference] if reference else [])]:
-        print(f"{row.label:<28} {row.steps_per_second:>10.0f} {1e6 / row.steps_per_second:>9.1f}")
+        print(f"{row.label:<28} {row.steps_per_second:>10.0f} {1e6 / row.steps_per_second:>9.1f}"
+              f" {1e6 / row.cpu_steps_per_second:>12.1f}")
     if reference is None:
         print(f"{REFERENCE_ENV} skipped: Box2D is not installed (pip install swig box2d)")
     else:
         for row in rows:
             ratio = row.steps_per_second / reference.steps_per_second
-            print(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f}")
+            cpu = row.cpu_steps_per_second / reference.cpu_steps_per_second
+            print(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f} (cpu time: {cpu:.2f})")
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"load average (1, 5, 15 min) at the end: {load} on {os.cpu_count()} cores")
     if args.profile is not None:

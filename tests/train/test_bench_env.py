@@ -18,6 +18,7 @@ def test_bench_env_prints_throughput_ratio_breakdown_and_command(capsys):
     assert bench_env.run(parse(["--steps", "30", "--casters", "1", "2", "--profile", "2"])) == 0
     out = capsys.readouterr().out
     assert "ActiveCaster-v0 N=1" in out and "ActiveCaster-v0 N=2" in out
+    assert "cpu us/step" in out and "load average" in out  # what a shared machine's reader needs
     # LunarLander-v3 needs Box2D, which is not a dependency: either compared or skipped, said so
     assert "ratio ActiveCaster-v0 N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
     assert "physics: CasterWorld.step" in out and "estimator predict" in out and "other" in out
