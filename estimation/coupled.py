@@ -28,9 +28,10 @@ Per fusion:
    the interval (counted in :attr:`~CoupledEstimator.slipped`); if none does, no position is
    updated, and ``U`` comes from the pivot displacements alone with the noise of their scatter
    (:func:`_slipping_motion`), so the pose is still dead-reckoned with honest uncertainty and
-   tracked by the pose sensor (counted in :attr:`~CoupledEstimator.inconsistent`). A module left
-   out ``restart_after`` intervals in a row gets its prior variance back (it is more likely
-   misplaced than slipping all along), so the filter recovers from an undetected slip;
+   tracked by the pose sensor (counted in :attr:`~CoupledEstimator.inconsistent`). Modules left
+   out ``restart_after`` intervals in a row get their prior variance back if that makes all
+   modules agree (they were misplaced by an undetected slip, not slipping), so the filter
+   recovers (:meth:`~CoupledEstimator._replace`);
 2. ``U = sum L_i u_i`` with ``L_i = (sum W)^-1 W_i``, ``W_i = Q_i^-1`` over the modules used;
 3. the pose step ``x = f(x, U)``, ``P = T P T^T + B cov(L n) B^T`` with
    ``T = [[F, -B Gamma], [0, I]]``; the positions drift by ``position_drift_std``.
@@ -116,7 +117,7 @@ class CoupledEstimator(CasterEstimator):
         self.inconsistent: int = 0  # intervals whose modules updated no position
         self.fusions: int = 0  # intervals fused
         self.position_restarts: int = 0  # module positions set back to the prior variance
-        self._failures = np.zeros(n, dtype=int)  # intervals in a row each module was left out
+        self._failures = np.zeros(n, dtype=int)  # intervals in a row each was left out
         self.x: FloatArray = np.concatenate([np.zeros(3), self.nominal.ravel()])
         self.P: FloatArray = np.diag([0.0] * 3 + [self.noise.position_prior_std**2] * 2 * n)
         self.R_pose = self.noise.pose_covariance
@@ -216,9 +217,10 @@ class CoupledEstimator(CasterEstimator):
             nis, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
             if fit is None:
                 used, fit = self._isolate_slip(D, prior)
+        if self._count_failures(used, fit is not None) and n >= 2:
+            used, fit = self._replace(D, prior, used, fit)
         if fit is not None:
             self.x, self.P, W = fit
-        self._count_failures(used, fit is not None)
         positions = self.x[3:].reshape(n, 2)
         if n >= 2 and fit is None:
             # encoders that disagree: U from the pivots alone, noise from their scatter
@@ -340,23 +342,51 @@ class CoupledEstimator(CasterEstimator):
         self.inconsistent += 1
         return np.arange(n), None
 
-    def _count_failures(self, used: np.ndarray, updated: bool) -> None:
-        """Runs of intervals in which each module was left out (all, when none was used).
-
-        A module failing :attr:`restart_after` intervals in a row is more likely placed wrongly
-        with too small a variance (after an undetected slip) than slipping all along: its
-        coordinates' variances are raised back to the prior (a PSD addition, so ``P`` stays an
-        honest bound), and the next clean intervals place it again. Counted in
-        :attr:`position_restarts`.
-        """
+    def _count_failures(self, used: np.ndarray, updated: bool) -> bool:
+        """Count the intervals in a row each module was left out (all of them when no modules
+        agreed); ``True`` when some module reached :attr:`restart_after`."""
         self._failures += 1
         if updated:
             self._failures[used] = 0
-        for i in np.flatnonzero(self._failures >= self.restart_after):
-            index = self._drift_index[2 * i : 2 * i + 2]
-            self.P.flat[index] = np.maximum(self.P.flat[index], self.noise.position_prior_std**2)
-            self._failures[i] = 0
-            self.position_restarts += 1
+        return bool(self._failures.max() >= self.restart_after)
+
+    def _replace(
+        self,
+        D: FloatArray,
+        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+        used: np.ndarray,
+        fit: tuple[FloatArray, FloatArray, FloatArray] | None,
+    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None]:
+        """Misplaced rather than slipping? Modules left out :attr:`restart_after` intervals in
+        a row get their prior variance back if that makes all modules agree on this interval.
+
+        An undetected slip (or a start-up swing that passed the gate) can leave a module placed
+        wrongly with too small a variance; every clean interval then fails it. Raising its
+        coordinates' variances to the prior is a PSD addition (``P`` stays an honest bound),
+        and when the interval then passes, the module is placed again from it. A module that
+        really slips still fails, and keeps what was learnt. Counted in
+        :attr:`position_restarts`.
+
+        Returns:
+            The modules and the update to use for this interval.
+        """
+        n = self.n_casters
+        stale = np.flatnonzero(self._failures >= self.restart_after)
+        index = self._drift_index[np.concatenate([2 * stale, 2 * stale + 1])]
+        saved, self.P = self.P, self.P.copy()
+        self.P.flat[index] = np.maximum(self.P.flat[index], self.noise.position_prior_std**2)
+        everyone = np.arange(n)
+        _, placed = self._fit(everyone, D, prior, self._gates[n])
+        if placed is None:
+            self.P = saved
+            return used, fit
+        self.position_restarts += stale.size
+        self._failures[:] = 0
+        if used.size < n:
+            self.slipped -= 1
+        elif fit is None:
+            self.inconsistent -= 1
+        return everyone, placed
 
     def _restart_pose(self, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
