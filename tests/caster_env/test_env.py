@@ -22,7 +22,12 @@ from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, goal_error, reward_terms, total_reward
 from estimation.base import NoiseModel
 from estimation.factory import ESTIMATORS
-from estimation.kinematics import CasterGeometry, encoder_rates, twist_from_joint_rates
+from estimation.kinematics import (
+    CasterGeometry,
+    encoder_rates,
+    inverse_jacobian,
+    twist_from_joint_rates,
+)
 from estimation.simulate import SensorSpec, simulate_log
 
 ENV_ID = caster_env.ENV_ID
@@ -104,9 +109,22 @@ def test_observations_and_infos_share_no_memory():
 
 
 def test_no_observation_element_is_constant_over_a_rollout():
-    steps = rollout(make(), 1, 60)
-    obs = np.array([o for o, _, _ in steps])
-    constant = np.flatnonzero(np.ptp(obs, axis=0) == 0)
+    # A rollout whose motion carries information: a turning twist realised through eq. (2) with
+    # the TRUE positions at the world's link angles (as a perfect controller would). Random
+    # full-scale wheel actions every 20 ms ask for accelerations far beyond mu g; the wheels
+    # then slip, and a slip-robust estimator rightly learns nothing from them.
+    env = make()
+    obs, info = env.reset(seed=1)
+    world, config, true = env.unwrapped.world, env.unwrapped.config, info["true_positions"]
+    observations = [obs]
+    for k in range(60):
+        t = k / config.control_rate
+        twist = np.array([0.15 * math.cos(0.5 * t), 0.1 * math.sin(0.7 * t),
+                          0.6 * math.sin(0.9 * t + 0.5)]) * min(1.0, t / 0.5)
+        jinv = inverse_jacobian(config.geometry, true[:, 0], true[:, 1], world.joint_angles[:, 2])
+        action = (jinv @ twist)[:, :2].ravel() / config.max_wheel_speed
+        observations.append(env.step(action.astype(np.float32))[0])
+    constant = np.flatnonzero(np.ptp(np.array(observations), axis=0) == 0)
     assert constant.size == 0, f"constant observation elements: {constant}"
 
 
