@@ -207,6 +207,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"\nwhere the time goes, N={args.profile}, timers on: {total:.1f} us/step")
         for label, us in parts.items():
             print(f"  {label:<40} {us:>8.1f} us  {100 * us / total:>5.1f} %")
+        rest = sum(us for label, us in parts.items() if not label.startswith("estimator"))
+        print(f"  {'all but the estimator (world + env loop)':<40} {rest:>8.1f} us")
     command = ["active-caster", "bench", "env", "--steps", str(args.steps), "--casters",
                *map(str, args.casters), "--estimator", args.estimator, "--seed", str(args.seed)]
     if args.profile is not None:

@@ -22,6 +22,7 @@ def test_bench_env_prints_throughput_ratio_breakdown_and_command(capsys):
     # LunarLander-v3 needs Box2D, which is not a dependency: either compared or skipped, said so
     assert "ratio ActiveCaster-v0 N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
     assert "physics: CasterWorld.step" in out and "estimator predict" in out and "other" in out
+    assert "all but the estimator" in out
     assert "command: active-caster bench env --steps 30 --casters 1 2" in out
 
 
