@@ -138,7 +138,7 @@ class CasterWorld:
                             link, ground, contact, (0.0, 1.0),
                             spec.rolling_resistance * float(self.wheel_loads[i, side])))
                 else:
-                    joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # see step()
+                    joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # driven_ground
                     joint.max_bias, joint.max_force = 0.0, limit
                     space.add(joint)
                     joints.append(joint)
