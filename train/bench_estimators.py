@@ -9,6 +9,14 @@ the default layout of the 1.2 m x 0.8 m rectangle, misplaced by up to 7 cm. Ever
 error at t = 5, 10, 20, 30 s (batch: at the end only), final error over ``sqrt(CRLB)`` per
 coordinate (RMS), the pooled NEES of the final positions per degree of freedom with its chi-square
 interval, and the cost per predict + update for N = 4 (batch: seconds per solve of the whole log).
+The CRLB is that of the interval measurement model (:mod:`estimation.crlb`), also given with the
+intervals treated as independent (what a filter fusing one interval at a time assumes).
+
+Odometry (the paper's Figs. 10 and 11, :func:`estimation.calibrate.odometry_rmse`: dead reckoning
+from the first pose sample, RMS distance to the pose samples) per run and pooled over the runs
+(RMS of the runs' RMSEs), with the nominal, the true and each estimator's positions. The ratio with
+the true positions is the floor no estimator can beat; the same figures started at the true pose
+and measured against the true track (known in simulation only) show what the positions alone do.
 
 Targets (PASS / FAIL):
 
@@ -17,7 +25,8 @@ Targets (PASS / FAIL):
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
   "delta" parameterisation and the paper's fictitious noise S, layout :data:`PAPER_NOMINAL`):
   delta within 0.01 of (0.3, 0.4) on every seed;
-* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions.
+* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions, pooled
+  over the runs and in the worst run.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -69,11 +79,11 @@ def run_estimator_bench(
         quick: only the first seed and N = 4 (or the first N given), one timing repeat.
 
     Returns:
-        A JSON-ready dict: ``config``, ``command``, ``estimators`` (per name), ``crlb_std_mm``,
-        ``paper_case``, ``odometry_ratio_true_positions_max`` (the same odometry ratio with the
-        true positions: what any estimator can reach at best), ``runs`` (per log: CRLB, that
-        floor and each estimator's largest final error) and ``checks`` (list of ``name``,
-        ``target``, ``value``, ``passed``).
+        A JSON-ready dict: ``config``, ``command``, ``estimators`` (per name), ``crlb_std_mm``
+        and ``crlb_independent_std_mm`` (min, median, max over the coordinates of all runs),
+        ``paper_case``, ``odometry`` (see :func:`_odometry_summary`), ``runs`` (per log: CRLB,
+        odometry RMSEs and each estimator's largest final error) and ``checks`` (list of
+        ``name``, ``target``, ``value``, ``passed``).
     """
     from estimation.factory import ESTIMATORS
 
@@ -82,36 +92,65 @@ def run_estimator_bench(
         seeds, n_casters = seeds[:1], ([4] if 4 in n_casters else n_casters[:1])
     runs = [(n, seed) for n in n_casters for seed in seeds]
     records = {name: _Record() for name in ESTIMATORS}
-    bound_std, floor, per_run = [], [], []
+    bound_std, independent_std, per_run = [], [], []
     for n, seed in runs:
         run, nominal = _push_turning_run(n, seed, duration)
-        bound = _crlb(run)
+        bound, independent = _crlb(run)
         bound_std.append(np.sqrt(np.diag(bound)))
-        floor.append(_odometry_ratio(run, run.true_positions, nominal))
+        independent_std.append(np.sqrt(np.diag(independent)))
         row = {"n_casters": n, "seed": seed, "crlb_std_max_mm": 1e3 * float(bound_std[-1].max()),
-               "odometry_ratio_true_positions": floor[-1]}
+               "crlb_independent_std_max_mm": 1e3 * float(independent_std[-1].max()),
+               "odometry_rmse_mm": {"nominal": 1e3 * _odometry(run, nominal),
+                                    "true": 1e3 * _odometry(run, run.true_positions)},
+               "odometry_from_truth_rmse_mm": {
+                   "nominal": 1e3 * _odometry_from_truth(run, nominal),
+                   "true": 1e3 * _odometry_from_truth(run, run.true_positions)}}
         for name, record in records.items():
-            record.add(name, run, nominal, bound, duration, floor[-1])
+            record.add(name, run, nominal, bound, duration)
             if record.available:
                 row[f"{name}_final_max_mm"] = 1e3 * float(record.final[-1].max())
+                row["odometry_rmse_mm"][name] = 1e3 * record.odometry[-1]
+                row["odometry_from_truth_rmse_mm"][name] = 1e3 * record.odometry_from_truth[-1]
         per_run.append(row)
     estimators = {name: record.summary() for name, record in records.items()}
     for name, cost in _timing(list(ESTIMATORS), duration, 1 if quick else TIMING_REPEATS).items():
         estimators[name].update(cost)
     paper_case = _paper_case(seeds, duration)
-    bound_mm = 1e3 * np.concatenate(bound_std)
+    odometry = _odometry_summary(per_run, [n for n, e in estimators.items() if e["available"]])
     summary = {
         "config": {"seeds": seeds, "n_casters": n_casters, "duration": duration, "quick": quick},
         "command": _command(seeds, n_casters, duration, quick),
         "estimators": estimators,
-        "crlb_std_mm": {"min": float(bound_mm.min()), "median": float(np.median(bound_mm)),
-                        "max": float(bound_mm.max())},
+        "crlb_std_mm": _spread(bound_std),
+        "crlb_independent_std_mm": _spread(independent_std),
         "paper_case": paper_case,
-        "odometry_ratio_true_positions_max": float(np.max(floor)),
+        "odometry": odometry,
         "runs": per_run,
     }
-    summary["checks"] = _checks(estimators, paper_case, float(np.max(floor)))
+    summary["checks"] = _checks(estimators, paper_case, odometry)
     return summary
+
+
+def _spread(std: list[np.ndarray]) -> dict:
+    mm = 1e3 * np.concatenate(std)
+    return {"min": float(mm.min()), "median": float(np.median(mm)), "max": float(mm.max())}
+
+
+def _odometry_summary(per_run: list[dict], names: list[str]) -> dict:
+    """Odometry ratios: ``ratio[name]`` per run (RMSE with that estimator's positions over the
+    RMSE with the nominal ones), ``pooled[name]`` (RMS over the runs of the numerator over that
+    of the denominator), ``name = "true"`` being the floor; ``from_truth_*``: the same started at
+    the true pose and measured against the true track; ``reachable_runs``: runs whose floor meets
+    the target."""
+    out: dict = {"ratio": {}, "pooled": {}, "from_truth_ratio": {}, "from_truth_pooled": {}}
+    for key, prefix in (("odometry_rmse_mm", ""), ("odometry_from_truth_rmse_mm", "from_truth_")):
+        nominal = np.array([row[key]["nominal"] for row in per_run])
+        for name in ["true", *names]:
+            value = np.array([row[key][name] for row in per_run])
+            out[prefix + "ratio"][name] = (value / nominal).tolist()
+            out[prefix + "pooled"][name] = _rms(value) / _rms(nominal)
+    out["reachable_runs"] = int(np.sum(np.array(out["ratio"]["true"]) <= ODOMETRY_TARGET))
+    return out
 
 
 class _Record:
@@ -124,20 +163,12 @@ class _Record:
         self.z2: list[np.ndarray] = []
         self.nees: list[float] = []
         self.dof = 0
-        self.odometry_ratio: list[float] = []
-        self.odometry_vs_true: list[float] = []
+        self.odometry: list[float] = []  # [m] calibrate's odometry RMSE, estimated positions
+        self.odometry_from_truth: list[float] = []  # [m] the same from the true start
 
-    def add(
-        self,
-        name: str,
-        run: SimulatedRun,
-        nominal: np.ndarray,
-        bound: np.ndarray,
-        duration: float,
-        odometry_floor: float,
-    ) -> None:
-        """Replay ``run`` through a fresh ``name`` estimator and record its errors;
-        ``odometry_floor`` is the run's odometry ratio with the true positions."""
+    def add(self, name: str, run: SimulatedRun, nominal: np.ndarray, bound: np.ndarray,
+            duration: float) -> None:
+        """Replay ``run`` through a fresh ``name`` estimator and record its errors."""
         from estimation.calibrate import calibrate
         from estimation.consistency import nees
         from estimation.factory import make_estimator
@@ -166,8 +197,8 @@ class _Record:
         self.z2.append(error**2 / np.diag(bound))
         self.nees.append(float(nees(error, est.position_covariance)))
         self.dof += error.size
-        self.odometry_ratio.append(result.odometry_rmse_estimated / result.odometry_rmse_nominal)
-        self.odometry_vs_true.append(self.odometry_ratio[-1] / odometry_floor)
+        self.odometry.append(result.odometry_rmse_estimated)
+        self.odometry_from_truth.append(_odometry_from_truth(run, result.positions))
 
     def summary(self) -> dict:
         from estimation.consistency import average_interval
@@ -189,8 +220,6 @@ class _Record:
             "crlb_ratio_rms": float(np.sqrt(np.mean(np.concatenate(self.z2)))),
             "nees_per_dof": float(np.sum(self.nees) / self.dof),
             "nees_interval": [low, high],
-            "odometry_ratio_max": float(np.max(self.odometry_ratio)),
-            "odometry_vs_true_positions_max": float(np.max(self.odometry_vs_true)),
         }
 
 
@@ -206,20 +235,37 @@ def _push_turning_run(n: int, seed: int, duration: float) -> tuple[SimulatedRun,
     return run, nominal
 
 
-def _odometry_ratio(run: SimulatedRun, positions: np.ndarray, nominal: np.ndarray) -> float:
-    """Odometry RMSE against the pose sensor with ``positions`` over that with ``nominal``."""
+def _odometry(run: SimulatedRun, positions: np.ndarray) -> float:
+    """calibrate's odometry RMSE [m] of the run's log with ``positions``."""
     from estimation.calibrate import odometry_rmse
     from estimation.kinematics import CasterGeometry
 
-    rmse = [odometry_rmse(run.log, CasterGeometry(), p) for p in (positions, nominal)]
-    return rmse[0] / rmse[1]
+    return odometry_rmse(run.log, CasterGeometry(), positions)
 
 
-def _crlb(run: SimulatedRun) -> np.ndarray:
+def _odometry_from_truth(run: SimulatedRun, positions: np.ndarray) -> float:
+    """Odometry RMSE [m] with ``positions`` started at the true pose of the first sensor row and
+    measured against the true track: calibrate's figure without the pose sensor's noise in its
+    start and in its reference (simulation only)."""
+    from estimation.calibrate import dead_reckon
+    from estimation.kinematics import CasterGeometry
+
+    log = run.log
+    rows = np.flatnonzero(log.has_pose)
+    pose = log.pose.copy()
+    pose[rows[0]] = run.true_pose[rows[0]]
+    track = dead_reckon(replace(log, pose=pose), CasterGeometry(), positions)
+    gap = track[rows[1:], :2] - run.true_pose[rows[1:], :2]
+    return float(np.sqrt(np.mean(np.sum(gap**2, axis=1))))
+
+
+def _crlb(run: SimulatedRun) -> tuple[np.ndarray, np.ndarray]:
+    """The run's CRLB, and the same with the intervals treated as independent."""
     from estimation.crlb import crlb_for_run
     from estimation.kinematics import CasterGeometry
 
-    return crlb_for_run(run, CasterGeometry())
+    return (crlb_for_run(run, CasterGeometry()),
+            crlb_for_run(run, CasterGeometry(), shared_readings=False))
 
 
 def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
@@ -247,10 +293,8 @@ def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
                 est.update(pose)
             _ = est.positions  # an offline estimator solves here
             best = min(best, time.perf_counter() - start)
-        if est.online:
-            costs[name] = {"us_per_step": 1e6 * best / log.t.size}
-        else:
-            costs[name] = {"solve_s": best}
+        costs[name] = {"us_per_step": 1e6 * best / log.t.size} if est.online else {
+            "solve_s": best}
     return costs
 
 
@@ -269,7 +313,7 @@ def _paper_case(seeds: Sequence[int], duration: float) -> dict:
         make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
     except ImportError:
         return {"available": False}
-    deltas = []
+    deltas, odometry = [], []
     for seed in seeds:
         run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="paper", seed=seed)
         est = make_estimator("paper", CasterGeometry(), nominal, noise=noise,
@@ -277,12 +321,14 @@ def _paper_case(seeds: Sequence[int], duration: float) -> dict:
         result = calibrate(run.log, CasterGeometry(), nominal, estimator=est,
                            history_every=duration)
         deltas.append(result.delta.tolist())
+        odometry.append(result.odometry_rmse_estimated / result.odometry_rmse_nominal)
     deviation = np.abs(np.array(deltas) - DELTA_TRUE).max(axis=(1, 2))
-    return {"available": True, "delta": deltas, "max_deviation": float(deviation.max()),
+    return {"available": True, "delta": deltas, "odometry_ratio": odometry,
+            "max_deviation": float(deviation.max()),
             "converged": int(np.sum(deviation <= DELTA_TOLERANCE)), "runs": len(deltas)}
 
 
-def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[dict]:
+def _checks(estimators: dict, paper_case: dict, odometry: dict) -> list[dict]:
     coupled, paper = estimators.get("coupled", {}), estimators.get("paper", {})
     checks = []
 
@@ -293,10 +339,17 @@ def _checks(estimators: dict, paper_case: dict, odometry_floor: float) -> list[d
         value = coupled["final_max_mm"]
         add("coupled largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
             value <= 1e3 * MAX_ERROR_TARGET)
-        value, vs_true = coupled["odometry_ratio_max"], coupled["odometry_vs_true_positions_max"]
-        add(f"odometry RMSE estimated / nominal (coupled, worst run; with the true positions "
-            f"{odometry_floor:.3g}; estimated / true <= {vs_true:.3g})", f"<= {ODOMETRY_TARGET:g}",
-            value, value <= ODOMETRY_TARGET)
+        ratio, floor = odometry["ratio"], odometry["ratio"]["true"]
+        value = odometry["pooled"]["coupled"]
+        add(f"odometry RMSE estimated / nominal, coupled, pooled over {len(floor)} runs (floor "
+            f"with the true positions {odometry['pooled']['true']:.3g})",
+            f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
+        worst = int(np.argmax(ratio["coupled"]))
+        value = ratio["coupled"][worst]
+        add(f"odometry RMSE estimated / nominal, coupled, worst run (floor there "
+            f"{floor[worst]:.3g}; floor <= {ODOMETRY_TARGET:g} in {odometry['reachable_runs']} of "
+            f"{len(floor)} runs)",
+            f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
     else:
         add("coupled estimator", "available", None, False)
     if coupled.get("available") and paper.get("available"):
@@ -338,19 +391,23 @@ def format_report(summary: dict) -> str:
     widths = [max(len(r[j]) for r in rows) for j in range(len(head))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     config = summary["config"]
-    bound = summary["crlb_std_mm"]
+    bound, independent = summary["crlb_std_mm"], summary["crlb_independent_std_mm"]
     lines = [
         f"estimator benchmark: {len(config['n_casters']) * len(config['seeds'])} push-turning logs "
         f"of {config['duration']:g} s (N = {', '.join(map(str, config['n_casters']))}; seeds "
         f"{', '.join(map(str, config['seeds']))}); placement error up to "
         f"{1e3 * PLACEMENT_ERROR:g} mm",
         f"sqrt(CRLB) per coordinate: {bound['min']:.2f} .. {bound['max']:.2f} mm "
-        f"(median {bound['median']:.2f})",
+        f"(median {bound['median']:.2f}); intervals taken as independent: "
+        f"{independent['min']:.2f} .. {independent['max']:.2f} mm (median "
+        f"{independent['median']:.2f})",
         "",
         *lines,
         "",
         "NEES/dof: pooled NEES of the final positions per degree of freedom, [95 % interval]; "
         "cost for N = 4",
+        "",
+        *_odometry_lines(summary),
         "",
     ]
     for check in summary["checks"]:
@@ -359,6 +416,36 @@ def format_report(summary: dict) -> str:
                      f"(target {check['target']})")
     lines += ["", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
+
+
+def _odometry_lines(summary: dict) -> list[str]:
+    """Per-run odometry RMSEs and ratios, pooled ratios, and the same from the truth."""
+    names = ["nominal", "true"] + [n for n, e in summary["estimators"].items() if e["available"]]
+    odometry = summary["odometry"]
+    ratio = [name for name in ("coupled", "true") if name in odometry["ratio"]]
+    rows = [["N", "seed"] + names + [f"{name}/nominal" for name in ratio]]
+    for j, run in enumerate(summary["runs"]):
+        rows.append([str(run["n_casters"]), str(run["seed"])]
+                    + [f"{run['odometry_rmse_mm'][name]:.1f}" for name in names]
+                    + [f"{odometry['ratio'][name][j]:.3f}" for name in ratio])
+    widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]))]
+    table = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+
+    def ratios(key: str) -> str:
+        return ", ".join(f"{name} {value:.3g}" for name, value in odometry[key].items())
+
+    lines = [
+        "odometry RMSE against the pose sensor [mm] (calibrate.odometry_rmse, Figs. 10 / 11):",
+        *table,
+        f"pooled over the runs, estimated / nominal: {ratios('pooled')}",
+        f"started at the true pose, against the true track (the positions alone), pooled: "
+        f"{ratios('from_truth_pooled')}",
+    ]
+    if summary["paper_case"]["available"]:
+        lines.append("the paper's case (delta = (0.3, 0.4), paper filter), estimated / nominal "
+                     "per seed: " + ", ".join(f"{r:.3g}" for r in summary["paper_case"][
+                         "odometry_ratio"]))
+    return lines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -395,9 +482,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run(parser.parse_args(argv))
 
 
-def _check_config(
-    seeds: Sequence[int], n_casters: Sequence[int], duration: float
-) -> tuple[list[int], list[int]]:
+def _check_config(seeds: Sequence[int], n_casters: Sequence[int],
+                  duration: float) -> tuple[list[int], list[int]]:
     seeds, n_casters = [int(s) for s in seeds], [int(n) for n in n_casters]
     if not seeds:
         raise ValueError("seeds must not be empty")
