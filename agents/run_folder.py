@@ -103,10 +103,13 @@ class RunConfig:
 
 
 def start_segment(folder: Path, run: RunConfig, start: int, command: str) -> bool:
-    """Write ``config.yml``, append ``command.txt``, cut ``eval.csv`` back to the checkpoint;
-    True if the folder was created here."""
+    """Begin a run, or a resume from the checkpoint at ``start`` timesteps: write ``config.yml``,
+    append ``command.txt``, cut ``eval.csv`` back to ``start``, drop what a killed checkpoint
+    write left. True if the folder was created here."""
     created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
+    for partial in (folder / CHECKPOINTS).glob(".partial-*"):
+        shutil.rmtree(partial)
     write_atomically(folder / CONFIG_FILE, run.to_yaml())
     with (folder / COMMAND_FILE).open("a") as file:
         file.write(command.rstrip("\n") + "\n")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import multiprocessing
 import shutil
 import sys
 import time
@@ -173,7 +174,11 @@ def segment_seeds(seed: int, start: int) -> tuple[int, int]:
 def make_vec_env(config: EnvConfig, n_envs: int) -> VecEnv:
     """``n_envs`` training envs (subprocesses when more than one) recording episode statistics."""
     fns = [_EnvFactory(config) for _ in range(n_envs)]
-    return VecMonitor(SubprocVecEnv(fns) if n_envs > 1 else DummyVecEnv(fns))
+    if n_envs == 1:
+        return VecMonitor(DummyVecEnv(fns))
+    # the fork server imports this module (torch, SB3, the env) once for all its workers
+    multiprocessing.set_forkserver_preload([__name__])
+    return VecMonitor(SubprocVecEnv(fns, start_method="forkserver"))
 
 
 class HeldOutEvaluation:
@@ -345,8 +350,10 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
 
 
 class _RunCallback(BaseCallback):
-    """Evaluate every ``eval_freq`` timesteps (a row of ``eval.csv``), then checkpoint every
-    ``checkpoint_freq`` timesteps."""
+    """Evaluate once ``eval_freq`` more timesteps are done (a row of ``eval.csv``), then
+    checkpoint once ``checkpoint_freq`` more are: both between rollouts, where the model has
+    learnt from every step counted (PPO has updated on its rollout, an off-policy algorithm has
+    stored its transitions and trained on them)."""
 
     def __init__(self, folder: Path, run: RunConfig, start: int, log: Log) -> None:
         super().__init__()
@@ -360,7 +367,7 @@ class _RunCallback(BaseCallback):
         self.rows = read_eval(folder)
         self.eval_seconds = self.save_seconds = 0.0
 
-    def _on_step(self) -> bool:
+    def _on_rollout_start(self) -> None:
         done = self.num_timesteps
         if done >= self.next_eval:
             self.evaluate()
@@ -370,6 +377,8 @@ class _RunCallback(BaseCallback):
             save_checkpoint(self.model, self.folder)
             self.save_seconds += time.perf_counter() - began
             self.next_checkpoint = _next_multiple(done, self.checkpoint_freq)
+
+    def _on_step(self) -> bool:
         return True
 
     def _on_training_end(self) -> None:

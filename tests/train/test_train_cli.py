@@ -1,0 +1,162 @@
+"""``active-caster train`` as a user runs it: a tiny PPO run in a subprocess, a run killed
+after its first checkpoint and resumed, the trained model loaded and driving the env, and one
+line with exit status 2 (no traceback, no run folder) for every bad input."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import caster_env
+from agents.evaluation import run_episode
+from agents.registry import load_policy
+from agents.run_folder import latest_checkpoint
+from caster_env.config import EnvConfig
+from train.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY_PPO = """
+default:
+  n_steps: 128
+  batch_size: 64
+  n_epochs: 2
+  eval_freq: 256
+  n_eval_episodes: 1
+  checkpoint_freq: 256
+"""
+
+def command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "train.cli", "train", *args]
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
+    return subprocess.run(command(*args), cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
+def hyper_file(folder: Path, text: str) -> Path:
+    path = folder / "hyper.yaml"
+    path.write_text(text)
+    return path
+
+
+def timesteps_of(folder: Path) -> list[int]:
+    with (folder / "eval.csv").open(newline="") as file:
+        return [int(row["timesteps"]) for row in csv.DictReader(file)]
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``train --algo ppo`` in twist mode with two subprocess envs, 512 timesteps."""
+    folder = tmp_path_factory.mktemp("cli")
+    out = folder / "run"
+    done = run("--algo", "ppo", "--timesteps", "512", "--n-envs", "2", "--seed", "4",
+               "--env-config", "action_mode=twist", "--config",
+               str(hyper_file(folder, TINY_PPO)), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    return out
+
+
+def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path) -> None:
+    assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
+            "checkpoints", "logs"} <= {p.name for p in ppo_run.iterdir()}
+    line = (ppo_run / "command.txt").read_text().splitlines()
+    assert len(line) == 1 and "train --algo ppo --timesteps 512 --n-envs 2" in line[0]
+    config = yaml.safe_load((ppo_run / "config.yml").read_text())
+    assert (config["algo"], config["timesteps"], config["n_envs"], config["seed"]) == \
+        ("ppo", 512, 2, 4)
+    assert config["env_config"]["action_mode"] == "twist"
+    assert timesteps_of(ppo_run) == [256, 512]
+    env_config = EnvConfig(action_mode="twist")
+    agent = load_policy(ppo_run / "model.zip", env_config)
+    assert agent.normalizer is not None  # vecnormalize.pkl was found beside the model
+    env = gym.make(caster_env.ENV_ID, config=env_config)
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    assert run_episode(agent, env, seed=0).steps >= 1
+
+
+def test_the_model_evaluates_from_the_command_line(ppo_run: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    status = main(["evaluate", "--agent", str(ppo_run / "model.zip"), "--episodes", "1",
+                   "--json", "--env-config", "action_mode=twist"])
+    assert status == 0 and '"success_rate"' in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
+    process = subprocess.Popen(
+        command("--algo", "ppo", "--timesteps", "100000", "--config",
+                str(hyper_file(tmp_path, TINY_PPO)), "--out", str(out)),
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 90
+    while latest_checkpoint(out) is None and process.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint within 90 s"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert not (out / "model.zip").exists()  # killed long before the end
+    done, _ = latest_checkpoint(out)
+    kept = [t for t in timesteps_of(out) if t <= done]
+    resumed = run("--resume", str(out), "--timesteps", str(done + 256))
+    assert resumed.returncode == 0, resumed.stderr
+    steps = timesteps_of(out)
+    assert steps[:len(kept)] == kept and steps == sorted(set(steps))  # continued, no repeats
+    assert steps[-1] == latest_checkpoint(out)[0] >= done + 256
+    assert yaml.safe_load((out / "config.yml").read_text())["timesteps"] == done + 256
+    lines = (out / "command.txt").read_text().splitlines()
+    assert len(lines) == 2 and "--resume" in lines[1]
+    assert load_policy(out / "model.zip", EnvConfig()) is not None
+
+
+def bad_inputs(tmp_path: Path) -> list[list[str]]:
+    good = str(hyper_file(tmp_path, TINY_PPO))
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("default:\n  n_steps: 64\n n_epochs: [\n")
+    not_run = tmp_path / "not-a-run"
+    not_run.mkdir()
+    (not_run / "notes.txt").write_text("x")
+    out = ["--out", str(tmp_path / "new")]
+    return [
+        ["--algo", "dqn", *out],
+        ["--algo", "ppo", "--config", str(bad_yaml), *out],
+        ["--algo", "ppo", "--config", good, "--env-config", "action_mod=twist", *out],
+        ["--algo", "ppo", "--config", good, "--env-config", "action_mode=legs", *out],
+        ["--algo", "ppo", "--config", good, "--timesteps", "0", *out],
+        ["--resume", str(not_run)],
+        ["--algo", "ppo", "--config", good, "--out", str(not_run)],
+    ]
+
+
+def test_bad_input_is_one_line_and_leaves_no_folder(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    for args in bad_inputs(tmp_path):
+        before = sorted(tmp_path.rglob("*"))
+        status = main(["train", *args])
+        out, err = capsys.readouterr()
+        assert status == 2, args
+        assert err.startswith("active-caster train: error: ") and err.count("\n") == 1, err
+        assert out == "" and sorted(tmp_path.rglob("*")) == before, args
+
+
+def test_a_resume_with_a_conflicting_option_is_refused(ppo_run: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    before = (ppo_run / "config.yml").read_text(), (ppo_run / "command.txt").read_text()
+    status = main(["train", "--resume", str(ppo_run), "--timesteps", "1024", "--seed", "5"])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1
+    assert "--seed 5 (the run's is 4) conflicts with the run's config" in err
+    assert ((ppo_run / "config.yml").read_text(), (ppo_run / "command.txt").read_text()) == before
