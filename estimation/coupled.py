@@ -34,7 +34,8 @@ Per fusion:
    recovers (:meth:`~CoupledEstimator._replace`);
 2. ``U = sum L_i u_i`` with ``L_i = (sum W)^-1 W_i``, ``W_i = Q_i^-1`` over the modules used;
 3. the pose step ``x = f(x, U)``, ``P = T P T^T + B cov(L n) B^T`` with
-   ``T = [[F, -B Gamma], [0, I]]``; the positions drift by ``position_drift_std``.
+   ``T = [[F, -B Gamma], [0, I]]`` (``Gamma = 0`` and the scatter's noise when no modules
+   agreed); the positions drift by ``position_drift_std``.
 
 Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 
@@ -85,9 +86,9 @@ class CoupledEstimator(CasterEstimator):
             the midpoint heading of the pose step and by how long a slip spoils a measurement.
         slip_check: test the modules' mutual consistency every fusion (see the module
             docstring): drop the one module that explains a failure (N >= 3, counted in
-            :attr:`slipped`) or, if none does, update no position from that interval and
-            inflate its motion noise by the observed scatter (counted in :attr:`inconsistent`).
-            ``False`` fuses every module always.
+            :attr:`slipped`) or, if none does, update no position from that interval and move
+            the pose by a rigid fit of the pivots with the noise of their scatter (counted in
+            :attr:`inconsistent`). ``False`` fuses every module always.
     """
 
     name = "coupled"
@@ -399,19 +400,14 @@ class CoupledEstimator(CasterEstimator):
         """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through
         the last fusion's map from module increments to ``U`` (its positions and weights)."""
         if self._current is None:
+            U, span, pose = self._increment, self._increment_span, self.x[_POSE].copy()
             if self._rows >= 2:
                 readings = self._readings[: self._rows]
                 D = module_increments(self.geometry, readings, self.noise.steering_offset)
-                U = np.einsum("nij,nj->i", self._motion_map, D)
-                span = self._span
-            else:
-                U, span = self._increment, self._increment_span
+                U, span = np.einsum("nij,nj->i", self._motion_map, D), self._span
+                pose = integrate_pose_step(pose, U, 1.0)[0]
             if not self._started:
-                pose = np.full(3, np.nan)
-            elif self._rows >= 2:
-                pose = integrate_pose_step(self.x[_POSE], U, 1.0)[0]
-            else:
-                pose = self.x[_POSE].copy()
+                pose[:] = np.nan
             pose[2] = wrap_angle(pose[2])
             self._current = pose, (U / span if span > 0 else np.zeros(3))
         return self._current
@@ -442,12 +438,6 @@ class CoupledEstimator(CasterEstimator):
         """Mean object-frame twist since the last fusion (of the last fused interval just after
         one) [m/s, m/s, rad/s]."""
         return self._dead_reckoned()[1].copy()
-
-
-def _reference_increments(positions: FloatArray, D: FloatArray) -> FloatArray:
-    """``u_i = A_i^-1 D_i`` per module, ``(N, 3)``: the reference point's increment told by
-    module i's increment ``D_i`` if it sits at ``positions[i]``."""
-    return np.einsum("nij,nj->ni", _reference_maps(positions), D)
 
 
 def _linearisation(

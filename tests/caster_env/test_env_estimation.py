@@ -1,0 +1,84 @@
+"""The default (coupled) estimator inside ActiveCaster-v0, where the world is not the model.
+
+The casters start at random link angles and slip while they swing into line; random wheel
+commands make the modules fight and slip all the time; tyres creep under load. The estimator
+must never diverge then (its encoders disagree: no position is learnt from them, the pose
+follows the pose sensor, the uncertainty stays honest) and must converge once the motion is
+clean. The truth is read from ``info`` here, in the test, never by the estimator.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import caster_env
+from estimation.kinematics import stacked_inverse_jacobian, wrap_angle
+
+CONFIG = caster_env.EnvConfig()  # the defaults the env runs with
+N = CONFIG.n_casters
+POSE_STD, HEADING_STD = CONFIG.pose_position_std, CONFIG.pose_heading_std  # [m], [rad]
+
+
+def _run(seed: int, steps: int, action_of) -> list[dict]:
+    """``info`` of every step of one episode, the action computed from (obs, info, rng)."""
+    env = gym.make(caster_env.ENV_ID, config={"estimator": "coupled"})
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    infos = []
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(action_of(obs, info, rng))
+        infos.append(info)
+        if terminated or truncated:
+            break
+    env.close()
+    return infos
+
+
+def _true_kinematics(twist: np.ndarray):
+    """Wheel commands of eq. (2) with the TRUE positions (from info) and the measured steering
+    angles (from the observation): what the casters can follow without slipping."""
+
+    def action(obs, info, rng):
+        phi = np.arctan2(obs[7 : 7 + 2 * N : 2], obs[8 : 8 + 2 * N : 2]).astype(float)
+        jinv = stacked_inverse_jacobian(CONFIG.geometry, info["true_positions"], phi)
+        return (jinv @ twist).reshape(-1, 3)[:, :2].ravel() / CONFIG.max_wheel_speed
+
+    return action
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_wheel_commands_never_make_the_estimate_diverge(seed):
+    # 3 s of uniformly random wheel commands: the modules fight and slip in every interval
+    infos = _run(seed, 150, lambda obs, info, rng: rng.uniform(-1.0, 1.0, 2 * N))
+    prior = CONFIG.position_prior_std
+    for info in infos:
+        error = info["estimated_positions"] - info["true_positions"]
+        # nothing is learnt from encoders that disagree: the estimate stays within the prior
+        # spread of the placement error (up to 6 cm) and its std says so
+        assert np.abs(error).max() <= 3 * prior
+        assert np.all(np.abs(error) <= 4.5 * info["position_std"])
+        if info["pose_sample"]:
+            # the pose follows the pose sensor: within a few sensor std right after a sample
+            pose_error = info["estimated_pose"] - info["pose"]
+            assert np.hypot(*pose_error[:2]) <= 5 * POSE_STD
+            assert abs(wrap_angle(pose_error[2])) <= 5 * HEADING_STD
+
+
+@pytest.mark.parametrize(
+    ("seed", "twist"),
+    [(0, (0.15, 0.05, 0.5)), (1, (0.15, 0.05, -0.5)), (2, (0.1, -0.1, 0.4)), (3, (0.2, 0.0, -0.3))],
+)
+def test_clean_turning_motion_converges_to_millimetres(seed, twist):
+    # commanded from rest at full twist: the casters swing into line and slip for ~0.5 s,
+    # then roll cleanly. Over the remaining ~9 s the relative layout follows from the encoders
+    # (sub-mm) and the common offset from ~90 pose samples over a heading sweep of > 2 rad:
+    # 5 mm / sqrt(90) ~ 0.5 mm per coordinate, so 3 mm is a bound with a wide margin for the
+    # tyre creep of the world (the encoders under-count the yaw by up to ~0.5 %)
+    infos = _run(seed, 500, _true_kinematics(np.array(twist)))
+    final = infos[-1]
+    error = final["estimated_positions"] - final["true_positions"]
+    assert final["time"] >= 9.9
+    assert np.abs(error).max() <= 0.003
+    assert np.all(np.abs(error) <= 4.5 * final["position_std"])
