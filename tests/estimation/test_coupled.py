@@ -4,6 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import block_diag
+
+from estimation.base import NoiseModel
+from estimation.kinematics import CasterGeometry, module_increments
+
+GEOMETRY = CasterGeometry()  # the conftest's
 
 LAYOUTS = {
     3: ((0.5, 0.3), (-0.5, 0.3), (0.0, -0.35)),
@@ -69,23 +75,22 @@ def test_full_position_covariance_shows_the_common_offset(make, sim, replay_log)
     assert corr[0, 2] > 0.5 and corr[1, 3] > 0.5
 
 
-def _with_slip(run, caster: int, start: int, rows: int, extra: float):
-    """The log with one wheel of ``caster`` spinning ``extra`` [rad/s] faster for ``rows``."""
+def _with_slip(run, casters: tuple[int, ...], start: int, rows: int, extra: float):
+    """The run with the left wheel of each of ``casters`` spinning ``extra`` [rad/s] faster for
+    ``rows`` rows from ``start``."""
     encoders = run.log.encoders.copy()
     spin = np.clip(np.arange(len(encoders)) - start, 0, rows) * extra / 100.0
-    encoders[:, 3 * caster] += spin
-    return type(run.log)(t=run.log.t, encoders=encoders, pose=run.log.pose)
+    for caster in casters:
+        encoders[:, 3 * caster] += spin
+    log = type(run.log)(t=run.log.t, encoders=encoders, pose=run.log.pose)
+    return type(run)(log=log, true_positions=run.true_positions, true_pose=run.true_pose,
+                     true_twist=run.true_twist)
 
 
 def test_wheel_slip_is_detected_and_dropped(make, sim, replay_log):
     run = sim(1)
     # 0.5 s of a wheel spinning 3 rad/s too fast: 37 mm/s of false pivot velocity, 30 sigma
-    slipped = type(run)(
-        log=_with_slip(run, 2, 800, 50, 3.0),
-        true_positions=run.true_positions,
-        true_pose=run.true_pose,
-        true_twist=run.true_twist,
-    )
+    slipped = _with_slip(run, (2,), 800, 50, 3.0)
     est = make("coupled")
     replay_log(est, slipped)
     # the 0.5 s of slip lie in 5 fusion intervals (0.1 s, the pose period), give or take one at
@@ -98,3 +103,121 @@ def test_wheel_slip_is_detected_and_dropped(make, sim, replay_log):
     assert np.abs(blind.positions - run.true_positions).max() > np.abs(
         est.positions - run.true_positions
     ).max()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_interval_noise_model_matches_the_encoders(sim, seed):
+    # The module increments over a 0.1 s interval, turned into the reference point's increment
+    # at the TRUE positions (u_i = A_i^-1 D_i, D_i = (Ux - Uw b_i, Uy + Uw a_i, Uw)), all
+    # measure the same U: their differences are chi-square with 3 (N - 1) = 9 dof if
+    # NoiseModel.module_increment_covariance is right. Without slip allowance it holds only the
+    # quantisation of the two end readings (the intermediate ones cancel) and a bound on the
+    # steering reading's turn of the displacement, so the mean may sit a little under 9 (never
+    # above it by more than 3 standard errors, sqrt(18 / 200) each).
+    run = sim(seed)
+    noise = NoiseModel(slip_walk_std=0.0)
+    offset, encoders, true = noise.steering_offset, run.log.encoders, run.true_positions
+    a_inv = np.zeros((4, 3, 3))
+    a_inv[:, [0, 1, 2], [0, 1, 2]] = 1.0
+    a_inv[:, 0, 2], a_inv[:, 1, 2] = true[:, 1], -true[:, 0]
+    nis = []
+    for start in range(0, len(encoders) - 10, 10):
+        readings = encoders[start : start + 11]
+        D = module_increments(GEOMETRY, readings, offset)
+        R = noise.module_increment_covariance(
+            GEOMETRY, readings[0, 2::3] + offset, readings[-1, 2::3] + offset, D, 0.1
+        )
+        u, Q = np.einsum("nij,nj->ni", a_inv, D), a_inv @ R @ a_inv.transpose(0, 2, 1)
+        y = (u[:3] - u[3]).ravel()
+        S = np.kron(np.ones((3, 3)), Q[3]) + block_diag(*Q[:3])
+        nis.append(y @ np.linalg.solve(S, y))
+    assert 0.6 * 9 <= np.mean(nis) <= 9 + 3 * np.sqrt(18 / len(nis))
+
+
+def test_pose_and_twist_between_fusions_follow_the_encoders(make, sim):
+    # fusions every 0.1 s; in between, the pose moves with the encoders: the filter's own pose
+    # std after 5 s is below 1 mm, and 0.1 s of dead reckoning adds ~0.02 mm, so the pose stays
+    # within one pose-sensor std (5 mm) at every row. The twist is the mean since the last
+    # fusion: one 10 ms sample's yaw is quantised to 1.5 mrad per module (0.04 rad/s over
+    # sqrt(N)), its pivot velocity to ~1 mm/s.
+    run, est = sim(0), make("coupled")
+    log = run.log
+    pose_error, twist_error = [], []
+    for k in range(len(log.t)):
+        est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else 0.0)
+        est.update(None if np.isnan(log.pose[k, 0]) else log.pose[k])
+        if log.t[k] >= 5.0:
+            pose_error.append(np.hypot(*(est.pose[:2] - run.true_pose[k, :2])))
+            twist_error.append(est.twist - run.true_twist[k])
+    rms = np.sqrt(np.mean(np.square(twist_error), axis=0))
+    assert max(pose_error) <= 0.005
+    assert rms[0] <= 0.005 and rms[1] <= 0.005 and rms[2] <= 0.04
+
+
+def test_modules_that_all_disagree_update_no_position(make, sim, replay_log):
+    # two casters spinning a wheel 3 rad/s too fast for 1 s: no module can be blamed alone, so
+    # the 10 intervals of 0.1 s update no position (they move only through the pose's
+    # correlation with them, by less than their std) and the pose keeps following the sensor
+    run = sim(1)
+    slipped = _with_slip(run, (0, 2), 800, 100, 3.0)
+    est = make("coupled")
+    log = slipped.log
+    for k in range(len(log.t)):
+        est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else 0.0)
+        est.update(None if np.isnan(log.pose[k, 0]) else log.pose[k])
+        if k == 800:
+            before, std = est.positions, est.position_std
+        if k == 905:
+            during = est.positions
+    assert 10 <= est.inconsistent <= 11  # 1 s of slip, give or take the edge intervals
+    assert np.all(np.abs(during - before) <= std)
+    assert est.rejected == 0 and est.restarts == 0
+    error = np.abs(est.positions - run.true_positions)
+    assert np.all(error <= 4.5 * est.position_std)
+
+
+def test_a_module_misplaced_by_an_undetected_slip_is_placed_again(make, sim):
+    # corrupt caster 0's estimate by (2, -1) cm at t = 10 s, keeping its small variance (what
+    # an undetected slip would leave): every clean interval then leaves it out; after
+    # restart_after of them its prior variance comes back and the encoders place it again
+    run, est = sim(1), make("coupled")
+    log = run.log
+    for k in range(len(log.t)):
+        est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else 0.0)
+        est.update(None if np.isnan(log.pose[k, 0]) else log.pose[k])
+        if k == 1000:
+            est.x[3:5] += (0.02, -0.01)
+    error = np.abs(est.positions - run.true_positions)
+    assert est.position_restarts >= 1
+    assert error.max() <= 0.004  # as for a clean log (test_estimator_interface)
+    assert np.all(error <= 4.5 * est.position_std)
+
+
+@pytest.mark.parametrize("nominal", [((0.0, 0.0),), ((0.5, 0.0),), ((0.5, 0.2), (-0.5, -0.2))])
+def test_one_or_two_casters(make, sim, replay_log, nominal):
+    # one caster: no differences, its position comes from the pose sensor through the dead
+    # reckoning (the paper's information); two: 3 difference equations and no leave-one-out
+    run = sim(0, nominal=nominal)
+    est = make("coupled", nominal=nominal)
+    result = replay_log(est, run)
+    error = np.abs(est.positions - run.true_positions)
+    assert np.all(error <= 4.5 * est.position_std)
+    assert 2.0 <= result.nis.mean() <= 4.0  # as for N = 4 (test_estimator_interface)
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), "0.1", True])
+def test_bad_fusion_interval_names_it(make, value):
+    with pytest.raises(ValueError, match="fusion_interval"):
+        make("coupled", fusion_interval=value)
+
+
+@pytest.mark.parametrize("interval", [0.0, 0.05])
+def test_other_fusion_intervals(make, sim, replay_log, interval):
+    # fusing more often (0: every sample) uses the same readings with more intervals of the
+    # same end-reading noise each: never better, still honest and within the target
+    run = sim(0)
+    est = make("coupled", fusion_interval=interval)
+    replay_log(est, run)
+    error = np.abs(est.positions - run.true_positions)
+    assert error.max() <= 0.003 and np.all(error <= 4.5 * est.position_std)
+    assert est.fusions == pytest.approx(run.log.t[-1] / max(interval, 0.01), rel=0.01)
