@@ -5,15 +5,18 @@ measurements (:mod:`estimation.intervals`) with the boundary readings shared by 
 intervals modelled exactly, so its optimum is the reference and its covariance the Cramer-Rao
 bound of that model at the estimate.
 
-Solver: variable projection. ``scipy.optimize.least_squares`` runs over the 2N positions only; for
-each trial ``p`` the nuisance (boundary poses and boundary readings' errors) is solved by
-Gauss-Newton with a banded Cholesky factor (O(L)), and the reduced Jacobian is ``(I - P_n) J_p``
+Solver: variable projection. A Levenberg-Marquardt loop runs over the 2N positions only; for each
+trial ``p`` the nuisance (boundary poses and boundary readings' errors) is solved by Gauss-Newton
+with a sparse banded factorisation (O(L)), and the reduced Jacobian is ``(I - P_n) J_p``
 (Kaufman), the same Schur complement that gives the covariance and the Cramer-Rao bound. Chosen
 for speed: the outer problem has 2N unknowns and converges in a handful of iterations, each costing
 a few banded factorisations (``active-caster bench estimators`` prints the seconds per solve of a
-30 s, 100 Hz, N = 4 log). Handing all the unknowns to ``least_squares`` instead leaves only its
-iterative sparse path (``tr_solver="lsmr"``) on a chain-conditioned system, which did not converge
-in 200 evaluations on the per-sample model this replaced.
+30 s, 100 Hz, N = 4 log). The outer step solves the 2N x 2N normal equations rather than calling
+``scipy.optimize.least_squares``, whose dense SVD of the tall reduced Jacobian stalled on
+OpenBLAS threads on a loaded machine (0.3 s per call instead of 2 ms). Handing all the unknowns to
+``least_squares`` leaves only its iterative sparse path (``tr_solver="lsmr"``) on a
+chain-conditioned system, which did not converge in 200 evaluations on the per-sample model this
+replaced.
 
 Outlier poses: a first pass with every pose sample, then chi-square rejection of the samples whose
 whitened residual exceeds ``NoiseModel.gate`` (3 dof), re-solved until the rejected set is stable
@@ -28,13 +31,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from estimation.base import CasterEstimator, NoiseModel
 from estimation.batch_model import (
     BatchProblem,
     Marginal,
     WhitenedSystem,
+    factorise,
     full_nuisance,
     interval_displacement,
     marginalise,
@@ -47,6 +50,8 @@ from estimation.logio import CalibrationLog
 
 MAX_PASSES = 6
 """Solve / reject passes before the rejected pose set must have settled."""
+MAX_ITERATIONS = 100
+"""Outer (position) iterations per pass."""
 
 
 @dataclass(frozen=True)
@@ -119,10 +124,8 @@ def batch_estimate(
     iterations = passes = 0
     while True:
         passes += 1
-        fit = least_squares(solver.residual, p, jac=solver.jacobian, args=(keep,), method="trf",
-                            x_scale=1.0, xtol=1e-12, ftol=1e-12, gtol=1e-10)
-        p = fit.x
-        iterations += fit.njev
+        p, used = _levenberg_marquardt(solver, p, keep)
+        iterations += used
         solver.residual(p, keep)
         nis = (solver.pose_residuals(p) ** 2).sum(axis=1)
         new_keep = nis <= noise.gate
@@ -132,6 +135,36 @@ def batch_estimate(
             raise ValueError("every pose sample was rejected as an outlier; check the log")
         keep = new_keep
     return solver.result(p, keep, iterations, passes)
+
+
+def _levenberg_marquardt(
+    solver: _Solver, p: FloatArray, keep: NDArray[np.bool_]
+) -> tuple[FloatArray, int]:
+    """Minimise the projected cost over the positions from ``p``; returns the optimum and the
+    number of Jacobian evaluations. Stops when a step moves no coordinate by more than 10 nm or
+    lowers the cost by less than 1e-10 of it (a change of ~1e-5 standard deviations)."""
+    damping = 1e-6
+    residual = solver.residual(p, keep)
+    cost = residual @ residual
+    for iteration in range(1, MAX_ITERATIONS + 1):  # noqa: B007 - the count is returned
+        jac = solver.jacobian(p, keep)
+        # (J^T J + lambda diag(J^T J)) step = -J^T e
+        hessian, gradient = jac.T @ jac, jac.T @ residual
+        while True:
+            step = -np.linalg.solve(hessian + damping * np.diag(np.diag(hessian)), gradient)
+            trial = solver.residual(p + step, keep)
+            trial_cost = trial @ trial
+            if trial_cost <= cost or np.abs(step).max() < 1e-8:
+                break
+            damping *= 4.0
+        if trial_cost <= cost:
+            p, residual, damping = p + step, trial, max(damping / 3.0, 1e-9)
+        done = np.abs(step).max() < 1e-8 or cost - trial_cost <= 1e-10 * cost
+        cost = min(cost, trial_cost)
+        if done:
+            break
+    solver.residual(p, keep)  # leave the solver at the optimum
+    return p, iteration
 
 
 class _Solver:
@@ -153,9 +186,9 @@ class _Solver:
         system = whitened_system(self.problem, p, nuisance, keep)
         cost = system.residual @ system.residual
         for _ in range(50):
-            marginal = marginalise(system)
+            factor = factorise(system)
             # Gauss-Newton on the nuisance: (Jn^T Jn) step = -Jn^T e, halved while the cost rises.
-            step = -marginal.solve(system.jn.T @ system.residual).reshape(nuisance.shape)
+            step = -factor.solve(system.jn.T @ system.residual).reshape(nuisance.shape)
             for _halving in range(30):
                 trial = whitened_system(self.problem, p, nuisance + step, keep)
                 trial_cost = trial.residual @ trial.residual

@@ -386,16 +386,21 @@ def _interval_rows(
     return e.ravel(), (row.ravel(), col.ravel(), blocks.ravel()), jp.reshape(3 * count * n, 2 * n)
 
 
-def marginalise(system: WhitenedSystem) -> Marginal:
-    """Eliminate the nuisance: factorise ``Jn^T Jn`` and take the Schur complement onto the
-    positions (the normal matrix of the nuisance is banded, so this costs O(L)).
+def factorise(system: WhitenedSystem) -> SuperLU:
+    """Factorisation of the nuisance normal matrix ``Jn^T Jn``.
 
-    The factorisation is SuperLU's in the natural order without pivoting (a banded Cholesky in
-    effect: no fill outside the band). LAPACK's banded Cholesky, 5x faster alone, runs its
-    blocked kernels on OpenBLAS threads, which on a loaded machine stalled it 100-fold."""
+    SuperLU's in the natural order without pivoting: a banded Cholesky in effect (no fill outside
+    the band). LAPACK's banded Cholesky, 5x faster alone, runs its blocked kernels on OpenBLAS
+    threads, which on a loaded machine stalled it 100-fold."""
     hnn = (system.jn.T @ system.jn).tocsc()
-    factor = splu(hnn, permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                  options={"SymmetricMode": True})
+    return splu(hnn, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+def marginalise(system: WhitenedSystem, factor: SuperLU | None = None) -> Marginal:
+    """Eliminate the nuisance: the Schur complement of ``Jn^T Jn`` onto the positions (the normal
+    matrix of the nuisance is banded, so this costs O(L)); ``factor``: :func:`factorise` of
+    ``system`` if already at hand."""
+    factor = factorise(system) if factor is None else factor
     hnp = system.jn.T @ system.jp
     coupling = factor.solve(hnp)
     information = system.jp.T @ system.jp - hnp.T @ coupling
