@@ -17,9 +17,10 @@ error, zero mean once floored steering readings are centred (:attr:`NoiseModel.s
 variance ``sigma_q^2 = q^2 / 12`` per joint (:attr:`NoiseModel.encoder_angle_std`):
 
 * through the linear part, reading j counts with ``M(phi_j-1/2) - M(phi_j+1/2)``: inside the
-  interval the terms telescope to almost nothing, and the first and the last reading's errors
-  remain, through ``G_first = -M(phi_1/2)`` and ``G_last = M(phi_K-1/2)``: this part of the
-  interval's error is one increment's, however many samples the interval holds;
+  interval the terms telescope to the swivel of one sample (left out: summed over the readings
+  of 0.1 s, ~1 % of the rest even for a link swivelling at 5 rad/s), and the first and the last
+  reading's errors remain, through ``G_first = -M(phi_1/2)`` and ``G_last = M(phi_K-1/2)``: this
+  part of the interval's error is one increment's, however many samples the interval holds;
 * through the link angle inside ``M``, a steering error ``e`` turns the pivot displacement of the
   samples it bounds by ``e / 2`` each. Quantisation errors are not independent draws: readings
   that stay in one count share (nearly) one error. So the readings of each run of equal steering
@@ -73,8 +74,7 @@ class IntervalNoise:
 
     Attributes:
         independent: covariance of the part not shared with the neighbouring intervals: the
-            intermediate readings' quantisation, the link-angle errors turning the displacement
-            and the slip allowance.
+            link-angle errors turning the displacement and the slip allowance.
         first: ``G_first``, sensitivity of ``z`` to the error of the interval's first reading
             ``(theta_L, theta_R, phi)`` [m/rad, m/rad, rad/rad] (through the linear part).
         last: ``G_last``, the same for the last reading.
@@ -224,17 +224,12 @@ def log_interval_noise(
         raise ValueError("boundaries must be increasing rows of the readings, at least two")
     increments, phi = encoder_rates(readings[:-1], readings[1:], 1.0, noise.steering_offset)
     m = module_motion_matrix(geometry, phi).reshape(-1, n, 3, 3)  # (K, N, 3, 3) per sample
-    shift = np.einsum("knij,knj->kni", m[..., :2, :], increments.reshape(-1, n, 3))
-    # Readings strictly inside an interval: M(phi_j-1/2) - M(phi_j+1/2); their variances, summed.
-    inner = np.zeros((readings.shape[0],) + m.shape[1:])
-    inner[1:-1] = _outer(m[:-1] - m[1:])
-    inner[rows] = 0.0
-    inner_sum = np.cumsum(inner, axis=0)
+    shift = (m[..., :2, :] @ increments.reshape(-1, n, 3, 1))[..., 0]  # pivot displacements
     slip = (noise.wheel_rate_std * dt)[:, None, None, None] ** 2 * _outer(m[..., :, :2])
     slip_sum = np.concatenate([np.zeros((1,) + m.shape[1:]), np.cumsum(slip, axis=0)])
     start, end = rows[:-1], rows[1:]
     variance = noise.encoder_angle_std**2
-    independent = variance * (inner_sum[end] - inner_sum[start]) + slip_sum[end] - slip_sum[start]
+    independent = slip_sum[end] - slip_sum[start]
     independent[..., :2, :2] += variance * _turning(shift, readings[:, 2::3], rows)
     return IntervalNoise(independent, -m[start], m[end - 1], variance)
 
@@ -254,24 +249,26 @@ def _turning(shift: FloatArray, steering: FloatArray, rows: NDArray[np.int64]) -
     # One slot per (interval, reading): a boundary reading is in two intervals.
     lengths = rows[1:] - rows[:-1] + 1
     interval = np.repeat(np.arange(count), lengths)
-    offset = np.repeat(np.cumsum(lengths) - lengths - rows[:-1], lengths)
-    reading = np.arange(lengths.sum()) - offset
+    reading = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths - rows[:-1],
+                                                   lengths)
     first, last = reading == rows[:-1][interval], reading == rows[1:][interval]
     weight = np.zeros((reading.size, n, 2))  # half of each of the interval's samples it bounds
     weight[~first] += 0.5 * shift[reading[~first] - 1]
     weight[~last] += 0.5 * shift[reading[~last]]
-    out = np.empty((count, n, 2, 2))
-    for i in range(n):
-        new_run = np.ones(reading.size, bool)
-        new_run[1:] = (interval[1:] != interval[:-1]) | (
-            steering[reading[1:], i] != steering[reading[:-1], i])
-        starts = np.flatnonzero(new_run)
-        run = np.add.reduceat(weight[:, i], starts, axis=0)
-        turned = np.stack([-run[:, 1], run[:, 0]], -1)
-        per_run = turned[:, :, None] * turned[:, None, :]
-        out[:, i] = np.add.reduceat(per_run, np.searchsorted(interval[starts], np.arange(count)),
-                                    axis=0)
-    return out
+    # Runs, module by module (module-major order): a new one at each interval's first slot and
+    # wherever the steering reading changes.
+    values = steering[reading].T  # (N, slots)
+    new_run = np.ones(values.shape, bool)
+    new_run[:, 1:] = first[None, 1:] | (values[:, 1:] != values[:, :-1])
+    run = np.cumsum(new_run.ravel()) - 1
+    total = run[-1] + 1
+    turned = np.stack([-np.bincount(run, weight[..., 1].T.ravel(), total),
+                       np.bincount(run, weight[..., 0].T.ravel(), total)], -1)
+    # each run's (J D)(J D)^T, summed per (module, interval)
+    owner = (np.arange(n)[:, None] * count + interval[None, :]).ravel()[new_run.ravel()]
+    per_run = (turned[:, :, None] * turned[:, None, :]).reshape(total, 4)
+    out = np.stack([np.bincount(owner, per_run[:, j], n * count) for j in range(4)], -1)
+    return out.reshape(n, count, 2, 2).swapaxes(0, 1)
 
 
 def log_measurements(
@@ -293,4 +290,4 @@ def log_measurements(
 
 def _outer(blocks: FloatArray) -> FloatArray:
     """``A A^T`` of every block in ``(..., r, c)``."""
-    return np.einsum("...ij,...kj->...ik", blocks, blocks)
+    return blocks @ np.swapaxes(blocks, -1, -2)
