@@ -26,13 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.kinematics import (
-    CasterGeometry,
-    FloatArray,
-    encoder_rates,
-    module_motion_matrix,
-    wrap_angle,
-)
+from estimation.kinematics import CasterGeometry, FloatArray, encoder_rates, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -47,11 +41,7 @@ class NoiseModel:
         pose_position_std: external pose sensor noise on x and y [m].
         pose_heading_std: external pose sensor noise on Phi [rad].
         wheel_rate_std: extra white noise on each wheel rate beyond quantisation, standing for
-            small slip and ground irregularity [rad/s] (the per-sample rate models).
-        slip_walk_std: random-walk intensity of each joint angle beyond quantisation, the same
-            allowance for the interval models (:meth:`module_increment_covariance`): an increment
-            over ``T`` seconds gets the extra variance ``slip_walk_std^2 T`` [rad/sqrt(s)]. The
-            default equals ``wheel_rate_std`` at a 100 Hz sample rate.
+            small slip and ground irregularity [rad/s].
         acceleration_std: random-walk intensity of the object twist, for filters that carry it
             [m/s^2 for vx, vy; the same number in rad/s^2 per metre for w].
         position_prior_std: prior standard deviation of each caster coordinate around its
@@ -66,7 +56,6 @@ class NoiseModel:
     pose_position_std: float = 0.005  # [m]
     pose_heading_std: float = math.radians(0.3)  # [rad]
     wheel_rate_std: float = 0.02  # [rad/s]
-    slip_walk_std: float = 0.002  # [rad/sqrt(s)]
     acceleration_std: float = 2.0  # [m/s^2]
     position_prior_std: float = 0.1  # [m]
     position_drift_std: float = 1e-5  # [m/sqrt(s)]
@@ -92,7 +81,7 @@ class NoiseModel:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
-        for name in ("wheel_rate_std", "slip_walk_std", "position_drift_std"):
+        for name in ("wheel_rate_std", "position_drift_std"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
@@ -123,50 +112,6 @@ class NoiseModel:
         """
         quant = math.sqrt(2.0) * self.encoder_angle_std / dt
         return math.hypot(quant, self.wheel_rate_std)
-
-    def module_increment_covariance(
-        self,
-        geometry: CasterGeometry,
-        phi_start: ArrayLike,
-        phi_end: ArrayLike,
-        increments: ArrayLike,
-        duration: float,
-    ) -> FloatArray:
-        """Covariance of each module's increment over an interval (the interval measurement).
-
-        ``increments`` are :func:`~estimation.kinematics.module_increments` ``(dx_P, dy_P, dPhi)``;
-        their error is linear in the readings' errors, and those of the intermediate readings
-        cancel, so whatever the number of samples in the interval:
-
-        * the quantisation (``q^2 / 12``) of the start and end readings of every joint, through
-          :func:`~estimation.kinematics.module_motion_matrix` at the start and end link angles;
-        * the slip allowance ``slip_walk_std^2 T`` on every joint, through their mean;
-        * the steering reading's own error turning the displacement: ``q^2 / 12 (J D)(J D)^T``
-          with ``J`` the +90 deg rotation (this error stays while the link angle stays within a
-          count, so it is a bound on what a fast-swivelling link gets).
-
-        Neglected: the change of the link angle between the samples of the interval (it weights
-        the intermediate readings' errors by ``d M / d phi`` times the swivel per sample).
-
-        Args:
-            geometry: caster dimensions.
-            phi_start, phi_end: ``(N,)`` link angles read at the interval's ends, centred in
-                their count (:attr:`steering_offset` added) [rad].
-            increments: ``(N, 3)`` the modules' increments [m, m, rad].
-            duration: length of the interval ``T`` [s].
-
-        Returns:
-            ``(N, 3, 3)`` covariance of ``(dx_P, dy_P, dPhi)`` per module [m^2, m rad, rad^2].
-        """
-        var_q = self.encoder_angle_std**2
-        m0 = module_motion_matrix(geometry, phi_start)
-        m1 = module_motion_matrix(geometry, phi_end)
-        joint = var_q + 0.5 * self.slip_walk_std**2 * float(duration)
-        cov = joint * (m0 @ m0.transpose(0, 2, 1) + m1 @ m1.transpose(0, 2, 1))
-        d = np.asarray(increments, float)
-        turned = np.stack([-d[:, 1], d[:, 0]], axis=-1)  # J (dx_P, dy_P)
-        cov[:, :2, :2] += var_q * turned[:, :, None] * turned[:, None, :]
-        return cov
 
     @property
     def pose_covariance(self) -> FloatArray:

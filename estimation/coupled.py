@@ -9,8 +9,9 @@ and always when a pose sample arrives). Over an interval, module i's increment
 
     D_i = (Ux - Uw b_i, Uy + Uw a_i, Uw) = A(a_i, b_i) U,   U = integral of the object twist
 
-and its error is the quantisation of the interval's first and last readings only (the
-intermediate ones cancel) plus a slip allowance (:meth:`NoiseModel.module_increment_covariance`).
+and its error is the quantisation of the interval's first and last readings (the intermediate
+ones cancel) plus a slip allowance (:func:`~estimation.intervals.interval_covariance`, the model
+the batch reference and the CRLB share; consecutive intervals are taken as independent here).
 ``U`` is a nuisance without a process model: ``u_i = A_i^-1 D_i = U + Uw (-db_i, da_i, 0) + n_i``
 (``da, db``: position errors) makes every module a direct measurement of ``U``, so the
 differences ``u_i - u_ref`` measure the positions relative to each other (3N - 3 equations,
@@ -56,6 +57,7 @@ from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.intervals import FUSION_INTERVAL, interval_measurement
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -80,10 +82,12 @@ class CoupledEstimator(CasterEstimator):
         noise: sensor and prior assumptions.
         initial_pose: ``(3,)`` known starting pose (given the pose sensor's uncertainty);
             ``None`` takes the first pose sample.
-        fusion_interval: the encoders are fused when their readings span this long [s] (to
-            the nearest sample), and whenever a pose sample arrives; 0 fuses every sample.
-            Longer intervals cost less and lose nothing to quantisation; they are bounded by
-            the midpoint heading of the pose step and by how long a slip spoils a measurement.
+        fusion_interval: the encoders are fused as soon as their readings span this long [s],
+            and whenever a pose sample arrives (the intervals of
+            :func:`~estimation.intervals.interval_boundaries`); ``inf``: at pose samples only,
+            anything below the sample period: every sample. Longer intervals cost less and lose
+            nothing to quantisation; they are bounded by the midpoint heading of the pose step
+            and by how long a slip spoils a measurement.
         slip_check: test the modules' mutual consistency every fusion (see the module
             docstring): drop the one module that explains a failure (N >= 3, counted in
             :attr:`slipped`) or, if none does, update no position from that interval and move
@@ -100,19 +104,20 @@ class CoupledEstimator(CasterEstimator):
         noise: NoiseModel | None = None,
         initial_pose: ArrayLike | None = None,
         *,
-        fusion_interval: float = 0.1,
+        fusion_interval: float = FUSION_INTERVAL,
         slip_check: bool = True,
     ) -> None:
         super().__init__(geometry, nominal, noise, initial_pose)
         if isinstance(fusion_interval, bool) or not isinstance(
             fusion_interval, (int, float, np.floating, np.integer)
-        ) or not (math.isfinite(fusion_interval) and fusion_interval >= 0):
+        ) or not fusion_interval > 0:
             raise ValueError(
-                f"fusion_interval must be a non-negative number of seconds, got {fusion_interval!r}"
+                f"fusion_interval must be a positive number of seconds, got {fusion_interval!r}"
             )
         n = self.n_casters
         self.dim_x = 3 + 2 * n
         self.fusion_interval = float(fusion_interval)
+        self._reach = self.fusion_interval * (1 - 1e-9)  # rounding in summed sample times
         self.slip_check = bool(slip_check)
         self.slipped: int = 0  # module-intervals left out by the slip check
         self.inconsistent: int = 0  # intervals whose modules updated no position
@@ -127,8 +132,10 @@ class CoupledEstimator(CasterEstimator):
             self._restart_pose(self.initial_pose)
         self._I = np.eye(self.dim_x)
         self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
-        # readings since the last fusion (row 0: the one fused last), and the time they span
+        # readings since the last fusion (row 0: the one fused last), the time between them and
+        # the time they span
         self._readings = np.empty((16, 3 * n))
+        self._steps = np.empty(16)  # [s]
         self._rows = 0
         self._span = 0.0  # [s]
         # the last fusion's U, its duration and its map G_i (for dead reckoning after it)
@@ -160,11 +167,14 @@ class CoupledEstimator(CasterEstimator):
         dt = self.check_dt(dt)
         if self._rows == self._readings.shape[0]:
             self._readings = np.concatenate([self._readings, np.empty_like(self._readings)])
+            self._steps = np.concatenate([self._steps, np.empty_like(self._steps)])
         self._readings[self._rows] = reading
+        self._steps[self._rows - 1] = dt
         self._rows += 1
         self._span += dt
         self._current = None
-        if self._span + 0.5 * dt >= self.fusion_interval:
+        # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
+        if self._span >= self._reach:
             self._fuse()
 
     def update(self, pose: ArrayLike | None) -> bool:
@@ -207,11 +217,10 @@ class CoupledEstimator(CasterEstimator):
     def _fuse(self) -> None:
         """Fuse the stored interval: module differences, slip check, pose step (module doc)."""
         n, readings, span = self.n_casters, self._readings[: self._rows], self._span
-        offset = self.noise.steering_offset
-        D = module_increments(self.geometry, readings, offset)
-        R = self.noise.module_increment_covariance(
-            self.geometry, readings[0, 2::3] + offset, readings[-1, 2::3] + offset, D, span
+        D, noise = interval_measurement(
+            self.geometry, readings, self._steps[: self._rows - 1], self.noise
         )
+        R = noise.covariance
         prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
         used, fit = np.arange(n), None
         if n >= 2:

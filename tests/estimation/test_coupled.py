@@ -4,12 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import block_diag
-
-from estimation.base import NoiseModel
-from estimation.kinematics import CasterGeometry, module_increments
-
-GEOMETRY = CasterGeometry()  # the conftest's
 
 LAYOUTS = {
     3: ((0.5, 0.3), (-0.5, 0.3), (0.0, -0.35)),
@@ -105,35 +99,6 @@ def test_wheel_slip_is_detected_and_dropped(make, sim, replay_log):
     ).max()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_interval_noise_model_matches_the_encoders(sim, seed):
-    # The module increments over a 0.1 s interval, turned into the reference point's increment
-    # at the TRUE positions (u_i = A_i^-1 D_i, D_i = (Ux - Uw b_i, Uy + Uw a_i, Uw)), all
-    # measure the same U: their differences are chi-square with 3 (N - 1) = 9 dof if
-    # NoiseModel.module_increment_covariance is right. Without slip allowance it holds only the
-    # quantisation of the two end readings (the intermediate ones cancel) and a bound on the
-    # steering reading's turn of the displacement, so the mean may sit a little under 9 (never
-    # above it by more than 3 standard errors, sqrt(18 / 200) each).
-    run = sim(seed)
-    noise = NoiseModel(slip_walk_std=0.0)
-    offset, encoders, true = noise.steering_offset, run.log.encoders, run.true_positions
-    a_inv = np.zeros((4, 3, 3))
-    a_inv[:, [0, 1, 2], [0, 1, 2]] = 1.0
-    a_inv[:, 0, 2], a_inv[:, 1, 2] = true[:, 1], -true[:, 0]
-    nis = []
-    for start in range(0, len(encoders) - 10, 10):
-        readings = encoders[start : start + 11]
-        D = module_increments(GEOMETRY, readings, offset)
-        R = noise.module_increment_covariance(
-            GEOMETRY, readings[0, 2::3] + offset, readings[-1, 2::3] + offset, D, 0.1
-        )
-        u, Q = np.einsum("nij,nj->ni", a_inv, D), a_inv @ R @ a_inv.transpose(0, 2, 1)
-        y = (u[:3] - u[3]).ravel()
-        S = np.kron(np.ones((3, 3)), Q[3]) + block_diag(*Q[:3])
-        nis.append(y @ np.linalg.solve(S, y))
-    assert 0.6 * 9 <= np.mean(nis) <= 9 + 3 * np.sqrt(18 / len(nis))
-
-
 def test_pose_and_twist_between_fusions_follow_the_encoders(make, sim):
     # fusions every 0.1 s; in between, the pose moves with the encoders: the filter's own pose
     # std after 5 s is below 1 mm, and 0.1 s of dead reckoning adds ~0.02 mm, so the pose stays
@@ -205,19 +170,19 @@ def test_one_or_two_casters(make, sim, replay_log, nominal):
     assert 2.0 <= result.nis.mean() <= 4.0  # as for N = 4 (test_estimator_interface)
 
 
-@pytest.mark.parametrize("value", [-0.1, float("nan"), "0.1", True])
+@pytest.mark.parametrize("value", [0.0, -0.1, float("nan"), "0.1", True])
 def test_bad_fusion_interval_names_it(make, value):
     with pytest.raises(ValueError, match="fusion_interval"):
         make("coupled", fusion_interval=value)
 
 
-@pytest.mark.parametrize("interval", [0.0, 0.05])
+@pytest.mark.parametrize("interval", [0.01, 0.05])
 def test_other_fusion_intervals(make, sim, replay_log, interval):
-    # fusing more often (0: every sample) uses the same readings with more intervals of the
+    # fusing more often (0.01 s: every sample) uses the same readings in more intervals of the
     # same end-reading noise each: never better, still honest and within the target
     run = sim(0)
     est = make("coupled", fusion_interval=interval)
     replay_log(est, run)
     error = np.abs(est.positions - run.true_positions)
     assert error.max() <= 0.003 and np.all(error <= 4.5 * est.position_std)
-    assert est.fusions == pytest.approx(run.log.t[-1] / max(interval, 0.01), rel=0.01)
+    assert est.fusions == pytest.approx(run.log.t[-1] / interval, rel=0.01)
