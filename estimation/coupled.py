@@ -224,7 +224,7 @@ class CoupledEstimator(CasterEstimator):
         prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
         used, fit = np.arange(n), None
         if n >= 2:
-            nis, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
+            _, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
             if fit is None:
                 used, fit = self._isolate_slip(D, prior)
         if self._count_failures(used, fit is not None) and n >= 2:
@@ -341,10 +341,16 @@ class CoupledEstimator(CasterEstimator):
         """
         n = self.n_casters
         if n >= 3:
-            everyone = np.arange(n)
-            trials = [self._fit(np.delete(everyone, j), D, prior, self._gates[n - 1])
-                      for j in range(n)]
-            passed = [j for j, trial in enumerate(trials) if trial[1] is not None]
+            everyone, gate = np.arange(n), self._gates[n - 1]
+            # The yaw increments do not depend on the positions (H is 0 there), and a part of the
+            # differences never has a larger NIS than all of them: a set whose yaw increments
+            # alone fail the gate cannot pass, and is not tried.
+            yaw, weight = prior[0][:, 2], ~np.eye(n, dtype=bool) / prior[1][:, 2, 2]
+            mean = (weight @ yaw) / weight.sum(axis=1)
+            yaw_nis = np.sum(weight * (yaw - mean[:, None]) ** 2, axis=1)
+            trials = {j: self._fit(np.delete(everyone, j), D, prior, gate)
+                      for j in np.flatnonzero(yaw_nis <= gate)}
+            passed = [j for j, trial in trials.items() if trial[1] is not None]
             if passed:
                 best = min(passed, key=lambda j: trials[j][0])
                 self.slipped += 1
