@@ -330,17 +330,21 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
     callbacks: list[BaseCallback] = [run_callback]
     if progress:
         callbacks.append(_progress_bar())
-    began = time.perf_counter()
-    model.learn(run.timesteps - start, callback=CallbackList(callbacks),
-                reset_num_timesteps=start == 0)
-    seconds = time.perf_counter() - began - run_callback.eval_seconds - run_callback.save_seconds
-    if not run_callback.rows or int(run_callback.rows[-1]["timesteps"]) != model.num_timesteps:
-        run_callback.evaluate()
+    try:
+        began = time.perf_counter()
+        model.learn(run.timesteps - start, callback=CallbackList(callbacks),
+                    reset_num_timesteps=start == 0)
+        seconds = time.perf_counter() - began - run_callback.eval_seconds \
+            - run_callback.save_seconds
+        if not run_callback.rows or int(run_callback.rows[-1]["timesteps"]) != model.num_timesteps:
+            run_callback.evaluate()
+    finally:
+        run_callback.evaluation.env.close()
+        logger.close()
     final = save_checkpoint(model, folder)
     for name in (MODEL_FILE, VECNORMALIZE_FILE):
         if (final / name).is_file():
             write_atomically(folder / name, (final / name).read_bytes())
-    logger.close()
     summary = TrainSummary(folder, start, model.num_timesteps, seconds, run_callback.eval_seconds,
                            {k: float(v) for k, v in run_callback.rows[-1].items()})
     log(f"trained {summary.timesteps - start} timesteps in {seconds:.1f} s: "
@@ -380,9 +384,6 @@ class _RunCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-    def _on_training_end(self) -> None:
-        self.evaluation.env.close()
 
     def evaluate(self) -> None:
         """Evaluate the model now, append the row to ``eval.csv`` and log it."""

@@ -67,6 +67,7 @@ def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow  # the fixture's subprocess run: 7-16 s on the shared 2-core machine
 def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path) -> None:
     assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
             "checkpoints", "logs"} <= {p.name for p in ppo_run.iterdir()}
