@@ -27,6 +27,7 @@ results equal the serial run's.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -212,11 +213,18 @@ def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int]],
             yield _run_task(task, cache)
         return
     # spawn: a fresh interpreter per worker, the same on every platform (no forked torch state)
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"),
+                             initializer=_one_thread_per_worker) as pool:
         yield from pool.map(_run_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
 
 
 _WORKER_CACHE: dict[str, tuple[Agent, gym.Env]] = {}  # in a pool's worker process only
+
+
+def _one_thread_per_worker() -> None:
+    """Workers already fill the cores: one BLAS/torch thread each (else policies thrash)."""
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[name] = "1"
 
 
 def _run_task(task: tuple[str, dict[str, Any], int, int],
