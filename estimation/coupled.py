@@ -69,8 +69,9 @@ from estimation.kinematics import (
 _POSE = slice(0, 3)
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
-_CONVERGED = 1e-4  # [m] position change below which relinearising changes nothing that matters
-# (the neglected second-order term is ~ yaw noise 3e-4 rad x 1e-4 m, far below the 1e-5 m noise)
+_CONVERGED = 1e-3  # [m] position change below which relinearising changes nothing that matters:
+# the neglected second-order term, a module's yaw noise (~7e-4 rad) times the change, stays under
+# 5 % of the ~1.6e-5 m noise of a pivot displacement difference
 
 
 class CoupledEstimator(CasterEstimator):
@@ -148,6 +149,7 @@ class CoupledEstimator(CasterEstimator):
             if n >= 2 else _reference_maps(self.nominal)
         )
         self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
+        self._difference_maps: dict[tuple[int, ...], FloatArray] = {}  # see _difference_map
         self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
         self._no_innovation.flags.writeable = False
         p = self.noise.gate_probability
@@ -292,26 +294,26 @@ class CoupledEstimator(CasterEstimator):
         x_hat, P, R = self.x, self.P, prior[3]
         ref, others = used[-1], used[:-1]
         m = others.size
-        rows = 3 * np.arange(m)
+        # H = Uw E: d(u_i - u_ref)/d(a, b) = Uw [[0, -1], [1, 0], [0, 0]] (+ for i, - for ref)
+        E = self._difference_map(used)
+        PE = P[:, 3:] @ E.T
+        EPE = E @ PE[3:]
         x_lin, (u, Q, W, _) = x_hat, prior
         for iteration in range(_MAX_ITERATIONS):
             if iteration:
                 u, Q, W, _ = _linearisation(x_lin[3:].reshape(-1, 2), D, R)
-            # linearisation of Uw: the weighted mean of these modules
+            # linearisation point of Uw: the weighted mean of these modules
             w = dposv(W[used].sum(axis=0), np.einsum("nij,nj->i", W[used], u[used]))[1][2]
-            # H: d(u_i - u_ref)/d(a, b) = Uw [[0, -1], [1, 0], [0, 0]] (+ for i, - for ref)
-            H = np.zeros((3 * m, self.dim_x))
-            H[rows, 4 + 2 * others], H[rows + 1, 3 + 2 * others] = -w, w
-            H[rows, 4 + 2 * ref], H[rows + 1, 3 + 2 * ref] = w, -w
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
-            y = (u[others] - u[ref]).ravel() - H @ (x_hat - x_lin)
+            y = (u[others] - u[ref]).ravel() - w * (E @ (x_hat[3:] - x_lin[3:]))
             # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
             Rd = np.tile(Q[ref], (m, m))
             Rd.reshape(m, 3, m, 3)[np.arange(m), :, np.arange(m), :] += Q[others]
-            PHT = P @ H.T
             # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]  (Cholesky: S is SPD while P is)
-            S = H @ PHT + Rd
-            _, solution, info = dposv(S, np.column_stack([PHT.T, y]))
+            PHT = w * PE
+            rhs = np.empty((3 * m, self.dim_x + 1))
+            rhs[:, :-1], rhs[:, -1] = PHT.T, y
+            _, solution, info = dposv(w * w * EPE + Rd, rhs, overwrite_b=True)
             if info != 0:
                 raise np.linalg.LinAlgError(f"innovation covariance S not positive definite "
                                             f"({info})")
@@ -329,6 +331,20 @@ class CoupledEstimator(CasterEstimator):
         # P = P - K S K^T = P - P H^T S^-1 H P, symmetrised
         P = P - PHT @ solution[:, :-1]
         return nis, (x_lin, 0.5 * (P + P.T), W)
+
+    def _difference_map(self, used: np.ndarray) -> FloatArray:
+        """``E`` with ``H = Uw E`` for the differences of the modules ``used`` (``(3 (m - 1),
+        2N)``, entries +-1), built once per set."""
+        key = tuple(used.tolist())
+        E = self._difference_maps.get(key)
+        if E is None:
+            ref, others = used[-1], used[:-1]
+            rows = 3 * np.arange(others.size)
+            E = np.zeros((3 * others.size, 2 * self.n_casters))
+            E[rows, 1 + 2 * others], E[rows + 1, 2 * others] = -1.0, 1.0
+            E[rows, 1 + 2 * ref], E[rows + 1, 2 * ref] = 1.0, -1.0
+            self._difference_maps[key] = E
+        return E
 
     def _isolate_slip(
         self, D: FloatArray, prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
