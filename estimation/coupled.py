@@ -40,11 +40,18 @@ Per fusion:
 
 Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 
+Consecutive intervals share a reading (a moving average of order 1, which the batch reference
+models exactly); taking them as independent overstates the slowly varying part of the encoder
+noise (NEES 0.31 per dof on the bench's logs, batch 0.88). Carrying the boundary readings' errors
+as states reached the batch optimum on kinematic logs (largest error 2.99 against 3.18 mm) but
+trusted the telescoped dead reckoning so far that in the physics world a common under-count of
+the yaw by tyre creep (0.2-0.6 %, the same for all modules, so no slip check sees it) made it
+overconfident (NEES 5-27 per dof over 8 turning episodes, against 0.4-4.7 here): not done.
+
 Between fusions the readings are only stored (the cost per sample is a copy); :attr:`pose` and
-:attr:`twist` dead-reckon the readings since the last fusion with the current positions.
-Hand-written numpy on small dense arrays (filterpy's class methods deep-copy ``z`` and cost more
-than the whole step here); the vocabulary is filterpy's and each equation is written above the
-line computing it.
+:attr:`twist` dead-reckon the readings since the last fusion with its positions and weights.
+Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the whole step
+here); the vocabulary is filterpy's and each equation is written above the line computing it.
 """
 
 from __future__ import annotations
@@ -89,11 +96,8 @@ class CoupledEstimator(CasterEstimator):
             anything below the sample period: every sample. Longer intervals cost less and lose
             nothing to quantisation; they are bounded by the midpoint heading of the pose step
             and by how long a slip spoils a measurement.
-        slip_check: test the modules' mutual consistency every fusion (see the module
-            docstring): drop the one module that explains a failure (N >= 3, counted in
-            :attr:`slipped`) or, if none does, update no position from that interval and move
-            the pose by a rigid fit of the pivots with the noise of their scatter (counted in
-            :attr:`inconsistent`). ``False`` fuses every module always.
+        slip_check: test the modules' mutual consistency every fusion (module docstring,
+            counts in :attr:`slipped` and :attr:`inconsistent`); ``False`` fuses every module.
     """
 
     name = "coupled"
@@ -273,23 +277,15 @@ class CoupledEstimator(CasterEstimator):
         prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
         gate: float,
     ) -> tuple[float, tuple[FloatArray, FloatArray, FloatArray] | None]:
-        """Iterated EKF update with the differences of the modules ``used``, if they pass.
+        """Iterated EKF update with the differences of the modules ``used`` (``D``: the
+        increments, ``prior``: :func:`_linearisation` at the current state), if their NIS at
+        the current state (chi-square, ``3 (m - 1)`` dof for ``m`` consistent modules) passes
+        ``gate``. Returns ``(nis, (x, P, W) or None)``.
 
         The model is bilinear in ``U`` and the positions, and the first intervals move the
         positions by up to the prior spread: one linearisation at the prior leaves a misfit
         that later intervals see as slip, so an accepted update is relinearised at its own
         result (Gauss-Newton) until the positions move by less than ``_CONVERGED``.
-
-        Args:
-            used: indices of the modules.
-            D: ``(N, 3)`` module increments.
-            prior: :func:`_linearisation` at the current state.
-            gate: NIS beyond which the modules are inconsistent (no update is computed).
-
-        Returns:
-            ``(nis, fit)``: the NIS of the differences at the current state (chi-square with
-            ``3 (m - 1)`` dof for ``m`` consistent modules) and ``(x, P, W)``, the updated
-            state and the modules' weights there, or ``None`` beyond the gate.
         """
         x_hat, P, R = self.x, self.P, prior[3]
         ref, others = used[-1], used[:-1]
@@ -390,18 +386,11 @@ class CoupledEstimator(CasterEstimator):
         fit: tuple[FloatArray, FloatArray, FloatArray] | None,
     ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None]:
         """Misplaced rather than slipping? Modules left out :attr:`restart_after` intervals in
-        a row get their prior variance back if that makes all modules agree on this interval.
-
-        An undetected slip (or a start-up swing that passed the gate) can leave a module placed
-        wrongly with too small a variance; every clean interval then fails it. Raising its
-        coordinates' variances to the prior is a PSD addition (``P`` stays an honest bound),
-        and when the interval then passes, the module is placed again from it. A module that
-        really slips still fails, and keeps what was learnt. Counted in
-        :attr:`position_restarts`.
-
-        Returns:
-            The modules and the update to use for this interval.
-        """
+        a row get their prior variance back if that makes all modules agree on this interval
+        (an undetected slip or a start-up swing can leave a module placed wrongly with too
+        small a variance; raising it is a PSD addition, so ``P`` stays an honest bound; a module
+        that really slips still fails, and keeps what was learnt). Counted in
+        :attr:`position_restarts`. Returns the modules and the update for this interval."""
         n = self.n_casters
         stale = np.flatnonzero(self._failures >= self.restart_after)
         index = self._drift_index[np.concatenate([2 * stale, 2 * stale + 1])]
@@ -497,13 +486,8 @@ def _slipping_motion(
     turn, which the fit cannot see), plus the mean position's uncertainty through ``Uw``. The
     positions are not coupled to the pose through this interval.
 
-    Args:
-        D: ``(N, 3)`` module increments (N >= 2).
-        positions: ``(N, 2)`` current positions [m].
-        P_positions: ``(2N, 2N)`` their covariance.
-
-    Returns:
-        ``(G, U, cov_U)``: ``U = sum G_i D_i`` with ``G`` ``(N, 3, 3)``, and ``cov_U`` ``(3, 3)``.
+    Returns ``(G, U, cov_U)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) for ``(N, 3)``
+    increments ``D`` (N >= 2), ``(N, 2)`` positions [m] and their ``(2N, 2N)`` covariance.
     """
     n = positions.shape[0]
     centre = positions.mean(axis=0)
