@@ -64,6 +64,7 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "pose_outlier": (0.0, 1.0, ""),
     "pose_outlier_scale": (0.0, math.inf, "m"),
     "position_prior_std": (0.0, math.inf, "m"),
+    "slip_allowance": (0.0, math.inf, "rad/s"),
     "max_speed": (0.0, math.inf, "m/s"),
     "max_yaw_rate": (0.0, math.inf, "rad/s"),
     "arena_radius": (0.0, math.inf, "m"),
@@ -127,6 +128,13 @@ class EnvConfig:
     Estimator:
         estimator: one of :data:`ENV_ESTIMATORS`.
         position_prior_std: the estimator's prior std of each caster coordinate [m].
+        slip_allowance: white wheel-rate noise the estimators assume on top of quantisation
+            (``NoiseModel.wheel_rate_std``) [rad/s]. Driven casters in this world slip by
+            centimetres per second while they swivel from their random start angles and while
+            a controller with wrong positions makes them fight; 1.0 rad/s (25 mm/s at the rim)
+            keeps the estimate from being dragged by that slip (closed-loop NEES per dof about
+            1 with resolved-rate/estimated), where the kinematic-log default of 0.02 rad/s let
+            single slipping intervals move positions by 10 cm.
 
     Actions:
         action_mode: ``"wheels"`` (2N wheel-rate commands, ``[-1, 1]`` x ``max_wheel_speed``)
@@ -177,6 +185,7 @@ class EnvConfig:
     pose_outlier_scale: float = 0.3  # [m]
     estimator: str = "coupled"
     position_prior_std: float = 0.1  # [m]
+    slip_allowance: float = 1.0  # [rad/s]
     action_mode: str = "wheels"
     max_speed: float = 0.5  # [m/s]
     max_yaw_rate: float = 1.0  # [rad/s]
@@ -282,6 +291,7 @@ class EnvConfig:
             pose_position_std=self.pose_position_std,
             pose_heading_std=self.pose_heading_std,
             position_prior_std=self.position_prior_std,
+            wheel_rate_std=self.slip_allowance,
         )
 
     @property

@@ -21,9 +21,9 @@ N = CONFIG.n_casters
 POSE_STD, HEADING_STD = CONFIG.pose_position_std, CONFIG.pose_heading_std  # [m], [rad]
 
 
-def _run(seed: int, steps: int, action_of) -> list[dict]:
+def _run(seed: int, steps: int, action_of, **config) -> list[dict]:
     """``info`` of every step of one episode, the action computed from (obs, info, rng)."""
-    env = gym.make(caster_env.ENV_ID, config={"estimator": "coupled"})
+    env = gym.make(caster_env.ENV_ID, config={"estimator": "coupled", **config})
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     infos = []
@@ -75,10 +75,38 @@ def test_clean_turning_motion_converges_to_millimetres(seed, twist):
     # then roll cleanly. Over the remaining ~9 s the relative layout follows from the encoders
     # (sub-mm) and the common offset from ~90 pose samples over a heading sweep of > 2 rad:
     # 5 mm / sqrt(90) ~ 0.5 mm per coordinate, so 3 mm is a bound with a wide margin for the
-    # tyre creep of the world (the encoders under-count the yaw by up to ~0.5 %)
-    infos = _run(seed, 500, _true_kinematics(np.array(twist)))
+    # tyre creep of the world (the encoders under-count the yaw by up to ~0.5 %). The env's
+    # default slip allowance (1 rad/s, for closed-loop driving with fighting casters) is
+    # replaced by the kinematic-log default, which is what clean rolling warrants.
+    infos = _run(seed, 500, _true_kinematics(np.array(twist)), slip_allowance=0.02)
     final = infos[-1]
     error = final["estimated_positions"] - final["true_positions"]
     assert final["time"] >= 9.9
     assert np.abs(error).max() <= 0.003
     assert np.all(np.abs(error) <= 4.5 * final["position_std"])
+
+
+def test_driving_with_the_estimate_ends_closer_to_the_truth_than_nominal():
+    """Closed loop: resolved-rate/estimated drives with the online estimate while its casters
+    swing from random start angles and fight over the still-wrong positions. The slip allowance
+    keeps that slip from dragging the estimate: over a few episodes (~2 s each) it must end
+    clearly closer to the true positions than the nominal layout it started from (measured
+    over 30 episodes: 16 mm mean vs 52 mm)."""
+    from agents.registry import make_agent
+
+    agent, config = make_agent("resolved-rate/estimated", {})
+    env = gym.make(caster_env.ENV_ID, config=config)
+    estimated, nominal = [], []
+    for seed in range(6):
+        obs, info = env.reset(seed=seed)
+        agent.reset()
+        done = False
+        while not done:
+            action, _ = agent.predict(obs)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        truth = info["true_positions"]
+        estimated.append(np.linalg.norm(info["estimated_positions"] - truth, axis=1).max())
+        nominal.append(np.linalg.norm(info["nominal_positions"] - truth, axis=1).max())
+    env.close()
+    assert np.mean(estimated) < 0.6 * np.mean(nominal)
