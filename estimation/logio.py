@@ -287,13 +287,13 @@ def _check_header(source: str, header: list[str], n_casters: int | None) -> list
     if log_n == 0:
         raise LogFormatError(f"{source}, line 1: no caster columns (theta_L_0, theta_R_0, "
                              "phi_0, ...)")
-    if n_casters is not None and log_n != n_casters:
-        raise LogFormatError(f"{source}, line 1: the log has columns for {log_n} casters but the "
-                             f"geometry has {n_casters}")
     expected = log_columns(log_n)
     for name in expected:
         if name not in seen:
             raise LogFormatError(f"{source}, line 1: missing column {name!r}")
+    if n_casters is not None and log_n != n_casters:
+        raise LogFormatError(f"{source}, line 1: the log has columns for {log_n} casters but the "
+                             f"geometry has {n_casters}")
     for col, (name, want) in enumerate(zip(header, expected, strict=True), start=1):
         if name != want:
             raise LogFormatError(f"{source}, line 1, column {col}: columns out of order: found "

@@ -311,3 +311,11 @@ def test_write_geometry_refuses_bad_nominal(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"nominal\[0\]"):
         write_geometry(tmp_path / "g.toml", CasterGeometry(), [[0.5, 0.3, 0.0]])
     assert not (tmp_path / "g.toml").exists()
+
+
+def test_a_truncated_header_names_its_first_missing_column(tmp_path: Path) -> None:
+    """A header cut short (``t, theta_L_0``) is a missing column, not a caster-count mismatch."""
+    path = tmp_path / "cut.csv"
+    path.write_text("t,theta_L_0\n0,1\n")
+    message = log_error(path, 4)
+    assert "line 1" in message and "missing column 'theta_R_0'" in message
