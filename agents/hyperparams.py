@@ -16,7 +16,9 @@ first of: ``ENV_ID.action_mode.MODE``, ``ENV_ID``, ``default.action_mode.MODE``,
 
 Keys: those of the algorithm's constructor (``n_steps``, ``batch_size``, ``gamma``, ...; lists
 become tuples, e.g. ``train_freq: [1, step]``) and the run keys :data:`RUN_DEFAULTS` and
-:data:`BUDGET_KEYS`. Values are plain YAML: schedules (``learning_rate``, ``clip_range``,
+:data:`BUDGET_KEYS` (``residual: s`` with ``s > 0`` trains a correction of scale ``s`` on top
+of the resolved-rate controller, :mod:`agents.residual`). Values are plain YAML: schedules
+(``learning_rate``, ``clip_range``,
 ``clip_range_vf``) a number or ``{linear: start}`` (from ``start`` down to 0 at the end of
 training); ``policy_kwargs.activation_fn`` a name from :data:`ACTIVATIONS`; ``net_arch`` a list
 of layer sizes or a mapping of them. ``3e-4`` reads as a number (YAML 1.2), not as a string.
@@ -39,6 +41,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import LinearSchedule
 
+from agents.residual import check_residual_scale
 from caster_env.config import ACTION_MODES
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
@@ -50,6 +53,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "eval_freq": 50_000,  # [timesteps] between evaluations on held-out episodes
     "n_eval_episodes": 20,
     "checkpoint_freq": 50_000,  # [timesteps] between checkpoints
+    "residual": 0.0,  # > 0: the policy corrects the resolved-rate controller (agents.residual)
 }
 """Keys of the run rather than of the algorithm, with their defaults."""
 BUDGET_KEYS = ("n_timesteps", "n_envs")
@@ -133,6 +137,8 @@ def algorithm_kwargs(algo: str, hyper: Mapping[str, Any], source: str) -> dict[s
             _count(where, value, 1)
         elif key == "normalize":
             _normalize(where, value)
+        elif key == "residual":
+            check_residual_scale(value, where)
         elif key == "policy":
             if not isinstance(value, str):
                 raise ValueError(f"{where} must be a policy name such as MlpPolicy, "

@@ -9,8 +9,13 @@ Built-in names:
   through ``--env-config estimator=...``);
 * ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
   positions);
+* ``ppo``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in ``agents/policies/`` (each
+  folder holds the model, its normalisation statistics, the run's ``config.yml``, ``command.txt``
+  and ``eval.csv``; see :data:`SHIPPED_POLICIES`), registered when their folder is installed;
 * a path to a ``.zip`` saved by Stable-Baselines3 (any algorithm), with optional normalisation
-  statistics ``vecnormalize.pkl`` beside it (:func:`load_policy`).
+  statistics ``vecnormalize.pkl`` beside it (:func:`load_policy`); when the training run's
+  ``config.yml`` is beside it too, the policy runs in its action mode and, for a residual run,
+  on top of the resolved-rate controller (:mod:`agents.residual`).
 
 Every env parameter other than the estimator is the caller's, so all agents of a comparison run on
 the same episodes (the env draws its episode parameters the same way whatever the estimator).
@@ -21,7 +26,9 @@ from __future__ import annotations
 
 import pickle
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +36,14 @@ import numpy as np
 
 from agents.base import Agent
 from agents.observation import ObservationLayout
+from agents.residual import ResidualAgent, check_residual_scale
 from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import EnvConfig
 
 LEARNING_ESTIMATORS = ("coupled", "paper", "decentralized")
 VECNORMALIZE_FILE = "vecnormalize.pkl"
+MODEL_FILE = "model.zip"
+RUN_CONFIG_FILE = "config.yml"
 
 
 @dataclass(frozen=True)
@@ -46,20 +56,29 @@ class AgentSpec:
         build: factory of the agent for the (final) env config.
         estimators: env estimators the agent may run with, the first being its default; empty
             means any (and the caller's config decides).
+        fixed: env settings the agent needs (a trained policy's ``action_mode``): set when the
+            caller gives none, an error when the caller gives another value.
     """
 
     name: str
     description: str
     build: Callable[[EnvConfig], Agent]
     estimators: tuple[str, ...] = ()
+    fixed: Mapping[str, Any] = field(default_factory=dict)
 
     def env_config(self, overrides: Mapping[str, Any] | None = None) -> EnvConfig:
-        """The env config of this agent: the caller's ``overrides`` plus the agent's estimator.
+        """The env config of this agent: the caller's ``overrides`` plus the agent's estimator
+        and fixed settings.
 
         Raises:
-            ValueError: an unknown or invalid key, or an estimator this agent cannot run with.
+            ValueError: an unknown or invalid key, or an estimator or a fixed setting this agent
+                cannot run with.
         """
         settings = dict(overrides or {})
+        for key, value in self.fixed.items():
+            chosen = settings.setdefault(key, value)
+            if chosen != value:
+                raise ValueError(f"agent {self.name} runs with {key}={value}, not {chosen!r}")
         if self.estimators:
             chosen = settings.setdefault("estimator", self.estimators[0])
             if chosen not in self.estimators:
@@ -96,7 +115,7 @@ def resolve(name: str) -> AgentSpec:
         if not path.is_file():
             raise ValueError(f"agent {name}: no such file")
         return AgentSpec(name, f"Stable-Baselines3 policy {path}",
-                         lambda config: load_policy(path, config))
+                         lambda config: load_policy(path, config), fixed=policy_settings(path))
     raise ValueError(f"unknown agent {name!r}; known: {', '.join(_AGENTS)} "
                      "or the path of an SB3 .zip")
 
@@ -135,18 +154,21 @@ class PolicyAgent(Agent):
         return np.asarray(action, dtype=np.float32), state
 
 
-def load_policy(path: str | Path, config: EnvConfig | None = None) -> PolicyAgent:
+def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
     """Load the policy of any SB3 algorithm's ``.zip`` (and ``vecnormalize.pkl`` beside it).
 
     Only the policy network is rebuilt (as ``BaseAlgorithm.load`` does), so no algorithm class or
-    env is needed.
+    env is needed. When the training run's ``config.yml`` is beside the ``.zip`` and says the run
+    was residual, the policy is returned on top of the resolved-rate controller of ``config``
+    (of the run's env when ``config`` is None).
 
     Args:
         path: the ``.zip`` written by ``model.save``.
         config: when given, the policy's spaces must fit an env of this config.
 
     Raises:
-        ValueError: the file is not an SB3 model, or its spaces do not fit ``config``.
+        ValueError: the file is not an SB3 model, its spaces do not fit ``config``, or the
+            ``config.yml`` beside it is unreadable.
     """
     from stable_baselines3.common.save_util import load_from_zip_file
 
@@ -179,7 +201,55 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> PolicyAgen
         if np.shape(mean) != obs_space.shape:
             raise ValueError(f"{stats}: not the VecNormalize statistics of this policy's "
                              f"observations {obs_space.shape}")
-    return PolicyAgent(policy, normalizer)
+    agent: Agent = PolicyAgent(policy, normalizer)
+    record = _run_record(path)
+    residual = record.get("hyperparameters", {}).get("residual", 0.0)
+    if residual:
+        if config is None:
+            config = EnvConfig.from_mapping(record.get("env_config") or {})
+        agent = ResidualAgent.from_config(config, agent, residual)
+    return agent
+
+
+def policy_settings(path: str | Path) -> dict[str, Any]:
+    """The env settings a saved policy needs: its run's ``action_mode`` when the run's
+    ``config.yml`` is beside the ``.zip`` (else none)."""
+    mode = _run_record(Path(path)).get("env_config", {}).get("action_mode")
+    return {} if mode is None else {"action_mode": mode}
+
+
+def _run_record(path: Path) -> dict[str, Any]:
+    """The training run's ``config.yml`` beside the model ``path`` ({} if there is none)."""
+    import yaml
+
+    record = path.with_name(RUN_CONFIG_FILE)
+    if not record.is_file():
+        return {}
+    try:
+        doc = yaml.safe_load(record.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f"{record}: unreadable run config ({str(exc).splitlines()[0]})") \
+            from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("env_config", {}), dict) or \
+            not isinstance(doc.get("hyperparameters", {}), dict):
+        raise ValueError(f"{record}: not the config.yml of a training run")
+    residual = doc.get("hyperparameters", {}).get("residual", 0.0)
+    check_residual_scale(residual, f"{record}: hyperparameters.residual")
+    return doc
+
+
+SHIPPED_POLICIES: dict[str, tuple[str, str]] = {
+    "ppo": ("ppo", "PPO correcting resolved-rate control (wheels, residual), shipped"),
+    "ppo/twist": ("ppo-twist", "PPO commanding the object twist through the estimate, shipped"),
+    "ppo/wheels": ("ppo-wheels", "PPO commanding the wheel rates directly, shipped"),
+}
+"""Name -> (folder under ``agents/policies``, description) of the shipped policies."""
+
+
+def shipped_policy_path(name: str) -> Path:
+    """The ``model.zip`` of the shipped policy ``name`` (it may not be installed)."""
+    folder, _ = SHIPPED_POLICIES[name]
+    return Path(str(resources.files("agents") / "policies" / folder / MODEL_FILE))
 
 
 register(AgentSpec("resolved-rate/true", "resolved-rate control with the true caster positions",
@@ -189,3 +259,8 @@ register(AgentSpec("resolved-rate/estimated",
                    ResolvedRateAgent.from_config, LEARNING_ESTIMATORS))
 register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nominal positions",
                    ResolvedRateAgent.from_config, ("none",)))
+for _name, (_, _description) in SHIPPED_POLICIES.items():
+    _path = shipped_policy_path(_name)
+    if _path.is_file():
+        register(AgentSpec(_name, _description, partial(load_policy, _path),
+                           fixed=policy_settings(_path)))

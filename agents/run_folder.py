@@ -32,19 +32,20 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 import caster_env
 from agents.hyperparams import YamlLoader, algorithm_kwargs
-from agents.registry import VECNORMALIZE_FILE
+from agents.registry import MODEL_FILE, VECNORMALIZE_FILE
+from agents.registry import RUN_CONFIG_FILE as CONFIG_FILE
 from caster_env.config import EnvConfig
 
-CONFIG_FILE = "config.yml"
 COMMAND_FILE = "command.txt"
-MODEL_FILE = "model.zip"
 EVAL_FILE = "eval.csv"
 CHECKPOINTS = "checkpoints"
 REPLAY_FILE = "replay_buffer.pkl"
 EVAL_COLUMNS = ("timesteps", "mean_reward", "std_reward", "success_rate", "mean_episode_length",
-                "mean_time_to_goal")
+                "mean_time_to_goal", "seconds")
 """eval.csv: timesteps done; episode return (mean, std); share of successes; episode length
-[control steps]; time to goal over the successful episodes [s] (nan without any)."""
+[control steps]; time to goal over the successful episodes [s] (nan without any); wall time of
+the learning so far [s], evaluations and checkpoints included, over all segments of a resumed run
+(nan in rows of runs that did not record it)."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,8 @@ def read_eval(folder: Path) -> list[dict[str, str]]:
 
 def write_eval(folder: Path, rows: list[dict[str, str]]) -> None:
     """Replace a run's ``eval.csv`` by ``rows`` (values as text, :data:`EVAL_COLUMNS`)."""
-    lines = [",".join(EVAL_COLUMNS)] + [",".join(row[k] for k in EVAL_COLUMNS) for row in rows]
+    lines = [",".join(EVAL_COLUMNS)]
+    lines += [",".join(row.get(k, "nan") for k in EVAL_COLUMNS) for row in rows]
     write_atomically(folder / EVAL_FILE, "\n".join(lines) + "\n")
 
 

@@ -45,6 +45,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 import caster_env
+from agents.base import Agent
 from agents.evaluation import episode_seeds, run_episode, summarize
 from agents.hyperparams import (
     ALGORITHMS,
@@ -54,6 +55,7 @@ from agents.hyperparams import (
     read_hyperparams,
 )
 from agents.registry import VECNORMALIZE_FILE, PolicyAgent
+from agents.residual import ResidualAgent, ResidualWrapper, check_residual_scale
 from agents.run_folder import (
     MODEL_FILE,
     REPLAY_FILE,
@@ -108,6 +110,7 @@ def train(
     seed: int | None = None,
     out: Path | None = None,
     resume: Path | None = None,
+    residual: float | None = None,
     command: str = "",
     progress: bool = False,
     log: Log = print,
@@ -128,6 +131,8 @@ def train(
         out: the new run folder (must not exist or be empty); default
             ``runs/ALGO-ACTIONMODE-seedSEED-TIME``.
         resume: a run folder to continue.
+        residual: learn a correction of this scale to the resolved-rate controller
+            (:mod:`agents.residual`); default the file's ``residual`` (0: the policy acts alone).
         command: the command line, recorded in ``command.txt``.
         progress: show a progress bar on stderr.
         log: where progress lines go.
@@ -137,12 +142,12 @@ def train(
     """
     if resume is not None:
         given = {"algo": algo, "hyperparameters": hyperparameters, "env_config": env_config,
-                 "n_envs": n_envs, "seed": seed, "out": out}
+                 "n_envs": n_envs, "seed": seed, "out": out, "residual": residual}
         run, start, checkpoint = _resume_config(Path(resume), timesteps, given)
         folder = Path(resume)
     else:
         run = _new_config(algo, timesteps, hyperparameters, default_hyperparameters,
-                          env_config or {}, n_envs, seed)
+                          env_config or {}, n_envs, seed, residual)
         start, checkpoint = 0, None
         folder = Path(out) if out is not None else _default_folder(run)
         if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
@@ -171,9 +176,11 @@ def segment_seeds(seed: int, start: int) -> tuple[int, int]:
     return (seed if start == 0 else int(state[0])), 2**32 + int(state[1])
 
 
-def make_vec_env(config: EnvConfig, n_envs: int) -> VecEnv:
-    """``n_envs`` training envs (subprocesses when more than one) recording episode statistics."""
-    fns = [_EnvFactory(config) for _ in range(n_envs)]
+def make_vec_env(config: EnvConfig, n_envs: int, residual: float = 0.0) -> VecEnv:
+    """``n_envs`` training envs (subprocesses when more than one) recording episode statistics;
+    with ``residual > 0`` their action is a correction of that scale to the resolved-rate
+    controller (:class:`agents.residual.ResidualWrapper`)."""
+    fns = [_EnvFactory(config, residual) for _ in range(n_envs)]
     if n_envs == 1:
         return VecMonitor(DummyVecEnv(fns))
     # the fork server imports this module (torch, SB3, the env) once for all its workers
@@ -187,15 +194,19 @@ class HeldOutEvaluation:
     Args:
         config: the env of the run.
         seeds: reset seed of each episode.
+        residual: the run's residual scale (0: the policy acts alone).
     """
 
-    def __init__(self, config: EnvConfig, seeds: list[int]) -> None:
+    def __init__(self, config: EnvConfig, seeds: list[int], residual: float = 0.0) -> None:
         self.env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID, config=config))
         self.seeds = seeds
+        self.config, self.residual = config, residual
 
     def __call__(self, model: BaseAlgorithm) -> dict[str, float]:
         """One ``eval.csv`` row (without ``timesteps``) for the model as it is now."""
-        agent = PolicyAgent(model.policy, model.get_vec_normalize_env())
+        agent: Agent = PolicyAgent(model.policy, model.get_vec_normalize_env())
+        if self.residual > 0:
+            agent = ResidualAgent.from_config(self.config, agent, self.residual)
         results, returns = [], []
         for k, seed in enumerate(self.seeds):
             results.append(run_episode(agent, self.env, seed, episode=k))
@@ -212,7 +223,7 @@ class HeldOutEvaluation:
 
 def _new_config(algo: str | None, timesteps: int | None, hyperparameters: Path | None,
                 default: Callable[[str], Any] | None, env_config: Mapping[str, Any],
-                n_envs: int | None, seed: int | None) -> RunConfig:
+                n_envs: int | None, seed: int | None, residual: float | None) -> RunConfig:
     if algo is None:
         raise ValueError(f"--algo is required for a new run ({' or '.join(ALGORITHMS)})")
     check_algo(algo)
@@ -225,6 +236,8 @@ def _new_config(algo: str | None, timesteps: int | None, hyperparameters: Path |
     source = hyperparameters if hyperparameters is not None else default(algo)  # type: ignore[misc]
     hyper = read_hyperparams(source, algo, config.action_mode)
     budget = {key: hyper.pop(key) for key in BUDGET_KEYS if key in hyper}
+    if residual is not None:
+        hyper["residual"] = check_residual_scale(residual, "--residual")
     if timesteps is None and "n_timesteps" not in budget:
         raise ValueError(f"give --timesteps ({source} has no n_timesteps)")
     timesteps = budget["n_timesteps"] if timesteps is None else timesteps
@@ -261,6 +274,9 @@ def _conflict(run: RunConfig, folder: Path, given: Mapping[str, Any]) -> str:
     for key, option in (("algo", "--algo"), ("n_envs", "--n-envs"), ("seed", "--seed")):
         if given[key] is not None and given[key] != getattr(run, key):
             return f"{option} {given[key]} (the run's is {getattr(run, key)})"
+    had = run.hyperparameters.get("residual", 0.0)
+    if given["residual"] is not None and given["residual"] != had:
+        return f"--residual {given['residual']:g} (the run's is {had:g})"
     if given["out"] is not None and Path(given["out"]).resolve() != folder.resolve():
         return f"--out {given['out']}"
     for key, value in (given["env_config"] or {}).items():
@@ -272,14 +288,16 @@ def _conflict(run: RunConfig, folder: Path, given: Mapping[str, Any]) -> str:
             return f"--env-config {key}={value} (the run's is {getattr(run.env_config, key)!r})"
     if given["hyperparameters"] is not None:
         hyper = read_hyperparams(given["hyperparameters"], run.algo, run.env_config.action_mode)
-        if {k: v for k, v in hyper.items() if k not in BUDGET_KEYS} != run.hyperparameters:
+        ours = {k: v for k, v in run.hyperparameters.items() if k != "residual"}  # its own option
+        if {k: v for k, v in hyper.items() if k not in (*BUDGET_KEYS, "residual")} != ours:
             return f"--config {given['hyperparameters']} (other hyperparameters)"
     return ""
 
 
 def _default_folder(run: RunConfig) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{run.algo}-{run.env_config.action_mode}-seed{run.seed}-{stamp}"
+    mode = run.env_config.action_mode + ("-residual" if run.hyperparameters.get("residual") else "")
+    return Path("runs") / f"{run.algo}-{mode}-seed{run.seed}-{stamp}"
 
 
 # ---- model, files, loop ----------------------------------------------------------------------
@@ -291,7 +309,7 @@ def _build_model(run: RunConfig, start: int, checkpoint: Path | None) -> BaseAlg
     cls = ALGORITHMS[run.algo]
     kwargs = algorithm_kwargs(run.algo, run.hyperparameters, run.hyperparameters_file)
     policy, normalize = kwargs.pop("policy"), run.hyperparameters["normalize"]
-    venv = make_vec_env(run.env_config, run.n_envs)
+    venv = make_vec_env(run.env_config, run.n_envs, run.hyperparameters.get("residual", 0.0))
     try:
         if checkpoint is None:
             if normalize:
@@ -322,7 +340,9 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
            log: Log) -> TrainSummary:
     """Train to the run's target with evaluations and checkpoints, then publish the model."""
     steps = f"from {start} to {run.timesteps}" if start else f"target {run.timesteps}"
-    log(f"run {folder}: {run.algo} on {run.env_id} ({run.env_config.action_mode}), {steps} "
+    residual = run.hyperparameters.get("residual", 0.0)
+    mode = run.env_config.action_mode + (f", residual {residual:g}" if residual else "")
+    log(f"run {folder}: {run.algo} on {run.env_id} ({mode}), {steps} "
         f"timesteps, {run.n_envs} env{'s' if run.n_envs > 1 else ''}, seed {run.seed}")
     logger = _logger(folder, start, log)
     model.set_logger(logger)
@@ -367,9 +387,22 @@ class _RunCallback(BaseCallback):
         self.next_eval = _next_multiple(start, self.eval_freq)
         self.next_checkpoint = _next_multiple(start, self.checkpoint_freq)
         self.evaluation = HeldOutEvaluation(run.env_config,
-                                            episode_seeds(run.seed, hyper["n_eval_episodes"]))
+                                            episode_seeds(run.seed, hyper["n_eval_episodes"]),
+                                            hyper.get("residual", 0.0))
         self.rows = read_eval(folder)
         self.eval_seconds = self.save_seconds = 0.0
+        # training seconds of the earlier segments (the last row of a resumed run)
+        self.seconds_before = float(self.rows[-1].get("seconds", "nan")) if self.rows else 0.0
+        self.began = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        self.began = time.perf_counter()
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the run's learning so far [s], its evaluations and checkpoints
+        included (what the user waits for; the start-up of the envs excluded)."""
+        return self.seconds_before + time.perf_counter() - self.began
 
     def _on_rollout_start(self) -> None:
         done = self.num_timesteps
@@ -387,8 +420,9 @@ class _RunCallback(BaseCallback):
 
     def evaluate(self) -> None:
         """Evaluate the model now, append the row to ``eval.csv`` and log it."""
-        began = time.perf_counter()
-        row = {"timesteps": self.model.num_timesteps, **self.evaluation(self.model)}
+        began, seconds = time.perf_counter(), self.seconds
+        row = {"timesteps": self.model.num_timesteps, **self.evaluation(self.model),
+               "seconds": seconds}
         self.rows.append({key: repr(value) for key, value in row.items()})
         write_eval(self.folder, self.rows)
         self.eval_seconds += time.perf_counter() - began
@@ -437,13 +471,14 @@ def _logger(folder: Path, start: int, log: Log) -> Any:
 
 class _EnvFactory:
     """A picklable factory of one training env (SubprocVecEnv workers import the registration
-    through the ``caster_env:`` prefix)."""
+    through the ``caster_env:`` prefix), residual when ``residual > 0``."""
 
-    def __init__(self, config: EnvConfig) -> None:
-        self.config = config
+    def __init__(self, config: EnvConfig, residual: float = 0.0) -> None:
+        self.config, self.residual = config, residual
 
     def __call__(self) -> gym.Env:
-        return gym.make(f"caster_env:{caster_env.ENV_ID}", config=self.config)
+        env = gym.make(f"caster_env:{caster_env.ENV_ID}", config=self.config)
+        return ResidualWrapper(env, self.residual) if self.residual > 0 else env
 
 
 def _next_multiple(done: int, every: int) -> int:

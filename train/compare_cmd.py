@@ -5,7 +5,9 @@
     active-caster compare [--agents a,b,...] [--episodes N] [--seed S] [--out DIR] [--json]
                           [--workers K] [--env-config key=value ...]
 
-Default agents: resolved-rate with the true, the estimated and the nominal caster positions. The
+Default agents: every registered one (:func:`agents.registry.agent_names`): resolved-rate with
+the true, the estimated and the nominal caster positions, and the shipped policies ``ppo``,
+``ppo/twist``, ``ppo/wheels``, each in its own action mode. The
 table (and ``--json``) is that of ``active-caster evaluate``. ``--out DIR`` also writes
 ``comparison.md`` (the table, readable units), ``comparison.csv`` (one row per agent, the JSON's
 metric names, SI units: m, rad, s, N, J), ``trajectories.png`` (each agent's path on the first
@@ -38,7 +40,6 @@ if TYPE_CHECKING:
 
     from agents.evaluation import EpisodeResult
 
-DEFAULT_AGENTS = ("resolved-rate/true", "resolved-rate/estimated", "resolved-rate/nominal")
 PLOTTED_EPISODES = 4  # episodes drawn in trajectories.png
 OUTPUT_FILES = ("comparison.md", "comparison.csv", "trajectories.png", "success_time.png",
                 "slip.png")
@@ -51,9 +52,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Run agents on the same seeded ActiveCaster-v0 episodes and compare success, "
         "time to goal, final errors, wheel slip, internal force, energy and estimator error.",
     )
-    parser.add_argument("--agents", default=",".join(DEFAULT_AGENTS), metavar="A,B,...",
-                        help="comma-separated agent names (default: "
-                        f"{','.join(DEFAULT_AGENTS)})")
+    parser.add_argument("--agents", metavar="A,B,...",
+                        help="comma-separated agent names (default: every registered agent, "
+                        "the resolved-rate controllers and the shipped policies)")
     parser.add_argument("--out", metavar="DIR", help="write the table and figures into DIR")
     add_run_arguments(parser)
     parser.set_defaults(func=run)
@@ -61,6 +62,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check the arguments, run the comparison, write the files, print the report."""
+    if args.agents is None:
+        from agents.registry import agent_names
+
+        args.agents = ",".join(agent_names())
     names = [name.strip() for name in args.agents.split(",")]
     if not all(names):
         raise UsageError(f"--agents: empty name in {args.agents!r}")

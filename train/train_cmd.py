@@ -4,13 +4,17 @@
 
     active-caster train --algo ppo|sac [--timesteps T] [--config FILE.yaml]
                         [--env-config key=value ...] [--n-envs K] [--seed S] [--out DIR]
+                        [--residual SCALE]
     active-caster train --resume DIR [--timesteps T]
 
 Hyperparameters come from ``train/hyperparams/ALGO.yaml`` unless ``--config`` names another file
 (layout: :mod:`agents.hyperparams`); ``--env-config`` sets :class:`~caster_env.config.EnvConfig`
-fields as ``evaluate`` reads them (``action_mode=twist``). The run folder (default
+fields as ``evaluate`` reads them (``action_mode=twist``); ``--residual SCALE`` trains a
+correction of that scale (a fraction of the action box) on top of the resolved-rate controller
+(:mod:`agents.residual`; default: the file's ``residual``, 0 = none). The run folder (default
 ``runs/ALGO-MODE-seedS-TIME``) keeps ``config.yml``, ``command.txt``, ``model.zip``,
-``vecnormalize.pkl``, ``eval.csv``, ``checkpoints/`` and ``logs/`` (:mod:`agents.training`).
+``vecnormalize.pkl``, ``eval.csv``, ``checkpoints/`` and ``logs/`` (:mod:`agents.training`), and
+``learning_curve.png`` (:mod:`train.curves`).
 ``--resume DIR`` continues a run from its last checkpoint with the run's own config (an option
 that conflicts with it is an error); ``--timesteps`` then sets a new target.
 """
@@ -46,6 +50,7 @@ class TrainArgs:
     seed: int | None = None
     out: Path | None = None
     resume: Path | None = None
+    residual: float | None = None
     command: str = ""
     progress: bool = False
 
@@ -54,7 +59,8 @@ class TrainArgs:
         """Typed options from the parsed command line (``--env-config`` parsed here)."""
         return cls(algo=args.algo, timesteps=args.timesteps, config=args.config,
                    env_config=parse_env_config(args.env_config), n_envs=args.n_envs,
-                   seed=args.seed, out=args.out, resume=args.resume, command=_command_line(),
+                   seed=args.seed, out=args.out, resume=args.resume, residual=args.residual,
+                   command=_command_line(),
                    progress=sys.stderr.isatty())
 
 
@@ -82,18 +88,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="new run folder (default runs/ALGO-MODE-seedS-TIME)")
     parser.add_argument("--resume", type=Path, metavar="DIR",
                         help="continue this run from its last checkpoint")
+    parser.add_argument("--residual", type=float, metavar="SCALE",
+                        help="learn a correction of this scale (fraction of the action box) to "
+                        "the resolved-rate controller (default: the file's residual, 0 = none)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train (or resume) as the options say."""
+    from agents.run_folder import read_eval
     from agents.training import train
+    from train.curves import write_learning_curve
 
     options = TrainArgs.from_namespace(args)
-    train(algo=options.algo, timesteps=options.timesteps, hyperparameters=options.config,
+    summary = train(algo=options.algo, timesteps=options.timesteps, hyperparameters=options.config,
           default_hyperparameters=default_hyperparameters, env_config=options.env_config,
           n_envs=options.n_envs, seed=options.seed, out=options.out, resume=options.resume,
-          command=options.command, progress=options.progress)
+          residual=options.residual, command=options.command, progress=options.progress)
+    print(f"learning curve {write_learning_curve(summary.folder, read_eval(summary.folder))}")
     return 0
 
 
@@ -114,3 +126,4 @@ def _count(text: str) -> int:
     if not value.is_integer() or value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
     return int(value)
+

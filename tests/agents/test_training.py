@@ -68,7 +68,10 @@ def twist_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_same_seed_gives_the_same_run(tmp_path: Path, n_envs: int) -> None:
     first = run_tiny(tmp_path, "a", n_envs=n_envs, timesteps=256)
     second = run_tiny(tmp_path, "b", n_envs=n_envs, timesteps=256)
-    assert (first / "eval.csv").read_text() == (second / "eval.csv").read_text()
+    # every column but the wall time ("seconds") is the same to the last digit
+    timeless = [[{k: v for k, v in row.items() if k != "seconds"} for row in eval_rows(run)]
+                for run in (first, second)]
+    assert timeless[0] == timeless[1]
     a, b = policy_parameters(first / "model.zip"), policy_parameters(second / "model.zip")
     assert all(torch.equal(a[key], b[key]) for key in a)
     stats = [pickle.loads((run / "vecnormalize.pkl").read_bytes()) for run in (first, second)]
@@ -102,6 +105,7 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
     rows = eval_rows(twist_run)
     assert list(rows[0]) == list(EVAL_COLUMNS)
     assert [int(r["timesteps"]) for r in rows] == [256, 512]
+    assert 0 < float(rows[0]["seconds"]) < float(rows[1]["seconds"])  # training time so far
     for row in rows:
         assert 0.0 <= float(row["success_rate"]) <= 1.0
         assert 1 <= float(row["mean_episode_length"]) <= caster_env.MAX_EPISODE_STEPS
@@ -130,6 +134,8 @@ def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: 
     rows = eval_rows(killed)
     assert rows[0] == before[0]  # kept: evaluated before the checkpoint at 256
     assert [int(r["timesteps"]) for r in rows] == [256, 512, 768]  # 512 again, from the resume
+    seconds = [float(r["seconds"]) for r in rows]
+    assert seconds[0] < seconds[1] < seconds[2]  # the resumed segment adds to the first's time
     assert latest_checkpoint(killed)[0] == 768
     assert not list((killed / CHECKPOINTS).glob(".partial-*"))
     assert RunConfig.read(killed).timesteps == 768

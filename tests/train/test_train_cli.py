@@ -70,7 +70,8 @@ def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.slow  # the fixture's subprocess run: 7-16 s on the shared 2-core machine
 def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path) -> None:
     assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
-            "checkpoints", "logs"} <= {p.name for p in ppo_run.iterdir()}
+            "checkpoints", "logs", "learning_curve.png"} <= {p.name for p in ppo_run.iterdir()}
+    assert (ppo_run / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     line = (ppo_run / "command.txt").read_text().splitlines()
     assert len(line) == 1 and "train --algo ppo --timesteps 512 --n-envs 2" in line[0]
     config = yaml.safe_load((ppo_run / "config.yml").read_text())
@@ -137,6 +138,8 @@ def bad_inputs(tmp_path: Path) -> list[list[str]]:
         ["--algo", "ppo", "--config", good, "--env-config", "action_mod=twist", *out],
         ["--algo", "ppo", "--config", good, "--env-config", "action_mode=legs", *out],
         ["--algo", "ppo", "--config", good, "--timesteps", "0", *out],
+        ["--algo", "ppo", "--config", good, "--residual", "-0.5", *out],
+        ["--algo", "ppo", "--config", good, "--residual", "nan", *out],
         ["--resume", str(not_run)],
         ["--algo", "ppo", "--config", good, "--out", str(not_run)],
     ]

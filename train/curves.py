@@ -1,0 +1,56 @@
+"""Learning curves of training runs: held-out success rate and time to goal against timesteps,
+from each run's ``eval.csv`` (:data:`agents.run_folder.EVAL_COLUMNS`).
+
+``active-caster train`` writes ``RUN/learning_curve.png`` at the end of every segment; the figure
+of the shipped policies is drawn by the same function.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from train.outputs import atomic_path
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+CURVE_FILE = "learning_curve.png"
+
+
+def learning_curve_figure(runs: Sequence[tuple[str, Sequence[dict[str, str]]]],
+                          reference_time: float | None = None) -> Figure:
+    """Success rate and mean time to goal of each ``(label, eval rows)`` run against timesteps;
+    ``reference_time`` [s] (a controller's time to goal) is drawn with its +10 % band."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 3.6), layout="constrained")
+    success, timing = fig.subplots(1, 2)
+    for label, rows in runs:
+        steps = [int(row["timesteps"]) for row in rows]
+        success.plot(steps, [100 * float(row["success_rate"]) for row in rows], "o-", ms=3,
+                     label=label)
+        times = [float(row["mean_time_to_goal"]) for row in rows]
+        timing.plot(steps, [t if math.isfinite(t) else math.nan for t in times], "o-", ms=3,
+                    label=label)
+    success.axhline(95.0, color="0.5", ls="--", lw=0.8, label="95 %")
+    success.set(xlabel="timesteps", ylabel="held-out success [%]", ylim=(-3, 103))
+    if reference_time is not None:
+        timing.axhline(reference_time, color="k", lw=0.8, label="resolved-rate/true")
+        timing.axhline(1.1 * reference_time, color="0.5", ls="--", lw=0.8, label="+10 %")
+    timing.set(xlabel="timesteps", ylabel="mean time to goal (successes) [s]")
+    for axes in (success, timing):
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7)
+    return fig
+
+
+def write_learning_curve(folder: Path, rows: Sequence[dict[str, str]]) -> Path:
+    """Draw one run's curve into ``folder/learning_curve.png`` (atomically); its path."""
+    path = folder / CURVE_FILE
+    figure = learning_curve_figure([(folder.name, rows)])
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=110)
+    return path
