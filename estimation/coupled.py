@@ -48,8 +48,9 @@ trusted the telescoped dead reckoning so far that in the physics world a common 
 the yaw by tyre creep (0.2-0.6 %, the same for all modules, so no slip check sees it) made it
 overconfident (NEES 5-27 per dof over 8 turning episodes, against 0.4-4.7 here): not done.
 
-Between fusions the readings are only stored (the cost per sample is a copy); :attr:`pose` and
-:attr:`twist` dead-reckon the readings since the last fusion with its positions and weights.
+Between fusions each sample's module increments are summed on Python floats and its readings
+stored; :attr:`pose` and :attr:`twist` dead-reckon the sum with the last fusion's positions and
+weights.
 Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the whole step
 here); the vocabulary is filterpy's and each equation is written above the line computing it.
 """
@@ -64,12 +65,12 @@ from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
-from estimation.intervals import FUSION_INTERVAL, interval_measurement
+from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
     integrate_pose_step,
-    module_increments,
+    module_increment_step,
     wrap_angle,
 )
 
@@ -137,15 +138,15 @@ class CoupledEstimator(CasterEstimator):
             self._restart_pose(self.initial_pose)
         self._I = np.eye(self.dim_x)
         self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
-        # readings since the last fusion (row 0: the one fused last), the time between them and
-        # the time they span
-        self._readings = np.empty((16, 3 * n))
-        self._steps = np.empty(16)  # [s]
-        self._rows = 0
-        self._span = 0.0  # [s]
-        # the last fusion's U, its duration and its map G_i (for dead reckoning after it)
-        self._increment = np.zeros(3)
-        self._increment_span = 0.0  # [s]
+        # readings since the last fusion (row 0: the one fused last), the time between them, the
+        # time they span; per sample (module_increment_step) joint increments and link angles
+        self._readings, self._increments = np.empty((16, 3 * n)), np.empty((16, 3 * n))  # [rad]
+        self._steps, self._phi = np.empty(16), np.empty((16, n))  # [s], [rad]
+        self._last_reading: list[float] = []
+        self._moved = [0.0] * (3 * n)  # module_increments of the readings since the last fusion
+        self._rows, self._span = 0, 0.0  # [s]
+        # the last fusion's U, its duration [s] and its map G_i (for dead reckoning after it)
+        self._increment, self._increment_span = np.zeros(3), 0.0
         # U = sum G_i D_i; before the first fusion, the rigid fit of the pivots (the yaw of a
         # module swinging into line at start-up is what slips most)
         self._motion_map = (
@@ -166,19 +167,23 @@ class CoupledEstimator(CasterEstimator):
     def predict(self, encoders: ArrayLike, dt: float) -> None:
         """Store one encoder reading; fuse the interval when it spans ``fusion_interval``."""
         reading = self.check_encoders(encoders)
+        floats = reading.tolist()
         if self._rows == 0:  # the first reading only starts the first interval
-            self._readings[0] = reading
-            self._rows = 1
+            self._readings[0], self._last_reading, self._rows = reading, floats, 1
             return
         dt = self.check_dt(dt)
         if self._rows == self._readings.shape[0]:
-            self._readings = np.concatenate([self._readings, np.empty_like(self._readings)])
-            self._steps = np.concatenate([self._steps, np.empty_like(self._steps)])
-        self._readings[self._rows] = reading
-        self._steps[self._rows - 1] = dt
-        self._rows += 1
-        self._span += dt
-        self._current = None
+            self._readings, self._steps, self._increments, self._phi = (
+                np.concatenate([a, np.empty_like(a)])
+                for a in (self._readings, self._steps, self._increments, self._phi))
+        moved, increments, phi = module_increment_step(
+            self.geometry, self._last_reading, floats, self.noise.steering_offset)
+        self._last_reading = floats
+        self._moved = [a + b for a, b in zip(self._moved, moved, strict=True)]
+        k = self._rows - 1  # the new sample
+        self._readings[k + 1], self._steps[k] = reading, dt
+        self._increments[k], self._phi[k] = increments, phi
+        self._rows, self._span, self._current = k + 2, self._span + dt, None
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
         if self._span >= self._reach:
             self._fuse()
@@ -222,10 +227,11 @@ class CoupledEstimator(CasterEstimator):
 
     def _fuse(self) -> None:
         """Fuse the stored interval: module differences, slip check, pose step (module doc)."""
-        n, readings, span = self.n_casters, self._readings[: self._rows], self._span
-        D, noise = interval_measurement(
-            self.geometry, readings, self._steps[: self._rows - 1], self.noise
-        )
+        n, k, span = self.n_casters, self._rows - 1, self._span  # k: samples
+        readings = self._readings[: k + 1]
+        # interval_measurement of the readings, from their samples
+        D, noise = interval_from_samples(self.geometry, self._increments[:k], self._phi[:k],
+                                         self._steps[:k], readings[:, 2::3], self.noise)
         R = noise.covariance
         prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
         used, fit = np.arange(n), None
@@ -267,7 +273,7 @@ class CoupledEstimator(CasterEstimator):
         self.P.flat[self._drift_index] += self.noise.position_drift_std**2 * span
         self._increment, self._increment_span, self._motion_map = U, span, G
         self._readings[0] = readings[-1]
-        self._rows, self._span, self._current = 1, 0.0, None
+        self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
         self.fusions += 1
 
     def _fit(
@@ -422,8 +428,7 @@ class CoupledEstimator(CasterEstimator):
         if self._current is None:
             U, span, pose = self._increment, self._increment_span, self.x[_POSE].copy()
             if self._rows >= 2:
-                readings = self._readings[: self._rows]
-                D = module_increments(self.geometry, readings, self.noise.steering_offset)
+                D = np.array(self._moved).reshape(-1, 3)  # module_increments since the fusion
                 U, span = np.einsum("nij,nj->i", self._motion_map, D), self._span
                 pose = integrate_pose_step(pose, U, 1.0)[0]
             if not self._started:

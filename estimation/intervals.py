@@ -224,13 +224,60 @@ def log_interval_noise(
         raise ValueError("boundaries must be increasing rows of the readings, at least two")
     increments, phi = encoder_rates(readings[:-1], readings[1:], 1.0, noise.steering_offset)
     m = module_motion_matrix(geometry, phi).reshape(-1, n, 3, 3)  # (K, N, 3, 3) per sample
-    shift = (m[..., :2, :] @ increments.reshape(-1, n, 3, 1))[..., 0]  # pivot displacements
+    return _sample_noise(m, increments.reshape(-1, n, 3), dt, readings[:, 2::3], rows, noise)
+
+
+def interval_from_samples(
+    geometry: CasterGeometry,
+    increments: FloatArray,
+    phi: FloatArray,
+    dt: FloatArray,
+    steering: FloatArray,
+    noise: NoiseModel,
+) -> tuple[FloatArray, IntervalNoise]:
+    """:func:`interval_measurement` of one interval from its samples as an online filter keeps
+    them (:func:`~estimation.kinematics.module_increment_step`): the same numbers, without
+    differencing the readings again. Inputs are not checked.
+
+    Args:
+        geometry: caster dimensions.
+        increments: ``(K, 3N)`` each sample's joint increments, steering wrapped [rad]
+            (:func:`~estimation.kinematics.encoder_rates` with ``dt = 1``).
+        phi: ``(K, N)`` each sample's mid-sample link angles, steering offset included [rad].
+        dt: ``(K,)`` time between consecutive readings [s].
+        steering: ``(K + 1, N)`` the interval's steering readings [rad].
+        noise: encoder resolution, reading convention and slip allowance.
+
+    Returns:
+        ``(z, noise)`` as :func:`interval_measurement`.
+    """
+    n = phi.shape[1]
+    m = module_motion_matrix(geometry, phi)  # (K, N, 3, 3)
+    # module_increments: the samples' M(phi_mid) increments, summed
+    z = np.einsum("kij,kj->ki", m.reshape(-1, 3, 3), increments.reshape(-1, 3))
+    rows = np.array([0, phi.shape[0]])
+    return z.reshape(-1, n, 3).sum(axis=0), _sample_noise(
+        m, increments.reshape(-1, n, 3), dt, steering, rows, noise)[0]
+
+
+def _sample_noise(
+    m: FloatArray,
+    increments: FloatArray,
+    dt: FloatArray,
+    steering: FloatArray,
+    rows: NDArray[np.int64],
+    noise: NoiseModel,
+) -> IntervalNoise:
+    """:func:`log_interval_noise` from each sample's :func:`module_motion_matrix` ``m``
+    ``(K, N, 3, 3)`` and joint increments ``(K, N, 3)``, the ``(K + 1, N)`` steering readings
+    and the boundaries ``rows``."""
+    shift = (m[..., :2, :] @ increments[..., None])[..., 0]  # pivot displacements
     slip = (noise.wheel_rate_std * dt)[:, None, None, None] ** 2 * _outer(m[..., :, :2])
     slip_sum = np.concatenate([np.zeros((1,) + m.shape[1:]), np.cumsum(slip, axis=0)])
     start, end = rows[:-1], rows[1:]
     variance = noise.encoder_angle_std**2
     independent = slip_sum[end] - slip_sum[start]
-    independent[..., :2, :2] += variance * _turning(shift, readings[:, 2::3], rows)
+    independent[..., :2, :2] += variance * _turning(shift, steering, rows)
     return IntervalNoise(independent, -m[start], m[end - 1], variance)
 
 

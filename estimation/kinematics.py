@@ -19,6 +19,7 @@ order of the calibration log (DESIGN.md section 6).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -362,3 +363,46 @@ def module_increments(
     increments, phi = encoder_rates(readings[:-1], readings[1:], 1.0, steering_offset)
     moved = np.einsum("kij,kj->ki", module_motion_matrix(geometry, phi), increments)
     return moved.reshape(-1, n, 3).sum(axis=0)
+
+
+def module_increment_step(
+    geometry: CasterGeometry,
+    previous: Sequence[float],
+    current: Sequence[float],
+    steering_offset: float = 0.0,
+) -> tuple[list[float], list[float], list[float]]:
+    """One sample's term of :func:`module_increments`, on Python floats.
+
+    The per-sample fast path of the online filters (numpy's call overhead costs more than these
+    few numbers): the numbers :func:`encoder_rates` (with ``dt = 1``) and
+    :func:`module_motion_matrix` give for two consecutive readings, by the same operations, so
+    summing ``moved`` over the samples of a run of readings gives :func:`module_increments`.
+
+    Args:
+        geometry: caster dimensions.
+        previous, current: ``3N`` consecutive encoder readings (log column order) [rad].
+        steering_offset: see :func:`encoder_rates`.
+
+    Returns:
+        ``(moved, increments, phi_mid)``: ``3N`` floats ``(dx_P, dy_P, dPhi)`` per module
+        [m, m, rad]; the ``3N`` joint increments, the steering one wrapped to (-pi, pi] [rad];
+        the ``N`` link angles at the middle of the sample [rad].
+    """
+    r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
+    # the entries of module_motion_matrix: rows (c ka - sn kn, c ka + sn kn), ..., (kw, -kw, -1)
+    ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
+    pi, tau = math.pi, 2.0 * math.pi
+    moved: list[float] = []
+    increments: list[float] = []
+    phi_mid: list[float] = []
+    for i in range(0, len(current), 3):
+        left, right = current[i] - previous[i], current[i + 1] - previous[i + 1]
+        turn = pi - (pi - (current[i + 2] - previous[i + 2])) % tau  # wrap_angle
+        phi = previous[i + 2] + (0.5 * turn + steering_offset)
+        c, sn = math.cos(phi), math.sin(phi)
+        moved += ((c * ka - sn * kn) * left + (c * ka + sn * kn) * right,
+                  (sn * ka + c * kn) * left + (sn * ka - c * kn) * right,
+                  kw * left - kw * right - turn)
+        increments += (left, right, turn)
+        phi_mid.append(phi)
+    return moved, increments, phi_mid

@@ -10,11 +10,12 @@ from estimation.intervals import (
     FUSION_INTERVAL,
     interval_boundaries,
     interval_covariance,
+    interval_from_samples,
     interval_measurement,
     log_interval_noise,
     log_measurements,
 )
-from estimation.kinematics import CasterGeometry, module_increments
+from estimation.kinematics import CasterGeometry, encoder_rates, module_increments
 from estimation.simulate import displaced_positions, simulate_log
 
 GEOMETRY = CasterGeometry()
@@ -165,3 +166,17 @@ def test_measurement_is_module_increments_with_centred_steering(run):
         interval_covariance(GEOMETRY, readings[:1], 0.01)
     with pytest.raises(ValueError, match="dt must have shape"):
         interval_covariance(GEOMETRY, readings, np.full(3, 0.01))
+
+
+def test_interval_from_samples_is_interval_measurement(run):
+    """An online filter's stored samples give the very numbers of the readings."""
+    readings, noise, n = run.log.encoders[20:27], NoiseModel(), NOMINAL.shape[0]
+    dt = np.diff(run.log.t[20:27])
+    z, model = interval_measurement(GEOMETRY, readings, dt, noise)
+    increments, phi = encoder_rates(readings[:-1], readings[1:], 1.0, noise.steering_offset)
+    z_s, model_s = interval_from_samples(GEOMETRY, increments.reshape(-1, 3 * n),
+                                         phi.reshape(-1, n), dt, readings[:, 2::3], noise)
+    assert np.array_equal(z_s, z)
+    for got, want in ((model_s.independent, model.independent), (model_s.first, model.first),
+                      (model_s.last, model.last)):
+        assert np.array_equal(got, want)

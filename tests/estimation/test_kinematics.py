@@ -10,6 +10,7 @@ from estimation.kinematics import (
     encoder_rates,
     integrate_pose,
     inverse_jacobian,
+    module_increment_step,
     module_increments,
     module_motion,
     module_motion_matrix,
@@ -235,3 +236,23 @@ def test_module_increments_integrate_the_rigid_motion_over_an_interval():
     np.testing.assert_allclose(got, expected, atol=2e-6)
     with pytest.raises(ValueError, match="readings"):
         module_increments(geometry, run.log.encoders[:1])
+
+
+def test_module_increment_step_is_the_per_sample_term_of_module_increments():
+    """The float fast path gives encoder_rates' numbers exactly (same operations) and sums to
+    module_increments up to rounding (numpy may fuse the multiply-adds: 1e-15 of the size),
+    also across the steering wrap."""
+    rng = np.random.default_rng(5)
+    geometry, offset = CasterGeometry(), math.pi / 4096
+    readings = np.cumsum(rng.normal(0.0, 0.3, (7, 9)), axis=0)
+    readings[:, 2::3] = wrap_angle(4.0 * readings[:, 2::3])  # steering crossing +-pi
+    rates, phi = encoder_rates(readings[:-1], readings[1:], 1.0, offset)
+    total = np.zeros(9)
+    for k in range(6):
+        moved, increments, phi_mid = module_increment_step(
+            geometry, readings[k].tolist(), readings[k + 1].tolist(), offset)
+        assert increments == rates.reshape(6, 9)[k].tolist()
+        assert phi_mid == phi.reshape(6, 3)[k].tolist()
+        total += moved
+    np.testing.assert_allclose(total.reshape(3, 3), module_increments(geometry, readings, offset),
+                               rtol=0, atol=1e-14)
