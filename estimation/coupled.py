@@ -115,11 +115,9 @@ class CoupledEstimator(CasterEstimator):
     ) -> None:
         super().__init__(geometry, nominal, noise, initial_pose)
         if isinstance(fusion_interval, bool) or not isinstance(
-            fusion_interval, (int, float, np.floating, np.integer)
-        ) or not fusion_interval > 0:
-            raise ValueError(
-                f"fusion_interval must be a positive number of seconds, got {fusion_interval!r}"
-            )
+                fusion_interval, (int, float, np.floating, np.integer)) or not fusion_interval > 0:
+            raise ValueError(f"fusion_interval must be a positive number of seconds, got "
+                             f"{fusion_interval!r}")
         n = self.n_casters
         self.dim_x = 3 + 2 * n
         self.fusion_interval = float(fusion_interval)
@@ -192,8 +190,7 @@ class CoupledEstimator(CasterEstimator):
         """Fuse the encoders up to now, then one external pose sample (``H = [I 0]``);
         ``None`` is a skip."""
         if pose is None:
-            self.y = self._no_innovation
-            self.nis = math.nan
+            self.y, self.nis = self._no_innovation, math.nan
             return False
         z = self.check_pose(pose)
         if self._rows > 1:
@@ -309,13 +306,14 @@ class CoupledEstimator(CasterEstimator):
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
             y = (u[others] - u[ref]).ravel() - w * (E @ (x_hat[3:] - x_lin[3:]))
             # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
-            Rd = np.tile(Q[ref], (m, m))
-            Rd.reshape(m, 3, m, 3)[np.arange(m), :, np.arange(m), :] += Q[others]
+            Rd = np.empty((m, 3, m, 3))
+            Rd[...] = Q[ref][:, None, :]  # np.tile(Q[ref], (m, m)), cheaper
+            Rd[np.arange(m), :, np.arange(m), :] += Q[others]
             # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]  (Cholesky: S is SPD while P is)
             PHT = w * PE
             rhs = np.empty((3 * m, self.dim_x + 1))
             rhs[:, :-1], rhs[:, -1] = PHT.T, y
-            _, solution, info = dposv(w * w * EPE + Rd, rhs, overwrite_b=True)
+            _, solution, info = dposv(w * w * EPE + Rd.reshape(3 * m, -1), rhs, overwrite_b=True)
             if info != 0:
                 raise np.linalg.LinAlgError(f"innovation covariance S not positive definite "
                                             f"({info})")
@@ -507,7 +505,7 @@ def _slipping_motion(
     cov_u = n * var * np.einsum("nij,nkj->ik", G[:, :, :2], G[:, :, :2])
     # the modules' own yaw increments bound how wrong a rigid fit of slipping pivots may turn
     cov_u[2, 2] += float(np.sum((D[:, 2] - U[2]) ** 2)) / (n - 1)
-    mean_map = np.tile(np.eye(2) / n, (1, n))
+    mean_map = (np.arange(2 * n) % 2 == np.arange(2)[:, None]) / n  # np.tile(np.eye(2) / n, ..)
     turn_w = U[2] * _TURN
     cov_u[:2, :2] += turn_w @ mean_map @ P_positions @ mean_map.T @ turn_w.T
     return G, U, cov_u

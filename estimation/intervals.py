@@ -292,6 +292,8 @@ def _turning(shift: FloatArray, steering: FloatArray, rows: NDArray[np.int64]) -
     Returns:
         ``(L, N, 2, 2)`` [m^2 / rad^2].
     """
+    if rows.size == 2:
+        return _turning_one(shift[rows[0]:rows[1]], steering[rows[0]:rows[1] + 1])
     count, n = rows.size - 1, steering.shape[1]
     # One slot per (interval, reading): a boundary reading is in two intervals.
     lengths = rows[1:] - rows[:-1] + 1
@@ -316,6 +318,29 @@ def _turning(shift: FloatArray, steering: FloatArray, rows: NDArray[np.int64]) -
     per_run = (turned[:, :, None] * turned[:, None, :]).reshape(total, 4)
     out = np.stack([np.bincount(owner, per_run[:, j], n * count) for j in range(4)], -1)
     return out.reshape(n, count, 2, 2).swapaxes(0, 1)
+
+
+def _turning_one(shift: FloatArray, steering: FloatArray) -> FloatArray:
+    """:func:`_turning` of one interval, on Python floats (the online filter's case, a few
+    samples, where numpy's call overhead costs more than the sums): the same sums in the same
+    order. ``shift``: ``(K, N, 2)``, ``steering``: ``(K + 1, N)``; returns ``(1, N, 2, 2)``."""
+    halves, k = (0.5 * shift).tolist(), shift.shape[0]
+    out = []
+    for i, values in enumerate(steering.T.tolist()):
+        xx = xy = yy = 0.0  # sum over runs of (J D)(J D)^T, J D = (-Dy, Dx)
+        dx = dy = 0.0  # D of the running run: half of each sample its readings bound
+        for j in range(k + 1):
+            if j and values[j] != values[j - 1]:  # a new run
+                xx, xy, yy, dx, dy = xx + dy * dy, xy + -dy * dx, yy + dx * dx, 0.0, 0.0
+            wx = wy = 0.0
+            if j:
+                wx, wy = wx + halves[j - 1][i][0], wy + halves[j - 1][i][1]
+            if j < k:
+                wx, wy = wx + halves[j][i][0], wy + halves[j][i][1]
+            dx, dy = dx + wx, dy + wy
+        xx, xy, yy = xx + dy * dy, xy + -dy * dx, yy + dx * dx
+        out.append(((xx, xy), (xy, yy)))
+    return np.array([out])
 
 
 def log_measurements(

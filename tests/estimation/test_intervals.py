@@ -180,3 +180,19 @@ def test_interval_from_samples_is_interval_measurement(run):
     for got, want in ((model_s.independent, model.independent), (model_s.first, model.first),
                       (model_s.last, model.last)):
         assert np.array_equal(got, want)
+
+
+def test_one_interval_noise_is_that_of_the_same_interval_in_a_log(run):
+    """The online filter's one-interval noise (a float fast path for the runs of steering
+    readings) is the log's (vectorised): equal up to the rounding of the slip sums, which the
+    log accumulates from its start (1e-12 of the slip part)."""
+    log, noise = run.log, NoiseModel()
+    rows = np.arange(0, 301, 7)  # 7 samples an interval, runs of equal steering counts inside
+    dt = np.diff(log.t)
+    whole = log_interval_noise(GEOMETRY, log.encoders, dt, rows, noise)
+    for l, (a, b) in enumerate(zip(rows[:-1], rows[1:], strict=True)):
+        one = interval_covariance(GEOMETRY, log.encoders[a:b + 1], dt[a:b], noise)
+        np.testing.assert_allclose(one.independent, whole.independent[l], rtol=1e-12,
+                                   atol=1e-12 * np.abs(whole.independent[l]).max())
+        assert np.array_equal(one.first, whole.first[l])
+        assert np.array_equal(one.last, whole.last[l])
