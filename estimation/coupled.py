@@ -147,18 +147,15 @@ class CoupledEstimator(CasterEstimator):
         self._increment, self._increment_span = np.zeros(3), 0.0
         # U = sum G_i D_i; before the first fusion, the rigid fit of the pivots (the yaw of a
         # module swinging into line at start-up is what slips most)
-        self._motion_map = (
-            _slipping_motion(np.zeros((n, 3)), self.nominal, self.P[3:, 3:])[0]
-            if n >= 2 else _reference_maps(self.nominal)
-        )
+        self._motion_map = (_slipping_motion(np.zeros((n, 3)), self.nominal, self.P[3:, 3:])[0]
+                            if n >= 2 else _reference_maps(self.nominal))
         self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
         self._difference_maps: dict[tuple[int, ...], FloatArray] = {}  # see _difference_map
         self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
         self._no_innovation.flags.writeable = False
         p = self.noise.gate_probability
-        self._gates = {
-            m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1))) for m in range(2, n + 1)
-        }
+        self._gates = {m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1)))
+                       for m in range(2, n + 1)}
 
     # ---- filter steps ---------------------------------------------------------------------
 
@@ -229,11 +226,12 @@ class CoupledEstimator(CasterEstimator):
         # interval_measurement of the readings, from their samples
         D, noise = interval_from_samples(self.geometry, self._increments[:k], self._phi[:k],
                                          self._steps[:k], readings[:, 2::3], self.noise)
-        R = noise.covariance
-        prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
+        prior = _linearisation(self.x[3:].reshape(n, 2), D, noise.covariance)
         used, fit = np.arange(n), None
         if n >= 2:
-            _, fit = self._fit(used, D, prior, self._gates[n] if self.slip_check else math.inf)
+            gate = self._gates[n] if self.slip_check else math.inf
+            if _yaw_nis(prior, np.ones((1, n), bool))[0] <= gate:  # else it cannot pass
+                _, fit = self._fit(used, D, prior, gate)
             if fit is None:
                 used, fit = self._isolate_slip(D, prior)
         if self._count_failures(used, fit is not None) and n >= 2:
@@ -358,14 +356,8 @@ class CoupledEstimator(CasterEstimator):
         n = self.n_casters
         if n >= 3:
             everyone, gate = np.arange(n), self._gates[n - 1]
-            # The yaw increments do not depend on the positions (H is 0 there), and a part of the
-            # differences never has a larger NIS than all of them: a set whose yaw increments
-            # alone fail the gate cannot pass, and is not tried.
-            yaw, weight = prior[0][:, 2], ~np.eye(n, dtype=bool) / prior[1][:, 2, 2]
-            mean = (weight @ yaw) / weight.sum(axis=1)
-            yaw_nis = np.sum(weight * (yaw - mean[:, None]) ** 2, axis=1)
             trials = {j: self._fit(np.delete(everyone, j), D, prior, gate)
-                      for j in np.flatnonzero(yaw_nis <= gate)}
+                      for j in np.flatnonzero(_yaw_nis(prior, ~np.eye(n, dtype=bool)) <= gate)}
             passed = [j for j, trial in trials.items() if trial[1] is not None]
             if passed:
                 best = min(passed, key=lambda j: trials[j][0])
@@ -396,6 +388,8 @@ class CoupledEstimator(CasterEstimator):
         that really slips still fails, and keeps what was learnt). Counted in
         :attr:`position_restarts`. Returns the modules and the update for this interval."""
         n = self.n_casters
+        if _yaw_nis(prior, np.ones((1, n), bool))[0] > self._gates[n]:
+            return used, fit  # all modules cannot agree whatever their positions' variance
         stale = np.flatnonzero(self._failures >= self.restart_after)
         index = self._drift_index[np.concatenate([2 * stale, 2 * stale + 1])]
         saved, self.P = self.P, self.P.copy()
@@ -472,6 +466,14 @@ def _linearisation(
     a_inv = _reference_maps(positions)
     Q = a_inv @ R @ a_inv.transpose(0, 2, 1)
     return np.einsum("nij,nj->ni", a_inv, D), Q, np.linalg.inv(Q), R
+
+
+def _yaw_nis(prior: tuple[FloatArray, ...], sets: np.ndarray) -> FloatArray:
+    """NIS of the yaw parts of the differences of each set of modules (``(S, N)`` bool). ``H``
+    is 0 there and a part never has a larger NIS than the whole: a set failing here fails."""
+    yaw, weight = prior[0][:, 2], sets / prior[1][:, 2, 2]
+    mean = (weight @ yaw) / weight.sum(axis=1)
+    return np.sum(weight * (yaw - mean[:, None]) ** 2, axis=1)
 
 
 def _slipping_motion(
