@@ -9,9 +9,10 @@ Built-in names:
   through ``--env-config estimator=...``);
 * ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
   positions);
-* ``ppo``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in ``agents/policies/`` (each
-  folder holds the model, its normalisation statistics, the run's ``config.yml``, ``command.txt``
-  and ``eval.csv``; see :data:`SHIPPED_POLICIES`), registered when their folder is installed;
+* ``ppo``, ``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
+  ``agents/policies/`` (each folder holds the model, its normalisation statistics, the run's
+  ``config.yml``, ``command.txt``, ``eval.csv`` and hyperparameter file; see
+  :data:`SHIPPED_POLICIES`), registered when their folder is installed;
 * a path to a ``.zip`` saved by Stable-Baselines3 (any algorithm), with optional normalisation
   statistics ``vecnormalize.pkl`` beside it (:func:`load_policy`); when the training run's
   ``config.yml`` is beside it too, the policy runs in its action mode and, for a residual run,
@@ -240,6 +241,8 @@ def _run_record(path: Path) -> dict[str, Any]:
 
 SHIPPED_POLICIES: dict[str, tuple[str, str]] = {
     "ppo": ("ppo", "PPO correcting resolved-rate control (wheels, residual), shipped"),
+    "ppo/residual-twist": ("ppo-residual-twist",
+                           "PPO correcting resolved-rate control (twist, residual), shipped"),
     "ppo/twist": ("ppo-twist", "PPO commanding the object twist through the estimate, shipped"),
     "ppo/wheels": ("ppo-wheels", "PPO commanding the wheel rates directly, shipped"),
 }

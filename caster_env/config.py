@@ -38,6 +38,10 @@ plus ``none`` (the nominal positions, fixed) and ``oracle`` (the true positions,
 
 PLACEMENTS: tuple[str, ...] = ("uniform", "paper", "exact")
 ACTION_MODES: tuple[str, ...] = ("wheels", "twist")
+REWARD_FIELDS: tuple[str, ...] = ("progress_weight", "heading_scale", "effort_weight",
+                                  "slip_weight", "success_bonus", "out_of_arena_penalty")
+"""Fields that shape only the reward: the task (episodes, physics, sensors, success) is the same
+whatever their values, so a policy trained with other weights is judged on the default env."""
 MAX_CASTERS = 8
 
 Point = tuple[float, float]

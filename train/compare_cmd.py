@@ -7,7 +7,7 @@
 
 Default agents: every registered one (:func:`agents.registry.agent_names`): resolved-rate with
 the true, the estimated and the nominal caster positions, and the shipped policies ``ppo``,
-``ppo/twist``, ``ppo/wheels``, each in its own action mode. The
+``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``, each in its own action mode. The
 table (and ``--json``) is that of ``active-caster evaluate``. ``--out DIR`` also writes
 ``comparison.md`` (the table, readable units), ``comparison.csv`` (one row per agent, the JSON's
 metric names, SI units: m, rad, s, N, J), ``trajectories.png`` (each agent's path on the first

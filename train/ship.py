@@ -6,7 +6,10 @@
 
 writes ``agents/policies/FOLDER/``: ``model.zip`` with the policy network only (no optimiser
 state: a third of the size, and all :func:`agents.registry.load_policy` reads), the run's
-``vecnormalize.pkl``, ``config.yml``, ``command.txt``, ``eval.csv`` and ``learning_curve.png``.
+``vecnormalize.pkl``, ``config.yml``, ``command.txt``, ``eval.csv``, ``learning_curve.png`` and the
+hyperparameter file the run read, as ``hyperparams.yaml`` (so
+``active-caster train --algo ALGO --config agents/policies/FOLDER/hyperparams.yaml`` with the
+options of ``command.txt`` trains it again).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from train.curves import CURVE_FILE, write_learning_curve
 
 POLICIES = Path(__file__).resolve().parents[1] / "agents" / "policies"
 COPIED = (VECNORMALIZE_FILE, CONFIG_FILE, COMMAND_FILE, EVAL_FILE)
+HYPERPARAMS_FILE = "hyperparams.yaml"
 
 
 def ship(run: Path, name: str, policies: Path = POLICIES) -> Path:
@@ -34,7 +38,8 @@ def ship(run: Path, name: str, policies: Path = POLICIES) -> Path:
 
     if name not in SHIPPED_POLICIES:
         raise ValueError(f"unknown shipped policy {name!r}; known: {', '.join(SHIPPED_POLICIES)}")
-    RunConfig.read(run)  # a run folder
+    config = RunConfig.read(run)
+    hyperparams = Path(config.hyperparameters_file)
     missing = [f for f in (MODEL_FILE, *COPIED) if not (run / f).is_file()]
     if missing:
         raise ValueError(f"{run}: not a finished run (no {missing[0]})")
@@ -44,6 +49,8 @@ def ship(run: Path, name: str, policies: Path = POLICIES) -> Path:
     save_to_zip_file(target / MODEL_FILE, data=data, params={"policy": params["policy"]})
     for file in COPIED:
         shutil.copyfile(run / file, target / file)
+    if hyperparams.is_file():
+        shutil.copyfile(hyperparams, target / HYPERPARAMS_FILE)
     curve = write_learning_curve(run, read_eval(run))
     shutil.copyfile(curve, target / CURVE_FILE)
     return target
