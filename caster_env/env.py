@@ -270,10 +270,11 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         a = np.asarray(action, dtype=float)
         if a.shape != self._action.shape:
             raise ValueError(f"action must have shape {self._action.shape}, got {a.shape}")
-        if not all_finite(a.tolist()):
+        flat = a.tolist()
+        if not all_finite(flat):
             bad = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ValueError(f"action has a non-finite value {a[bad]} at index {bad}")
-        np.minimum(np.maximum(a, -1.0, out=self._action), 1.0, out=self._action)  # clip
+        self._action[:] = [-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in flat]  # clip
 
     def _wheel_commands(self) -> FloatArray:
         """Wheel-rate commands ``(N, 2)`` [rad/s] for the current action."""
@@ -291,7 +292,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     def _sense(self) -> None:
         """Read the sensors, run the estimator on what they give, keep its estimates."""
         world, est = self._world, self._estimator
-        self._reading = self._encoders.read(world.joint_angles)
+        self._reading = self._encoders.read_floats(world.joint_angle_floats())
         # measured steering angles [rad], centred in their count as the estimators take them
         self._phi = self._reading[2::3] + self._steering_offset
         self._pose = world.pose  # TRUE pose, for the sensor and the reward only

@@ -52,6 +52,7 @@ Space; cheap).
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pymunk
@@ -142,12 +143,13 @@ class CasterWorld:
                     joint.max_bias, joint.max_force = 0.0, limit
                     space.add(joint)
                     joints.append(joint)
-        self._jacc = _impulse_views(joints) + _impulse_views(resistance)
+        self._jacc = _impulse_pointers(joints) + _impulse_pointers(resistance)
         self._check_body_order([body, *links, *grounds])
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._space_ptr = space._space
         self._batch = _Batch(space, 1 + 3 * n)
-        self._ground = self._batch.put[1 + n:].reshape(-1)  # flat view of the ground rows
+        self._ground = self._batch.put[1 + n:]  # the ground rows, written by _pack_ground
+        self._pack_ground = struct.Struct(f"{self._ground.size}d").pack_into  # (buffer, 0, *rows)
         self._put_bodies = self._batch.put[:1 + n]  # object and links, written back unchanged
         self._bodies = self._batch.read()[:1 + n]  # view, refreshed by every read
         self._creep_rates: dict[int, list[float]] = {}
@@ -195,14 +197,15 @@ class CasterWorld:
         span = n_substeps * dt  # [s]
         passive = self.spec.passive
         if passive:
-            self._ground[:] = contacts.passive_ground(self._contact_positions(),
-                                                      self._kinematics()[1], span)
+            self._pack_ground(self._ground, 0, *contacts.passive_ground(
+                self._contact_positions(), self._kinematics()[1], span))
         else:
             command = ([0.0] * (2 * n) if wheel_rate_commands is None
                        else finite_floats(wheel_rate_commands, (n, 2), "wheel_rate_commands"))
-            self._ground[:], self._omega = contacts.driven_ground(
+            rows, self._omega = contacts.driven_ground(
                 self._state[1:], command, self._wheel_forces(), self._creep_rate(n_substeps),
                 self.spec.max_wheel_speed, self._r, span)
+            self._pack_ground(self._ground, 0, *rows)
         np.copyto(self._put_bodies, self._bodies)
         self._batch.write()
 
@@ -228,9 +231,8 @@ class CasterWorld:
                 self._wheel_angle[k] += turned
             self._omega = contacts.rolling_rates(*self._kinematics(), self._r)
         else:
-            angle = self._wheel_angle
-            for k, omega in enumerate(self._omega):
-                angle[k] += span * omega
+            self._wheel_angle = [angle + span * omega for angle, omega
+                                 in zip(self._wheel_angle, self._omega, strict=True)]
 
     def _creep_rate(self, n_substeps: int) -> list[float]:
         """Creep speed per unit force ``1 / c`` [m/(s N)], wheel by wheel.
@@ -279,15 +281,15 @@ class CasterWorld:
         on the ground bodies over the last substep."""
         if self._forces is None:
             n, dt = self.n_casters, self._dt_last
-            jacc = [view.tolist() for view in self._jacc]
             if self.spec.passive:  # the caster's sideways force, shared by its wheels
+                jacc = [(p[0], p[1]) for p in self._jacc]
                 wheels = [(0.5 * jx, 0.5 * jy) for jx, jy in jacc[:n] for _ in range(2)]
                 if len(jacc) > n:  # rolling resistance
                     wheels = [(wx + rx, wy + ry)
                               for (wx, wy), (rx, ry) in zip(wheels, jacc[n:], strict=True)]
+                self._forces = [(-jx / dt, -jy / dt) for jx, jy in wheels]
             else:
-                wheels = jacc
-            self._forces = [(-jx / dt, -jy / dt) for jx, jy in wheels]
+                self._forces = [(-p[0] / dt, -p[1] / dt) for p in self._jacc]
         return self._forces
 
     # ----------------------------------------------------------------------- accessors
@@ -310,9 +312,15 @@ class CasterWorld:
     @property
     def joint_angles(self) -> FloatArray:
         """``(N, 3)`` TRUE ``(theta_L, theta_R, phi)`` [rad]; wheels accumulated, phi wrapped."""
-        heading, angle = self._state[0][0], self._wheel_angle
-        return np.array([(angle[2 * i], angle[2 * i + 1], wrap(row[0] - heading))
-                         for i, row in enumerate(self._state[1:])])
+        return np.array(self.joint_angle_floats()).reshape(self.n_casters, 3)
+
+    def joint_angle_floats(self) -> list[float]:
+        """:attr:`joint_angles` flat, in log column order ``(theta_L_0, theta_R_0, phi_0, ...)``,
+        as Python floats (for :meth:`caster_env.sensors.Encoders.read_floats`)."""
+        heading, angle, flat = self._state[0][0], self._wheel_angle, []
+        for k, row in enumerate(self._state[1:]):
+            flat += (angle[2 * k], angle[2 * k + 1], wrap(row[0] - heading))
+        return flat
 
     @property
     def joint_rates(self) -> FloatArray:
@@ -438,9 +446,10 @@ def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymu
     return body
 
 
-def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
-    """Views of each joint's accumulated impulse vector ``jAcc`` (on the ground body, body b)."""
-    views = []
+def _impulse_pointers(joints: list[pymunk.Constraint]) -> list[ffi.CData]:
+    """``double *`` to each joint's accumulated impulse vector ``jAcc`` (on the ground body, body
+    b); ``p[0], p[1]`` are its x, y [N s] (a cffi index costs less than a numpy view's tolist)."""
+    pointers = []
     for joint in joints:
         words = np.frombuffer(ffi.buffer(ffi.cast("double *", joint._constraint), 8 * _WORDS),
                               dtype=np.float64)
@@ -449,5 +458,5 @@ def _impulse_views(joints: list[pymunk.Constraint]) -> list[np.ndarray]:
         if words[_MAX_FORCE] != joint.max_force or tuple(words[probe:probe + 2]) != tuple(known):
             raise RuntimeError("this pymunk build has an unexpected Chipmunk constraint layout")
         offset = _GROOVE_JACC if groove else _PIVOT_JACC
-        views.append(words[offset:offset + 2])
-    return views
+        pointers.append(ffi.cast("double *", joint._constraint) + offset)
+    return pointers

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -45,11 +46,17 @@ class Encoders:
         angles = np.asarray(joint_angles, dtype=float)
         if angles.ndim != 2 or angles.shape[1] != 3:
             raise ValueError(f"joint_angles must have shape (N, 3), got {angles.shape}")
-        flat = angles.ravel().tolist()
-        if not all_finite(flat):
+        return self.read_floats(angles.ravel().tolist())
+
+    def read_floats(self, joint_angles: Sequence[float]) -> FloatArray:
+        """:meth:`read` of the true joint angles given flat, as ``3N`` floats in log column order
+        ``(theta_L_0, theta_R_0, phi_0, ...)`` [rad] (no array round trip on the per-step path)."""
+        if len(joint_angles) % 3:
+            raise ValueError(f"joint_angles must be 3 per caster, got {len(joint_angles)}")
+        if not all_finite(joint_angles):
             raise ValueError("joint_angles must be finite")
         q = self.quantum
-        counts = [math.floor(angle / q) * q for angle in flat]
+        counts = [math.floor(angle / q) * q for angle in joint_angles]
         counts[2::3] = map(wrap, counts[2::3])
         return np.array(counts)
 
@@ -106,6 +113,7 @@ class PoseSensor:
         self.outlier_scale = float(outlier_scale)
         self.rng = rng if rng is not None else np.random.default_rng()
         self._period = 1.0 / self.rate  # [s]
+        self._noise_std = np.array([self.position_std, self.position_std, self.heading_std])
         self._count = 0  # samples due so far
         self._history: deque[tuple[float, list[float]]] = deque()  # (t, true pose), latency
 
@@ -141,7 +149,7 @@ class PoseSensor:
         # draw every random number of a due sample, so a seed gives the same noise whatever drops
         dropped = self.rng.random() < self.dropout_probability
         outlier = self.rng.random() < self.outlier_probability
-        noise = self.rng.normal(size=3) * [self.position_std, self.position_std, self.heading_std]
+        noise = self.rng.normal(size=3) * self._noise_std
         gross = self.rng.uniform(-1.0, 1.0, size=3)
         if dropped or seen is None:
             return None

@@ -28,6 +28,17 @@ def test_encoders_wrap_the_link_angle():
     assert reading[2] == pytest.approx(-math.pi / 2, abs=2 * math.pi / 4096)
 
 
+def test_encoders_read_floats_is_read_of_the_flat_angles():
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(-20.0, 20.0, (5, 3))
+    encoders = Encoders(counts_per_rev=1000)
+    assert np.array_equal(encoders.read_floats(angles.ravel().tolist()), encoders.read(angles))
+    with pytest.raises(ValueError, match="3 per caster"):
+        encoders.read_floats([0.0, 1.0])
+    with pytest.raises(ValueError, match="finite"):
+        encoders.read_floats([0.0, math.nan, 1.0])
+
+
 @pytest.mark.parametrize("bad", [0, -5, 2.5, True])
 def test_encoders_reject_bad_resolution(bad):
     with pytest.raises(ValueError, match="counts_per_rev"):
