@@ -97,14 +97,19 @@ def contact_positions(links: Sequence[Link], directions: Sequence[Vec], s: float
     return pos
 
 
-def slips(directions: Sequence[Vec], velocities: Sequence[Vec], omega: Sequence[float],
-          r: float) -> list[float]:
-    """Slip speed of each contact, ``|v_contact - r omega e|`` [m/s]."""
-    out = []
-    for k, ((vx, vy), omega_k) in enumerate(zip(velocities, omega, strict=True)):
-        c, s = directions[k // 2]
-        dx, dy = vx - r * omega_k * c, vy - r * omega_k * s
-        out.append(math.sqrt(dx * dx + dy * dy))
+def slips(links: Sequence[Link], omega: Sequence[float], r: float, d: float) -> list[float]:
+    """Slip speed of each contact, ``|v_contact - r omega e|`` [m/s], straight from the link rows
+    (the contact velocities of :func:`contact_motion`, without building its lists)."""
+    out: list[float] = []
+    sqrt, k = math.sqrt, 0
+    for psi, _, _, vx, vy, psi_dot in links:
+        c, s = math.cos(psi), math.sin(psi)
+        turn = d * psi_dot
+        roll_l, roll_r = r * omega[k], r * omega[k + 1]
+        lx, ly = vx + turn * c - roll_l * c, vy + turn * s - roll_l * s
+        rx, ry = vx - turn * c - roll_r * c, vy - turn * s - roll_r * s
+        out += (sqrt(lx * lx + ly * ly), sqrt(rx * rx + ry * ry))
+        k += 2
     return out
 
 

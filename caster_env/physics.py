@@ -273,7 +273,7 @@ class CasterWorld:
     def _slips(self) -> list[float]:
         """``|v_contact - r omega e|`` [m/s] per wheel (computed once a step)."""
         if self._slip is None:
-            self._slip = contacts.slips(*self._kinematics(), self._omega, self._r)
+            self._slip = contacts.slips(self._state[1:], self._omega, self._r, self._d)
         return self._slip
 
     def _wheel_forces(self) -> list[contacts.Vec]:
