@@ -1,7 +1,8 @@
 """``active-caster bench policies``: the shipped RL policies against resolved-rate control.
 
-Every shipped policy (:data:`agents.registry.SHIPPED_POLICIES` that is installed) and
-``resolved-rate/true`` run the same seeded episodes of the default ``ActiveCaster-v0`` (each
+Every shipped policy (:data:`agents.registry.SHIPPED_POLICIES` that is installed),
+``resolved-rate/true`` and ``resolved-rate/estimated`` (the controller on the same estimate the
+policies read) run the same seeded episodes of the default ``ActiveCaster-v0`` (each
 policy in its own action mode; the episodes, objects, placements and goals are the same whatever
 the mode). The default episode seed, 1, is not the seed of the training runs' evaluations (0), so
 the episodes are held out from training and from the choice of the shipped checkpoint alike.
@@ -22,7 +23,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from train.bench_control import TRUE, _check, _without_nan, paired_times
+from train.bench_control import ESTIMATED, TRUE, _check, _without_nan, paired_times
 
 SHIPPED = "ppo"
 SUCCESS_TARGET = 0.95
@@ -61,7 +62,7 @@ def run_policies_bench(episodes: int, seed: int, workers: int, progress: bool = 
     names = shipped_policies()
     if SHIPPED not in names:
         raise ValueError(f"the shipped policy {SHIPPED!r} is not installed")
-    results = evaluate([TRUE, *names], episodes=episodes, seed=seed, workers=workers,
+    results = evaluate([TRUE, ESTIMATED, *names], episodes=episodes, seed=seed, workers=workers,
                        progress=progress)
     summaries = {name: summarize(runs) for name, runs in results.items()}
     ratios = {name: paired_times(results[TRUE], results[name]) for name in names}

@@ -54,3 +54,33 @@ def write_learning_curve(folder: Path, rows: Sequence[dict[str, str]]) -> Path:
     with atomic_path(path) as tmp:
         figure.savefig(tmp, format="png", dpi=110)
     return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m train.curves --out F.png RUN [RUN ...]``: the curves of several runs."""
+    import argparse
+    import sys
+
+    from agents.run_folder import read_eval
+
+    parser = argparse.ArgumentParser(prog="python -m train.curves",
+                                     description="learning curves of training runs")
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders (with eval.csv)")
+    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    parser.add_argument("--reference", type=float, metavar="S",
+                        help="time to goal of resolved-rate/true on the same episodes [s]")
+    args = parser.parse_args(argv)
+    runs = [(run.name, read_eval(run)) for run in args.runs]
+    empty = [name for name, rows in runs if not rows]
+    if empty:
+        print(f"train.curves: error: {empty[0]}: no eval.csv rows", file=sys.stderr)
+        return 2
+    figure = learning_curve_figure(runs, args.reference)
+    with atomic_path(args.out) as tmp:
+        figure.savefig(tmp, format="png", dpi=110)
+    print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -24,7 +24,7 @@ def test_report_lists_every_policy_and_target(capsys: pytest.CaptureFixture[str]
     checks = [line for line in lines if line.startswith(("PASS", "FAIL"))]
     assert len(checks) == 3
     assert status == (0 if all(c.startswith("PASS") for c in checks) else 1)
-    for name in (bench_policies.TRUE, *SHIPPED_POLICIES):
+    for name in (bench_policies.TRUE, bench_policies.ESTIMATED, *SHIPPED_POLICIES):
         assert any(line.startswith(name) for line in lines), name
         if name in SHIPPED_POLICIES:  # its training record: budget and the command
             assert any(line.startswith(f"  {name} (") and "active-caster train" in line
@@ -36,7 +36,7 @@ def test_json_is_strict_and_the_training_time_is_the_runs_own(
         capsys: pytest.CaptureFixture[str]) -> None:
     bench_policies.run(bench_args("--episodes", "1", "--workers", "1", "--json"))
     doc = json.loads(capsys.readouterr().out)
-    assert set(doc["agents"]) == {bench_policies.TRUE, *SHIPPED_POLICIES}
+    assert set(doc["agents"]) == {bench_policies.TRUE, bench_policies.ESTIMATED, *SHIPPED_POLICIES}
     assert len(doc["checks"]) == 3 and all(isinstance(c["passed"], bool) for c in doc["checks"])
     seconds = doc["training"]["ppo"]["seconds"]
     assert seconds is not None and 0 < seconds < math.inf
