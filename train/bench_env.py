@@ -113,12 +113,13 @@ def breakdown(
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
     est_cls = type(env.unwrapped._estimator)
-    world_reads = ["pose", "joint_angles", "slip", "internal_force"]  # what the env reads
+    world_reads = ["pose", "joint_angle_floats", "slip", "internal_force"]  # what the env reads
     views = ["pose", "twist", "positions", "position_std"]  # what the env takes from the estimator
     components = {
         "physics: CasterWorld.step": [(physics.CasterWorld, "step")],
         "physics: state reads": [(physics.CasterWorld, name) for name in world_reads],
-        "sensors (encoders, pose)": [(sensors.Encoders, "read"), (sensors.PoseSensor, "sample")],
+        "sensors (encoders, pose)": [(sensors.Encoders, "read_floats"),
+                                     (sensors.PoseSensor, "sample")],
         f"estimator predict ({est_cls.__name__})": [(est_cls, "predict")],
         f"estimator update ({est_cls.__name__})": [(est_cls, "update")],
         "estimator views (pose, twist, positions)": [(est_cls, name) for name in views],
