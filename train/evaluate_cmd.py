@@ -130,9 +130,11 @@ def to_json(summaries: Mapping[str, Mapping[str, float]], episodes: int, seed: i
 
 
 def format_table(summaries: Mapping[str, Mapping[str, float]], markdown: bool = False) -> str:
-    """One row per agent, one column per metric, in readable units (aligned text or Markdown)."""
+    """One row per agent, one column per metric, in readable units (aligned text or Markdown);
+    NaN or None (a JSON document's null) shows as ``-``."""
     header = ["agent"] + [title for title, _, _ in COLUMNS.values()]
-    rows = [[name] + ["-" if math.isnan(metrics[key]) else fmt.format(metrics[key] * factor)
+    rows = [[name] + ["-" if metrics[key] is None or math.isnan(metrics[key])
+                      else fmt.format(metrics[key] * factor)
                       for key, (_, factor, fmt) in COLUMNS.items()]
             for name, metrics in summaries.items()]
     if markdown:
