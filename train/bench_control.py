@@ -23,7 +23,7 @@ import argparse
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -103,14 +103,32 @@ def format_report(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``active-caster bench control``."""
+def add_episode_arguments(parser: argparse.ArgumentParser, default_seed: int = 0,
+                          seed_note: str = "") -> None:
+    """``--episodes``, ``--seed``, ``--workers``, ``--json``: the options of the benchmarks that
+    run agents on seeded episodes (this one and ``bench policies``)."""
     parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, metavar="N",
                         help=f"episodes per agent (default {DEFAULT_EPISODES})")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="episode seed (default 0)")
+    parser.add_argument("--seed", type=int, default=default_seed, metavar="S",
+                        help=f"episode seed (default {default_seed}{seed_note})")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), metavar="K",
                         help="processes (default: up to 2)")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``active-caster bench control``."""
+    add_episode_arguments(parser)
+
+
+def print_bench(summary: dict, as_json: bool, report: Callable[[dict], str]) -> int:
+    """Print a benchmark's summary (strict JSON or ``report(summary)``); exit status 0 when
+    every check passed, else 1."""
+    if as_json:
+        print(json.dumps(_without_nan(summary), allow_nan=False))
+    else:
+        print(report(summary))
+    return 0 if all(c["passed"] for c in summary["checks"]) else 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,11 +137,7 @@ def run(args: argparse.Namespace) -> int:
 
     summary = run_control_bench(args.episodes, args.seed, args.workers,
                                 progress=not args.json and sys.stderr.isatty())
-    if args.json:
-        print(json.dumps(_without_nan(summary), allow_nan=False))
-    else:
-        print(format_report(summary))
-    return 0 if all(c["passed"] for c in summary["checks"]) else 1
+    return print_bench(summary, args.json, format_report)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,19 +17,23 @@ training budget and wall time (the last row of its ``eval.csv``), and the target
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
 from collections.abc import Sequence
 
-from train.bench_control import ESTIMATED, TRUE, _check, _without_nan, paired_times
+from train.bench_control import (
+    ESTIMATED,
+    TRUE,
+    _check,
+    add_episode_arguments,
+    paired_times,
+    print_bench,
+)
 
 SHIPPED = "ppo"
 SUCCESS_TARGET = 0.95
 TIME_TOLERANCE = 0.10  # relative, above resolved-rate/true
 TRAINING_MINUTES = 30.0
-DEFAULT_EPISODES = 100
 DEFAULT_SEED = 1
 
 
@@ -106,25 +110,14 @@ def format_report(summary: dict) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``active-caster bench policies``."""
-    parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, metavar="N",
-                        help=f"episodes per agent (default {DEFAULT_EPISODES})")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, metavar="S",
-                        help=f"episode seed (default {DEFAULT_SEED}: not the training "
-                        "evaluations' 0)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), metavar="K",
-                        help="processes (default: up to 2)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    add_episode_arguments(parser, DEFAULT_SEED, ": not the training evaluations' 0")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print it; exit status 0 when every target passes, else 1."""
     summary = run_policies_bench(args.episodes, args.seed, args.workers,
                                  progress=not args.json and sys.stderr.isatty())
-    if args.json:
-        print(json.dumps(_without_nan(summary), allow_nan=False))
-    else:
-        print(format_report(summary))
-    return 0 if all(c["passed"] for c in summary["checks"]) else 1
+    return print_bench(summary, args.json, format_report)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
