@@ -60,7 +60,7 @@ PAPER_DRIFT = 1e-3  # [m/sqrt(s)]
 DELTA_TOLERANCE = 0.01
 ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
 TIMING_REPEATS = 3
-DEFAULT_SEEDS = (0, 1, 2)
+DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws: the paper case passed on 0-2 by luck
 DEFAULT_CASTERS = (3, 4, 5, 6)
 
 
@@ -451,7 +451,7 @@ def _odometry_lines(summary: dict) -> list[str]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``active-caster bench estimators``."""
     parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS),
-                        metavar="SEED", help="log seeds (default: 0 1 2)")
+                        metavar="SEED", help="log seeds (default: 0 1 2 3 4 5)")
     parser.add_argument("--casters", type=int, nargs="+", default=list(DEFAULT_CASTERS),
                         metavar="N", help="caster counts (default: 3 4 5 6)")
     parser.add_argument("--duration", type=float, default=30.0, metavar="S",
