@@ -203,11 +203,10 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
             raise ValueError(f"{stats}: not the VecNormalize statistics of this policy's "
                              f"observations {obs_space.shape}")
     agent: Agent = PolicyAgent(policy, normalizer)
-    record = _run_record(path)
-    residual = record.get("hyperparameters", {}).get("residual", 0.0)
+    env_config, residual = _run_record(path)
     if residual:
         if config is None:
-            config = EnvConfig.from_mapping(record.get("env_config") or {})
+            config = EnvConfig.from_mapping(env_config)
         agent = ResidualAgent.from_config(config, agent, residual)
     return agent
 
@@ -215,17 +214,18 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
 def policy_settings(path: str | Path) -> dict[str, Any]:
     """The env settings a saved policy needs: its run's ``action_mode`` when the run's
     ``config.yml`` is beside the ``.zip`` (else none)."""
-    mode = _run_record(Path(path)).get("env_config", {}).get("action_mode")
+    mode = _run_record(Path(path))[0].get("action_mode")
     return {} if mode is None else {"action_mode": mode}
 
 
-def _run_record(path: Path) -> dict[str, Any]:
-    """The training run's ``config.yml`` beside the model ``path`` ({} if there is none)."""
+def _run_record(path: Path) -> tuple[dict[str, Any], float]:
+    """``(env config fields, residual scale)`` of the training run whose ``config.yml`` is
+    beside the model ``path`` (``({}, 0.0)`` if there is none)."""
     import yaml
 
     record = path.with_name(RUN_CONFIG_FILE)
     if not record.is_file():
-        return {}
+        return {}, 0.0
     try:
         doc = yaml.safe_load(record.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -235,8 +235,8 @@ def _run_record(path: Path) -> dict[str, Any]:
             not isinstance(doc.get("hyperparameters", {}), dict):
         raise ValueError(f"{record}: not the config.yml of a training run")
     residual = doc.get("hyperparameters", {}).get("residual", 0.0)
-    check_residual_scale(residual, f"{record}: hyperparameters.residual")
-    return doc
+    return doc.get("env_config") or {}, check_residual_scale(
+        residual, f"{record}: hyperparameters.residual")
 
 
 SHIPPED_POLICIES: dict[str, tuple[str, str]] = {

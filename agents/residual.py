@@ -117,7 +117,7 @@ class ResidualWrapper(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         if correction.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, "
                              f"got {correction.shape}")
-        if not np.isfinite(correction).all():
+        if not np.isfinite(correction).all():  # the clip in residual_action would hide an inf
             bad = int(np.flatnonzero(~np.isfinite(correction))[0])
             raise ValueError(f"action has a non-finite value {correction[bad]} at index {bad}")
         base, _ = self.base.predict(self._observation)

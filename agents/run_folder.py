@@ -72,6 +72,12 @@ class RunConfig:
     hyperparameters_file: str
     env_id: str = caster_env.ENV_ID
 
+    @property
+    def residual(self) -> float:
+        """The run's residual scale (:mod:`agents.residual`; 0: the policy acts alone, as in
+        runs recorded before the key existed)."""
+        return float(self.hyperparameters.get("residual", 0.0))
+
     def to_yaml(self) -> str:
         """The ``config.yml`` text (plain YAML: lists, numbers, strings)."""
         doc = {"algo": self.algo, "env_id": self.env_id, "seed": self.seed,

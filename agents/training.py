@@ -274,9 +274,8 @@ def _conflict(run: RunConfig, folder: Path, given: Mapping[str, Any]) -> str:
     for key, option in (("algo", "--algo"), ("n_envs", "--n-envs"), ("seed", "--seed")):
         if given[key] is not None and given[key] != getattr(run, key):
             return f"{option} {given[key]} (the run's is {getattr(run, key)})"
-    had = run.hyperparameters.get("residual", 0.0)
-    if given["residual"] is not None and given["residual"] != had:
-        return f"--residual {given['residual']:g} (the run's is {had:g})"
+    if given["residual"] is not None and given["residual"] != run.residual:
+        return f"--residual {given['residual']:g} (the run's is {run.residual:g})"
     if given["out"] is not None and Path(given["out"]).resolve() != folder.resolve():
         return f"--out {given['out']}"
     for key, value in (given["env_config"] or {}).items():
@@ -296,7 +295,7 @@ def _conflict(run: RunConfig, folder: Path, given: Mapping[str, Any]) -> str:
 
 def _default_folder(run: RunConfig) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    mode = run.env_config.action_mode + ("-residual" if run.hyperparameters.get("residual") else "")
+    mode = run.env_config.action_mode + ("-residual" if run.residual else "")
     return Path("runs") / f"{run.algo}-{mode}-seed{run.seed}-{stamp}"
 
 
@@ -309,7 +308,7 @@ def _build_model(run: RunConfig, start: int, checkpoint: Path | None) -> BaseAlg
     cls = ALGORITHMS[run.algo]
     kwargs = algorithm_kwargs(run.algo, run.hyperparameters, run.hyperparameters_file)
     policy, normalize = kwargs.pop("policy"), run.hyperparameters["normalize"]
-    venv = make_vec_env(run.env_config, run.n_envs, run.hyperparameters.get("residual", 0.0))
+    venv = make_vec_env(run.env_config, run.n_envs, run.residual)
     try:
         if checkpoint is None:
             if normalize:
@@ -340,8 +339,7 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
            log: Log) -> TrainSummary:
     """Train to the run's target with evaluations and checkpoints, then publish the model."""
     steps = f"from {start} to {run.timesteps}" if start else f"target {run.timesteps}"
-    residual = run.hyperparameters.get("residual", 0.0)
-    mode = run.env_config.action_mode + (f", residual {residual:g}" if residual else "")
+    mode = run.env_config.action_mode + (f", residual {run.residual:g}" if run.residual else "")
     log(f"run {folder}: {run.algo} on {run.env_id} ({mode}), {steps} "
         f"timesteps, {run.n_envs} env{'s' if run.n_envs > 1 else ''}, seed {run.seed}")
     logger = _logger(folder, start, log)
@@ -388,7 +386,7 @@ class _RunCallback(BaseCallback):
         self.next_checkpoint = _next_multiple(start, self.checkpoint_freq)
         self.evaluation = HeldOutEvaluation(run.env_config,
                                             episode_seeds(run.seed, hyper["n_eval_episodes"]),
-                                            hyper.get("residual", 0.0))
+                                            run.residual)
         self.rows = read_eval(folder)
         self.eval_seconds = self.save_seconds = 0.0
         # training seconds of the earlier segments (the last row of a resumed run)

@@ -55,7 +55,7 @@ def training_record(name: str) -> dict[str, float | str]:
     commands = (folder / COMMAND_FILE).read_text().splitlines()
     return {"timesteps": run.timesteps, "seconds": float(last.get("seconds", "nan")),
             "action_mode": run.env_config.action_mode,
-            "residual": float(run.hyperparameters.get("residual", 0.0)),
+            "residual": run.residual,
             "command": commands[-1] if commands else ""}
 
 

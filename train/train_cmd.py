@@ -101,10 +101,11 @@ def run(args: argparse.Namespace) -> int:
     from train.curves import write_learning_curve
 
     options = TrainArgs.from_namespace(args)
-    summary = train(algo=options.algo, timesteps=options.timesteps, hyperparameters=options.config,
-          default_hyperparameters=default_hyperparameters, env_config=options.env_config,
-          n_envs=options.n_envs, seed=options.seed, out=options.out, resume=options.resume,
-          residual=options.residual, command=options.command, progress=options.progress)
+    summary = train(
+        algo=options.algo, timesteps=options.timesteps, hyperparameters=options.config,
+        default_hyperparameters=default_hyperparameters, env_config=options.env_config,
+        n_envs=options.n_envs, seed=options.seed, out=options.out, resume=options.resume,
+        residual=options.residual, command=options.command, progress=options.progress)
     print(f"learning curve {write_learning_curve(summary.folder, read_eval(summary.folder))}")
     return 0
 
@@ -126,4 +127,3 @@ def _count(text: str) -> int:
     if not value.is_integer() or value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
     return int(value)
-
