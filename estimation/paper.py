@@ -15,9 +15,18 @@ for 3 twist components) is thrown away, which is why :mod:`estimation.coupled` d
 Parameterisations (option ``parameterisation``):
 
 * ``"position"`` (default): the 2N caster coordinates ``(a_0, b_0, ...)`` directly;
-* ``"delta"``: eq. (7) exactly, ONE shared pair ``(delta_a, delta_b)`` with ``a_i = delta_a a_i*``
+* ``"delta"``: eq. (7), ONE shared pair ``(delta_a, delta_b)`` with ``a_i = delta_a a_i*``
   and ``b_i = delta_b b_i*`` (eqs. (5), (6)), prior 1;
 * ``"delta-per-caster"``: a scale pair per caster, prior 1.
+
+In the delta forms the filter's states are ``ln delta`` (``log_delta=True``, the default), the one
+departure from eq. (7). A scale enters the odometry through the least-squares twist, whose yaw rate
+goes roughly as ``1 / delta``; linearised in ``delta`` itself, the update at ``delta ~ 0.9`` that
+should bring it to 0.3 overshoots past 0, where the model is singular, and the filter never comes
+back. Measured on the paper's case (true delta (0.3, 0.4), prior std 1, drift 1 mm/sqrt(s), seeds
+0-39): states ``delta`` converged within 0.01 on 7 of the first 12 seeds (|delta| up to 27 on the
+others); states ``ln delta`` on all 40, worst 0.0055 (``1 / delta`` did as well; the log also keeps
+a scale positive and treats 0.5 and 2 alike). ``log_delta=False`` is eq. (7) to the letter.
 """
 
 from __future__ import annotations
@@ -64,9 +73,11 @@ class PaperEstimator(CasterEstimator):
         noise: sensor and prior assumptions.
         initial_pose: ``(3,)`` known starting pose; ``None`` takes the first pose sample.
         parameterisation: one of :data:`PARAMETERISATIONS`.
-        delta_prior_std: prior standard deviation of each scale factor (delta forms only).
-            The paper starts every delta at 1 knowing little, and a tight prior on a scale
-            keeps the filter from travelling to, e.g., 0.3; hence 1.0.
+        delta_prior_std: prior standard deviation of each scale-factor state (delta forms only):
+            of ``ln delta`` with ``log_delta`` (1.0: delta within a factor e^2 of 1 at two
+            standard deviations), of ``delta`` without. The paper starts every delta at 1 knowing
+            little, and a tight prior on a scale keeps the filter from travelling to, e.g., 0.3.
+        log_delta: carry ``ln delta`` rather than ``delta`` as the states (delta forms only).
     """
 
     name = "paper"
@@ -80,6 +91,7 @@ class PaperEstimator(CasterEstimator):
         *,
         parameterisation: str = "position",
         delta_prior_std: float = 1.0,
+        log_delta: bool = True,
     ) -> None:
         super().__init__(geometry, nominal, noise, initial_pose)
         if parameterisation not in PARAMETERISATIONS:
@@ -90,6 +102,7 @@ class PaperEstimator(CasterEstimator):
         if not (math.isfinite(delta_prior_std) and delta_prior_std > 0):
             raise ValueError(f"delta_prior_std must be positive and finite, got {delta_prior_std}")
         self.parameterisation = parameterisation
+        self.log_delta = bool(log_delta) and parameterisation != "position"
         n, flat = self.n_casters, self.nominal.ravel()
         prior, drift = self.noise.position_prior_std, self.noise.position_drift_std
         if parameterisation == "position":
@@ -111,10 +124,10 @@ class PaperEstimator(CasterEstimator):
             else:
                 self.T = np.diag(flat)
                 scale = np.abs(flat)
-            params = np.ones(self.T.shape[1])
+            params = np.full(self.T.shape[1], 0.0 if self.log_delta else 1.0)
         param_std = prior if parameterisation == "position" else delta_prior_std
-        # fictitious noise S in parameter units: the position drift over the coordinate
-        self._s_rate = (drift / scale) ** 2  # [param^2/s]
+        # fictitious noise S in scale units: the position drift over the coordinate
+        self._s_rate = (drift / scale) ** 2  # [1/s]
         self.dim_params = params.size
         self.kf = OdometryEKF(dim_x=3 + params.size, dim_z=3)
         self.kf.x = np.concatenate([np.zeros(3), params])
@@ -128,7 +141,8 @@ class PaperEstimator(CasterEstimator):
 
     @property
     def x(self) -> FloatArray:
-        """State ``(x, y, Phi, params)``."""
+        """State ``(x, y, Phi, params)``; params: the coordinates, or ``ln delta`` (``delta`` with
+        ``log_delta=False``)."""
         return self.kf.x
 
     @property
@@ -156,12 +170,15 @@ class PaperEstimator(CasterEstimator):
         n_x = 3 + self.dim_params
         F_aug = np.eye(n_x)
         # F_aug = [[F, A], [0, I]],  A = d pose_{k+1} / d params = B dV/dp T  (eqs. (12), (13))
-        F_aug[:3, :3], F_aug[:3, 3:] = F, B @ dtwist @ self.T
+        # (with ln delta states, T diag(delta): d positions / d ln delta)
+        dpositions = self.T * self._scales if self.log_delta else self.T
+        F_aug[:3, :3], F_aug[:3, 3:] = F, B @ dtwist @ dpositions
         Q_aug = np.zeros((n_x, n_x))
         # Q = B Cov(V) B^T, Cov(V) = sigma^2 (G^T G)^-1 for white joint-rate noise
         Q_aug[:3, :3] = self.noise.joint_rate_std(dt) ** 2 * B @ GtG_inv @ B.T
-        # S = drift^2 dt  (fictitious parameter noise)
-        Q_aug[3:, 3:] = np.diag(self._s_rate * dt)
+        # S = drift^2 dt  (fictitious parameter noise; d ln delta = d delta / delta)
+        s_rate = self._s_rate / self._scales**2 if self.log_delta else self._s_rate
+        Q_aug[3:, 3:] = np.diag(s_rate * dt)
         self.kf.F, self.kf.Q = F_aug, Q_aug
         # P = F_aug P F_aug^T + Q_aug  (eq. (8))
         self.kf.predict(u=pose_next)
@@ -216,13 +233,21 @@ class PaperEstimator(CasterEstimator):
         self._started = True
 
     @property
+    def _scales(self) -> FloatArray:
+        """The parameters as positions are linear in: coordinates or delta (not ln delta)."""
+        params = self.kf.x[3:]
+        return np.exp(params) if self.log_delta else params
+
+    @property
     def positions(self) -> FloatArray:
-        return (self.T @ self.kf.x[3:]).reshape(self.n_casters, 2)
+        return (self.T @ self._scales).reshape(self.n_casters, 2)
 
     @property
     def position_covariance(self) -> FloatArray:
-        """``(2N, 2N)`` covariance of ``positions.ravel()``: ``T P_params T^T`` [m^2]."""
-        return self.T @ self.kf.P[3:, 3:] @ self.T.T
+        """``(2N, 2N)`` covariance of ``positions.ravel()``: ``D P_params D^T`` [m^2] with ``D``
+        the derivative of the positions by the states (``T``; ``T diag(delta)`` for ln delta)."""
+        D = self.T * self._scales if self.log_delta else self.T
+        return D @ self.kf.P[3:, 3:] @ D.T
 
     @property
     def position_std(self) -> FloatArray:

@@ -77,26 +77,57 @@ def test_delta_is_reported_where_the_nominal_coordinate_is_not_zero():
     np.testing.assert_allclose(delta[[0, 0, 1], [0, 1, 1]], 1.0)
 
 
+@pytest.mark.parametrize("log_delta", [True, False])
 @pytest.mark.parametrize("form", ["delta", "delta-per-caster"])
-def test_delta_forms_map_their_parameters_onto_positions(form):
-    est = PaperEstimator(GEOMETRY, ASYMMETRIC, parameterisation=form)
-    est.kf.x[3:] = np.linspace(0.5, 0.9, est.dim_params)
-    expected = est.kf.x[3:5] if form == "delta" else est.kf.x[3:].reshape(3, 2)
+def test_delta_forms_map_their_parameters_onto_positions(form, log_delta):
+    est = PaperEstimator(GEOMETRY, ASYMMETRIC, parameterisation=form, log_delta=log_delta)
+    scales = np.linspace(0.5, 0.9, est.dim_params)
+    est.kf.x[3:] = np.log(scales) if log_delta else scales
+    expected = scales[:2] if form == "delta" else scales.reshape(3, 2)
     np.testing.assert_allclose(est.delta, np.broadcast_to(expected, (3, 2)))
     np.testing.assert_allclose(est.positions, est.delta * np.array(ASYMMETRIC))
 
 
+@pytest.mark.parametrize("log_delta", [True, False])
+def test_position_covariance_is_the_state_covariance_carried_through_the_map(log_delta):
+    # first order: positions(x + e) - positions(x) = D e, so Cov(positions) = D P D^T
+    est = PaperEstimator(GEOMETRY, ASYMMETRIC, parameterisation="delta-per-caster",
+                         log_delta=log_delta)
+    rng = np.random.default_rng(3)
+    est.kf.x[3:] += rng.normal(scale=0.2, size=est.dim_params)
+    L = rng.normal(scale=0.1, size=(est.dim_params, est.dim_params))
+    est.kf.P[3:, 3:] = L @ L.T
+    base, eps = est.positions.ravel(), 1e-7
+    D = np.empty((base.size, est.dim_params))
+    for j in range(est.dim_params):
+        est.kf.x[3 + j] += eps
+        D[:, j] = (est.positions.ravel() - base) / eps
+        est.kf.x[3 + j] -= eps
+    np.testing.assert_allclose(est.position_covariance, D @ L @ L.T @ D.T, rtol=1e-5, atol=1e-12)
+
+
 @pytest.mark.slow
-def test_the_papers_case_converges_to_its_delta(sim, replay_log):
-    # Fig. 3 of the paper: true casters at (0.3 a*, 0.4 b*), filter started at delta = 1.
-    # The EKF starts 70 % off, so convergence is not guaranteed for every noise draw
-    # (measured: 5 of 6 seeds); the fictitious noise S (drift 1 mm/sqrt(s)) is what the paper
-    # adds "to ensure convergence". Bound 0.01 on delta = 3-6 mm on these coordinates.
+def test_the_papers_case_converges_to_its_delta_on_every_noise_draw(sim, replay_log):
+    # Fig. 3 of the paper: true casters at (0.3 a*, 0.4 b*), filter started at delta = 1, with
+    # the fictitious noise S (drift 1 mm/sqrt(s)) the paper adds "to ensure convergence". Bound
+    # 0.01 on delta = 3-6 mm on these coordinates; measured worst 0.0055 over seeds 0-39.
     noise = NoiseModel(position_drift_std=1e-3)
-    converged = 0
-    for seed in range(4):
+    for seed in range(6):
         run = sim(seed, nominal=ASYMMETRIC, trajectory="paper", duration=30.0, scale=(0.3, 0.4))
         est = PaperEstimator(GEOMETRY, ASYMMETRIC, noise=noise, parameterisation="delta")
         replay_log(est, run)
-        converged += bool(np.all(np.abs(est.delta[0] - (0.3, 0.4)) <= 0.01))
-    assert converged >= 3
+        np.testing.assert_allclose(est.delta[0], (0.3, 0.4), atol=0.01, err_msg=f"seed {seed}")
+        # the states are ln delta: the reported std is the delta method's, and covers the error
+        assert np.all(np.abs(est.delta[0] - (0.3, 0.4)) <= 4 * est.position_std[0]
+                      / np.abs(ASYMMETRIC[0]))
+
+
+def test_linear_delta_states_are_the_papers_eq_7():
+    # log_delta=False: the states are delta itself, started at 1 with the prior std given
+    est = PaperEstimator(GEOMETRY, ASYMMETRIC, parameterisation="delta", log_delta=False,
+                         delta_prior_std=0.5)
+    np.testing.assert_array_equal(est.kf.x[3:], [1.0, 1.0])
+    np.testing.assert_allclose(np.diag(est.kf.P)[3:], 0.25)
+    logged = PaperEstimator(GEOMETRY, ASYMMETRIC, parameterisation="delta")
+    np.testing.assert_array_equal(logged.kf.x[3:], [0.0, 0.0])
+    np.testing.assert_allclose(logged.delta, 1.0)
