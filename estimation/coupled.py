@@ -42,8 +42,9 @@ Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 
 Consecutive intervals share a reading (a moving average of order 1, which the batch reference
 models exactly); taking them as independent overstates the slowly varying part of the encoder
-noise (NEES 0.31 per dof on the bench's logs, batch 0.88). Carrying the boundary readings' errors
-as states reached the batch optimum on kinematic logs (largest error 2.99 against 3.18 mm) but
+noise (NEES 0.36 per dof on the bench's logs, batch 0.68). Carrying the boundary readings'
+errors as states reached the batch optimum on kinematic logs (largest error 2.99 against
+3.18 mm, on the bench's earlier logs, which turned less) but
 trusted the telescoped dead reckoning so far that in the physics world a common under-count of
 the yaw by tyre creep (0.2-0.6 %, the same for all modules, so no slip check sees it) made it
 overconfident (NEES 5-27 per dof over 8 turning episodes, against 0.4-4.7 here): not done.

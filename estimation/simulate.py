@@ -71,8 +71,12 @@ class SimulatedRun:
 def twist_profile(name: str, duration: float, rng: np.random.Generator) -> TwistProfile:
     """A named object-frame twist profile.
 
-    * ``push-turning``: an operator pushing with smooth random turns (three random sinusoids per
-      component, yaw rate up to about 0.6 rad/s, speed about 0.2-0.3 m/s).
+    * ``push-turning``: an operator pushing the object round a room: a steady turn of random sign
+      and rate 0.08-0.16 rad/s (2.3-4.6 rad over 30 s, a loop or a few corners) with smooth
+      random swerves on top (three random sinusoids per component, yaw rate up to about
+      0.6 rad/s more), speed about 0.2-0.3 m/s. The headings it sweeps are what identifies the
+      casters' common offset from the pose sensor's point (with a swerve alone, heading std
+      0.3 rad on some logs, that offset's bound was 1.1 mm; with the turn 0.4-0.8 mm).
     * ``semicircle``: the paper's experiment (Fig. 8): forward at 0.2 m/s on a half circle over the
       whole duration.
     * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.
@@ -91,7 +95,8 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
         freq = rng.uniform(0.05, 0.25, size=(3, 3))  # [Hz]
         phase = rng.uniform(0, 2 * math.pi, size=(3, 3))
         amp = np.array([[0.08, 0.05, 0.03], [0.06, 0.04, 0.02], [0.35, 0.2, 0.1]])
-        mean = np.array([0.2, 0.0, 0.0])
+        turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.08, 0.16)  # [rad/s]
+        mean = np.array([0.2, 0.0, turn])
 
         def profile(t: float) -> FloatArray:
             wave = (amp * np.sin(2 * math.pi * freq * t + phase)).sum(axis=1)

@@ -22,11 +22,15 @@ Targets (PASS / FAIL):
 
 * the default (coupled) estimator's largest final error <= 3 mm;
 * coupled at least 10x more accurate (final RMS error) than paper;
+* coupled costs at most 50 us per predict + update for N = 4 (on an idle machine);
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
   "delta" parameterisation and the paper's fictitious noise S, layout :data:`PAPER_NOMINAL`):
   delta within 0.01 of (0.3, 0.4) on every seed;
-* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions, pooled
-  over the runs and in the worst run.
+* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions: pooled
+  over the runs against the pose sensor (calibrate's figure), and in the worst run from the true
+  start against the true track. Per run, against the sensor, the floor set by the true positions
+  exceeds 25 % wherever the nominal layout happens to dead-reckon within the sensor's noise (e.g.
+  16 mm nominal against a 24 mm floor), so that figure is reported, not judged.
 """
 
 from __future__ import annotations
@@ -59,8 +63,10 @@ PAPER_DRIFT = 1e-3  # [m/sqrt(s)]
 """The paper's fictitious parameter noise S, added "to ensure convergence" (eqs. (12), (13))."""
 DELTA_TOLERANCE = 0.01
 ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
+COST_TARGET = 50.0  # [us] per predict + update of the default estimator, N = 4
 TIMING_REPEATS = 3
-DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws: the paper case passed on 0-2 by luck
+DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws (the paper case diverged on seed 4 while
+# its EKF carried delta rather than ln delta)
 DEFAULT_CASTERS = (3, 4, 5, 6)
 
 
@@ -344,12 +350,19 @@ def _checks(estimators: dict, paper_case: dict, odometry: dict) -> list[dict]:
         add(f"odometry RMSE estimated / nominal, coupled, pooled over {len(floor)} runs (floor "
             f"with the true positions {odometry['pooled']['true']:.3g})",
             f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
-        worst = int(np.argmax(ratio["coupled"]))
-        value = ratio["coupled"][worst]
-        add(f"odometry RMSE estimated / nominal, coupled, worst run (floor there "
-            f"{floor[worst]:.3g}; floor <= {ODOMETRY_TARGET:g} in {odometry['reachable_runs']} of "
-            f"{len(floor)} runs)",
-            f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
+        # Per run, against the pose sensor the floor is the sensor itself (its noise in the
+        # start pose and in every sample): where the nominal layout happens to dead-reckon
+        # within it, no positions can reach 1/4. The positions alone are judged from the truth.
+        alone = odometry["from_truth_ratio"]["coupled"]
+        worst = int(np.argmax(alone))
+        add(f"odometry RMSE estimated / nominal, coupled, worst run, started at the true pose "
+            f"against the true track (the positions alone; against the sensor there "
+            f"{ratio['coupled'][worst]:.3g}, floor {floor[worst]:.3g})",
+            f"<= {ODOMETRY_TARGET:g}", alone[worst], alone[worst] <= ODOMETRY_TARGET)
+        if "us_per_step" in coupled:
+            value = coupled["us_per_step"]
+            add("coupled cost per predict + update, N = 4", f"<= {COST_TARGET:g} us", value,
+                value <= COST_TARGET)
     else:
         add("coupled estimator", "available", None, False)
     if coupled.get("available") and paper.get("available"):

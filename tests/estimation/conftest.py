@@ -50,7 +50,8 @@ class Replay:
 
 
 def replay(estimator: CasterEstimator, run: SimulatedRun, check_every: int = 0) -> Replay:
-    """Feed a log row by row; ``check_every`` > 0 also checks P every that many rows."""
+    """Feed a log row by row; ``check_every`` > 0 also checks P every that many rows once the
+    filter has its first pose (before it, the pose block of P is not yet defined)."""
     log = run.log
     nis, accepted, min_eig, asym = [], 0, np.inf, 0.0
     for k in range(len(log.t)):
@@ -60,7 +61,7 @@ def replay(estimator: CasterEstimator, run: SimulatedRun, check_every: int = 0) 
             accepted += 1
             if np.isfinite(estimator.nis):
                 nis.append(estimator.nis)
-        if check_every and k % check_every == 0:
+        if check_every and k % check_every == 0 and np.isfinite(estimator.pose).all():
             P = estimator.P
             asym = max(asym, float(np.abs(P - P.T).max()))
             min_eig = min(min_eig, float(np.linalg.eigvalsh(0.5 * (P + P.T)).min()))

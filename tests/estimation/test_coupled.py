@@ -15,8 +15,8 @@ LAYOUTS = {
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_largest_caster_error_within_3_mm(make, sim, replay_log, seed):
     # target of the project (20 s push-turning, 7 cm placement error). The common offset is
-    # set by the pose sensor: 5 mm / sqrt(200 samples) over a heading spread of ~0.3-0.5 rad
-    # gives ~0.7-1.4 mm per coordinate; 3 mm is >= 2 sigma of the worst of these layouts.
+    # set by the pose sensor: 5 mm / sqrt(200 samples) over a heading spread (std) of
+    # 0.65-0.9 rad gives sqrt(CRLB) 0.5-0.85 mm per coordinate; 3 mm is > 3.5 sigma.
     run = sim(seed)
     est = make("coupled")
     replay_log(est, run)

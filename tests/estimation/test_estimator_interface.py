@@ -14,10 +14,11 @@ PRIOR = NoiseModel().position_prior_std  # [m]
 
 # Largest caster-position error after 20 s of push-turning, casters up to 7 cm off nominal.
 # coupled / decentralized: the common offset of the casters is limited by the pose sensor
-# (5 mm, ~200 samples, heading spread ~0.3-0.5 rad: ~0.5-1.4 mm per coordinate), so 4 mm
-# is about 3 sigma of the worst layout. paper: only the pose trajectory informs it (its
-# odometry throws the caster redundancy away), measured 4-8 cm on these logs; it must at
-# least not end worse than the 7 cm placement error plus its own 2 sigma.
+# (5 mm, ~200 samples, heading spread 0.65-0.9 rad: sqrt(CRLB) 0.5-0.85 mm per coordinate),
+# so 4 mm is over 4.5 sigma of the worst layout (the decentralized filter is not efficient).
+# paper: only the pose trajectory informs it (its odometry throws the caster redundancy
+# away), measured 4-8 cm on these logs; it must at least not end worse than the 7 cm
+# placement error plus its own 2 sigma.
 BOUND = {"coupled": 0.004, "decentralized": 0.004, "paper": None}
 
 

@@ -1,0 +1,98 @@
+"""``active-caster bench estimators``: what it reports and how it judges the targets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from train import cli
+from train.bench_estimators import (
+    COST_TARGET,
+    MAX_ERROR_TARGET,
+    ODOMETRY_TARGET,
+    format_report,
+    main,
+    run_estimator_bench,
+)
+
+
+@pytest.fixture(scope="module")
+def summary():
+    # one short N = 4 log: every estimator, the CRLB, the odometry figures and the paper case
+    return run_estimator_bench(seeds=[0], n_casters=[4], duration=12.0, quick=True)
+
+
+def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(summary):
+    for name in ("coupled", "paper", "decentralized", "batch"):
+        est = summary["estimators"][name]
+        assert est["available"]
+        assert np.isfinite(est["final_max_mm"]) and np.isfinite(est["crlb_ratio_rms"])
+        assert np.isfinite(est["nees_per_dof"])
+        assert ("us_per_step" in est) != ("solve_s" in est)
+    # the online filters are followed over time; the offline batch only at the end
+    assert set(summary["estimators"]["coupled"]["error_vs_time_mm"]) == {"5", "10"}
+
+
+def test_checks_judge_the_reported_values_against_the_targets(summary):
+    checks = {c["name"].split(" (")[0].split(":")[0]: c for c in summary["checks"]}
+    coupled = summary["estimators"]["coupled"]
+    largest = checks["coupled largest final error"]
+    assert largest["value"] == coupled["final_max_mm"]
+    assert largest["passed"] == (largest["value"] <= 1e3 * MAX_ERROR_TARGET)
+    cost = checks["coupled cost per predict + update, N = 4"]
+    assert cost["passed"] == (coupled["us_per_step"] <= COST_TARGET)
+    ratio = summary["estimators"]["paper"]["final_rms_mm"] / coupled["final_rms_mm"]
+    assert checks["paper / coupled final RMS error"]["value"] == pytest.approx(ratio)
+    odometry = summary["odometry"]
+    pooled = [c for c in summary["checks"] if "pooled" in c["name"]][0]
+    assert pooled["value"] == odometry["pooled"]["coupled"]
+    worst = [c for c in summary["checks"] if "worst run" in c["name"]][0]
+    assert worst["value"] == max(odometry["from_truth_ratio"]["coupled"])
+    for check in (pooled, worst):
+        assert check["passed"] == (check["value"] <= ODOMETRY_TARGET)
+    paper = [c for c in summary["checks"] if c["name"].startswith("paper case")][0]
+    assert paper["value"] == summary["paper_case"]["max_deviation"]
+
+
+def test_the_true_positions_set_the_odometry_floor(summary):
+    # dead reckoning with the true positions from the true start follows the true track to
+    # encoder quantisation; the nominal layout, 7 cm off, drifts by centimetres
+    run = summary["runs"][0]
+    alone = run["odometry_from_truth_rmse_mm"]
+    assert alone["true"] < 0.05 * alone["nominal"]
+    assert alone["true"] <= alone["coupled"] < alone["nominal"]
+
+
+def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
+    text = format_report(summary)
+    for check in summary["checks"]:
+        assert check["name"] in text
+    assert sum(line.startswith(("PASS", "FAIL")) for line in text.splitlines()) == len(
+        summary["checks"])
+    assert text.rstrip().endswith(summary["command"])
+    assert "--quick" in summary["command"]
+
+
+def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    status = main(["--seeds", "1", "--casters", "3", "--duration", "8", "--quick",
+                   "--json", str(out)])
+    data = json.loads(out.read_text())
+    assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
+    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True}
+    assert "reproduce: active-caster bench estimators" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--casters", "0"], "n_casters"),
+    (["--duration", "1"], "duration must be at least 5 s"),
+    (["--json", "/no/such/folder/out.json"], "does not exist"),
+])
+def test_bad_options_are_one_line_errors(argv, message, capsys):
+    assert cli.main(["bench", "estimators", *argv]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert captured.out == ""
