@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from train.cli import OneLineParser
+
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "estimators": ("train.bench_estimators", "accuracy vs CRLB, NEES and cost of every estimator"),
     "env": ("train.bench_env", "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
@@ -32,7 +34,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def _run_all(args: argparse.Namespace) -> int:
     status = 0
     for name, (module, _) in BENCHMARKS.items():
-        sub = argparse.ArgumentParser(prog=f"active-caster bench {name}")
+        sub = OneLineParser(prog=f"active-caster bench {name}")
         importlib.import_module(module).add_arguments(sub)
         status = max(status, int(importlib.import_module(module).run(sub.parse_args([])) or 0))
     return status

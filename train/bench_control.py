@@ -27,6 +27,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from train.cli import OneLineParser
+
 TRUE, ESTIMATED, NOMINAL = "resolved-rate/true", "resolved-rate/estimated", "resolved-rate/nominal"
 SUCCESS_TARGET = 0.99
 TIME_TOLERANCE = 0.05  # relative
@@ -142,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run as ``python -m train.bench_control``."""
-    parser = argparse.ArgumentParser(prog="active-caster bench control",
+    parser = OneLineParser(prog="active-caster bench control",
                                      description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 
+from train.cli import OneLineParser
+
 DEFAULT_CASTERS = (1, 4, 8)
 REFERENCE_ENV = "LunarLander-v3"
 
@@ -220,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run as ``python -m train.bench_env``."""
-    parser = argparse.ArgumentParser(prog="python -m train.bench_env", description=__doc__)
+    parser = OneLineParser(prog="python -m train.bench_env", description=__doc__)
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

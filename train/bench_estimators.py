@@ -46,6 +46,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from train.cli import OneLineParser
+
 if TYPE_CHECKING:
     from estimation.simulate import SimulatedRun
 
@@ -489,7 +491,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m train.bench_estimators``: the same as ``active-caster bench estimators``."""
-    parser = argparse.ArgumentParser(prog="python -m train.bench_estimators",
+    parser = OneLineParser(prog="python -m train.bench_estimators",
                                      description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

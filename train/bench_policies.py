@@ -29,6 +29,7 @@ from train.bench_control import (
     paired_times,
     print_bench,
 )
+from train.cli import OneLineParser
 
 SHIPPED = "ppo"
 SUCCESS_TARGET = 0.95
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run as ``python -m train.bench_policies``."""
-    parser = argparse.ArgumentParser(prog="active-caster bench policies",
+    parser = OneLineParser(prog="active-caster bench policies",
                                      description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 SUBCOMMANDS: dict[str, str] = {
     "calibrate": "train.calibrate_cmd",
@@ -27,8 +28,16 @@ class UsageError(Exception):
     """A problem with what the user gave (file, value, combination): one line, exit status 2."""
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors are one line on stderr and exit status 2, as the project's own:
+    ``PROG: error: MESSAGE (see PROG --help)`` instead of the usage block and the message."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="active-caster",
         description="Find where active casters sit under an object, and drive it.",
     )

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from train.cli import OneLineParser
 from train.outputs import atomic_path
 
 if TYPE_CHECKING:
@@ -58,12 +59,11 @@ def write_learning_curve(folder: Path, rows: Sequence[dict[str, str]]) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m train.curves --out F.png RUN [RUN ...]``: the curves of several runs."""
-    import argparse
     import sys
 
     from agents.run_folder import read_eval
 
-    parser = argparse.ArgumentParser(prog="python -m train.curves",
+    parser = OneLineParser(prog="python -m train.curves",
                                      description="learning curves of training runs")
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (with eval.csv)")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")

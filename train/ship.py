@@ -14,13 +14,13 @@ options of ``command.txt`` trains it again).
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 from pathlib import Path
 
 from agents.registry import MODEL_FILE, SHIPPED_POLICIES, VECNORMALIZE_FILE
 from agents.run_folder import COMMAND_FILE, CONFIG_FILE, EVAL_FILE, RunConfig, read_eval
+from train.cli import OneLineParser
 from train.curves import CURVE_FILE, write_learning_curve
 
 POLICIES = Path(__file__).resolve().parents[1] / "agents" / "policies"
@@ -57,7 +57,7 @@ def ship(run: Path, name: str, policies: Path = POLICIES) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m train.ship", description=__doc__)
+    parser = OneLineParser(prog="python -m train.ship", description=__doc__)
     parser.add_argument("run", type=Path, help="a finished training run folder")
     parser.add_argument("name", help=f"one of {', '.join(SHIPPED_POLICIES)}")
     args = parser.parse_args(argv)
