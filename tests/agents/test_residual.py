@@ -25,16 +25,6 @@ from agents.run_folder import RunConfig
 from agents.training import train
 from caster_env.config import EnvConfig
 
-TINY = """
-default:
-  n_steps: 128
-  batch_size: 64
-  n_epochs: 2
-  eval_freq: 256
-  n_eval_episodes: 2
-  checkpoint_freq: 256
-"""
-
 
 class Constant(Agent):
     def __init__(self, action: np.ndarray) -> None:
@@ -93,10 +83,10 @@ def test_the_wrapper_applies_the_correction_and_refuses_bad_actions() -> None:
 
 
 @pytest.fixture(scope="module")
-def residual_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def residual_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters) -> Path:
     folder = tmp_path_factory.mktemp("residual")
-    (folder / "tiny.yaml").write_text(TINY)
-    train(algo="ppo", timesteps=512, hyperparameters=folder / "tiny.yaml", seed=0,
+    hyper = tiny_hyperparameters(folder, episodes=2)
+    train(algo="ppo", timesteps=512, hyperparameters=hyper, seed=0,
           out=folder / "run", residual=0.2, log=lambda _: None)
     return folder / "run"
 

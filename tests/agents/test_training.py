@@ -19,33 +19,23 @@ from agents.run_folder import CHECKPOINTS, EVAL_COLUMNS, RunConfig, latest_check
 from agents.training import segment_seeds, train
 from caster_env.config import EnvConfig
 
-# 128-step rollouts: 256 timesteps are 2 PPO updates (n_envs=1) or 1 (n_envs=2)
-TINY = """
-default:
-  n_steps: 128
-  batch_size: 64
-  n_epochs: 2
-  eval_freq: 256
-  n_eval_episodes: {episodes}
-  checkpoint_freq: 256
-"""
-
-
-def tiny_file(folder: Path, episodes: int = 1) -> Path:
-    path = folder / "tiny.yaml"
-    path.write_text(TINY.format(episodes=episodes))
-    return path
-
 
 def quiet(_: str) -> None:
     pass
 
 
-def run_tiny(folder: Path, out: str, *, seed: int = 0, n_envs: int = 1, timesteps: int = 512,
-             episodes: int = 1, **options) -> Path:
-    train(algo="ppo", timesteps=timesteps, hyperparameters=tiny_file(folder, episodes),
-          n_envs=n_envs, seed=seed, out=folder / out, log=quiet, **options)
-    return folder / out
+@pytest.fixture(scope="session")
+def run_tiny(tiny_hyperparameters):
+    """``run(folder, out, ...)``: train a tiny PPO run into ``folder / out``."""
+
+    def run(folder: Path, out: str, *, seed: int = 0, n_envs: int = 1, timesteps: int = 512,
+            episodes: int = 1, **options) -> Path:
+        train(algo="ppo", timesteps=timesteps,
+              hyperparameters=tiny_hyperparameters(folder, episodes), n_envs=n_envs, seed=seed,
+              out=folder / out, log=quiet, **options)
+        return folder / out
+
+    return run
 
 
 def policy_parameters(path: Path) -> dict[str, torch.Tensor]:
@@ -58,14 +48,14 @@ def eval_rows(folder: Path) -> list[dict[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def twist_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def twist_run(tmp_path_factory: pytest.TempPathFactory, run_tiny) -> Path:
     """A finished 512-timestep PPO run in twist mode, evaluated on 2 held-out episodes."""
     folder = tmp_path_factory.mktemp("twist")
     return run_tiny(folder, "run", episodes=2, env_config={"action_mode": "twist"})
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])
-def test_the_same_seed_gives_the_same_run(tmp_path: Path, n_envs: int) -> None:
+def test_the_same_seed_gives_the_same_run(tmp_path: Path, n_envs: int, run_tiny) -> None:
     first = run_tiny(tmp_path, "a", n_envs=n_envs, timesteps=256)
     second = run_tiny(tmp_path, "b", n_envs=n_envs, timesteps=256)
     # every column but the wall time ("seconds") is the same to the last digit
@@ -174,8 +164,8 @@ def test_a_resume_keeps_the_run_config(twist_run: Path) -> None:
     assert RunConfig.read(twist_run).timesteps == 512
 
 
-def test_bad_options_leave_no_folder(tmp_path: Path) -> None:
-    hyper = tiny_file(tmp_path)
+def test_bad_options_leave_no_folder(tmp_path: Path, tiny_hyperparameters) -> None:
+    hyper = tiny_hyperparameters(tmp_path)
     cases = [({"algo": "dqn"}, "unknown algo 'dqn'"),
              ({"algo": None}, "--algo is required"),
              ({"env_config": {"mas": 3.0}}, "--env-config: unknown config key 'mas'"),
@@ -191,12 +181,13 @@ def test_bad_options_leave_no_folder(tmp_path: Path) -> None:
         assert not (tmp_path / "run").exists()
 
 
-def test_a_failure_before_the_first_checkpoint_leaves_no_folder(tmp_path: Path) -> None:
+def test_a_failure_before_the_first_checkpoint_leaves_no_folder(tmp_path: Path,
+                                                               tiny_hyperparameters) -> None:
     def fail_at_the_first_evaluation(line: str) -> None:
         if line.startswith("256 timesteps"):
             raise RuntimeError("stop")
 
     with pytest.raises(RuntimeError, match="stop"):
-        train(algo="ppo", timesteps=512, hyperparameters=tiny_file(tmp_path),
+        train(algo="ppo", timesteps=512, hyperparameters=tiny_hyperparameters(tmp_path),
               out=tmp_path / "run", log=fail_at_the_first_evaluation)
     assert not (tmp_path / "run").exists()

@@ -23,16 +23,6 @@ from caster_env.config import EnvConfig
 from train.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY_PPO = """
-default:
-  n_steps: 128
-  batch_size: 64
-  n_epochs: 2
-  eval_freq: 256
-  n_eval_episodes: 1
-  checkpoint_freq: 256
-"""
-
 def command(*args: str) -> list[str]:
     return [sys.executable, "-m", "train.cli", "train", *args]
 
@@ -43,25 +33,19 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
                           timeout=120)
 
 
-def hyper_file(folder: Path, text: str) -> Path:
-    path = folder / "hyper.yaml"
-    path.write_text(text)
-    return path
-
-
 def timesteps_of(folder: Path) -> list[int]:
     with (folder / "eval.csv").open(newline="") as file:
         return [int(row["timesteps"]) for row in csv.DictReader(file)]
 
 
 @pytest.fixture(scope="module")
-def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def ppo_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters) -> Path:
     """``train --algo ppo`` in twist mode with two subprocess envs, 512 timesteps."""
     folder = tmp_path_factory.mktemp("cli")
     out = folder / "run"
     done = run("--algo", "ppo", "--timesteps", "512", "--n-envs", "2", "--seed", "4",
                "--env-config", "action_mode=twist", "--config",
-               str(hyper_file(folder, TINY_PPO)), "--out", str(out))
+               str(tiny_hyperparameters(folder)), "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
     return out
@@ -97,12 +81,13 @@ def test_the_model_evaluates_from_the_command_line(ppo_run: Path,
 
 
 @pytest.mark.slow
-def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path,
+                                                       tiny_hyperparameters) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
     process = subprocess.Popen(
         command("--algo", "ppo", "--timesteps", "100000", "--config",
-                str(hyper_file(tmp_path, TINY_PPO)), "--out", str(out)),
+                str(tiny_hyperparameters(tmp_path)), "--out", str(out)),
         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 90
     while latest_checkpoint(out) is None and process.poll() is None:
@@ -124,8 +109,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
     assert load_policy(out / "model.zip", EnvConfig()) is not None
 
 
-def bad_inputs(tmp_path: Path) -> list[list[str]]:
-    good = str(hyper_file(tmp_path, TINY_PPO))
+def bad_inputs(tmp_path: Path, good: str) -> list[list[str]]:
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("default:\n  n_steps: 64\n n_epochs: [\n")
     not_run = tmp_path / "not-a-run"
@@ -146,8 +130,9 @@ def bad_inputs(tmp_path: Path) -> list[list[str]]:
 
 
 def test_bad_input_is_one_line_and_leaves_no_folder(tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    for args in bad_inputs(tmp_path):
+                                                    capsys: pytest.CaptureFixture[str],
+                                                    tiny_hyperparameters) -> None:
+    for args in bad_inputs(tmp_path, str(tiny_hyperparameters(tmp_path))):
         before = sorted(tmp_path.rglob("*"))
         status = main(["train", *args])
         out, err = capsys.readouterr()
