@@ -27,7 +27,7 @@ from estimation.logio import CalibrationLog
 TwistProfile = Callable[[float], FloatArray]
 """Object-frame twist ``(vx, vy, w)`` [m/s, m/s, rad/s] as a function of time [s]."""
 
-TRAJECTORIES = ("push-turning", "semicircle", "paper", "translation")
+TRAJECTORIES = ("push-turning", "swerving", "semicircle", "paper", "translation")
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,8 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
       0.6 rad/s more), speed about 0.2-0.3 m/s. The headings it sweeps are what identifies the
       casters' common offset from the pose sensor's point (with a swerve alone, heading std
       0.3 rad on some logs, that offset's bound was 1.1 mm; with the turn 0.4-0.8 mm).
+    * ``swerving``: the same swerves without the steady turn (the heading wanders and comes
+      back: 1-1.4 rad of heading span on some logs).
     * ``semicircle``: the paper's experiment (Fig. 8): forward at 0.2 m/s on a half circle over the
       whole duration.
     * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.
@@ -91,11 +93,13 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
         down = min(1.0, max(0.0, (duration - t) / ramp_time))
         return (0.5 - 0.5 * math.cos(math.pi * up)) * (0.5 - 0.5 * math.cos(math.pi * down))
 
-    if name == "push-turning":
+    if name in ("push-turning", "swerving"):
         freq = rng.uniform(0.05, 0.25, size=(3, 3))  # [Hz]
         phase = rng.uniform(0, 2 * math.pi, size=(3, 3))
         amp = np.array([[0.08, 0.05, 0.03], [0.06, 0.04, 0.02], [0.35, 0.2, 0.1]])
-        turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.08, 0.16)  # [rad/s]
+        turn = 0.0
+        if name == "push-turning":
+            turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.08, 0.16)  # [rad/s]
         mean = np.array([0.2, 0.0, turn])
 
         def profile(t: float) -> FloatArray:

@@ -1,10 +1,11 @@
 """``active-caster bench estimators``: accuracy against the Cramer-Rao bound, consistency (NEES)
 and cost of every estimator, and the project's headline estimation targets.
 
-Each run is a kinematic log (:func:`estimation.simulate.simulate_log`, "push-turning", 100 Hz
-encoders with 4096 counts/rev, pose sensor 10 Hz / 5 mm / 0.3 deg) of an object with N casters at
-the default layout of the 1.2 m x 0.8 m rectangle, misplaced by up to 7 cm. Every estimator of
-:data:`estimation.factory.ESTIMATORS` replays the same log through
+Each run is a kinematic log (:func:`estimation.simulate.simulate_log`, "push-turning" unless
+``--trajectory`` says otherwise, 100 Hz encoders with 4096 counts/rev, pose sensor 10 Hz / 5 mm /
+0.3 deg) of an object with N casters at the default layout of the 1.2 m x 0.8 m rectangle,
+misplaced by up to 7 cm. Every estimator of :data:`estimation.factory.ESTIMATORS` replays the same
+log through
 :func:`estimation.calibrate.calibrate`. Reported per estimator: largest and RMS caster position
 error at t = 5, 10, 20, 30 s (batch: at the end only), final error over ``sqrt(CRLB)`` per
 coordinate (RMS), the pooled NEES of the final positions per degree of freedom with its chi-square
@@ -70,6 +71,10 @@ TIMING_REPEATS = 3
 DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws (the paper case diverged on seed 4 while
 # its EKF carried delta rather than ln delta)
 DEFAULT_CASTERS = (3, 4, 5, 6)
+DEFAULT_TRAJECTORY = "push-turning"
+BENCH_TRAJECTORIES = ("push-turning", "swerving", "semicircle", "paper")
+"""Profiles of :func:`estimation.simulate.twist_profile` the logs may follow ("translation"
+cannot identify the positions: its CRLB is infinite)."""
 
 
 def run_estimator_bench(
@@ -77,6 +82,7 @@ def run_estimator_bench(
     n_casters: Sequence[int] = DEFAULT_CASTERS,
     duration: float = 30.0,
     quick: bool = False,
+    trajectory: str = DEFAULT_TRAJECTORY,
 ) -> dict:
     """Run the estimator benchmark.
 
@@ -85,6 +91,7 @@ def run_estimator_bench(
         n_casters: caster counts to try.
         duration: length of each log [s].
         quick: only the first seed and N = 4 (or the first N given), one timing repeat.
+        trajectory: twist profile of the logs, one of :data:`BENCH_TRAJECTORIES`.
 
     Returns:
         A JSON-ready dict: ``config``, ``command``, ``estimators`` (per name), ``crlb_std_mm``
@@ -96,13 +103,16 @@ def run_estimator_bench(
     from estimation.factory import ESTIMATORS
 
     seeds, n_casters = _check_config(seeds, n_casters, duration)
+    if trajectory not in BENCH_TRAJECTORIES:
+        raise ValueError(f"trajectory must be one of {', '.join(BENCH_TRAJECTORIES)}, "
+                         f"got {trajectory!r}")
     if quick:
         seeds, n_casters = seeds[:1], ([4] if 4 in n_casters else n_casters[:1])
     runs = [(n, seed) for n in n_casters for seed in seeds]
     records = {name: _Record() for name in ESTIMATORS}
     bound_std, independent_std, per_run = [], [], []
     for n, seed in runs:
-        run, nominal = _push_turning_run(n, seed, duration)
+        run, nominal = _bench_run(n, seed, duration, trajectory)
         bound, independent = _crlb(run)
         bound_std.append(np.sqrt(np.diag(bound)))
         independent_std.append(np.sqrt(np.diag(independent)))
@@ -126,8 +136,9 @@ def run_estimator_bench(
     paper_case = _paper_case(seeds, duration)
     odometry = _odometry_summary(per_run, [n for n, e in estimators.items() if e["available"]])
     summary = {
-        "config": {"seeds": seeds, "n_casters": n_casters, "duration": duration, "quick": quick},
-        "command": _command(seeds, n_casters, duration, quick),
+        "config": {"seeds": seeds, "n_casters": n_casters, "duration": duration, "quick": quick,
+                   "trajectory": trajectory},
+        "command": _command(seeds, n_casters, duration, quick, trajectory),
         "estimators": estimators,
         "crlb_std_mm": _spread(bound_std),
         "crlb_independent_std_mm": _spread(independent_std),
@@ -231,14 +242,15 @@ class _Record:
         }
 
 
-def _push_turning_run(n: int, seed: int, duration: float) -> tuple[SimulatedRun, np.ndarray]:
+def _bench_run(n: int, seed: int, duration: float,
+               trajectory: str = DEFAULT_TRAJECTORY) -> tuple[SimulatedRun, np.ndarray]:
     from caster_env.shapes import default_nominal, named_shape
     from estimation.kinematics import CasterGeometry
     from estimation.simulate import displaced_positions, simulate_log
 
     nominal = default_nominal(named_shape("rectangle"), n)
     true = displaced_positions(nominal, PLACEMENT_ERROR, np.random.default_rng([seed, n]))
-    run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="push-turning",
+    run = simulate_log(CasterGeometry(), true, duration=duration, trajectory=trajectory,
                        seed=1000 * n + seed)
     return run, nominal
 
@@ -282,7 +294,7 @@ def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
     from estimation.factory import make_estimator
     from estimation.kinematics import CasterGeometry
 
-    run, nominal = _push_turning_run(4, 0, duration)
+    run, nominal = _bench_run(4, 0, duration)
     log = run.log
     dts = np.concatenate([[log.t[1] - log.t[0]], np.diff(log.t)]).tolist()
     poses = [p if ok else None for p, ok in zip(log.pose, log.has_pose, strict=True)]
@@ -408,7 +420,8 @@ def format_report(summary: dict) -> str:
     config = summary["config"]
     bound, independent = summary["crlb_std_mm"], summary["crlb_independent_std_mm"]
     lines = [
-        f"estimator benchmark: {len(config['n_casters']) * len(config['seeds'])} push-turning logs "
+        f"estimator benchmark: {len(config['n_casters']) * len(config['seeds'])} "
+        f"{config['trajectory']} logs "
         f"of {config['duration']:g} s (N = {', '.join(map(str, config['n_casters']))}; seeds "
         f"{', '.join(map(str, config['seeds']))}); placement error up to "
         f"{1e3 * PLACEMENT_ERROR:g} mm",
@@ -471,6 +484,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="N", help="caster counts (default: 3 4 5 6)")
     parser.add_argument("--duration", type=float, default=30.0, metavar="S",
                         help="log length [s] (default: 30)")
+    parser.add_argument("--trajectory", choices=BENCH_TRAJECTORIES, default=DEFAULT_TRAJECTORY,
+                        help="twist profile of the logs (default: push-turning; swerving: the "
+                        "same without the steady turn, which identifies the positions less)")
     parser.add_argument("--quick", action="store_true", help="one seed, N = 4: a smoke run")
     parser.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
 
@@ -481,7 +497,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.json and not Path(args.json).resolve().parent.is_dir():
         raise OSError(f"{args.json}: folder {Path(args.json).parent} does not exist")
-    summary = run_estimator_bench(args.seeds, args.casters, args.duration, args.quick)
+    summary = run_estimator_bench(args.seeds, args.casters, args.duration, args.quick,
+                                  args.trajectory)
     if args.json:
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))
@@ -509,9 +526,12 @@ def _check_config(seeds: Sequence[int], n_casters: Sequence[int],
     return seeds, n_casters
 
 
-def _command(seeds: list[int], n_casters: list[int], duration: float, quick: bool) -> str:
+def _command(seeds: list[int], n_casters: list[int], duration: float, quick: bool,
+             trajectory: str = DEFAULT_TRAJECTORY) -> str:
     command = (f"active-caster bench estimators --seeds {' '.join(map(str, seeds))} --casters "
                f"{' '.join(map(str, n_casters))} --duration {duration:g}")
+    if trajectory != DEFAULT_TRAJECTORY:
+        command += f" --trajectory {trajectory}"
     return command + (" --quick" if quick else "")
 
 

@@ -81,8 +81,19 @@ def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
                    "--json", str(out)])
     data = json.loads(out.read_text())
     assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
-    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True}
+    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True,
+                              "trajectory": "push-turning"}
     assert "reproduce: active-caster bench estimators" in capsys.readouterr().out
+
+
+def test_another_trajectory_is_named_in_the_report_and_the_command():
+    summary = run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, quick=True,
+                                  trajectory="swerving")
+    assert summary["config"]["trajectory"] == "swerving"
+    assert summary["command"].endswith("--trajectory swerving --quick")
+    assert format_report(summary).startswith("estimator benchmark: 1 swerving logs")
+    with pytest.raises(ValueError, match="trajectory must be one of"):
+        run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, trajectory="translation")
 
 
 @pytest.mark.parametrize("argv, message", [
