@@ -18,7 +18,7 @@ from caster_env.scalar import all_finite
 from caster_env.sensors import Encoders, PoseSensor
 from caster_env.shapes import validate_casters
 from estimation.base import CasterEstimator
-from estimation.factory import make_estimator
+from estimation.factory import make_estimator, with_pose_latency
 from estimation.kinematics import FloatArray, stacked_inverse_jacobian
 from estimation.simulate import displaced_positions
 
@@ -369,11 +369,15 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     def _make_estimator(
         self, nominal: FloatArray, true: FloatArray, initial_pose: FloatArray
     ) -> CasterEstimator:
-        name = self.config.estimator
+        # the pose sensor's latency is part of its spec, like its noise: every estimator fuses a
+        # sample at the time it was captured and carries its pose to now (DelayedPose)
+        name, latency = self.config.estimator, self.config.pose_latency
         if name in ("none", "oracle"):
             fixed = nominal if name == "none" else true
-            return FixedPositionFilter(self._geometry, fixed, self._noise, initial_pose)
-        return make_estimator(name, self._geometry, nominal, self._noise, initial_pose)
+            return with_pose_latency(
+                FixedPositionFilter(self._geometry, fixed, self._noise, initial_pose), latency)
+        return make_estimator(name, self._geometry, nominal, self._noise, initial_pose,
+                              pose_latency=latency)
 
     def _observation_bounds(self) -> tuple[FloatArray, FloatArray]:
         cfg, n = self.config, self.config.n_casters

@@ -254,6 +254,11 @@ class CasterEstimator(ABC):
             ``True`` when the sample was used, ``False`` when skipped or gated out.
         """
 
+    def finish(self) -> None:
+        """The data have ended (a log's last row has been given). Nothing to do for an estimator
+        that is up to date; one that lags (:class:`estimation.latency.DelayedPose`) catches up."""
+        return None
+
     @property
     @abstractmethod
     def positions(self) -> FloatArray:

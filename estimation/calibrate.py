@@ -365,6 +365,8 @@ def _replay(
     for k in range(log.t.shape[0]):
         est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else first_dt)
         est.update(log.pose[k] if has_pose[k] else None)
+        if k == last:
+            est.finish()
         if not snapshot[k]:
             continue
         try:

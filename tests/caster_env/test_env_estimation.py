@@ -86,6 +86,23 @@ def test_clean_turning_motion_converges_to_millimetres(seed, twist):
     assert np.all(np.abs(error) <= 4.5 * final["position_std"])
 
 
+def test_a_late_pose_sensor_is_fused_at_its_capture_time():
+    # 100 ms of sensor latency is 20 mm of motion at 0.2 m/s. Fused as current, the pose would
+    # trail the object by those 20 mm (measured here: 21 mm at worst), and under a changing
+    # twist the positions with it. The env tells the estimator its sensor's latency, so the same
+    # clean motion converges as without it and the reported pose is that of now (3.0 mm)
+    twist = np.array((0.2, 0.0, -0.3))
+    infos = _run(3, 500, _true_kinematics(twist), slip_allowance=0.02, pose_latency=0.1)
+    final = infos[-1]
+    error = final["estimated_positions"] - final["true_positions"]
+    assert np.abs(error).max() <= 0.003
+    assert np.all(np.abs(error) <= 4.5 * final["position_std"])
+    poses = np.array([i["pose"] for i in infos])
+    lag = np.hypot(*(poses[5:, :2] - poses[:-5, :2]).T)  # 5 control steps: 100 ms
+    pose_error = [np.hypot(*(i["estimated_pose"] - i["pose"])[:2]) for i in infos[250:]]
+    assert min(lag[250:]) > 0.019 and max(pose_error) <= 3 * POSE_STD
+
+
 def test_driving_with_the_estimate_ends_closer_to_the_truth_than_nominal():
     """Closed loop: resolved-rate/estimated drives with the online estimate while its casters
     swing from random start angles and fight over the still-wrong positions. The slip allowance

@@ -1,0 +1,151 @@
+"""Pose samples that arrive late: any estimator run ``latency`` behind, its pose carried to now.
+
+A pose sensor (a camera and its image processing, a laser scanner and its scan matching) reports
+the pose of the instant it captured, ``latency`` seconds before the sample reaches the log or the
+filter. Fused as the current pose, it drags the estimate back along the motion by speed x latency
+(12 mm at 0.25 m/s and 50 ms, against a 5 mm sensor), and the caster positions with it.
+
+:class:`DelayedPose` wraps an estimator and keeps it ``latency`` behind the newest encoder row,
+the usual "filter behind, predict ahead" scheme:
+
+* encoder rows wait in a queue until they are ``latency`` old, then go to the inner estimator;
+* a sample arriving at ``t`` is the pose of ``t - latency``: it goes to the inner estimator right
+  after the first row at or after that instant, carried over the gap (less than one row) with the
+  inner estimator's twist (eq. (4)); so every sample is fused at the time it shows;
+* positions, their covariance, ``x``, ``P``, NIS and counters are the inner estimator's (the
+  casters do not move);
+* :attr:`~DelayedPose.pose` is the inner estimator's pose carried to now through the queued rows
+  by least-squares odometry with the current positions (eq. (1) inverted, eq. (4)), and
+  :attr:`~DelayedPose.twist` the odometry twist of the newest row.
+
+:meth:`~DelayedPose.finish` (called by :func:`estimation.calibrate.calibrate` at a log's last
+row) feeds the rows still queued, so an offline calibration uses every sample.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.base import CasterEstimator
+from estimation.kinematics import (
+    FloatArray,
+    encoder_rates,
+    integrate_pose,
+    twist_from_joint_rates,
+    wrap_angle,
+)
+
+_EPS = 1e-9  # [s] rows and samples within this of an instant count as at it
+
+
+class DelayedPose:
+    """An estimator fed ``latency`` late, with its pose and twist brought to the present.
+
+    It has the interface of :class:`~estimation.base.CasterEstimator` (and is registered as one):
+    what it does not define is the inner estimator's.
+
+    Args:
+        inner: a fresh estimator.
+        latency: age of every pose sample when it arrives [s], finite and >= 0.
+    """
+
+    def __init__(self, inner: CasterEstimator, latency: float) -> None:
+        if isinstance(latency, bool) or not isinstance(latency, (int, float, np.floating)) or \
+                not (math.isfinite(latency) and latency >= 0):
+            raise ValueError(f"pose latency must be a finite number of seconds >= 0, "
+                             f"got {latency!r}")
+        self.inner = inner
+        self.latency = float(latency)
+        self._now = 0.0  # [s] time of the newest row, the first row at 0
+        self._rows: deque[tuple[float, FloatArray, float]] = deque()  # (t, reading, dt) queued
+        self._samples: deque[tuple[float, FloatArray]] = deque()  # (capture time, pose) queued
+        self._fed: FloatArray | None = None  # newest reading the inner estimator has
+        self._seen_first = False
+
+    def __getattr__(self, name: str) -> Any:
+        # only called for what this class does not define: the inner estimator's views
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def predict(self, encoders: ArrayLike, dt: float) -> None:
+        """Queue one encoder row (checked now); rows ``latency`` old go to the inner estimator
+        in :meth:`update`."""
+        reading = self.inner.check_encoders(encoders)
+        if self._seen_first:
+            self._now += self.inner.check_dt(dt)
+        self._seen_first = True
+        self._rows.append((self._now, reading, float(dt)))
+
+    def update(self, pose: ArrayLike | None) -> bool:
+        """Queue a pose sample (the pose of ``latency`` ago) and feed the inner estimator what is
+        old enough. Returns whether a sample was queued (the gate decides later)."""
+        if pose is not None:
+            self._samples.append((self._now - self.latency, self.inner.check_pose(pose)))
+        self._feed(self._now - self.latency)
+        return pose is not None
+
+    def finish(self) -> None:
+        """No more rows are coming (a log's end): feed the queued rows and the samples they
+        cover; a sample captured after the last row is dropped."""
+        self._feed(math.inf)
+        self._samples.clear()
+
+    def _feed(self, until: float) -> None:
+        inner = self.inner
+        while self._rows and self._rows[0][0] <= until + _EPS:
+            t, reading, dt = self._rows.popleft()
+            inner.predict(reading, dt)
+            self._fed = reading
+            given = False
+            while self._samples and self._samples[0][0] <= t + _EPS:
+                captured, z = self._samples.popleft()
+                gap = t - captured
+                if gap > _EPS:
+                    twist = inner.twist
+                    z = integrate_pose(z, np.where(np.isfinite(twist), twist, 0.0), gap)
+                inner.update(z)
+                given = True
+            if not given:
+                inner.update(None)
+
+    @property
+    def pose(self) -> FloatArray:
+        """World pose now: the inner estimator's, dead-reckoned through the queued rows."""
+        pose = self.inner.pose
+        if not np.all(np.isfinite(pose)):
+            return pose
+        previous = self._fed
+        positions = self.inner.positions
+        for _, reading, dt in self._rows:
+            if previous is not None:
+                pose = integrate_pose(pose, self._odometry(previous, reading, dt, positions), dt)
+            previous = reading
+        pose = np.array(pose, dtype=float)
+        pose[2] = wrap_angle(pose[2])
+        return pose
+
+    @property
+    def twist(self) -> FloatArray:
+        """Object-frame odometry twist of the newest row with the current positions (the inner
+        estimator's own when no row is queued)."""
+        if not self._rows:
+            return self.inner.twist
+        previous = self._rows[-2][1] if len(self._rows) > 1 else self._fed
+        if previous is None:
+            return np.zeros(3)
+        _, reading, dt = self._rows[-1]
+        return self._odometry(previous, reading, dt, self.inner.positions)
+
+    def _odometry(self, previous: FloatArray, reading: FloatArray, dt: float,
+                  positions: FloatArray) -> FloatArray:
+        rates, phi = encoder_rates(previous, reading, dt, self.inner.noise.steering_offset)
+        return twist_from_joint_rates(self.inner.geometry, positions, phi, rates)
+
+
+CasterEstimator.register(DelayedPose)

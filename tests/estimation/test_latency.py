@@ -1,0 +1,122 @@
+"""Late pose samples: the estimator fuses each at its capture time and reports the pose of now."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from estimation.calibrate import calibrate
+from estimation.factory import make_estimator, with_pose_latency
+from estimation.latency import DelayedPose
+from estimation.logio import CalibrationLog
+
+GEOMETRY_NOMINAL = ((0.5, 0.3), (-0.5, 0.3), (-0.5, -0.3), (0.5, -0.3))  # conftest's NOMINAL4
+
+
+def lagged(log: CalibrationLog, rows: int) -> CalibrationLog:
+    """The log as a sensor ``rows`` encoder rows late writes it: each sample in the row it arrives
+    in; the last ``rows`` rows' samples never arrive."""
+    pose = np.full_like(log.pose, np.nan)
+    pose[rows:] = log.pose[:-rows]
+    return replace(log, pose=pose)
+
+
+def arriving(log: CalibrationLog, rows: int) -> CalibrationLog:
+    """The same samples at their capture rows, without the ones that never arrive."""
+    pose = log.pose.copy()
+    pose[-rows:] = np.nan
+    return replace(log, pose=pose)
+
+
+def test_a_sample_late_by_whole_rows_is_fused_exactly_where_it_was_captured(sim):
+    # the lagging filter sees the same numbers in the same order as one given every sample at
+    # its own row: the same estimate to rounding
+    run, rows = sim(0), 7
+    dt = float(run.log.t[1] - run.log.t[0])
+    late = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL, pose_latency=rows * dt)
+    reference = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL)
+    a = calibrate(lagged(run.log, rows), run_geometry(), GEOMETRY_NOMINAL, estimator=late)
+    b = calibrate(arriving(run.log, rows), run_geometry(), GEOMETRY_NOMINAL, estimator=reference)
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-12)
+    np.testing.assert_allclose(a.position_std, b.position_std, atol=1e-12)
+
+
+def test_an_uncompensated_latency_biases_the_positions_and_a_known_one_does_not(sim):
+    # 100 ms at ~0.25 m/s puts every sample ~25 mm behind: five sensor sigmas
+    run, rows = sim(1), 10
+    dt = float(run.log.t[1] - run.log.t[0])
+    log = lagged(run.log, rows)
+    naive = calibrate(log, run_geometry(), GEOMETRY_NOMINAL, "coupled")
+    known = calibrate(log, run_geometry(), GEOMETRY_NOMINAL,
+                      make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL,
+                                     pose_latency=rows * dt))
+    error = np.abs(known.positions - run.true_positions)
+    assert np.all(error <= 4 * known.position_std)
+    assert np.abs(naive.positions - run.true_positions).max() > 3 * error.max()
+
+
+def test_a_latency_between_rows_is_carried_over_by_the_twist(sim):
+    # 55 ms: each sample lands 5 ms before a row and is carried forward with the filter's twist;
+    # the result must be as good as with the latency a whole number of rows
+    run = sim(2)
+    t, true = run.log.t, run.true_pose.copy()
+    true[:, 2] = np.unwrap(true[:, 2])
+    latency = 0.055
+    rows = np.flatnonzero(run.log.has_pose)
+    pose = np.full_like(run.log.pose, np.nan)
+    noise = run.log.pose[rows] - run.true_pose[rows]
+    noise[:, 2] = (noise[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    arrive = rows[t[rows] + latency <= t[-1]]
+    for j, k in zip(arrive, np.searchsorted(t, t[arrive] + latency - 1e-9), strict=True):
+        captured = t[j]
+        pose[k] = [np.interp(captured, t, true[:, c]) for c in range(3)] + noise[rows == j][0]
+    log = replace(run.log, pose=pose)
+    est = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL, pose_latency=latency)
+    result = calibrate(log, run_geometry(), GEOMETRY_NOMINAL, est)
+    assert np.all(np.abs(result.positions - run.true_positions) <= 4 * result.position_std)
+
+
+def test_the_pose_is_brought_to_the_present(sim):
+    # stop half way, while the object moves: the inner filter is 200 ms behind, the reported
+    # pose is not
+    run, rows = sim(0), 20
+    dt = float(run.log.t[1] - run.log.t[0])
+    half = run.log.t.size // 2
+    short = lagged(run.log, rows)
+    short = CalibrationLog(t=short.t[:half], encoders=short.encoders[:half],
+                           pose=short.pose[:half])
+    est = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL, pose_latency=rows * dt)
+    for k in range(half):
+        est.predict(short.encoders[k], dt)
+        est.update(None if np.isnan(short.pose[k, 0]) else short.pose[k])
+    now, behind = run.true_pose[half - 1], run.true_pose[half - 1 - rows]
+    assert np.hypot(*(now[:2] - behind[:2])) > 0.015  # it moved 2 cm meanwhile
+    # within the filter's own pose error (~1 mm after 10 s of fusing a 5 mm sensor at 10 Hz)
+    assert np.hypot(*(est.pose[:2] - now[:2])) < 0.002
+    assert np.hypot(*(est.inner.pose[:2] - behind[:2])) < 0.002
+    # one row's odometry twist: encoder quantisation over 10 ms, ~2 mm/s and ~5 mrad/s
+    np.testing.assert_allclose(est.twist, run.true_twist[half - 1], atol=0.01)
+
+
+def test_the_views_are_the_inner_estimators():
+    inner = make_estimator("paper", run_geometry(), GEOMETRY_NOMINAL)
+    est = DelayedPose(inner, 0.05)
+    assert est.positions is not None and est.name == "paper" and est.n_casters == 4
+    np.testing.assert_array_equal(est.P, inner.P)
+    assert est.rejected == 0 and est.online
+
+
+def test_no_latency_is_the_estimator_itself_and_a_bad_one_is_refused():
+    inner = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL)
+    assert with_pose_latency(inner, 0.0) is inner
+    for bad in (-0.01, float("nan"), float("inf"), True, "0.1"):
+        with pytest.raises(ValueError, match="pose latency"):
+            make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL, pose_latency=bad)
+
+
+def run_geometry():
+    from estimation.kinematics import CasterGeometry
+
+    return CasterGeometry()
