@@ -24,6 +24,7 @@ from estimation.kinematics import (
     integrate_pose,
     module_motion,
     twist_from_joint_rates,
+    wrap_angle,
 )
 from estimation.logio import CalibrationLog, check_log
 
@@ -200,6 +201,56 @@ def calibrate(
         rejected_poses=int(est.rejected),
         warnings=tuple(warnings),
     )
+
+
+def at_capture_times(log: CalibrationLog, latency: float) -> tuple[CalibrationLog, int]:
+    """The log with every pose sample moved back to the instant it was captured.
+
+    A pose sensor's sample reaches the log ``latency`` seconds after its capture, in a later row
+    than the motion it shows. Each sample is put at ``t - latency``: in the row at that time, or
+    in a new row there whose encoder readings are interpolated linearly between the two around
+    it (steering angles along the shorter arc). Offline, every sample is then fused at its own
+    time by any estimator, and the odometry check compares like with like. (Online, where the
+    next rows are not known yet, :class:`estimation.latency.DelayedPose` does the same.)
+
+    Args:
+        log: the recorded run.
+        latency: age of every pose sample when it was logged [s], finite and >= 0.
+
+    Returns:
+        The new log, and how many samples were left out because they were captured before the
+        first row.
+    """
+    if isinstance(latency, bool) or not isinstance(latency, (int, float, np.floating)) or \
+            not (math.isfinite(latency) and latency >= 0):
+        raise ValueError(f"pose latency must be a finite number of seconds >= 0, got {latency!r}")
+    if latency == 0:
+        return log, 0
+    eps = 1e-9  # [s]
+    t = log.t
+    rows = np.flatnonzero(log.has_pose)
+    captured = t[rows] - latency
+    keep = captured >= t[0] - eps
+    dropped = int(np.count_nonzero(~keep))
+    rows, captured = rows[keep], captured[keep]
+    at = np.clip(np.searchsorted(t, captured - eps), 0, t.size - 1)  # first row at or after
+    on_row = np.abs(t[at] - captured) <= eps
+    new_t = captured[~on_row]
+    after = np.searchsorted(t, new_t)  # t[after - 1] < new_t < t[after]
+    fraction = (new_t - t[after - 1]) / (t[after] - t[after - 1])
+    start, step = log.encoders[after - 1], log.encoders[after] - log.encoders[after - 1]
+    step[:, 2::3] = wrap_angle(step[:, 2::3])
+    inserted = start + fraction[:, None] * step
+    inserted[:, 2::3] = wrap_angle(inserted[:, 2::3])
+    t_all = np.concatenate([t, new_t])
+    pose = np.full((t_all.size, 3), np.nan)
+    target = at.copy()
+    target[~on_row] = t.size + np.arange(new_t.size)
+    pose[target] = log.pose[rows]
+    order = np.argsort(t_all, kind="stable")
+    shifted = CalibrationLog(t=t_all[order], encoders=np.vstack([log.encoders, inserted])[order],
+                             pose=pose[order])
+    return shifted, dropped
 
 
 def dead_reckon(

@@ -2,7 +2,8 @@
 
 ::
 
-    active-caster calibrate LOG.csv --geometry GEOM.toml [--estimator NAME] [--json] [--plot OUT]
+    active-caster calibrate LOG.csv --geometry GEOM.toml [--estimator NAME] [--pose-latency S]
+                            [--json] [--plot OUT]
     active-caster calibrate --example [--json] [--plot OUT]
 
 Prints a table of nominal vs estimated positions with their uncertainty, the odometry check of the
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,6 +41,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="calibrate the bundled example log (no LOG or --geometry)")
     parser.add_argument("--estimator", metavar="NAME",
                         help="coupled (default), paper, decentralized or batch")
+    parser.add_argument("--pose-latency", type=float, default=0.0, metavar="S",
+                        help="age of each pose sample when it was logged [s]: it is fused at "
+                        "the time it was captured (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument("--plot", metavar="OUT.png",
                         help="write a figure (format from the extension: png, pdf, svg...)")
@@ -47,7 +52,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check every argument, calibrate, write the figure, print the report."""
-    from estimation.calibrate import calibrate, plot
+    from estimation.calibrate import at_capture_times, calibrate, plot
     from estimation.factory import DEFAULT_ESTIMATOR, ESTIMATORS
     from estimation.logio import read_geometry, read_log
 
@@ -55,10 +60,18 @@ def run(args: argparse.Namespace) -> int:
     estimator = args.estimator or DEFAULT_ESTIMATOR
     if estimator not in ESTIMATORS:
         raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if not (math.isfinite(args.pose_latency) and args.pose_latency >= 0):
+        raise UsageError(f"--pose-latency must be a finite number of seconds >= 0, got "
+                         f"{args.pose_latency:g}")
     plot_format = _plot_format(args.plot) if args.plot else None
     geometry, nominal = read_geometry(geometry_path)
     log = read_log(log_path, n_casters=nominal.shape[0])
+    log, dropped = at_capture_times(log, args.pose_latency)
     result = calibrate(log, geometry, nominal, estimator=estimator)
+    if dropped:
+        result = replace(result, warnings=(*result.warnings, (
+            f"{dropped} pose sample(s) captured before the first encoder row "
+            f"(--pose-latency {args.pose_latency:g} s) left out")))
     if args.plot:
         from train.outputs import atomic_path
 

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from estimation.calibrate import calibrate
+from estimation.calibrate import at_capture_times, calibrate, odometry_rmse
 from estimation.factory import make_estimator, with_pose_latency
 from estimation.latency import DelayedPose
 from estimation.logio import CalibrationLog
@@ -28,6 +28,20 @@ def arriving(log: CalibrationLog, rows: int) -> CalibrationLog:
     pose = log.pose.copy()
     pose[-rows:] = np.nan
     return replace(log, pose=pose)
+
+
+def late(run, latency: float) -> CalibrationLog:
+    """The log as a sensor ``latency`` late writes it, each row's sample showing the (true) pose
+    of ``latency`` before that row, with the sample's own noise."""
+    t, true = run.log.t, run.true_pose.copy()
+    true[:, 2] = np.unwrap(true[:, 2])
+    rows = np.flatnonzero(run.log.has_pose)
+    noise = run.log.pose[rows] - run.true_pose[rows]
+    noise[:, 2] = (noise[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    pose = np.full_like(run.log.pose, np.nan)
+    captured = np.maximum(t[rows] - latency, t[0])
+    pose[rows] = np.column_stack([np.interp(captured, t, true[:, c]) for c in range(3)]) + noise
+    return replace(run.log, pose=pose)
 
 
 def test_a_sample_late_by_whole_rows_is_fused_exactly_where_it_was_captured(sim):
@@ -60,21 +74,9 @@ def test_an_uncompensated_latency_biases_the_positions_and_a_known_one_does_not(
 def test_a_latency_between_rows_is_carried_over_by_the_twist(sim):
     # 55 ms: each sample lands 5 ms before a row and is carried forward with the filter's twist;
     # the result must be as good as with the latency a whole number of rows
-    run = sim(2)
-    t, true = run.log.t, run.true_pose.copy()
-    true[:, 2] = np.unwrap(true[:, 2])
-    latency = 0.055
-    rows = np.flatnonzero(run.log.has_pose)
-    pose = np.full_like(run.log.pose, np.nan)
-    noise = run.log.pose[rows] - run.true_pose[rows]
-    noise[:, 2] = (noise[:, 2] + np.pi) % (2 * np.pi) - np.pi
-    arrive = rows[t[rows] + latency <= t[-1]]
-    for j, k in zip(arrive, np.searchsorted(t, t[arrive] + latency - 1e-9), strict=True):
-        captured = t[j]
-        pose[k] = [np.interp(captured, t, true[:, c]) for c in range(3)] + noise[rows == j][0]
-    log = replace(run.log, pose=pose)
+    run, latency = sim(2), 0.055
     est = make_estimator("coupled", run_geometry(), GEOMETRY_NOMINAL, pose_latency=latency)
-    result = calibrate(log, run_geometry(), GEOMETRY_NOMINAL, est)
+    result = calibrate(late(run, latency), run_geometry(), GEOMETRY_NOMINAL, est)
     assert np.all(np.abs(result.positions - run.true_positions) <= 4 * result.position_std)
 
 
@@ -120,3 +122,59 @@ def run_geometry():
     from estimation.kinematics import CasterGeometry
 
     return CasterGeometry()
+
+
+def test_offline_a_whole_row_latency_puts_each_sample_back_in_its_capture_row(sim):
+    run, rows = sim(0), 7
+    dt = float(run.log.t[1] - run.log.t[0])
+    shifted, dropped = at_capture_times(lagged(run.log, rows), rows * dt)
+    reference = arriving(run.log, rows)
+    assert dropped == 0
+    np.testing.assert_array_equal(shifted.t, reference.t)
+    np.testing.assert_array_equal(shifted.encoders, reference.encoders)
+    np.testing.assert_array_equal(shifted.pose, reference.pose)
+
+
+def test_offline_a_latency_between_rows_adds_interpolated_rows_and_finds_the_casters(sim):
+    run, latency = sim(1), 0.055
+    dt = float(run.log.t[1] - run.log.t[0])
+    log = late(run, latency)
+    shifted, dropped = at_capture_times(log, latency)
+    # every sample was captured 5 ms before a row: one new row each; the one of row 0 was
+    # captured before the log began
+    new = np.setdiff1d(shifted.t, log.t)
+    assert dropped == 1 and new.size == int(shifted.has_pose.sum()) == log.has_pose.sum() - 1
+    np.testing.assert_allclose(np.diff(shifted.t).min(), 0.5 * dt)  # halfway between rows
+    # a reading between two rows lies between them
+    inside = np.flatnonzero(np.isin(shifted.t, new))
+    low, high = shifted.encoders[inside - 1], shifted.encoders[inside + 1]
+    np.testing.assert_allclose(shifted.encoders[inside][:, 0::3], 0.5 * (low + high)[:, 0::3],
+                               atol=1e-12)
+    result = calibrate(shifted, run_geometry(), GEOMETRY_NOMINAL)
+    assert np.all(np.abs(result.positions - run.true_positions) <= 4 * result.position_std)
+    # compared at the capture times, odometry with the true positions is back to the sensor's
+    # noise, as on the log without latency
+    on_time = calibrate(run.log, run_geometry(), GEOMETRY_NOMINAL)
+    assert odometry_rmse(shifted, run_geometry(), run.true_positions) == pytest.approx(
+        odometry_rmse(run.log, run_geometry(), run.true_positions), rel=0.3)
+    assert on_time.odometry_rmse_nominal > 2 * result.odometry_rmse_estimated
+
+
+def test_offline_samples_captured_before_the_log_are_counted_and_steering_wraps():
+    # one caster; its steering crosses +-pi between the first two rows
+    nan = np.nan
+    log = CalibrationLog(
+        t=np.array([0.0, 0.01, 0.02, 0.03]),
+        encoders=np.array([[0.0, 0.0, np.pi - 0.01], [0.1, 0.2, -np.pi + 0.03],
+                           [0.2, 0.4, -np.pi + 0.05], [0.3, 0.6, -np.pi + 0.07]]),
+        pose=np.array([[0.0, 0.0, 0.0], [nan, nan, nan], [1.0, 2.0, 0.5], [nan, nan, nan]]))
+    shifted, dropped = at_capture_times(log, 0.015)
+    # row 0's sample was captured before the log; row 2's at 5 ms, halfway into a new row
+    assert dropped == 1
+    np.testing.assert_allclose(shifted.t, [0.0, 0.005, 0.01, 0.02, 0.03])
+    np.testing.assert_allclose(shifted.encoders[1], [0.05, 0.1, -np.pi + 0.01])  # through pi
+    np.testing.assert_array_equal(shifted.has_pose, [False, True, False, False, False])
+    np.testing.assert_array_equal(shifted.pose[1], [1.0, 2.0, 0.5])
+    assert at_capture_times(log, 0.0) == (log, 0)
+    with pytest.raises(ValueError, match="pose latency"):
+        at_capture_times(log, -0.1)

@@ -57,6 +57,32 @@ def test_json_is_one_object_matching_the_truth(capsys: pytest.CaptureFixture[str
     assert doc["odometry_rmse"]["estimated"] < doc["odometry_rmse"]["nominal"]
 
 
+def test_a_late_pose_sensor_is_calibrated_at_its_capture_times(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the example's samples written 3 rows (60 ms at 50 Hz) after their capture, as a sensor
+    # with that latency logs them
+    pose_columns = [HEADER.index(c) for c in ("x", "y", "Phi")]
+    table = [line.split(",") for line in LOG_LINES]
+    late = [row[:] for row in table]
+    for k in range(1, len(table)):
+        for j in pose_columns:
+            late[k][j] = table[k - 3][j] if k > 3 else ""
+    path = tmp_path / "late.csv"
+    path.write_text("\n".join(",".join(row) for row in late) + "\n")
+    truth = np.array(example_truth()["true_positions"])
+    args = [str(path), "--geometry", str(EXAMPLE_GEOMETRY), "--json"]
+    status, out, _ = run_cli([*args, "--pose-latency", "0.06"], capsys)
+    doc = json.loads(out)
+    error = np.abs(np.array(doc["positions"]) - truth)
+    assert status == 0 and np.all(error < 5 * np.array(doc["position_std"]) + 1e-3)
+    _, naive, _ = run_cli(args, capsys)
+    assert np.abs(np.array(json.loads(naive)["positions"]) - truth).max() > 2 * error.max()
+    # the last 3 rows' samples would arrive after the log and are not in it; none was captured
+    # before its first row
+    assert not any("left out" in w for w in doc["warnings"])
+
+
 def test_plot_is_written_atomically(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out_png = tmp_path / "calibration.png"
     status, out, _ = run_cli([str(EXAMPLE_LOG), "--geometry", str(EXAMPLE_GEOMETRY), "--plot",
@@ -210,6 +236,10 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path], list[str]], list[str]]] = {
                           ["--estimator must be one of", "coupled", "'kalman'"]),
     "plot folder missing": (lambda d: ["--example", "--plot", str(d / "nowhere" / "c.png")],
                             ["--plot", "nowhere", "does not exist"]),
+    "negative latency": (lambda d: ["--example", "--pose-latency", "-0.05"],
+                         ["--pose-latency must be", ">= 0", "-0.05"]),
+    "infinite latency": (lambda d: ["--example", "--pose-latency", "inf"],
+                         ["--pose-latency must be", "finite", "inf"]),
     "plot format": (lambda d: ["--example", "--plot", str(d / "c.xyz")],
                     ["--plot", "unknown image format '.xyz'"]),
 }
