@@ -125,7 +125,9 @@ class EnvConfig:
         counts_per_rev: encoder resolution [counts/rev].
         pose_rate: external pose sensor rate [Hz], at most the control rate.
         pose_position_std [m], pose_heading_std [rad]: Gaussian noise of the pose sensor.
-        pose_latency: age of a pose sample when it arrives [s].
+        pose_latency: age of a pose sample when it arrives [s]. The estimator knows it, as it
+            knows the noise: it fuses each sample at its capture time and carries its pose to
+            the present (:class:`estimation.latency.DelayedPose`).
         pose_dropout: chance a due sample is missing. pose_outlier: chance it is a gross error
             of about ``pose_outlier_scale`` [m].
 
