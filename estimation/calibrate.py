@@ -26,6 +26,7 @@ from estimation.kinematics import (
     twist_from_joint_rates,
     wrap_angle,
 )
+from estimation.latency import check_latency
 from estimation.logio import CalibrationLog, check_log
 
 MIN_EXCITATION = 0.5  # [rad]
@@ -221,10 +222,7 @@ def at_capture_times(log: CalibrationLog, latency: float) -> tuple[CalibrationLo
         The new log, and how many samples were left out because they were captured before the
         first row.
     """
-    if isinstance(latency, bool) or not isinstance(latency, (int, float, np.floating)) or \
-            not (math.isfinite(latency) and latency >= 0):
-        raise ValueError(f"pose latency must be a finite number of seconds >= 0, got {latency!r}")
-    if latency == 0:
+    if check_latency(latency) == 0:
         return log, 0
     eps = 1e-9  # [s]
     t = log.t

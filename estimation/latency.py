@@ -43,6 +43,15 @@ from estimation.kinematics import (
 _EPS = 1e-9  # [s] rows and samples within this of an instant count as at it
 
 
+def check_latency(latency: float) -> float:
+    """A pose latency as a float [s], else ``ValueError``: finite and >= 0."""
+    if isinstance(latency, bool) or not isinstance(latency, (int, float, np.floating)) or \
+            not (math.isfinite(latency) and latency >= 0):
+        raise ValueError(f"pose latency must be a finite number of seconds >= 0, "
+                         f"got {latency!r}")
+    return float(latency)
+
+
 class DelayedPose:
     """An estimator fed ``latency`` late, with its pose and twist brought to the present.
 
@@ -55,12 +64,8 @@ class DelayedPose:
     """
 
     def __init__(self, inner: CasterEstimator, latency: float) -> None:
-        if isinstance(latency, bool) or not isinstance(latency, (int, float, np.floating)) or \
-                not (math.isfinite(latency) and latency >= 0):
-            raise ValueError(f"pose latency must be a finite number of seconds >= 0, "
-                             f"got {latency!r}")
         self.inner = inner
-        self.latency = float(latency)
+        self.latency = check_latency(latency)
         self._now = 0.0  # [s] time of the newest row, the first row at 0
         self._rows: deque[tuple[float, FloatArray, float]] = deque()  # (t, reading, dt) queued
         self._samples: deque[tuple[float, FloatArray]] = deque()  # (capture time, pose) queued
