@@ -26,19 +26,22 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from estimation.base import CasterEstimator
 from estimation.kinematics import (
+    CasterGeometry,
     FloatArray,
     encoder_rates,
     integrate_pose,
     twist_from_joint_rates,
     wrap_angle,
 )
+from estimation.logio import CalibrationLog
 
 _EPS = 1e-9  # [s] rows and samples within this of an instant count as at it
 
@@ -154,3 +157,107 @@ class DelayedPose:
 
 
 CasterEstimator.register(DelayedPose)
+
+
+@dataclass(frozen=True)
+class LatencyEstimate:
+    """Outcome of :func:`estimate_latency`.
+
+    Attributes:
+        latency: the pose sensor's delay behind the encoders [s] (negative: it leads them).
+        std: its standard deviation [s]: the fit's, linearised at the estimate (small only
+            when the yaw rate changed: see :func:`estimate_latency`).
+        yaw_scale: encoder heading / sensor heading - 1 (tyre creep, a wrong wheel radius).
+        heading_rms: RMS heading residual of the samples used [rad], about the sensor's noise.
+        used: pose samples in the fit; the others were rejected as outliers.
+    """
+
+    latency: float
+    std: float
+    yaw_scale: float
+    heading_rms: float
+    used: int
+
+
+LATENCY_STEP = 0.001  # [s] grid step of the search, refined by a parabola
+RATE_WINDOW = 0.05  # [s] half-width of the central difference giving the yaw rate
+
+
+def estimate_latency(
+    log: CalibrationLog,
+    geometry: CasterGeometry,
+    max_latency: float = 0.3,
+) -> LatencyEstimate:
+    """How late the pose samples are, from the log itself: the sensor's heading against the
+    encoders' heading, which needs no caster position.
+
+    Each module's own encoders tell the object's heading up to a constant:
+    ``Phi = r (theta_L - theta_R) / (2 d) - phi`` (DESIGN.md section 3, integrated: it telescopes,
+    so quantisation does not accumulate). The median over the modules (a slipping module is
+    outvoted) is compared with the sensor's heading samples, ``Phi_s(t_k) = c + (1 + s) Phi(t_k -
+    latency) + noise``, fitted by least squares in ``(c, s)`` for every latency on a grid from
+    ``-max_latency`` to ``max_latency`` and refined by a parabola. A constant yaw rate cannot tell
+    a delay from a heading offset: the information is in the changes of the yaw rate (with
+    0.2 rad/s of swerve and 0.3 deg of sensor noise, ~1-2 ms over 300 samples).
+
+    Args:
+        log: the recorded run, pose samples in the rows they were logged in.
+        geometry: caster dimensions.
+        max_latency: largest delay searched either way [s].
+
+    Returns:
+        The estimate; ``ValueError`` when the log cannot tell (fewer than 10 pose samples, or
+        a yaw rate too steady to separate a delay from an offset).
+    """
+    if not (math.isfinite(max_latency) and max_latency > 0):
+        raise ValueError(f"max_latency must be positive and finite, got {max_latency!r}")
+    t = log.t
+    rows = np.flatnonzero(log.has_pose)
+    if rows.size < 10:
+        raise ValueError(f"{rows.size} pose samples: at least 10 are needed to estimate the "
+                         f"pose latency")
+    enc = log.encoders.reshape(t.size, log.n_casters, 3)
+    own = (geometry.wheel_radius * (enc[..., 0] - enc[..., 1]) / (2.0 * geometry.half_track)
+           - np.unwrap(enc[..., 2], axis=0))
+    heading = np.median(own - own[0], axis=1)  # [rad] encoders' heading, up to a constant
+    sensed = np.unwrap(log.pose[rows, 2])
+
+    def fit(latency: float, keep: NDArray[np.bool_]) -> tuple[float, FloatArray, FloatArray]:
+        """Sum of squared residuals over ``keep``, all residuals, and ``(c, s)``."""
+        at = np.interp(t[rows] - latency, t, heading)
+        design = np.column_stack([np.ones(rows.size), at])
+        coef, *_ = np.linalg.lstsq(design[keep], sensed[keep] - at[keep], rcond=None)
+        residual = sensed - at - design @ coef
+        return float(np.sum(residual[keep] ** 2)), residual, coef
+
+    grid = np.arange(-max_latency, max_latency + 0.5 * LATENCY_STEP, LATENCY_STEP)
+    keep = np.ones(rows.size, dtype=bool)
+    for _ in range(2):  # find the outliers at the best delay, then search again without them
+        costs = np.array([fit(latency, keep)[0] for latency in grid])
+        best = int(np.argmin(costs))
+        _, residual, _ = fit(float(grid[best]), keep)
+        spread = 1.4826 * np.median(np.abs(residual[keep] - np.median(residual[keep])))
+        keep = np.abs(residual - np.median(residual[keep])) <= 5.0 * max(spread, 1e-12)
+    costs = np.array([fit(latency, keep)[0] for latency in grid])
+    best = int(np.clip(np.argmin(costs), 1, grid.size - 2))
+    c_m, c_0, c_p = costs[best - 1: best + 2]
+    curvature = (c_m - 2.0 * c_0 + c_p) / LATENCY_STEP**2  # d^2 cost / d latency^2
+    if not curvature > 0:
+        raise ValueError("the log's yaw rate is too steady to tell a pose latency from a heading "
+                         "offset: turn back and forth while recording")
+    shift = 0.5 * LATENCY_STEP * (c_m - c_p) / (c_m - 2.0 * c_0 + c_p)
+    latency = float(grid[best] + shift)
+    cost, residual, coef = fit(latency, keep)
+    used = int(keep.sum())
+    variance = cost / max(used - 3, 1)
+    # linearised: d Phi_s / d latency = -(1 + s) w(t_k - latency), w over +-RATE_WINDOW; the
+    # delay's variance is that of its column once the offset and the scale are fitted too
+    before = t[rows][keep] - latency
+    rate = (np.interp(before + RATE_WINDOW, t, heading)
+            - np.interp(before - RATE_WINDOW, t, heading)) / (2.0 * RATE_WINDOW)
+    design = np.column_stack([np.ones(used), np.interp(before, t, heading),
+                              -(1.0 + coef[1]) * rate])
+    covariance = variance * np.linalg.pinv(design.T @ design)
+    return LatencyEstimate(latency=latency, std=math.sqrt(max(covariance[2, 2], 0.0)),
+                           yaw_scale=float(coef[1]),
+                           heading_rms=math.sqrt(cost / used), used=used)

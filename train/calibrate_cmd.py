@@ -41,9 +41,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="calibrate the bundled example log (no LOG or --geometry)")
     parser.add_argument("--estimator", metavar="NAME",
                         help="coupled (default), paper, decentralized or batch")
-    parser.add_argument("--pose-latency", type=float, default=0.0, metavar="S",
+    parser.add_argument("--pose-latency", default="0", metavar="S|auto",
                         help="age of each pose sample when it was logged [s]: it is fused at "
-                        "the time it was captured (default 0)")
+                        "the time it was captured; 'auto' estimates it from the log's headings "
+                        "(default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument("--plot", metavar="OUT.png",
                         help="write a figure (format from the extension: png, pdf, svg...)")
@@ -60,30 +61,73 @@ def run(args: argparse.Namespace) -> int:
     estimator = args.estimator or DEFAULT_ESTIMATOR
     if estimator not in ESTIMATORS:
         raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
-    if not (math.isfinite(args.pose_latency) and args.pose_latency >= 0):
-        raise UsageError(f"--pose-latency must be a finite number of seconds >= 0, got "
-                         f"{args.pose_latency:g}")
+    latency = _latency_option(args.pose_latency)
     plot_format = _plot_format(args.plot) if args.plot else None
     geometry, nominal = read_geometry(geometry_path)
     log = read_log(log_path, n_casters=nominal.shape[0])
-    log, dropped = at_capture_times(log, args.pose_latency)
+    latency, latency_std = _latency(log, geometry, latency)
+    log, dropped = at_capture_times(log, latency)
     result = calibrate(log, geometry, nominal, estimator=estimator)
     if dropped:
         result = replace(result, warnings=(*result.warnings, (
             f"{dropped} pose sample(s) captured before the first encoder row "
-            f"(--pose-latency {args.pose_latency:g} s) left out")))
+            f"(pose latency {1e3 * latency:.1f} ms) left out")))
     if args.plot:
         from train.outputs import atomic_path
 
         with atomic_path(args.plot) as tmp:
             plot(result, log, tmp, format=plot_format)
     if args.json:
-        print(json.dumps(result.to_json(), allow_nan=False))
+        doc = {**result.to_json(), "pose_latency": latency, "pose_latency_std": latency_std}
+        print(json.dumps(doc, allow_nan=False))
     else:
         print(report(result, log_path, log.duration, int(log.has_pose.sum())))
+        if latency_std is not None:
+            print(f"pose latency: {1e3 * latency:.1f} +- {1e3 * latency_std:.1f} ms, estimated "
+                  "from the log's headings")
+        elif latency:
+            print(f"pose latency: {1e3 * latency:g} ms, as given")
         if args.plot:
             print(f"figure: {args.plot}")
     return 0
+
+
+AUTO_LATENCY_MAX_STD = 0.005  # [s] an estimated latency must be at least this certain
+
+
+def _latency_option(text: str) -> float | None:
+    """``--pose-latency``: seconds, or ``None`` for ``auto``."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise UsageError(f"--pose-latency must be a finite number of seconds >= 0 or 'auto', "
+                         f"got {text!r}")
+    return value
+
+
+def _latency(log, geometry, given: float | None) -> tuple[float, float | None]:
+    """The latency to apply and, when estimated, its std (``given`` None: estimate it)."""
+    from estimation.latency import estimate_latency
+
+    if given is not None:
+        return given, None
+    try:
+        found = estimate_latency(log, geometry)
+    except ValueError as exc:
+        raise UsageError(f"--pose-latency auto: {exc}") from None
+    if found.std > AUTO_LATENCY_MAX_STD:
+        raise UsageError(f"--pose-latency auto: this log cannot tell its pose latency "
+                         f"({1e3 * found.latency:.0f} +- {1e3 * found.std:.0f} ms): its yaw rate "
+                         f"must change while it is recorded; give the latency in seconds")
+    if found.latency < -3 * found.std:
+        raise UsageError(f"--pose-latency auto: the pose samples lead the encoders by "
+                         f"{-1e3 * found.latency:.1f} +- {1e3 * found.std:.1f} ms: check the "
+                         f"log's timestamps, or give --pose-latency 0")
+    return max(found.latency, 0.0), found.std
 
 
 def report(result: CalibrationResult, log_path: Path, duration: float, sensor_rows: int) -> str:

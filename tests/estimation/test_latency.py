@@ -9,8 +9,9 @@ import pytest
 
 from estimation.calibrate import at_capture_times, calibrate, odometry_rmse
 from estimation.factory import make_estimator, with_pose_latency
-from estimation.latency import DelayedPose
+from estimation.latency import DelayedPose, estimate_latency
 from estimation.logio import CalibrationLog
+from estimation.simulate import SensorSpec
 
 GEOMETRY_NOMINAL = ((0.5, 0.3), (-0.5, 0.3), (-0.5, -0.3), (0.5, -0.3))  # conftest's NOMINAL4
 
@@ -178,3 +179,24 @@ def test_offline_samples_captured_before_the_log_are_counted_and_steering_wraps(
     assert at_capture_times(log, 0.0) == (log, 0)
     with pytest.raises(ValueError, match="pose latency"):
         at_capture_times(log, -0.1)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.037, 0.1])
+@pytest.mark.parametrize("trajectory", ["push-turning", "paper"])
+def test_the_latency_is_found_from_the_headings_alone(sim, latency, trajectory):
+    # 300 heading samples of 0.3 deg against the encoders' heading, yaw rate changing by
+    # ~0.2 rad/s: about 1 ms; the stated std must cover the error
+    run = sim(3, trajectory=trajectory, duration=30.0,
+              sensors=SensorSpec(outlier_probability=0.02))
+    found = estimate_latency(late(run, latency), run_geometry())
+    assert found.std < 0.002
+    assert abs(found.latency - latency) <= 4 * found.std
+    assert found.used >= run.log.has_pose.sum() - run.outliers.size - 3  # outliers set aside
+    assert found.heading_rms == pytest.approx(np.radians(0.3), rel=0.2)
+
+
+def test_a_steady_turn_cannot_tell_a_latency_from_a_heading_offset(sim):
+    # the semicircle turns at one rate: a delay is a constant heading offset, and the std says so
+    found = estimate_latency(late(sim(0, trajectory="semicircle", duration=30.0), 0.05),
+                             run_geometry())
+    assert found.std > 0.01

@@ -57,30 +57,69 @@ def test_json_is_one_object_matching_the_truth(capsys: pytest.CaptureFixture[str
     assert doc["odometry_rmse"]["estimated"] < doc["odometry_rmse"]["nominal"]
 
 
-def test_a_late_pose_sensor_is_calibrated_at_its_capture_times(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    # the example's samples written 3 rows (60 ms at 50 Hz) after their capture, as a sensor
-    # with that latency logs them
+def late_example(tmp_path: Path, rows: int = 3) -> Path:
+    """The example log with its samples written ``rows`` rows (20 ms each) after their capture,
+    as a sensor with that latency logs them."""
     pose_columns = [HEADER.index(c) for c in ("x", "y", "Phi")]
     table = [line.split(",") for line in LOG_LINES]
     late = [row[:] for row in table]
     for k in range(1, len(table)):
         for j in pose_columns:
-            late[k][j] = table[k - 3][j] if k > 3 else ""
+            late[k][j] = table[k - rows][j] if k > rows else ""
     path = tmp_path / "late.csv"
     path.write_text("\n".join(",".join(row) for row in late) + "\n")
+    return path
+
+
+def test_a_late_pose_sensor_is_calibrated_at_its_capture_times(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     truth = np.array(example_truth()["true_positions"])
-    args = [str(path), "--geometry", str(EXAMPLE_GEOMETRY), "--json"]
+    args = [str(late_example(tmp_path)), "--geometry", str(EXAMPLE_GEOMETRY), "--json"]
     status, out, _ = run_cli([*args, "--pose-latency", "0.06"], capsys)
     doc = json.loads(out)
     error = np.abs(np.array(doc["positions"]) - truth)
     assert status == 0 and np.all(error < 5 * np.array(doc["position_std"]) + 1e-3)
+    assert doc["pose_latency"] == 0.06 and doc["pose_latency_std"] is None
     _, naive, _ = run_cli(args, capsys)
     assert np.abs(np.array(json.loads(naive)["positions"]) - truth).max() > 2 * error.max()
     # the last 3 rows' samples would arrive after the log and are not in it; none was captured
     # before its first row
     assert not any("left out" in w for w in doc["warnings"])
+
+
+def test_the_latency_can_be_estimated_from_the_log(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = late_example(tmp_path)
+    status, out, _ = run_cli([str(path), "--geometry", str(EXAMPLE_GEOMETRY), "--json",
+                              "--pose-latency", "auto"], capsys)
+    doc = json.loads(out)
+    assert status == 0 and 0 < doc["pose_latency_std"] < 0.003
+    assert abs(doc["pose_latency"] - 0.06) <= 4 * doc["pose_latency_std"]
+    truth = np.array(example_truth()["true_positions"])
+    assert np.all(np.abs(np.array(doc["positions"]) - truth)
+                  < 5 * np.array(doc["position_std"]) + 1e-3)
+    status, out, _ = run_cli([str(path), "--geometry", str(EXAMPLE_GEOMETRY),
+                              "--pose-latency", "AUTO"], capsys)
+    assert status == 0 and "ms, estimated from the log's headings" in out
+
+
+def test_auto_latency_refuses_a_log_that_cannot_tell(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a steady half circle: a delay looks like a heading offset
+    from estimation.kinematics import CasterGeometry
+    from estimation.logio import write_log
+    from estimation.simulate import simulate_log
+
+    run = simulate_log(CasterGeometry(), np.array(example_truth()["true_positions"]),
+                       duration=30.0, trajectory="semicircle", seed=0)
+    write_log(tmp_path / "arc.csv", run.log)
+    status, out, err = run_cli([str(tmp_path / "arc.csv"), "--geometry", str(EXAMPLE_GEOMETRY),
+                                "--pose-latency", "auto"], capsys)
+    assert status == 2 and out == "" and err.count("\n") == 1
+    assert "cannot tell its pose latency" in err and "yaw rate must change" in err
 
 
 def test_plot_is_written_atomically(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -237,9 +276,11 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path], list[str]], list[str]]] = {
     "plot folder missing": (lambda d: ["--example", "--plot", str(d / "nowhere" / "c.png")],
                             ["--plot", "nowhere", "does not exist"]),
     "negative latency": (lambda d: ["--example", "--pose-latency", "-0.05"],
-                         ["--pose-latency must be", ">= 0", "-0.05"]),
+                         ["--pose-latency must be", ">= 0", "'-0.05'"]),
     "infinite latency": (lambda d: ["--example", "--pose-latency", "inf"],
-                         ["--pose-latency must be", "finite", "inf"]),
+                         ["--pose-latency must be", "finite", "'inf'"]),
+    "latency not a number": (lambda d: ["--example", "--pose-latency", "60ms"],
+                             ["--pose-latency must be", "or 'auto'", "'60ms'"]),
     "plot format": (lambda d: ["--example", "--plot", str(d / "c.xyz")],
                     ["--plot", "unknown image format '.xyz'"]),
 }
