@@ -19,7 +19,12 @@ the usual "filter behind, predict ahead" scheme:
   :attr:`~DelayedPose.twist` the odometry twist of the newest row.
 
 :meth:`~DelayedPose.finish` (called by :func:`estimation.calibrate.calibrate` at a log's last
-row) feeds the rows still queued, so an offline calibration uses every sample.
+row) feeds the rows still queued, so an offline calibration uses every sample. Offline, with the
+whole log at hand, :func:`estimation.calibrate.at_capture_times` instead moves every sample back
+to its capture time before any estimator runs.
+
+An unknown latency is found from the log itself by :func:`estimate_latency`: the sensor's
+headings against the encoders' heading, which needs no caster position.
 """
 
 from __future__ import annotations
