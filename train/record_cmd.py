@@ -41,6 +41,7 @@ class RecordArgs:
     duration: float = 30.0  # [s]
     n_casters: int = 4
     placement_error: float = 0.06  # [m]
+    pose_latency: float = 0.0  # [s]
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -53,6 +54,9 @@ class RecordArgs:
         if not (math.isfinite(self.placement_error) and self.placement_error >= 0):
             raise UsageError(f"--placement-error must be a non-negative length [m], "
                              f"got {self.placement_error!r}")
+        if not (math.isfinite(self.pose_latency) and self.pose_latency >= 0):
+            raise UsageError(f"--pose-latency must be a finite number of seconds >= 0, "
+                             f"got {self.pose_latency!r}")
         if self.out.exists() and not self.out.is_dir():
             raise UsageError(f"--out {self.out} exists and is not a folder")
 
@@ -75,6 +79,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--n-casters", type=int, default=4, help="number of casters (1..8)")
     parser.add_argument("--placement-error", type=float, default=0.06, metavar="METRES",
                         help="largest distance of a true caster from its nominal place [m]")
+    parser.add_argument("--pose-latency", type=float, default=0.0, metavar="S",
+                        help="age of each pose sample when it is logged [s] (default 0): the "
+                        "log then needs calibrate --pose-latency")
     parser.set_defaults(func=run)
 
 
@@ -82,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     """Check the arguments, record, write the three files, print a summary."""
     options = RecordArgs(out=args.out, seed=args.seed, scenario=args.scenario,
                          duration=args.duration, n_casters=args.n_casters,
-                         placement_error=args.placement_error)
+                         placement_error=args.placement_error, pose_latency=args.pose_latency)
     recording = record(options)
     paths = write(recording, options.out)
     log = recording.log
@@ -137,7 +144,7 @@ def record(options: RecordArgs) -> Recording:
         raise UsageError(f"--placement-error {options.placement_error:g} m: {exc}") from exc
     world = CasterWorld(spec)
     encoders = Encoders()
-    sensor = PoseSensor(rng=sensor_rng)
+    sensor = PoseSensor(rng=sensor_rng, latency=options.pose_latency)
 
     rows = int(round(options.duration * ENCODER_RATE)) + 1
     dt = 1.0 / ENCODER_RATE

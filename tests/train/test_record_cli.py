@@ -32,6 +32,27 @@ def test_calibrate_finds_the_true_positions_of_a_recorded_push(tmp_path, capsys,
     assert np.abs(truth - NOMINAL).max() > 0.005  # there was something to find
 
 
+def test_a_late_sensor_in_the_physics_world_is_calibrated_with_its_latency(tmp_path, capsys):
+    # 80 ms late samples trail the object by ~2 cm; fused as current they bias the positions
+    # (measured 6.6 mm on this push), at their capture times they meet the 5 mm target again,
+    # and the latency is found from the log's own headings
+    out = tmp_path / "run"
+    assert _record(out, "--scenario", "push-random", "--seed", "1", "--pose-latency", "0.08") == 0
+    truth = np.array(json.loads((out / "truth.json").read_text())["true_positions"])
+    files = [str(out / "log.csv"), "--geometry", str(out / "geometry.toml"), "--json"]
+    errors, found = {}, {}
+    for latency in ("0", "0.08", "auto"):
+        capsys.readouterr()
+        assert main(["calibrate", *files, "--pose-latency", latency]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        errors[latency] = np.abs(np.array(doc["positions"]) - truth).max()
+        found[latency] = doc["pose_latency"], doc["pose_latency_std"]
+    assert errors["0.08"] < 0.005 and errors["auto"] < 0.005
+    assert errors["0"] > 4 * errors["0.08"]
+    latency, std = found["auto"]
+    assert std < 0.003 and abs(latency - 0.08) <= 4 * std
+
+
 def test_record_writes_the_documented_formats(tmp_path, capsys):
     out = tmp_path / "new" / "folder"  # created if missing
     assert _record(out, "--duration", "2", "--n-casters", "3", "--placement-error", "0.02") == 0
@@ -62,6 +83,7 @@ def test_same_seed_same_log(tmp_path, capsys):
         (["--n-casters", "9"], "--n-casters"),
         (["--placement-error", "-0.1"], "--placement-error"),
         (["--placement-error", "0.5"], "--placement-error"),
+        (["--pose-latency", "-0.02"], "--pose-latency"),
     ],
 )
 def test_bad_arguments_exit_2_without_files(tmp_path, capsys, args, message):
