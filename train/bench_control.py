@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run as ``python -m train.bench_control``."""
     parser = OneLineParser(prog="active-caster bench control",
-                                     description=__doc__.splitlines()[0])
+                           description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -509,7 +509,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m train.bench_estimators``: the same as ``active-caster bench estimators``."""
     parser = OneLineParser(prog="python -m train.bench_estimators",
-                                     description=__doc__.splitlines()[0])
+                           description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run as ``python -m train.bench_policies``."""
     parser = OneLineParser(prog="active-caster bench policies",
-                                     description=__doc__.splitlines()[0])
+                           description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

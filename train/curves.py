@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from agents.run_folder import read_eval
 
     parser = OneLineParser(prog="python -m train.curves",
-                                     description="learning curves of training runs")
+                           description="learning curves of training runs")
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (with eval.csv)")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
     parser.add_argument("--reference", type=float, metavar="S",
