@@ -170,9 +170,7 @@ class PaperEstimator(CasterEstimator):
         n_x = 3 + self.dim_params
         F_aug = np.eye(n_x)
         # F_aug = [[F, A], [0, I]],  A = d pose_{k+1} / d params = B dV/dp T  (eqs. (12), (13))
-        # (with ln delta states, T diag(delta): d positions / d ln delta)
-        dpositions = self.T * self._scales if self.log_delta else self.T
-        F_aug[:3, :3], F_aug[:3, 3:] = F, B @ dtwist @ dpositions
+        F_aug[:3, :3], F_aug[:3, 3:] = F, B @ dtwist @ self._dpositions
         Q_aug = np.zeros((n_x, n_x))
         # Q = B Cov(V) B^T, Cov(V) = sigma^2 (G^T G)^-1 for white joint-rate noise
         Q_aug[:3, :3] = self.noise.joint_rate_std(dt) ** 2 * B @ GtG_inv @ B.T
@@ -239,14 +237,19 @@ class PaperEstimator(CasterEstimator):
         return np.exp(params) if self.log_delta else params
 
     @property
+    def _dpositions(self) -> FloatArray:
+        """``d positions.ravel() / d params``: ``T``, or ``T diag(delta)`` for ln delta states."""
+        return self.T * self._scales if self.log_delta else self.T
+
+    @property
     def positions(self) -> FloatArray:
         return (self.T @ self._scales).reshape(self.n_casters, 2)
 
     @property
     def position_covariance(self) -> FloatArray:
-        """``(2N, 2N)`` covariance of ``positions.ravel()``: ``D P_params D^T`` [m^2] with ``D``
-        the derivative of the positions by the states (``T``; ``T diag(delta)`` for ln delta)."""
-        D = self.T * self._scales if self.log_delta else self.T
+        """``(2N, 2N)`` covariance of ``positions.ravel()``: ``D P_params D^T`` [m^2],
+        ``D = d positions / d params``."""
+        D = self._dpositions
         return D @ self.kf.P[3:, 3:] @ D.T
 
     @property
