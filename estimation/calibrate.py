@@ -22,7 +22,7 @@ from estimation.kinematics import (
     FloatArray,
     encoder_rates,
     integrate_pose,
-    module_motion,
+    module_headings,
     twist_from_joint_rates,
     wrap_angle,
 )
@@ -303,16 +303,11 @@ def excitation(log: CalibrationLog, geometry: CasterGeometry) -> float:
     """Accumulated turning ``integral |w| dt`` [rad] told by the encoders alone.
 
     ``w`` of each interval is the median over the modules of their own yaw rates
-    (:func:`estimation.kinematics.module_motion`, DESIGN.md section 3), so one slipping module does
-    not fake or hide a turn; yaw increments are summed over :data:`EXCITATION_WINDOW` before
+    (:func:`estimation.kinematics.module_headings`, DESIGN.md section 3), so one slipping module
+    does not fake or hide a turn; yaw increments are summed over :data:`EXCITATION_WINDOW` before
     ``|.|`` so that encoder quantisation does not accumulate.
     """
-    # Unit dt: module_motion is linear in the rates, so "rates" over dt = 1 are the increments
-    # and its yaw rate output is each module's yaw increment w dt [rad].
-    increments, phi = encoder_rates(log.encoders[:-1], log.encoders[1:], 1.0)
-    _, yaw = module_motion(geometry, increments, phi)
-    heading = np.vstack([np.zeros(log.n_casters),
-                         np.cumsum(yaw.reshape(-1, log.n_casters), axis=0)])
+    heading = module_headings(geometry, log.encoders)
     window = np.floor((log.t - log.t[0]) / EXCITATION_WINDOW)
     edges = np.flatnonzero(np.diff(window)) + 1
     edges = np.unique(np.concatenate([[0], edges, [log.t.shape[0] - 1]]))

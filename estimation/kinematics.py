@@ -266,6 +266,29 @@ def module_motion(
     return pivot, psi_dot - rates[..., 2]
 
 
+def module_headings(geometry: CasterGeometry, encoders: ArrayLike) -> FloatArray:
+    """Each module's own account of the object's heading at every reading, 0 at the first.
+
+    The sum of its yaw increments (:func:`module_motion`), which telescopes to
+    ``r (theta_L - theta_R) / (2 d) - phi``: quantisation does not accumulate, and no caster
+    position is needed.
+
+    Args:
+        geometry: caster dimensions.
+        encoders: ``(T, 3N)`` readings ``(theta_L_i, theta_R_i, phi_i)`` [rad].
+
+    Returns:
+        ``(T, N)`` heading change since the first reading [rad].
+    """
+    encoders = np.asarray(encoders, float)
+    n = encoders.shape[1] // 3
+    # Unit dt: module_motion is linear in the rates, so "rates" over dt = 1 are the increments
+    # and its yaw rate output is each module's yaw increment w dt [rad].
+    increments, phi = encoder_rates(encoders[:-1], encoders[1:], 1.0)
+    _, yaw = module_motion(geometry, increments, phi)
+    return np.vstack([np.zeros(n), np.cumsum(yaw.reshape(-1, n), axis=0)])
+
+
 def module_motion_matrix(geometry: CasterGeometry, phi: ArrayLike) -> FloatArray:
     """The linear map of :func:`module_motion`: ``(v_Px, v_Py, w) = M(phi) rates``.
 

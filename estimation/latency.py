@@ -43,6 +43,7 @@ from estimation.kinematics import (
     FloatArray,
     encoder_rates,
     integrate_pose,
+    module_headings,
     twist_from_joint_rates,
     wrap_angle,
 )
@@ -196,9 +197,9 @@ def estimate_latency(
     """How late the pose samples are, from the log itself: the sensor's heading against the
     encoders' heading, which needs no caster position.
 
-    Each module's own encoders tell the object's heading up to a constant:
-    ``Phi = r (theta_L - theta_R) / (2 d) - phi`` (DESIGN.md section 3, integrated: it telescopes,
-    so quantisation does not accumulate). The median over the modules (a slipping module is
+    Each module's own encoders tell the object's heading up to a constant
+    (:func:`~estimation.kinematics.module_headings`: no caster position, no accumulated
+    quantisation). The median over the modules (a slipping module is
     outvoted) is compared with the sensor's heading samples, ``Phi_s(t_k) = c + (1 + s) Phi(t_k -
     latency) + noise``, fitted by least squares in ``(c, s)`` for every latency on a grid from
     ``-max_latency`` to ``max_latency`` and refined by a parabola. A constant yaw rate cannot tell
@@ -221,10 +222,8 @@ def estimate_latency(
     if rows.size < 10:
         raise ValueError(f"{rows.size} pose samples: at least 10 are needed to estimate the "
                          f"pose latency")
-    enc = log.encoders.reshape(t.size, log.n_casters, 3)
-    own = (geometry.wheel_radius * (enc[..., 0] - enc[..., 1]) / (2.0 * geometry.half_track)
-           - np.unwrap(enc[..., 2], axis=0))
-    heading = np.median(own - own[0], axis=1)  # [rad] encoders' heading, up to a constant
+    # [rad] the encoders' heading up to a constant: a slipping module is outvoted
+    heading = np.median(module_headings(geometry, log.encoders), axis=1)
     sensed = np.unwrap(log.pose[rows, 2])
 
     def fit(latency: float, keep: NDArray[np.bool_]) -> tuple[float, FloatArray, FloatArray]:

@@ -10,6 +10,7 @@ from estimation.kinematics import (
     encoder_rates,
     integrate_pose,
     inverse_jacobian,
+    module_headings,
     module_increment_step,
     module_increments,
     module_motion,
@@ -256,3 +257,16 @@ def test_module_increment_step_is_the_per_sample_term_of_module_increments():
         total += moved
     np.testing.assert_allclose(total.reshape(3, 3), module_increments(geometry, readings, offset),
                                rtol=0, atol=1e-14)
+
+
+def test_every_module_tells_the_heading_without_its_position(sim):
+    # the telescoped sum of a module's yaw increments: the true heading change to the
+    # quantisation of the two readings it ends in (r q / (2 d) ~ 0.5 mrad per wheel, q = 1.5 mrad
+    # for the link: 2.5 mrad at worst; measured 1.7-1.9), however long the log, wherever the
+    # module is
+    run = sim(0)
+    headings = module_headings(CasterGeometry(), run.log.encoders)
+    true = np.unwrap(run.true_pose[:, 2]) - run.true_pose[0, 2]
+    assert headings.shape == (run.log.t.size, 4)
+    np.testing.assert_allclose(headings, np.broadcast_to(true[:, None], headings.shape),
+                               atol=3e-3)
