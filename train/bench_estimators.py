@@ -371,7 +371,8 @@ def _checks(estimators: dict, paper_case: dict, odometry: dict) -> list[dict]:
         worst = int(np.argmax(alone))
         add(f"odometry RMSE estimated / nominal, coupled, worst run, started at the true pose "
             f"against the true track (the positions alone; against the sensor there "
-            f"{ratio['coupled'][worst]:.3g}, floor {floor[worst]:.3g})",
+            f"{ratio['coupled'][worst]:.3g}, floor {floor[worst]:.3g}; floor <= "
+            f"{ODOMETRY_TARGET:g} in {odometry['reachable_runs']} of {len(floor)} runs)",
             f"<= {ODOMETRY_TARGET:g}", alone[worst], alone[worst] <= ODOMETRY_TARGET)
         if "us_per_step" in coupled:
             value = coupled["us_per_step"]
