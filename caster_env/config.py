@@ -29,7 +29,7 @@ from caster_env.shapes import (
     random_polygon,
     validate_casters,
 )
-from estimation.base import NoiseModel
+from estimation.base import DrivenWheels, NoiseModel
 from estimation.kinematics import CasterGeometry, FloatArray
 
 ENV_ESTIMATORS: tuple[str, ...] = ("coupled", "paper", "decentralized", "none", "oracle")
@@ -43,6 +43,7 @@ REWARD_FIELDS: tuple[str, ...] = ("progress_weight", "heading_scale", "effort_we
 """Fields that shape only the reward: the task (episodes, physics, sensors, success) is the same
 whatever their values, so a policy trained with other weights is judged on the default env."""
 MAX_CASTERS = 8
+EXACT_PRIOR_STD = 1e-4  # [m] prior std of an exact placement: mounting play
 
 Point = tuple[float, float]
 
@@ -67,7 +68,6 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "pose_dropout": (0.0, 1.0, ""),
     "pose_outlier": (0.0, 1.0, ""),
     "pose_outlier_scale": (0.0, math.inf, "m"),
-    "position_prior_std": (0.0, math.inf, "m"),
     "slip_allowance": (0.0, math.inf, "rad/s"),
     "max_speed": (0.0, math.inf, "m/s"),
     "max_yaw_rate": (0.0, math.inf, "rad/s"),
@@ -133,14 +133,13 @@ class EnvConfig:
 
     Estimator:
         estimator: one of :data:`ENV_ESTIMATORS`.
-        position_prior_std: the estimator's prior std of each caster coordinate [m].
+        position_prior_std: the estimator's prior std of each caster coordinate [m]; ``None``
+            (default): the spread the placement gives (:attr:`prior_std`), what a user who
+            knows the mounting tolerance would state.
         slip_allowance: white wheel-rate noise the estimators assume on top of quantisation
-            (``NoiseModel.wheel_rate_std``) [rad/s]. Driven casters in this world slip by
-            centimetres per second while they swivel from their random start angles and while
-            a controller with wrong positions makes them fight; 1.0 rad/s (25 mm/s at the rim)
-            keeps the estimate from being dragged by that slip (closed-loop NEES per dof about
-            1 with resolved-rate/estimated), where the kinematic-log default of 0.02 rad/s let
-            single slipping intervals move positions by 10 cm.
+            (``NoiseModel.wheel_rate_std``) [rad/s]: the weight of the wheel rows the filter
+            accepts. Which modules roll is the estimator's to decide: the env's noise model
+            declares the wheels driven (:class:`~estimation.base.DrivenWheels`).
 
     Actions:
         action_mode: ``"wheels"`` (2N wheel-rate commands, ``[-1, 1]`` x ``max_wheel_speed``)
@@ -190,8 +189,8 @@ class EnvConfig:
     pose_outlier: float = 0.0
     pose_outlier_scale: float = 0.3  # [m]
     estimator: str = "coupled"
-    position_prior_std: float = 0.1  # [m]
-    slip_allowance: float = 1.0  # [rad/s]
+    position_prior_std: float | None = None  # [m]
+    slip_allowance: float = 2.0  # [rad/s]
     action_mode: str = "wheels"
     max_speed: float = 0.5  # [m/s]
     max_yaw_rate: float = 1.0  # [rad/s]
@@ -228,6 +227,8 @@ class EnvConfig:
     def __post_init__(self) -> None:
         for name, (low, high, unit) in _RANGES.items():
             _check_number(name, getattr(self, name), low, high, unit)
+        if self.position_prior_std is not None:
+            _check_number("position_prior_std", self.position_prior_std, 0.0, math.inf, "m")
         _check_choice("shape", self.shape, (*SHAPES, "random"))
         _check_choice("placement", self.placement, PLACEMENTS)
         _check_choice("estimator", self.estimator, ENV_ESTIMATORS)
@@ -290,14 +291,36 @@ class EnvConfig:
         return CasterGeometry(self.wheel_radius, self.link_length, self.link_angle)
 
     @property
+    def prior_std(self) -> float:
+        """The estimators' prior std of each caster coordinate [m]: ``position_prior_std``, or
+        the RMS per coordinate of the placement's offsets. A uniform offset in a disc of radius
+        ``placement_error`` has ``placement_error / 2``; the paper's placement, the RMS of
+        ``(1 - delta) a*`` and ``(1 - delta) b*`` over the nominal layout; an exact one, a
+        tenth of a millimetre of mounting play."""
+        if self.position_prior_std is not None:
+            return self.position_prior_std
+        if self.placement == "uniform":
+            return max(0.5 * self.placement_error, EXACT_PRIOR_STD)
+        if self.placement == "exact":
+            return EXACT_PRIOR_STD
+        offsets = self.nominal_for(self.outline(None)) if self.fixed_outline else None
+        if offsets is None:  # an unseeded random outline: the layout's scale instead
+            shrink = float(np.abs(1.0 - np.array(self.paper_delta)).max())
+            return 0.5 * max(self.shape_size) * shrink
+        offsets = offsets * (1.0 - np.asarray(self.paper_delta))
+        return max(float(np.sqrt(np.mean(offsets**2))), EXACT_PRIOR_STD)
+
+    @property
     def noise_model(self) -> NoiseModel:
-        """What the estimators assume: the sensor settings above, the prior, default gating."""
+        """What the estimators assume: the sensor settings above, the prior, default gating,
+        and wheels driven by motors."""
         return NoiseModel(
             counts_per_rev=self.counts_per_rev,
             pose_position_std=self.pose_position_std,
             pose_heading_std=self.pose_heading_std,
-            position_prior_std=self.position_prior_std,
+            position_prior_std=self.prior_std,
             wheel_rate_std=self.slip_allowance,
+            driven=DrivenWheels(),
         )
 
     @property

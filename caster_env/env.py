@@ -75,7 +75,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     | 7 + 6N + k       | previous action (clipped)                                | -1     | 1     |
 
     ``R_a = arena_radius``; ``v = 2 r max_wheel_speed``; ``w = v / l``; ``P`` = the object's
-    radius + 1 m; ``S = 10 position_prior_std``.
+    radius + 1 m; ``S = 10`` times the estimator's prior std (:attr:`EnvConfig.prior_std`).
 
     ## Rewards
 
@@ -389,7 +389,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         high = np.concatenate([
             [2 * cfg.arena_radius] * 2, [1.0, 1.0], [v, v, v / cfg.link_length],
             np.ones(2 * n), np.full(2 * n, extent + 1.0),
-            np.full(2 * n, 10 * cfg.position_prior_std), np.ones(cfg.action_size),
+            np.full(2 * n, 10 * cfg.prior_std), np.ones(cfg.action_size),
         ])
         low = -high
         low[7 + 4 * n : 7 + 6 * n] = 0.0

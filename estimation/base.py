@@ -30,6 +30,67 @@ from estimation.kinematics import CasterGeometry, FloatArray, encoder_rates, wra
 
 
 @dataclass(frozen=True)
+class DrivenWheels:
+    """What the encoders of motor-driven wheels cannot tell, for filters that run while driving.
+
+    A velocity-servoed wheel turns at its command whether it rolls or slides, so its encoder
+    reports the command, not the ground. The command comes from positions the agent believes,
+    usually the filter's own estimate. Where those differ from the truth the modules cannot all
+    roll: the object moves as a compromise between them, some wheels slide, and the sliding
+    modules' readings describe rigid motion at the believed positions, so taken at face value
+    they confirm the estimate they were computed from. Modules can also fight outright (an agent
+    that commands wheel rates no rigid motion fits), or all scrub together while the object
+    stays put. What stays true: a rolling module's readings, the steering encoder (passive), the
+    axle's lateral no-slip, and the pose sensor. A filter for driven wheels therefore uses a
+    module's wheels for the positions only while they roll, and says so through its std.
+
+    Args:
+        rolling_wheel_std: wheel-rate noise of a wheel that rolls (tyre creep) [rad/s]: a
+            module's own yaw increment must agree with the others' to within it, and their
+            common yaw with the pose sensor's turn, or the module is taken to slide. Tighter
+            than the allowance ``NoiseModel.wheel_rate_std`` that weights the rows once
+            accepted.
+        lateral_slip_std: white side slip of each axle [m/s].
+        motion_lag_std: how fast the object may fall behind or run ahead of the motion its
+            wheels report, added to the dead reckoning ``(x, y)`` [m/s].
+        motion_lag_yaw_std: the same for the heading [rad/s].
+        slip_hold: a module found sliding is left out of the position updates for this long
+            [s] (a slide lasts longer than one fusion interval).
+        min_turn_rate: no position update over an interval in which the pose sensor sees the
+            object turn slower than this [rad/s]: the information is proportional to the turn,
+            and an undetected slip's pull on the positions to its inverse.
+        check_probability: chi-square quantile of the consistency checks.
+        report_after: a caster's estimate is reported once its std falls below this fraction
+            of the prior std; until then its nominal position and prior std are (weak data
+            from sliding wheels must not move it at random).
+    """
+
+    rolling_wheel_std: float = 0.5  # [rad/s]
+    lateral_slip_std: float = 5e-4  # [m/s]
+    motion_lag_std: float = 0.01  # [m/s]
+    motion_lag_yaw_std: float = 0.02  # [rad/s]
+    slip_hold: float = 1.0  # [s]
+    min_turn_rate: float = 0.12  # [rad/s]
+    check_probability: float = 0.999
+    report_after: float = 0.7
+
+    def __post_init__(self) -> None:
+        for name in ("rolling_wheel_std", "lateral_slip_std", "motion_lag_std",
+                     "motion_lag_yaw_std", "slip_hold", "min_turn_rate"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        for name, top, closed in (("check_probability", 1.0, False),
+                                  ("report_after", 1.0, True)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    0.0 < value <= top if closed else 0.0 < value < top):
+                bracket = "]" if closed else ")"
+                raise ValueError(f"{name} must lie in (0, {top:g}{bracket}, got {value!r}")
+
+
+@dataclass(frozen=True)
 class NoiseModel:
     """What the estimators assume about their sensors (defaults: DESIGN.md section 5).
 
@@ -49,6 +110,9 @@ class NoiseModel:
         position_drift_std: fictitious parameter noise (the paper's S) [m/sqrt(s)].
         gate_probability: chi-square gate on the pose innovation; a pose whose NIS exceeds the
             quantile at this probability is rejected as an outlier (1.0 disables gating).
+        driven: how the wheel encoders mislead while motors drive the wheels
+            (:class:`DrivenWheels`); ``None`` for wheels that are pushed and roll (a calibration
+            push, the paper's experiment).
     """
 
     counts_per_rev: int = 4096  # [counts/rev]
@@ -60,6 +124,7 @@ class NoiseModel:
     position_prior_std: float = 0.1  # [m]
     position_drift_std: float = 1e-5  # [m/sqrt(s)]
     gate_probability: float = 0.9999
+    driven: DrivenWheels | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.counts_per_rev, bool) or not isinstance(
@@ -87,6 +152,8 @@ class NoiseModel:
                 raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
         if not 0.0 < self.gate_probability <= 1.0:
             raise ValueError(f"gate_probability must lie in (0, 1], got {self.gate_probability!r}")
+        if self.driven is not None and not isinstance(self.driven, DrivenWheels):
+            raise ValueError(f"driven must be a DrivenWheels or None, got {self.driven!r}")
 
     @property
     def steering_offset(self) -> float:

@@ -3,62 +3,78 @@
 The paper (Ohara, Lee, Okamoto, eqs. (3)-(13)) turns the encoders into one least-squares twist
 and compares the dead-reckoned pose with the external sensor; the redundancy between the casters
 is lost. Here every module's own three encoders measure the object's motion through that
-module's unknown position (DESIGN.md section 3), fused once per interval (``fusion_interval``,
-and always when a pose sample arrives). Over an interval, module i's increment
-(:func:`~estimation.kinematics.module_increments`) obeys exactly, for a rigid object,
-
-    D_i = (Ux - Uw b_i, Uy + Uw a_i, Uw) = A(a_i, b_i) U,   U = integral of the object twist
-
-and its error is the quantisation of the interval's first and last readings (the intermediate
-ones cancel) plus a slip allowance (:func:`~estimation.intervals.interval_covariance`, the model
-the batch reference and the CRLB share; consecutive intervals are taken as independent here).
-``U`` is a nuisance without a process model: ``u_i = A_i^-1 D_i = U + Uw (-db_i, da_i, 0) + n_i``
-(``da, db``: position errors) makes every module a direct measurement of ``U``, so the
-differences ``u_i - u_ref`` measure the positions relative to each other (3N - 3 equations,
-exact elimination of ``U``), and the weighted mean of the ``u_i`` is ``U``, whose error
-``-Gamma e_p - L n`` carries the positions into the pose integrated over the interval (eq. (4),
-midpoint heading), where the pose sensor sees their common offset. State
+module's unknown position (docs/design.md, "The kinematic model"), fused once per interval
+(``fusion_interval``, and always when a pose sample arrives). State
 ``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1})`` at the last fusion.
 
-Per fusion:
+Over an interval, module i's increment ``D_i`` (:func:`~estimation.kinematics.module_increments`,
+eq. (2) integrated) obeys, for a rigid object,
 
-1. the module differences ``y = u_i - u_ref``, ``H = d y / d x``, ``R = Q_i + Q_ref``, iterated
-   EKF update; their NIS is the slip check: mutually inconsistent encoders (wheel slip, tyre
-   creep at hard acceleration, casters fighting) fail the chi-square gate (``gate_probability``,
-   3N - 3 dof). Then the one module whose removal makes the others consistent is left out of
-   the interval (counted in :attr:`~CoupledEstimator.slipped`); if none does, no position is
-   updated, and ``U`` comes from the pivot displacements alone with the noise of their scatter
-   (:func:`_slipping_motion`), so the pose is still dead-reckoned with honest uncertainty and
-   tracked by the pose sensor (counted in :attr:`~CoupledEstimator.inconsistent`). Modules left
-   out ``restart_after`` intervals in a row get their prior variance back if that makes all
-   modules agree (they were misplaced by an undetected slip, not slipping), so the filter
-   recovers (:meth:`~CoupledEstimator._replace`);
-2. ``U = sum L_i u_i`` with ``L_i = (sum W)^-1 W_i``, ``W_i = Q_i^-1`` over the modules used;
-3. the pose step ``x = f(x, U)``, ``P = T P T^T + B cov(L n) B^T`` with
-   ``T = [[F, -B Gamma], [0, I]]`` (``Gamma = 0`` and the scatter's noise when no modules
-   agreed); the positions drift by ``position_drift_std``.
+    (1)  D_i = A(a_i, b_i) U + n_i,   A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)
+
+with ``U`` the integral of the object twist. ``n_i`` is the quantisation of the interval's
+first and last readings plus a slip allowance (:func:`~estimation.intervals.interval_covariance`,
+the model the batch reference and the Cramer-Rao bound share). ``U`` has no process model: every
+module is a direct measurement of it, ``u_i = A_i^-1 D_i = U + Uw J (p_i - p_i_hat) + A_i^-1 n_i``
+(``J``: +90 deg rotation), so
+
+    (2)  y = u_i - u_ref = Uw J ((p_i - p_i_hat) - (p_ref - p_ref_hat)) + noise
+
+measures the positions relative to each other (3N - 3 equations, ``U`` eliminated exactly), and
+
+    (3)  U = sum L_i u_i,   L_i = (sum W)^-1 W_i,   W_i = (A_i^-1 R_i A_i^-T)^-1
+
+is the interval's motion, whose error ``-Gamma e_p`` carries the positions into the pose
+
+    (4)  pose = f(pose, U)  (eq. (4) of the paper, midpoint heading),
+
+where the pose sensor sees their common offset.
+
+Per fusion, four named steps (:meth:`CoupledEstimator._fuse`):
+
+1. **measure**: ``D`` and its noise ``R`` per module. For driven wheels
+   (:class:`~estimation.base.DrivenWheels`) ``R`` also carries the axle's side slip and the
+   command slip: a wheel turns at its command, so where the commanded positions are wrong its
+   readings may describe the commanded motion rather than the real one, by up to the lever arm
+   the interval's turn makes of the position uncertainty. That error lies along the wheel rows;
+   the module's lateral row (its link angle against the object's motion) is wheel-free.
+2. **check consistency**: first without the positions, the modules' own yaw increments, which
+   must agree (the yaw of a rigid object is one number; a sliding module's wheels give it
+   another); then eq. (2)'s NIS, the chi-square gate of ``3 (m - 1)`` dof for ``m`` modules,
+   leaving out the module whose removal helps most while more than two remain. Modules found
+   slipping stay out for :attr:`DrivenWheels.slip_hold`. When every module agrees on the yaw
+   (nothing slips) but not on the positions for :attr:`~CoupledEstimator.restart_after`
+   intervals in a row, the positions are wrong beyond their variance (a prior that does not
+   cover the real placement, or an undetected slip that moved them): their variance is widened
+   to ``(RESTART_SCALE * position_prior_std)^2`` and the encoders place them again (counted in
+   :attr:`~CoupledEstimator.position_restarts`).
+3. **update positions**: the iterated EKF update with eq. (2) over the consistent modules
+   (Gauss-Newton on the bilinear model; no update when fewer than two agree, or when a driven
+   interval turns slower than :attr:`DrivenWheels.min_turn_rate`).
+4. **propagate the pose**: eq. (3) over the modules used, eq. (4) with
+   ``P = T P T^T + B cov(U) B^T``, ``T = [[F, -B Gamma], [0, I]]``; with no consistent
+   modules ``U`` comes from the pivot displacements alone, with the noise of their scatter
+   (:func:`_slipping_motion`); driven wheels add the motion lag to ``cov(U)``; the positions
+   drift by ``position_drift_std``.
 
 Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 
 Consecutive intervals share a reading (a moving average of order 1, which the batch reference
 models exactly); taking them as independent overstates the slowly varying part of the encoder
-noise (NEES 0.36 per dof on the bench's logs, batch 0.68). Carrying the boundary readings'
-errors as states reached the batch optimum on kinematic logs (largest error 2.99 against
-3.18 mm, on the bench's earlier logs, which turned less) but
-trusted the telescoped dead reckoning so far that in the physics world a common under-count of
-the yaw by tyre creep (0.2-0.6 %, the same for all modules, so no slip check sees it) made it
-overconfident (NEES 5-27 per dof over 8 turning episodes, against 0.4-4.7 here): not done.
+noise, which makes the reported std pessimistic on kinematic logs.
 
 Between fusions each sample's module increments are summed on Python floats and its readings
 stored; :attr:`pose` and :attr:`twist` dead-reckon the sum with the last fusion's positions and
-weights.
-Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the whole step
-here); the vocabulary is filterpy's and each equation is written above the line computing it.
+weights. Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the
+whole step here); the vocabulary is filterpy's and each equation is written above the line
+computing it.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -81,6 +97,37 @@ _MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
 _CONVERGED = 1e-3  # [m] position change below which relinearising changes nothing that matters:
 # the neglected second-order term, a module's yaw noise (~7e-4 rad) times the change, stays under
 # 5 % of the ~1.6e-5 m noise of a pivot displacement difference
+RESTART_SCALE = 10.0
+"""A position restart widens the positions' std to this many prior stds: their error was beyond
+the variance, so the prior no longer bounds it."""
+
+_TURN_SAMPLES = 5  # pose samples in the sensor's own turn-rate estimate (0.4 s at 10 Hz)
+
+Fit = tuple[FloatArray, FloatArray, FloatArray]
+"""``(x, P, W)`` after an accepted position update, ``W`` the modules' weights of eq. (3)."""
+
+
+class Interval(NamedTuple):
+    """One fusion interval's measurement (step 1).
+
+    Attributes:
+        D: ``(N, 3)`` module increments ``(dx_P, dy_P, dPhi)`` [m, m, rad], eq. (1).
+        R: ``(N, 3, 3)`` their noise.
+        prior: :func:`_linearisation` at the current positions ``(u, Q, W, R)``.
+        yaw_variance: ``(N,)`` variance of each module's yaw increment when its wheels roll
+            (for driven wheels at :attr:`DrivenWheels.rolling_wheel_std`, not the allowance)
+            [rad^2].
+        span: duration [s].
+        turn: the object's turn over an interval this long at the last rate the pose sensor
+            confirmed [rad].
+    """
+
+    D: FloatArray
+    R: FloatArray
+    prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+    yaw_variance: FloatArray
+    span: float
+    turn: float
 
 
 class CoupledEstimator(CasterEstimator):
@@ -89,7 +136,7 @@ class CoupledEstimator(CasterEstimator):
     Args:
         geometry: caster dimensions.
         nominal: ``(N, 2)`` nominal caster positions [m], the prior mean.
-        noise: sensor and prior assumptions.
+        noise: sensor and prior assumptions; ``noise.driven`` for wheels driven by motors.
         initial_pose: ``(3,)`` known starting pose (given the pose sensor's uncertainty);
             ``None`` takes the first pose sample.
         fusion_interval: the encoders are fused as soon as their readings span this long [s],
@@ -124,11 +171,11 @@ class CoupledEstimator(CasterEstimator):
         self.fusion_interval = float(fusion_interval)
         self._reach = self.fusion_interval * (1 - 1e-9)  # rounding in summed sample times
         self.slip_check = bool(slip_check)
-        self.slipped: int = 0  # module-intervals left out by the slip check
-        self.inconsistent: int = 0  # intervals whose modules updated no position
+        self.driven = self.noise.driven
+        self.slipped: int = 0  # module-intervals left out by the consistency checks
+        self.inconsistent: int = 0  # intervals in which fewer than two modules agreed
         self.fusions: int = 0  # intervals fused
-        self.position_restarts: int = 0  # module positions set back to the prior variance
-        self._failures = np.zeros(n, dtype=int)  # intervals in a row each was left out
+        self.position_restarts: int = 0  # times the positions' variance was widened
         self.x: FloatArray = np.concatenate([np.zeros(3), self.nominal.ravel()])
         self.P: FloatArray = np.diag([0.0] * 3 + [self.noise.position_prior_std**2] * 2 * n)
         self.R_pose = self.noise.pose_covariance
@@ -144,6 +191,13 @@ class CoupledEstimator(CasterEstimator):
         self._last_reading: list[float] = []
         self._moved = [0.0] * (3 * n)  # module_increments of the readings since the last fusion
         self._rows, self._span = 0, 0.0  # [s]
+        self._due = False  # the interval spans fusion_interval: fused at the next update
+        self._time = 0.0  # [s] since the first reading, at the last fusion
+        self._held_until = np.zeros(n)  # [s] modules found slipping are left out until then
+        self._misplaced = 0  # intervals in a row whose yaws agreed and positions did not
+        # the pose sensor's recent headings (time [s], unwrapped heading [rad]): the object's
+        # turn rate without the wheels (see _turn_rate)
+        self._headings: deque[tuple[float, float]] = deque(maxlen=_TURN_SAMPLES)
         # the last fusion's U, its duration [s] and its map G_i (for dead reckoning after it)
         self._increment, self._increment_span = np.zeros(3), 0.0
         # U = sum G_i D_i; before the first fusion, the rigid fit of the pivots (the yaw of a
@@ -154,16 +208,21 @@ class CoupledEstimator(CasterEstimator):
         self._difference_maps: dict[tuple[int, ...], FloatArray] = {}  # see _difference_map
         self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
         self._no_innovation.flags.writeable = False
-        p = self.noise.gate_probability
+        p = self.driven.check_probability if self.driven else self.noise.gate_probability
         self._gates = {m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1)))
                        for m in range(2, n + 1)}
+        self._yaw_gates = {m: math.inf if p >= 1.0 else float(chi2.ppf(p, m - 1))
+                           for m in range(2, n + 1)}
 
     # ---- filter steps ---------------------------------------------------------------------
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
-        """Store one encoder reading; fuse the interval when it spans ``fusion_interval``."""
+        """Store one encoder reading; once the interval spans ``fusion_interval`` it is fused
+        by the next :meth:`update` (with the pose sample of this reading, if any)."""
         reading = self.check_encoders(encoders)
         floats = reading.tolist()
+        if self._due:  # no update() since the interval closed
+            self._fuse()
         if self._rows == 0:  # the first reading only starts the first interval
             self._readings[0], self._last_reading, self._rows = reading, floats, 1
             return
@@ -181,21 +240,23 @@ class CoupledEstimator(CasterEstimator):
         self._increments[k], self._phi[k] = increments, phi
         self._rows, self._span, self._current = k + 2, self._span + dt, None
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
-        if self._span >= self._reach:
-            self._fuse()
+        self._due = self._span >= self._reach
 
     def update(self, pose: ArrayLike | None) -> bool:
         """Fuse the encoders up to now, then one external pose sample (``H = [I 0]``);
         ``None`` is a skip."""
         if pose is None:
+            if self._due:
+                self._fuse()
             self.y, self.nis = self._no_innovation, math.nan
             return False
         z = self.check_pose(pose)
         if self._rows > 1:
-            self._fuse()
+            self._fuse(z)
         self._current = None
         if not self._started:
             self._restart_pose(z)
+            self._record_heading(z[2])
             self.y, self.nis = np.zeros(3), math.nan
             return True
         x, P, R = self.x, self.P, self.R_pose
@@ -207,6 +268,7 @@ class CoupledEstimator(CasterEstimator):
         decision = self.gate_pose(self.nis)
         if decision == "reject":
             return False
+        self._record_heading(z[2])
         if decision == "restart":
             self._restart_pose(z)
             return True
@@ -220,75 +282,199 @@ class CoupledEstimator(CasterEstimator):
         self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
         return True
 
-    def _fuse(self) -> None:
-        """Fuse the stored interval: module differences, slip check, pose step (module doc)."""
-        n, k, span = self.n_casters, self._rows - 1, self._span  # k: samples
-        readings = self._readings[: k + 1]
-        # interval_measurement of the readings, from their samples
-        D, noise = interval_from_samples(self.geometry, self._increments[:k], self._phi[:k],
-                                         self._steps[:k], readings[:, 2::3], self.noise)
-        prior = _linearisation(self.x[3:].reshape(n, 2), D, noise.covariance)
-        used, fit = np.arange(n), None
-        if n >= 2:
-            gate = self._gates[n] if self.slip_check else math.inf
-            if _yaw_nis(prior, np.ones((1, n), bool))[0] <= gate:  # else it cannot pass
-                _, fit = self._fit(used, D, prior, gate)
-            if fit is None:
-                used, fit = self._isolate_slip(D, prior)
-        if self._count_failures(used, fit is not None) and n >= 2:
-            used, fit = self._replace(D, prior, used, fit)
+    def finish(self) -> None:
+        """The data have ended: fuse an interval still waiting for its :meth:`update`."""
+        if self._due:
+            self._fuse()
+
+    def _fuse(self, pose: FloatArray | None = None) -> None:
+        """Fuse the stored interval in the four steps of the module docstring; ``pose``: the
+        sample that ends it, if any (driven wheels check their yaw against it)."""
+        interval = self._measure()
+        used, fit = self._check_consistency(interval, pose)
         if fit is not None:
             self.x, self.P, W = fit
-        positions = self.x[3:].reshape(n, 2)
-        if n >= 2 and fit is None:
-            # encoders that disagree: U from the pivots alone, noise from their scatter
-            G, U, cov_u = _slipping_motion(D, positions, self.P[3:, 3:])
-            gamma = np.zeros((3, 2 * n))
         else:
-            if fit is None:
-                W = prior[2]
-            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
-            cov_u = np.linalg.inv(W[used].sum(axis=0))
-            L = np.zeros((n, 3, 3))
-            L[used] = cov_u @ W[used]
-            G = L @ _reference_maps(positions)
-            U = np.einsum("nij,nj->i", G, D)
-            # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
-            gamma = np.empty((3, n, 2))
-            gamma[:, :, 0], gamma[:, :, 1] = U[2] * L[:, :, 1].T, -U[2] * L[:, :, 0].T
-            gamma = gamma.reshape(3, -1)
-        if self._started:
-            pose, F, B = integrate_pose_step(self.x[_POSE], U, 1.0)
-            T = self._I.copy()
-            T[_POSE, _POSE], T[_POSE, 3:] = F, -B @ gamma
-            # x = f(x, U);  P = T P T^T + B cov(U) B^T
-            self.x[_POSE] = pose
-            P = T @ self.P @ T.T
-            P[_POSE, _POSE] += B @ cov_u @ B.T
-            self.P = P
-        self.P.flat[self._drift_index] += self.noise.position_drift_std**2 * span
-        self._increment, self._increment_span, self._motion_map = U, span, G
-        self._readings[0] = readings[-1]
-        self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
-        self.fusions += 1
+            W = interval.prior[2]
+        self._propagate_pose(interval, used, W, fit is not None)
+        self._next_interval(interval.span)
 
-    def _fit(
-        self,
-        used: np.ndarray,
-        D: FloatArray,
-        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-        gate: float,
-    ) -> tuple[float, tuple[FloatArray, FloatArray, FloatArray] | None]:
-        """Iterated EKF update with the differences of the modules ``used`` (``D``: the
-        increments, ``prior``: :func:`_linearisation` at the current state), if their NIS at
-        the current state (chi-square, ``3 (m - 1)`` dof for ``m`` consistent modules) passes
-        ``gate``. Returns ``(nis, (x, P, W) or None)``.
+    # ---- 1. measure -----------------------------------------------------------------------
+
+    def _measure(self) -> Interval:
+        """The interval's module increments ``D`` and their noise ``R`` (eq. (1))."""
+        n, k, span = self.n_casters, self._rows - 1, self._span  # k: samples
+        phi = self._phi[:k]
+        D, noise = interval_from_samples(self.geometry, self._increments[:k], phi,
+                                         self._steps[:k], self._readings[: k + 1, 2::3],
+                                         self.noise)
+        R = noise.covariance
+        turn = self._turn_rate() * span
+        yaw_variance = R[:, 2, 2].copy()
+        driven = self.driven
+        if driven is not None:
+            # the axle's side slip moves the pivot along the link normal n
+            normal = np.zeros(phi.shape + (3,))
+            normal[..., 0], normal[..., 1] = -np.sin(phi), np.cos(phi)
+            dt2 = (driven.lateral_slip_std * self._steps[:k]) ** 2
+            R = R + np.einsum("k,kni,knj->nij", dt2, normal, normal)
+            # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std, not the
+            # allowance's wheel_rate_std
+            g = self.geometry
+            per_rate = 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * float(
+                np.sum(self._steps[:k] ** 2))  # [rad^2 per (rad/s)^2]
+            yaw_variance += (driven.rolling_wheel_std**2 - self.noise.wheel_rate_std**2) * per_rate
+        prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
+        return Interval(D, R, prior, yaw_variance, span, turn)
+
+    # ---- 2. check consistency -------------------------------------------------------------
+
+    def _check_consistency(
+        self, interval: Interval, pose: FloatArray | None
+    ) -> tuple[np.ndarray, Fit | None]:
+        """The modules to use and their position update (``None``: no update)."""
+        n = self.n_casters
+        if n < 2:
+            return np.arange(n), None
+        if not self.slip_check:
+            return np.arange(n), self._fit(np.arange(n), interval, math.inf)[1]
+        now = self._time + interval.span
+        candidates = self._held_until <= now + 1e-12
+        agree = self._agreeing_yaws(interval, candidates)
+        verified = self.driven is None or self._yaw_matches_pose(interval, agree, pose)
+        if not verified:
+            agree[:] = False
+        slipping = candidates & ~agree
+        used, fit = np.flatnonzero(agree), None
+        if used.size >= 2 and verified and self._turns_enough(interval):
+            used, fit, left_out = self._consistent_positions(interval, used)
+            # every yaw agrees, so nothing slips, yet the positions do not: misplaced
+            misplaced = candidates.all() and not slipping.any() and (fit is None or left_out.size)
+            self._misplaced = self._misplaced + 1 if misplaced else 0
+            if self._misplaced >= self.restart_after:
+                self._misplaced = 0
+                stale = left_out if fit is not None else np.arange(n)
+                placed = self._restart_positions(interval, stale)
+                if placed is not None:
+                    used, fit, left_out = np.arange(n), placed, left_out[:0]
+            slipping[left_out] = True
+        if self.driven is not None:
+            self._held_until[slipping] = now + self.driven.slip_hold
+        self.slipped += int(slipping.sum())
+        if fit is None and used.size < 2:
+            self.inconsistent += 1
+        return used, fit
+
+    def _agreeing_yaws(self, interval: Interval, candidates: np.ndarray) -> np.ndarray:
+        """The candidates whose own yaw increments agree (chi-square, ``m - 1`` dof): the worst
+        is dropped until the rest agree, and the rest must be more than half of the candidates
+        (two against two cannot say which pair slips). No position enters, so a slip cannot
+        pass for a misplacement here."""
+        yaw, variance = interval.D[:, 2], interval.yaw_variance
+        agree = candidates.copy()
+        while agree.sum() >= 2:
+            weight = agree / variance
+            mean = (weight @ yaw) / weight.sum()
+            share = weight * (yaw - mean) ** 2
+            if share.sum() <= self._yaw_gates[int(agree.sum())]:
+                break
+            agree[np.argmax(share)] = False
+        if 2 * agree.sum() <= candidates.sum():
+            agree[:] = False
+        return agree
+
+    def _yaw_matches_pose(self, interval: Interval, agree: np.ndarray,
+                          pose: FloatArray | None) -> bool:
+        """Driven wheels can all report one wrong turn (they scrub together while the object
+        stays put), which no comparison between modules sees: their common yaw must match the
+        turn the pose sensor saw (the heading innovation of the sample ending the interval,
+        chi-square, 1 dof). No sample, no check, no position update."""
+        if pose is None or not self._started or agree.sum() == 0:
+            return False
+        weight = agree / interval.yaw_variance
+        yaw = float(weight @ interval.D[:, 2]) / float(weight.sum())
+        lag = self.driven.motion_lag_yaw_std * interval.span
+        # S = P_heading + R_heading + var(yaw) + lag^2
+        S = self.P[2, 2] + self.R_pose[2, 2] + 1.0 / float(weight.sum()) + lag**2
+        y = math.remainder(float(pose[2]) - float(self.x[2]) - yaw, 2.0 * math.pi)
+        return y * y <= S * self._yaw_gates[2]
+
+    def _record_heading(self, heading: float) -> None:
+        """Keep an accepted pose sample's heading, unwrapped against the previous one."""
+        if self._headings:
+            heading = self._headings[-1][1] + math.remainder(heading - self._headings[-1][1],
+                                                             2.0 * math.pi)
+        self._headings.append((self._time, float(heading)))
+
+    def _turn_rate(self) -> float:
+        """The object's turn rate from the pose sensor's last headings alone [rad/s]: the
+        magnitude of their least-squares slope plus two of its stds (the wheels of a driven
+        module can report a turn the object does not make; the sensor cannot). 0 before two
+        samples."""
+        if len(self._headings) < 2:
+            return 0.0
+        t, h = np.array(self._headings).T
+        t = t - t.mean()
+        spread = float(t @ t)
+        if spread <= 0.0:
+            return 0.0
+        slope = float(t @ (h - h.mean())) / spread
+        return abs(slope) + 2.0 * self.noise.pose_heading_std / math.sqrt(spread)
+
+    def _turns_enough(self, interval: Interval) -> bool:
+        """Whether a driven interval turns enough to update positions (``min_turn_rate``)."""
+        driven = self.driven
+        return driven is None or interval.turn >= driven.min_turn_rate * interval.span
+
+    def _consistent_positions(
+        self, interval: Interval, used: np.ndarray
+    ) -> tuple[np.ndarray, Fit | None, np.ndarray]:
+        """Eq. (2)'s gate over ``used``, leaving out the module whose removal gives the smallest
+        NIS while more than two remain. Returns ``(used, fit or None, left out)``."""
+        left_out: list[int] = []
+        while True:
+            nis, fit = self._fit(used, interval, self._gates[used.size])
+            if fit is not None or used.size <= 2:
+                return used, fit, np.array(left_out, dtype=int)
+            trials = [self._fit(np.delete(used, i), interval, math.inf)[0]
+                      for i in range(used.size)]
+            worst = int(np.argmin(trials))
+            left_out.append(int(used[worst]))
+            used = np.delete(used, worst)
+
+    def _restart_positions(self, interval: Interval, stale: np.ndarray) -> Fit | None:
+        """Widen the variance of the ``stale`` modules' positions (module docstring, step 2)
+        and place every module with this interval; ``None`` (and no change) if they still do
+        not agree. Widening a variance and dropping its correlations keeps ``P`` an honest
+        bound: the error had left it."""
+        index = np.concatenate([2 * stale, 2 * stale + 1]) + 3
+        width = (RESTART_SCALE * self.noise.position_prior_std) ** 2
+        saved, P = self.P, self.P.copy()
+        P[index, :] = P[:, index] = 0.0
+        P[index, index] = np.maximum(np.diag(saved)[index], width)
+        self.P = P
+        prior = _linearisation(self.x[3:].reshape(-1, 2), interval.D, interval.R)
+        everyone = np.arange(self.n_casters)
+        _, fit = self._fit(everyone, interval._replace(prior=prior), self._gates[everyone.size])
+        self.P = saved
+        if fit is None:
+            return None
+        self.position_restarts += stale.size
+        return fit
+
+    # ---- 3. update positions --------------------------------------------------------------
+
+    def _fit(self, used: np.ndarray, interval: Interval, gate: float) -> tuple[float, Fit | None]:
+        """Iterated EKF update with eq. (2) over the modules ``used``, if their NIS at the
+        current state (chi-square, ``3 (m - 1)`` dof for ``m`` modules) passes ``gate``.
+        Returns ``(nis, (x, P, W) or None)``.
 
         The model is bilinear in ``U`` and the positions, and the first intervals move the
         positions by up to the prior spread: one linearisation at the prior leaves a misfit
         that later intervals see as slip, so an accepted update is relinearised at its own
         result (Gauss-Newton) until the positions move by less than ``_CONVERGED``.
         """
+        D, prior = interval.D, interval.prior
         x_hat, P, R = self.x, self.P, prior[3]
         ref, others = used[-1], used[:-1]
         m = others.size
@@ -317,7 +503,7 @@ class CoupledEstimator(CasterEstimator):
                 raise np.linalg.LinAlgError(f"innovation covariance S not positive definite "
                                             f"({info})")
             if not iteration:
-                # NIS = y^T S^-1 y at the current state: the slip check
+                # NIS = y^T S^-1 y at the current state: the consistency check
                 nis = float(y @ solution[:, -1])
                 if nis > gate:
                     return nis, None
@@ -345,68 +531,51 @@ class CoupledEstimator(CasterEstimator):
             self._difference_maps[key] = E
         return E
 
-    def _isolate_slip(
-        self, D: FloatArray, prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
-    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None]:
-        """The modules to use and their update (``None``: none) after all of them failed the
-        slip check.
+    # ---- 4. propagate the pose ------------------------------------------------------------
 
-        Leave-one-out: the module whose removal gives the smallest NIS is dropped if the others
-        then pass the gate (N >= 3); otherwise no module is used for the positions.
-        """
+    def _propagate_pose(self, interval: Interval, used: np.ndarray, W: FloatArray,
+                        updated: bool) -> None:
+        """Eqs. (3), (4): the interval's motion from the modules used, the pose moved by it."""
+        n, D = self.n_casters, interval.D
+        positions = self.x[3:].reshape(n, 2)
+        if n >= 2 and used.size < 2 and not updated:
+            # no two modules agree: U from the pivots alone, noise from their scatter
+            G, U, cov_u = _slipping_motion(D, positions, self.P[3:, 3:])
+            gamma = np.zeros((3, 2 * n))
+        else:
+            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
+            cov_u = np.linalg.inv(W[used].sum(axis=0))
+            L = np.zeros((n, 3, 3))
+            L[used] = cov_u @ W[used]
+            G = L @ _reference_maps(positions)
+            U = np.einsum("nij,nj->i", G, D)
+            # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
+            gamma = np.empty((3, n, 2))
+            gamma[:, :, 0], gamma[:, :, 1] = U[2] * L[:, :, 1].T, -U[2] * L[:, :, 0].T
+            gamma = gamma.reshape(3, -1)
+        if self.driven is not None:
+            lag = np.array([self.driven.motion_lag_std] * 2 + [self.driven.motion_lag_yaw_std])
+            cov_u = cov_u + np.diag((lag * interval.span) ** 2)
+        if self._started:
+            pose, F, B = integrate_pose_step(self.x[_POSE], U, 1.0)
+            T = self._I.copy()
+            T[_POSE, _POSE], T[_POSE, 3:] = F, -B @ gamma
+            # x = f(x, U);  P = T P T^T + B cov(U) B^T
+            self.x[_POSE] = pose
+            P = T @ self.P @ T.T
+            P[_POSE, _POSE] += B @ cov_u @ B.T
+            self.P = P
+        self.P.flat[self._drift_index] += self.noise.position_drift_std**2 * interval.span
+        self._increment, self._increment_span, self._motion_map = U, interval.span, G
+
+    def _next_interval(self, span: float) -> None:
+        """The last reading starts the next interval."""
         n = self.n_casters
-        if n >= 3:
-            everyone, gate = np.arange(n), self._gates[n - 1]
-            trials = {j: self._fit(np.delete(everyone, j), D, prior, gate)
-                      for j in np.flatnonzero(_yaw_nis(prior, ~np.eye(n, dtype=bool)) <= gate)}
-            passed = [j for j, trial in trials.items() if trial[1] is not None]
-            if passed:
-                best = min(passed, key=lambda j: trials[j][0])
-                self.slipped += 1
-                return np.delete(everyone, best), trials[best][1]
-        self.inconsistent += 1
-        return np.arange(n), None
-
-    def _count_failures(self, used: np.ndarray, updated: bool) -> bool:
-        """Count the intervals in a row each module was left out (all of them when no modules
-        agreed); ``True`` when some module reached :attr:`restart_after`."""
-        self._failures += 1
-        if updated:
-            self._failures[used] = 0
-        return bool(self._failures.max() >= self.restart_after)
-
-    def _replace(
-        self,
-        D: FloatArray,
-        prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-        used: np.ndarray,
-        fit: tuple[FloatArray, FloatArray, FloatArray] | None,
-    ) -> tuple[np.ndarray, tuple[FloatArray, FloatArray, FloatArray] | None]:
-        """Misplaced rather than slipping? Modules left out :attr:`restart_after` intervals in
-        a row get their prior variance back if that makes all modules agree on this interval
-        (an undetected slip or a start-up swing can leave a module placed wrongly with too
-        small a variance; raising it is a PSD addition, so ``P`` stays an honest bound; a module
-        that really slips still fails, and keeps what was learnt). Counted in
-        :attr:`position_restarts`. Returns the modules and the update for this interval."""
-        n = self.n_casters
-        if _yaw_nis(prior, np.ones((1, n), bool))[0] > self._gates[n]:
-            return used, fit  # all modules cannot agree whatever their positions' variance
-        stale = np.flatnonzero(self._failures >= self.restart_after)
-        index = self._drift_index[np.concatenate([2 * stale, 2 * stale + 1])]
-        saved, self.P = self.P, self.P.copy()
-        self.P.flat[index] = np.maximum(self.P.flat[index], self.noise.position_prior_std**2)
-        everyone = np.arange(n)
-        _, placed = self._fit(everyone, D, prior, self._gates[n])
-        if placed is None:
-            self.P = saved
-            return used, fit
-        self.position_restarts += stale.size
-        self._failures[:] = 0
-        if used.size < n:
-            self.slipped -= 1
-        elif fit is None:
-            self.inconsistent -= 1
-        return everyone, placed
+        self._readings[0] = self._readings[self._rows - 1]
+        self._time += span
+        self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
+        self._due = False
+        self.fusions += 1
 
     def _restart_pose(self, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
@@ -432,13 +601,27 @@ class CoupledEstimator(CasterEstimator):
 
     # ---- views ----------------------------------------------------------------------------
 
+    def _held_at_prior(self) -> np.ndarray:
+        """``(N,)`` the casters reported at their prior (:attr:`DrivenWheels.report_after`)."""
+        driven = self.driven
+        if driven is None:
+            return np.zeros(self.n_casters, bool)
+        std = np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
+        return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
+
     @property
     def positions(self) -> FloatArray:
-        return self.x[3:].reshape(self.n_casters, 2).copy()
+        p = self.x[3:].reshape(self.n_casters, 2).copy()
+        h = self._held_at_prior()
+        p[h] = self.nominal[h]
+        return p
 
     @property
     def position_std(self) -> FloatArray:
-        return np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
+        std = np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
+        h = self._held_at_prior()
+        std[h] = self.noise.position_prior_std
+        return std
 
     @property
     def position_covariance(self) -> FloatArray:
@@ -467,14 +650,6 @@ def _linearisation(
     a_inv = _reference_maps(positions)
     Q = a_inv @ R @ a_inv.transpose(0, 2, 1)
     return np.einsum("nij,nj->ni", a_inv, D), Q, np.linalg.inv(Q), R
-
-
-def _yaw_nis(prior: tuple[FloatArray, ...], sets: np.ndarray) -> FloatArray:
-    """NIS of the yaw parts of the differences of each set of modules (``(S, N)`` bool). ``H``
-    is 0 there and a part never has a larger NIS than the whole: a set failing here fails."""
-    yaw, weight = prior[0][:, 2], sets / prior[1][:, 2, 2]
-    mean = (weight @ yaw) / weight.sum(axis=1)
-    return np.sum(weight * (yaw - mean[:, None]) ** 2, axis=1)
 
 
 def _slipping_motion(
@@ -517,7 +692,7 @@ def _slipping_motion(
 def _reference_maps(positions: FloatArray) -> FloatArray:
     """``A_i^-1`` per module, ``(N, 3, 3)``: module increment -> reference point increment.
 
-    ``A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)`` (the rigid-body lever arm of DESIGN.md section 3,
+    ``A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)`` (the rigid-body lever arm of eq. (1),
     integrated over the interval), so ``A^-1 D = (Dx + Dw b, Dy - Dw a, Dw)``.
     """
     out = np.zeros((positions.shape[0], 3, 3))

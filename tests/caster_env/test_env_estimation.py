@@ -52,7 +52,7 @@ def _true_kinematics(twist: np.ndarray):
 def test_random_wheel_commands_never_make_the_estimate_diverge(seed):
     # 3 s of uniformly random wheel commands: the modules fight and slip in every interval
     infos = _run(seed, 150, lambda obs, info, rng: rng.uniform(-1.0, 1.0, 2 * N))
-    prior = CONFIG.position_prior_std
+    prior = CONFIG.prior_std
     for info in infos:
         error = info["estimated_positions"] - info["true_positions"]
         # nothing is learnt from encoders that disagree: the estimate stays within the prior
