@@ -98,8 +98,8 @@ _CONVERGED = 1e-3  # [m] position change below which relinearising changes nothi
 # the neglected second-order term, a module's yaw noise (~7e-4 rad) times the change, stays under
 # 5 % of the ~1.6e-5 m noise of a pivot displacement difference
 RESTART_SCALE = 10.0
-"""A position restart widens the positions' std to this many prior stds: their error was beyond
-the variance, so the prior no longer bounds it."""
+"""A position restart places the positions under a prior this many times as wide as the one they
+left: their error was beyond the variance, so that prior no longer bounds it."""
 
 _TURN_SAMPLES = 5  # pose samples in the sensor's own turn-rate estimate (0.4 s at 10 Hz)
 
@@ -194,7 +194,8 @@ class CoupledEstimator(CasterEstimator):
         self._due = False  # the interval spans fusion_interval: fused at the next update
         self._time = 0.0  # [s] since the first reading, at the last fusion
         self._held_until = np.zeros(n)  # [s] modules found slipping are left out until then
-        self._misplaced = 0  # intervals in a row whose yaws agreed and positions did not
+        # (D, R) of the intervals in a row whose yaws agreed and positions did not
+        self._misplaced_intervals: list[tuple[FloatArray, FloatArray]] = []
         # the pose sensor's recent headings (time [s], unwrapped heading [rad]): the object's
         # turn rate without the wheels (see _turn_rate)
         self._headings: deque[tuple[float, float]] = deque(maxlen=_TURN_SAMPLES)
@@ -350,13 +351,13 @@ class CoupledEstimator(CasterEstimator):
             used, fit, left_out = self._consistent_positions(interval, used)
             # every yaw agrees, so nothing slips, yet the positions do not: misplaced
             misplaced = candidates.all() and not slipping.any() and (fit is None or left_out.size)
-            self._misplaced = self._misplaced + 1 if misplaced else 0
-            if self._misplaced >= self.restart_after:
-                self._misplaced = 0
-                stale = left_out if fit is not None else np.arange(n)
-                placed = self._restart_positions(interval, stale)
-                if placed is not None:
-                    used, fit, left_out = np.arange(n), placed, left_out[:0]
+            if misplaced:
+                self._misplaced_intervals.append((interval.D, interval.R))
+                if len(self._misplaced_intervals) >= self.restart_after:
+                    self._restart_positions()
+                    used, fit, left_out = np.arange(n), None, left_out[:0]
+            else:
+                self._misplaced_intervals.clear()
             slipping[left_out] = True
         if self.driven is not None:
             self._held_until[slipping] = now + self.driven.slip_hold
@@ -442,25 +443,22 @@ class CoupledEstimator(CasterEstimator):
             left_out.append(int(used[worst]))
             used = np.delete(used, worst)
 
-    def _restart_positions(self, interval: Interval, stale: np.ndarray) -> Fit | None:
-        """Widen the variance of the ``stale`` modules' positions (module docstring, step 2)
-        and place every module with this interval; ``None`` (and no change) if they still do
-        not agree. Widening a variance and dropping its correlations keeps ``P`` an honest
-        bound: the error had left it."""
-        index = np.concatenate([2 * stale, 2 * stale + 1]) + 3
-        width = (RESTART_SCALE * self.noise.position_prior_std) ** 2
-        saved, P = self.P, self.P.copy()
-        P[index, :] = P[:, index] = 0.0
-        P[index, index] = np.maximum(np.diag(saved)[index], width)
-        self.P = P
-        prior = _linearisation(self.x[3:].reshape(-1, 2), interval.D, interval.R)
-        everyone = np.arange(self.n_casters)
-        _, fit = self._fit(everyone, interval._replace(prior=prior), self._gates[everyone.size])
-        self.P = saved
-        if fit is None:
-            return None
-        self.position_restarts += stale.size
-        return fit
+    def _restart_positions(self) -> None:
+        """Every module agreed on the yaw but not on the positions for :attr:`restart_after`
+        intervals in a row: the positions left their variance (a prior that does not cover the
+        real placement, or an undetected slip that moved them). Place them again from those
+        intervals alone, by least squares of eq. (1) with each interval's ``U`` eliminated,
+        under a prior ``RESTART_SCALE`` times as wide as the one that failed (:func:`_place`),
+        and forget their correlation with the pose (the pose sensor places their common offset
+        again). Counted in :attr:`position_restarts`."""
+        positions, covariance = _place(self._misplaced_intervals, self.x[3:],
+                                       self.nominal.ravel(),
+                                       RESTART_SCALE * self.noise.position_prior_std)
+        self.x[3:] = positions
+        self.P[3:, :] = self.P[:, 3:] = 0.0
+        self.P[3:, 3:] = covariance
+        self.position_restarts += 1
+        self._misplaced_intervals.clear()
 
     # ---- 3. update positions --------------------------------------------------------------
 
@@ -650,6 +648,48 @@ def _linearisation(
     a_inv = _reference_maps(positions)
     Q = a_inv @ R @ a_inv.transpose(0, 2, 1)
     return np.einsum("nij,nj->ni", a_inv, D), Q, np.linalg.inv(Q), R
+
+
+def _place(
+    intervals: list[tuple[FloatArray, FloatArray]],
+    start: FloatArray,
+    nominal: FloatArray,
+    prior_std: float,
+    iterations: int = 3,
+) -> tuple[FloatArray, FloatArray]:
+    """Positions from a few intervals alone, under the prior: ``(positions (2N,), covariance
+    (2N, 2N))``.
+
+    ``u_i = A_i^-1 D_i = D_i + M p_i`` with ``M = [[0, Uw], [-Uw, 0], [0, 0]]`` is linear in
+    the positions, and every module measures the same ``U`` (eq. (1)). With ``U`` eliminated by
+    its weighted mean, each interval adds ``M^T Pi^T W Pi M`` to the information (``W``: the
+    modules' weights, ``Pi = I - 1 L``, ``L_j = (sum W)^-1 W_j``); the weights depend on the
+    positions through the lever arms, so the solve is repeated at its own result.
+    """
+    n = nominal.size // 2
+    positions = np.array(start, dtype=float)
+    for _ in range(iterations):
+        information = np.eye(2 * n) / prior_std**2
+        vector = nominal / prior_std**2
+        for D, R in intervals:
+            _, _, W, _ = _linearisation(positions.reshape(n, 2), D, R)
+            L = np.linalg.solve(W.sum(axis=0), W)  # (N, 3, 3): (sum W)^-1 W_j
+            Pi = np.eye(3 * n) - np.tile(L.transpose(1, 0, 2).reshape(3, 3 * n), (n, 1))
+            weight = np.zeros((3 * n, 3 * n))
+            for i in range(n):
+                weight[3 * i:3 * i + 3, 3 * i:3 * i + 3] = W[i]
+            # the lever arm turns with the interval's one yaw, not each module's noisy reading
+            # of it (that noise is in W; in M it would make the common offset look observed)
+            yaw = float(np.sum(D[:, 2] / R[:, 2, 2]) / np.sum(1.0 / R[:, 2, 2]))
+            M = np.zeros((3 * n, 2 * n))
+            M[0::3, 1::2][np.arange(n), np.arange(n)] = yaw
+            M[1::3, 0::2][np.arange(n), np.arange(n)] = -yaw
+            projected = Pi.T @ weight @ Pi
+            information += M.T @ projected @ M
+            vector -= M.T @ projected @ D.ravel()
+        covariance = np.linalg.inv(information)
+        positions = covariance @ vector
+    return positions, 0.5 * (covariance + covariance.T)
 
 
 def _slipping_motion(
