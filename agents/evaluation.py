@@ -41,7 +41,7 @@ import numpy as np
 import caster_env  # noqa: F401  (registers ActiveCaster-v0)
 from agents.base import Agent
 from agents.registry import make_agent
-from estimation.kinematics import FloatArray
+from estimation.kinematics import FloatArray, wrap_angle_float
 
 METRICS: dict[str, str] = {
     "success_rate": "",
@@ -137,7 +137,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         agent=name, episode=episode, seed=seed, success=success,
         time_to_goal=info["time"] if success else math.nan, steps=steps,
         final_position_error=math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
-        final_heading_error=abs(math.remainder(goal[2] - pose[2], 2 * math.pi)),
+        final_heading_error=abs(wrap_angle_float(goal[2] - pose[2])),
         mean_slip=slip / steps, mean_internal_force=force / steps, energy=energy,
         final_estimator_error=float(estimator_error.max()), trajectory=np.array(poses),
         goal=goal, vertices=np.array(world.spec.vertices, dtype=float),

@@ -5,8 +5,8 @@ Built-in names:
 * ``resolved-rate/true``: :class:`~agents.resolved_rate.ResolvedRateAgent` in an env whose
   estimator is ``"oracle"`` (the true positions are in the observation);
 * ``resolved-rate/estimated``: the same controller, reading the env's online estimate (the
-  estimator is the env config's, ``"coupled"`` by default; ``"paper"`` or ``"decentralized"``
-  through ``--env-config estimator=...``);
+  estimator is the env config's, the default one unless ``--env-config estimator=...`` names
+  another registered online estimator, :func:`online_estimators`);
 * ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
   positions);
 * ``ppo``, ``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
@@ -40,8 +40,8 @@ from agents.observation import ObservationLayout
 from agents.residual import ResidualAgent, check_residual_scale
 from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import EnvConfig
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 
-LEARNING_ESTIMATORS = ("coupled", "paper", "decentralized")
 VECNORMALIZE_FILE = "vecnormalize.pkl"
 MODEL_FILE = "model.zip"
 RUN_CONFIG_FILE = "config.yml"
@@ -55,8 +55,9 @@ class AgentSpec:
         name: the name users type.
         description: one line for listings.
         build: factory of the agent for the (final) env config.
-        estimators: env estimators the agent may run with, the first being its default; empty
-            means any (and the caller's config decides).
+        estimators: env estimators the agent may run with, the first being its default, or a
+            function giving them when asked (for a list that grows as estimators are
+            registered); empty means any (and the caller's config decides).
         fixed: env settings the agent needs (a trained policy's ``action_mode``): set when the
             caller gives none, an error when the caller gives another value.
     """
@@ -64,8 +65,12 @@ class AgentSpec:
     name: str
     description: str
     build: Callable[[EnvConfig], Agent]
-    estimators: tuple[str, ...] = ()
+    estimators: tuple[str, ...] | Callable[[], tuple[str, ...]] = ()
     fixed: Mapping[str, Any] = field(default_factory=dict)
+
+    def allowed_estimators(self) -> tuple[str, ...]:
+        """The env estimators this agent may run with, its default first (empty: any)."""
+        return self.estimators() if callable(self.estimators) else self.estimators
 
     def env_config(self, overrides: Mapping[str, Any] | None = None) -> EnvConfig:
         """The env config of this agent: the caller's ``overrides`` plus the agent's estimator
@@ -80,15 +85,23 @@ class AgentSpec:
             chosen = settings.setdefault(key, value)
             if chosen != value:
                 raise ValueError(f"agent {self.name} runs with {key}={value}, not {chosen!r}")
-        if self.estimators:
-            chosen = settings.setdefault("estimator", self.estimators[0])
-            if chosen not in self.estimators:
+        allowed = self.allowed_estimators()
+        if allowed:
+            chosen = settings.setdefault("estimator", allowed[0])
+            if chosen not in allowed:
                 raise ValueError(f"agent {self.name} runs with estimator "
-                                 f"{' or '.join(self.estimators)}, not {chosen!r}")
+                                 f"{' or '.join(allowed)}, not {chosen!r}")
         return EnvConfig.from_mapping(settings)
 
 
 _AGENTS: dict[str, AgentSpec] = {}
+
+
+def online_estimators() -> tuple[str, ...]:
+    """The estimators that learn the positions online, the default first: every registered
+    online estimator (:func:`estimation.estimator_names`)."""
+    names = estimator_names(online=True)
+    return (DEFAULT_ESTIMATOR, *(n for n in names if n != DEFAULT_ESTIMATOR))
 
 
 def register(spec: AgentSpec) -> None:
@@ -259,7 +272,7 @@ register(AgentSpec("resolved-rate/true", "resolved-rate control with the true ca
                    ResolvedRateAgent.from_config, ("oracle",)))
 register(AgentSpec("resolved-rate/estimated",
                    "resolved-rate control with the env's online position estimate",
-                   ResolvedRateAgent.from_config, LEARNING_ESTIMATORS))
+                   ResolvedRateAgent.from_config, online_estimators))
 register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nominal positions",
                    ResolvedRateAgent.from_config, ("none",)))
 for _name, (_, _description) in SHIPPED_POLICIES.items():

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from caster_env.shapes import (
-    DEFAULT_SIZE,
     SHAPES,
     check_polygon,
     default_nominal,
@@ -29,12 +28,22 @@ from caster_env.shapes import (
     random_polygon,
     validate_casters,
 )
+from estimation import defaults
 from estimation.base import NoiseModel
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.sensor_model import SensorSpec
 
-ENV_ESTIMATORS: tuple[str, ...] = ("coupled", "paper", "decentralized", "none", "oracle")
-"""Online estimators the env can run: those of :mod:`estimation.factory` that work step by step,
-plus ``none`` (the nominal positions, fixed) and ``oracle`` (the true positions, fixed)."""
+FIXED_ESTIMATORS: tuple[str, ...] = ("none", "oracle")
+"""The env's own position "estimators": ``none`` (the nominal positions, fixed) and ``oracle``
+(the true positions, fixed)."""
+
+
+def env_estimators() -> tuple[str, ...]:
+    """Estimators the env can run: every registered online estimator
+    (:func:`estimation.estimator_names`) and :data:`FIXED_ESTIMATORS`."""
+    return (*estimator_names(online=True), *FIXED_ESTIMATORS)
+
 
 PLACEMENTS: tuple[str, ...] = ("uniform", "paper", "exact")
 ACTION_MODES: tuple[str, ...] = ("wheels", "twist")
@@ -43,6 +52,11 @@ REWARD_FIELDS: tuple[str, ...] = ("progress_weight", "heading_scale", "effort_we
 """Fields that shape only the reward: the task (episodes, physics, sensors, success) is the same
 whatever their values, so a policy trained with other weights is judged on the default env."""
 MAX_CASTERS = 8
+MAX_LENGTH = 100.0
+"""Largest object size and prior std [m]: beyond any platform on casters, and far below the
+scale where the estimators' float64 arithmetic loses the pose sensor's millimetres."""
+
+_SENSORS = SensorSpec()  # the sensor defaults
 
 Point = tuple[float, float]
 
@@ -67,7 +81,7 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "pose_dropout": (0.0, 1.0, ""),
     "pose_outlier": (0.0, 1.0, ""),
     "pose_outlier_scale": (0.0, math.inf, "m"),
-    "position_prior_std": (0.0, math.inf, "m"),
+    "position_prior_std": (0.0, MAX_LENGTH, "m"),
     "slip_allowance": (0.0, math.inf, "rad/s"),
     "max_speed": (0.0, math.inf, "m/s"),
     "max_yaw_rate": (0.0, math.inf, "rad/s"),
@@ -96,7 +110,8 @@ class EnvConfig:
     Object:
         shape: outline, one of :data:`~caster_env.shapes.SHAPES` or ``"random"`` (an irregular
             polygon reaching ``max(shape_size) / 2`` from its centre).
-        shape_size: bounding box ``(length, width)`` of a named outline [m].
+        shape_size: bounding box ``(length, width)`` of a named outline [m], each at most
+            :data:`MAX_LENGTH` (as is the extent of ``vertices``).
         shape_seed: seed of the random outline; ``None`` draws a new one every episode.
         vertices: the user's own outline ``((x, y), ...)`` [m] in the object frame; overrides
             ``shape``.
@@ -116,7 +131,8 @@ class EnvConfig:
 
     World:
         mu: wheel-ground friction coefficient. pivot_friction: passive pivot torque [N m].
-        max_wheel_speed: wheel speed limit [rad/s], full scale of a ``"wheels"`` action.
+        max_wheel_speed: wheel speed limit [rad/s], full scale of a ``"wheels"`` action; a wheel
+            may roll at most ``link_length`` per physics substep.
         max_wheel_torque: motor torque limit [N m].
         physics_rate: physics substep rate [Hz]. control_rate: policy rate [Hz]; their ratio
             must be a whole number of substeps.
@@ -132,15 +148,13 @@ class EnvConfig:
             of about ``pose_outlier_scale`` [m].
 
     Estimator:
-        estimator: one of :data:`ENV_ESTIMATORS`.
+        estimator: one of :func:`env_estimators`.
         position_prior_std: the estimator's prior std of each caster coordinate [m].
         slip_allowance: white wheel-rate noise the estimators assume on top of quantisation
-            (``NoiseModel.wheel_rate_std``) [rad/s]. Driven casters in this world slip by
-            centimetres per second while they swivel from their random start angles and while
-            a controller with wrong positions makes them fight; 1.0 rad/s (25 mm/s at the rim)
-            keeps the estimate from being dragged by that slip (closed-loop NEES per dof about
-            1 with resolved-rate/estimated), where the kinematic-log default of 0.02 rad/s let
-            single slipping intervals move positions by 10 cm.
+            (``NoiseModel.wheel_rate_std``) [rad/s]. Driven casters slip while they swivel from
+            their random start angles and while a controller with wrong positions makes them
+            fight; the allowance keeps the estimate from being dragged by that slip, where the
+            kinematic-log default would let single slipping intervals move the positions.
 
     Actions:
         action_mode: ``"wheels"`` (2N wheel-rate commands, ``[-1, 1]`` x ``max_wheel_speed``)
@@ -162,35 +176,35 @@ class EnvConfig:
     """
 
     shape: str = "rectangle"
-    shape_size: Point = DEFAULT_SIZE  # [m]
+    shape_size: Point = defaults.OBJECT_SIZE  # [m]
     shape_seed: int | None = None
     vertices: tuple[Point, ...] | None = None  # [m]
-    mass: float = 30.0  # [kg]
-    link_mass: float = 0.5  # [kg]
-    n_casters: int = 4
-    wheel_radius: float = 0.025  # r [m]
-    link_length: float = 0.0566  # l [m]
-    link_angle: float = math.pi / 4  # alpha [rad]
+    mass: float = defaults.OBJECT_MASS  # [kg]
+    link_mass: float = defaults.LINK_MASS  # [kg]
+    n_casters: int = defaults.N_CASTERS
+    wheel_radius: float = defaults.WHEEL_RADIUS  # r [m]
+    link_length: float = defaults.LINK_LENGTH  # l [m]
+    link_angle: float = defaults.LINK_ANGLE  # alpha [rad]
     nominal: tuple[Point, ...] | None = None  # [m]
     placement: str = "uniform"
-    placement_error: float = 0.06  # [m]
+    placement_error: float = defaults.PLACEMENT_ERROR  # [m]
     paper_delta: Point = (0.3, 0.4)
-    mu: float = 0.8
+    mu: float = defaults.FRICTION
     pivot_friction: float = 0.0  # [N m]
-    max_wheel_speed: float = 40.0  # [rad/s]
-    max_wheel_torque: float = 2.0  # [N m]
-    physics_rate: float = 500.0  # [Hz]
+    max_wheel_speed: float = defaults.MAX_WHEEL_SPEED  # [rad/s]
+    max_wheel_torque: float = defaults.MAX_WHEEL_TORQUE  # [N m]
+    physics_rate: float = defaults.PHYSICS_RATE  # [Hz]
     control_rate: float = 50.0  # [Hz]
-    counts_per_rev: int = 4096  # [counts/rev]
-    pose_rate: float = 10.0  # [Hz]
-    pose_position_std: float = 0.005  # [m]
-    pose_heading_std: float = math.radians(0.3)  # [rad]
+    counts_per_rev: int = _SENSORS.counts_per_rev  # [counts/rev]
+    pose_rate: float = _SENSORS.pose_rate  # [Hz]
+    pose_position_std: float = _SENSORS.pose_position_std  # [m]
+    pose_heading_std: float = _SENSORS.pose_heading_std  # [rad]
     pose_latency: float = 0.0  # [s]
-    pose_dropout: float = 0.0
-    pose_outlier: float = 0.0
-    pose_outlier_scale: float = 0.3  # [m]
-    estimator: str = "coupled"
-    position_prior_std: float = 0.1  # [m]
+    pose_dropout: float = _SENSORS.dropout_probability
+    pose_outlier: float = _SENSORS.outlier_probability
+    pose_outlier_scale: float = _SENSORS.outlier_scale  # [m]
+    estimator: str = DEFAULT_ESTIMATOR
+    position_prior_std: float = defaults.POSITION_PRIOR_STD  # [m]
     slip_allowance: float = 1.0  # [rad/s]
     action_mode: str = "wheels"
     max_speed: float = 0.5  # [m/s]
@@ -198,8 +212,8 @@ class EnvConfig:
     goal_distance: Point = (0.2, 1.0)  # [m]
     goal_turn: Point = (-math.pi / 2, math.pi / 2)  # [rad]
     arena_radius: float = 2.5  # [m]
-    success_distance: float = 0.02  # [m]
-    success_angle: float = math.radians(2.0)  # [rad]
+    success_distance: float = defaults.SUCCESS_DISTANCE  # [m]
+    success_angle: float = defaults.SUCCESS_ANGLE  # [rad]
     progress_weight: float = 10.0  # [1/m]
     heading_scale: float = 0.5  # [m/rad]
     effort_weight: float = 0.05
@@ -230,13 +244,13 @@ class EnvConfig:
             _check_number(name, getattr(self, name), low, high, unit)
         _check_choice("shape", self.shape, (*SHAPES, "random"))
         _check_choice("placement", self.placement, PLACEMENTS)
-        _check_choice("estimator", self.estimator, ENV_ESTIMATORS)
+        _check_choice("estimator", self.estimator, env_estimators())
         _check_choice("action_mode", self.action_mode, ACTION_MODES)
         _check_int("n_casters", self.n_casters, 1, MAX_CASTERS)
         _check_int("counts_per_rev", self.counts_per_rev, 1, 2**31 - 1)
         if self.shape_seed is not None:
             _check_int("shape_seed", self.shape_seed, 0, 2**63 - 1)
-        self._set("shape_size", _pair("shape_size", self.shape_size, 0.0, math.inf, "m", True))
+        self._set("shape_size", _pair("shape_size", self.shape_size, 0.0, MAX_LENGTH, "m", True))
         self._set("paper_delta", _pair("paper_delta", self.paper_delta, 0.0, 2.0, "", True))
         distance = _interval("goal_distance", self.goal_distance, 0.0, math.inf, "m")
         self._set("goal_distance", distance)
@@ -247,6 +261,11 @@ class EnvConfig:
                 f"physics_rate / control_rate must be a whole number >= 1, got "
                 f"{self.physics_rate} / {self.control_rate} = {steps:g}"
             )
+        fastest = self.link_length * self.physics_rate / self.wheel_radius  # [rad/s]
+        if self.max_wheel_speed > fastest:  # the contacts are linearised over a substep
+            raise ValueError(f"max_wheel_speed must be at most link_length * physics_rate / "
+                             f"wheel_radius = {fastest:g} rad/s (a wheel rolls at most a link "
+                             f"length per physics substep), got {self.max_wheel_speed!r}")
         if self.pose_rate > self.control_rate:
             raise ValueError(f"pose_rate must lie in (0, control_rate = {self.control_rate}] Hz, "
                              f"got {self.pose_rate}")
@@ -254,7 +273,12 @@ class EnvConfig:
             raise ValueError(f"arena_radius must exceed the largest goal_distance "
                              f"({self.goal_distance[1]} m), got {self.arena_radius}")
         if self.vertices is not None:
-            self._set("vertices", _points(check_polygon(self.vertices, "vertices")))
+            vertices = check_polygon(self.vertices, "vertices")
+            extent = float(np.abs(vertices).max())
+            if extent > MAX_LENGTH:
+                raise ValueError(f"vertices must lie within {MAX_LENGTH:g} m of the reference "
+                                 f"point, got one {extent:g} m away")
+            self._set("vertices", _points(vertices))
         if self.nominal is not None:
             nominal = np.array(self.nominal, dtype=float)
             if nominal.shape != (self.n_casters, 2):
@@ -347,11 +371,15 @@ class EnvConfig:
         object.__setattr__(self, name, value)
 
 
+def _is_real(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
 def _check_number(name: str, value: object, low: float, high: float, unit: str) -> None:
     lo_br = "(" if name in _OPEN_LOW else "["
     hi_br = ")" if name in _OPEN_HIGH or math.isinf(high) else "]"
     where = f"{lo_br}{low:g}, {high:g}{hi_br}" + (f" {unit}" if unit else "")
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if not _is_real(value):
         raise ValueError(f"{name} must be a number in {where}, got {value!r}")
     ok = math.isfinite(value) and (value > low if name in _OPEN_LOW else value >= low)
     ok = ok and (value < high if hi_br == ")" else value <= high)
@@ -371,10 +399,10 @@ def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
 
 
 def _pair(name: str, value: object, low: float, high: float, unit: str, open_low: bool) -> Point:
-    try:
-        a, b = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair of numbers, got {value!r}") from None
+    items = list(value) if isinstance(value, (tuple, list, np.ndarray)) else None
+    if items is None or len(items) != 2 or not all(_is_real(v) for v in items):
+        raise ValueError(f"{name} must be a pair of numbers, got {value!r}")
+    a, b = (float(v) for v in items)
     for v in (a, b):
         if not (math.isfinite(v) and (v > low if open_low else v >= low) and v <= high):
             where = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if math.isinf(high) else ']'}"

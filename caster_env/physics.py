@@ -63,10 +63,10 @@ from pymunk._chipmunk import lib as _cp
 from pymunk.autogeometry import convex_decomposition
 
 from caster_env import contacts
-from caster_env.scalar import finite_floats, wrap
+from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
-from estimation.kinematics import FloatArray
+from estimation.kinematics import FloatArray, wrap_angle_float
 
 __all__ = ["MAX_CASTERS", "CasterWorld", "WorldSpec", "wheel_loads"]
 
@@ -297,7 +297,7 @@ class CasterWorld:
     def pose(self) -> FloatArray:
         """World pose ``(x, y, Phi)`` of the object frame [m, m, rad], Phi wrapped to (-pi, pi]."""
         angle, x, y = self._state[0][:3]
-        return np.array([x, y, wrap(angle)])
+        return np.array([x, y, wrap_angle_float(angle)])
 
     @property
     def twist(self) -> FloatArray:
@@ -319,7 +319,7 @@ class CasterWorld:
         as Python floats (for :meth:`caster_env.sensors.Encoders.read_floats`)."""
         heading, angle, flat = self._state[0][0], self._wheel_angle, []
         for k, row in enumerate(self._state[1:]):
-            flat += (angle[2 * k], angle[2 * k + 1], wrap(row[0] - heading))
+            flat += (angle[2 * k], angle[2 * k + 1], wrap_angle_float(row[0] - heading))
         return flat
 
     @property

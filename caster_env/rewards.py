@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from estimation.kinematics import FloatArray
+from estimation.kinematics import FloatArray, wrap_angle_float
 
 
 class StepOutcome(NamedTuple):
@@ -31,7 +31,7 @@ class StepOutcome(NamedTuple):
 def goal_error(pose: FloatArray, goal: FloatArray) -> tuple[float, float]:
     """Distance [m] and wrapped heading error [rad] from ``pose`` to ``goal`` (world frames)."""
     distance = math.hypot(goal[0] - pose[0], goal[1] - pose[1])
-    return distance, math.remainder(goal[2] - pose[2], 2.0 * math.pi)
+    return distance, wrap_angle_float(goal[2] - pose[2])
 
 
 def pose_error(pose: FloatArray, goal: FloatArray, heading_scale: float) -> float:

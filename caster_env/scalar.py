@@ -1,5 +1,5 @@
-"""Python-float helpers for the env's per-step paths, where numpy's call overhead (~1 us a call)
-costs more than the arithmetic on a few numbers."""
+"""Python-float helpers for the env's per-step paths, where numpy's per-call overhead costs more
+than the arithmetic on a few numbers."""
 
 from __future__ import annotations
 
@@ -8,13 +8,6 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-
-_TAU = 2.0 * math.pi
-
-
-def wrap(angle: float) -> float:
-    """:func:`~estimation.kinematics.wrap_angle` of one angle: to (-pi, pi] [rad], same bits."""
-    return math.pi - (math.pi - angle) % _TAU
 
 
 def all_finite(values: Sequence[float]) -> bool:

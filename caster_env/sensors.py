@@ -1,7 +1,8 @@
-"""Simulated sensors: quantised joint encoders and an external pose sensor (no pymunk).
+"""The physics world's sensors: quantised joint encoders and an external pose sensor (no pymunk).
 
-Defaults are DESIGN.md section 5: 4096 counts/rev encoders; a ceiling camera / laser scanner
-with ICP at 10 Hz, 5 mm and 0.3 deg Gaussian noise, optionally late, missing or grossly wrong.
+Both follow the one sensor model of :mod:`estimation.sensor_model` (its reading, its noise, its
+gross errors and the defaults of :data:`~estimation.sensor_model.SensorSpec`); here they are
+sampled step by step from the world, the pose sensor optionally late, missing or grossly wrong.
 """
 
 from __future__ import annotations
@@ -13,8 +14,17 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from caster_env.scalar import all_finite, wrap
-from estimation.kinematics import FloatArray
+from caster_env.scalar import all_finite
+from estimation.kinematics import FloatArray, wrap_angle_float
+from estimation.sensor_model import (
+    SensorSpec,
+    encoder_quantum,
+    gross_error,
+    read_encoder_floats,
+    read_encoders,
+)
+
+_SPEC = SensorSpec()  # the defaults
 
 
 class Encoders:
@@ -24,13 +34,13 @@ class Encoders:
         counts_per_rev: resolution of every joint [counts/rev]; a reading is floored to a count.
     """
 
-    def __init__(self, counts_per_rev: int = 4096) -> None:
+    def __init__(self, counts_per_rev: int = _SPEC.counts_per_rev) -> None:
         if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, (int, np.integer)):
             raise ValueError(f"counts_per_rev must be an integer, got {counts_per_rev!r}")
         if counts_per_rev <= 0:
             raise ValueError(f"counts_per_rev must be positive, got {counts_per_rev!r}")
         self.counts_per_rev = int(counts_per_rev)
-        self.quantum = 2.0 * math.pi / self.counts_per_rev  # [rad] one count
+        self.quantum = encoder_quantum(self.counts_per_rev)  # [rad] one count
 
     def read(self, joint_angles: ArrayLike) -> FloatArray:
         """Readings of the true joint angles.
@@ -46,7 +56,9 @@ class Encoders:
         angles = np.asarray(joint_angles, dtype=float)
         if angles.ndim != 2 or angles.shape[1] != 3:
             raise ValueError(f"joint_angles must have shape (N, 3), got {angles.shape}")
-        return self.read_floats(angles.ravel().tolist())
+        if not np.isfinite(angles).all():
+            raise ValueError("joint_angles must be finite")
+        return read_encoders(angles.ravel(), self.counts_per_rev)
 
     def read_floats(self, joint_angles: Sequence[float]) -> FloatArray:
         """:meth:`read` of the true joint angles given flat, as ``3N`` floats in log column order
@@ -55,10 +67,7 @@ class Encoders:
             raise ValueError(f"joint_angles must be 3 per caster, got {len(joint_angles)}")
         if not all_finite(joint_angles):
             raise ValueError("joint_angles must be finite")
-        q = self.quantum
-        counts = [math.floor(angle / q) * q for angle in joint_angles]
-        counts[2::3] = map(wrap, counts[2::3])
-        return np.array(counts)
+        return np.array(read_encoder_floats(joint_angles, self.quantum))
 
 
 class PoseSensor:
@@ -82,13 +91,13 @@ class PoseSensor:
 
     def __init__(
         self,
-        rate: float = 10.0,
-        position_std: float = 0.005,
-        heading_std: float = math.radians(0.3),
+        rate: float = _SPEC.pose_rate,
+        position_std: float = _SPEC.pose_position_std,
+        heading_std: float = _SPEC.pose_heading_std,
         latency: float = 0.0,
-        dropout_probability: float = 0.0,
-        outlier_probability: float = 0.0,
-        outlier_scale: float = 0.3,
+        dropout_probability: float = _SPEC.dropout_probability,
+        outlier_probability: float = _SPEC.outlier_probability,
+        outlier_scale: float = _SPEC.outlier_scale,
         rng: np.random.Generator | None = None,
     ) -> None:
         for name, value, positive in (("rate", rate, True), ("position_std", position_std, False),
@@ -154,9 +163,9 @@ class PoseSensor:
         if dropped or seen is None:
             return None
         if outlier:
-            noise = np.sign(gross) * (0.5 + np.abs(gross)) * self.outlier_scale
+            noise = gross_error(gross, self.outlier_scale)
         measured = seen + noise
-        measured[2] = wrap(measured[2])
+        measured[2] = wrap_angle_float(measured[2])
         return measured
 
     def _pose_at(self, when: float) -> FloatArray | None:
@@ -171,7 +180,7 @@ class PoseSensor:
                 u = 0.0 if t1 == t0 else (when - t0) / (t1 - t0)
                 start = np.array(p0)
                 delta = np.subtract(p1, start)
-                delta[2] = wrap(delta[2])
+                delta[2] = wrap_angle_float(delta[2])
                 return start + max(u, 0.0) * delta
         return np.array(history[-1][1])
 

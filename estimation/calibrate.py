@@ -150,7 +150,7 @@ def calibrate(
         log: the recorded run (checked with :func:`estimation.logio.check_log`).
         geometry: caster dimensions.
         nominal: ``(N, 2)`` nominal positions [m], the estimator's prior.
-        estimator: a name from :data:`estimation.factory.ESTIMATORS`, or a fresh estimator
+        estimator: a name from :func:`estimation.estimator_names`, or a fresh estimator
             instance (built for this ``geometry`` and ``nominal``).
         noise: sensor assumptions for a named estimator (defaults of :class:`NoiseModel`).
         history_every: time between estimate snapshots [s]; ``None`` keeps about

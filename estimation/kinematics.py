@@ -25,7 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from estimation import defaults
+
 FloatArray = NDArray[np.float64]
+_TAU = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -39,9 +42,9 @@ class CasterGeometry:
             steering axis, in (0, pi/2).
     """
 
-    wheel_radius: float = 0.025  # r [m]
-    link_length: float = 0.0566  # l [m]
-    link_angle: float = math.pi / 4  # alpha [rad]
+    wheel_radius: float = defaults.WHEEL_RADIUS  # r [m]
+    link_length: float = defaults.LINK_LENGTH  # l [m]
+    link_angle: float = defaults.LINK_ANGLE  # alpha [rad]
 
     def __post_init__(self) -> None:
         for name in ("wheel_radius", "link_length", "link_angle"):
@@ -340,9 +343,16 @@ def encoder_rates(
 
 
 def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap angles to (-pi, pi] [rad]."""
+    """Wrap angles to (-pi, pi] [rad]: ``pi - ((pi - angle) mod 2 pi)``, the one wrap formula of
+    the project (:func:`wrap_angle_float` is its twin for one Python float)."""
     angle = np.asarray(angle, float)
-    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+    return np.pi - np.mod(np.pi - angle, _TAU)
+
+
+def wrap_angle_float(angle: float) -> float:
+    """:func:`wrap_angle` of one Python float, by the same operations (the same bits), for the
+    per-step paths where numpy's call overhead costs more than the arithmetic."""
+    return math.pi - (math.pi - angle) % _TAU
 
 
 def _positions(positions: ArrayLike) -> FloatArray:
@@ -414,13 +424,12 @@ def module_increment_step(
     r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
     # the entries of module_motion_matrix: rows (c ka - sn kn, c ka + sn kn), ..., (kw, -kw, -1)
     ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
-    pi, tau = math.pi, 2.0 * math.pi
     moved: list[float] = []
     increments: list[float] = []
     phi_mid: list[float] = []
     for i in range(0, len(current), 3):
         left, right = current[i] - previous[i], current[i + 1] - previous[i + 1]
-        turn = pi - (pi - (current[i + 2] - previous[i + 2])) % tau  # wrap_angle
+        turn = wrap_angle_float(current[i + 2] - previous[i + 2])
         phi = previous[i + 2] + (0.5 * turn + steering_offset)
         c, sn = math.cos(phi), math.sin(phi)
         moved += ((c * ka - sn * kn) * left + (c * ka + sn * kn) * right,

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from estimation import defaults
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -23,36 +24,15 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.logio import CalibrationLog
+from estimation.sensor_model import SensorSpec, gross_error, read_encoders
+
+__all__ = ["TRAJECTORIES", "SensorSpec", "SimulatedRun", "displaced_positions", "simulate_log",
+           "twist_profile"]
 
 TwistProfile = Callable[[float], FloatArray]
 """Object-frame twist ``(vx, vy, w)`` [m/s, m/s, rad/s] as a function of time [s]."""
 
 TRAJECTORIES = ("push-turning", "swerving", "semicircle", "paper", "translation")
-
-
-@dataclass(frozen=True)
-class SensorSpec:
-    """Sampling of the simulated sensors.
-
-    Args:
-        encoder_rate: encoder sampling rate [Hz]; one log row per sample.
-        counts_per_rev: encoder resolution [counts/rev]; readings are floored to a count.
-        pose_rate: external pose sensor rate [Hz].
-        pose_position_std: Gaussian noise on x, y [m].
-        pose_heading_std: Gaussian noise on Phi [rad].
-        dropout_probability: chance that a due pose sample is missing.
-        outlier_probability: chance that a pose sample is replaced by a gross error.
-        outlier_scale: size of a gross error on x, y [m] (and scale/1 m on Phi [rad]).
-    """
-
-    encoder_rate: float = 100.0  # [Hz]
-    counts_per_rev: int = 4096  # [counts/rev]
-    pose_rate: float = 10.0  # [Hz]
-    pose_position_std: float = 0.005  # [m]
-    pose_heading_std: float = math.radians(0.3)  # [rad]
-    dropout_probability: float = 0.0
-    outlier_probability: float = 0.0
-    outlier_scale: float = 0.3  # [m]
 
 
 @dataclass(frozen=True)
@@ -136,7 +116,7 @@ def simulate_log(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
     *,
-    duration: float = 30.0,
+    duration: float = defaults.LOG_DURATION,
     trajectory: str | TwistProfile = "push-turning",
     sensors: SensorSpec | None = None,
     seed: int | None = 0,
@@ -194,26 +174,17 @@ def simulate_log(
             phi = phi + h * rates[:, 2]
             pose = integrate_pose(pose, twist, h)
 
-    q = 2 * math.pi / sensors.counts_per_rev
-    encoders = (np.floor(joints / q) * q).reshape(rows, 3 * n)
-    encoders[:, 2::3] = wrap_angle(encoders[:, 2::3])
+    encoders = read_encoders(joints.reshape(rows, 3 * n), sensors.counts_per_rev)
 
     pose_meas = np.full((rows, 3), np.nan)
     every = max(1, int(round(sensors.encoder_rate / sensors.pose_rate)))
     due = np.arange(0, rows, every)
     keep = due[rng.random(due.size) >= sensors.dropout_probability]
-    noise = rng.normal(size=(keep.size, 3)) * [
-        sensors.pose_position_std,
-        sensors.pose_position_std,
-        sensors.pose_heading_std,
-    ]
-    pose_meas[keep] = true_pose[keep] + noise
+    pose_meas[keep] = true_pose[keep] + rng.normal(size=(keep.size, 3)) * sensors.pose_std
     is_outlier = rng.random(keep.size) < sensors.outlier_probability
     outliers = keep[is_outlier]
-    gross = rng.uniform(-1, 1, size=(outliers.size, 3)) * sensors.outlier_scale
-    pose_meas[outliers] = true_pose[outliers] + np.sign(gross) * (
-        0.5 * sensors.outlier_scale + np.abs(gross)
-    )
+    gross = gross_error(rng.uniform(-1, 1, size=(outliers.size, 3)), sensors.outlier_scale)
+    pose_meas[outliers] = true_pose[outliers] + gross
     pose_meas[:, 2] = wrap_angle(pose_meas[:, 2])
     log = CalibrationLog(t=t_all, encoders=encoders, pose=pose_meas)
     return SimulatedRun(

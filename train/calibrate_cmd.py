@@ -54,13 +54,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Check every argument, calibrate, write the figure, print the report."""
     from estimation.calibrate import at_capture_times, calibrate, plot
-    from estimation.factory import DEFAULT_ESTIMATOR, ESTIMATORS
+    from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
     from estimation.logio import read_geometry, read_log
 
     log_path, geometry_path = _inputs(args)
     estimator = args.estimator or DEFAULT_ESTIMATOR
-    if estimator not in ESTIMATORS:
-        raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if estimator not in estimator_names():
+        raise UsageError(f"--estimator must be one of {', '.join(estimator_names())}, "
+                         f"got {estimator!r}")
     latency = _latency_option(args.pose_latency)
     plot_format = _plot_format(args.plot) if args.plot else None
     geometry, nominal = read_geometry(geometry_path)

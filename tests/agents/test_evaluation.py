@@ -13,7 +13,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 import caster_env
 from agents.evaluation import METRICS, episode_seeds, evaluate, run_episode, summarize
 from agents.registry import make_agent
-from caster_env.config import ENV_ESTIMATORS, EnvConfig
+from caster_env.config import EnvConfig, env_estimators
 
 ENV_ID = caster_env.ENV_ID
 
@@ -23,7 +23,7 @@ def test_episode_parameters_do_not_depend_on_the_estimator(config: dict) -> None
     # true positions, nominal, start pose, link angles, goal: drawn before the estimator exists
     for seed in episode_seeds(1, 3):
         draws = []
-        for estimator in ENV_ESTIMATORS:
+        for estimator in env_estimators():
             env = gym.make(ENV_ID, config={**config, "estimator": estimator})
             _, info = env.reset(seed=seed)
             world = env.unwrapped.world

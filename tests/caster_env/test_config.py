@@ -7,9 +7,9 @@ import pickle
 import numpy as np
 import pytest
 
-from caster_env.config import ENV_ESTIMATORS, EnvConfig
+from caster_env.config import EnvConfig, env_estimators
 from caster_env.rewards import REWARD_TERMS
-from estimation.factory import ESTIMATORS
+from estimation.factory import estimator_names
 
 FLOAT_FIELDS = [f.name for f in dataclasses.fields(EnvConfig) if f.type == "float"]
 
@@ -36,8 +36,8 @@ def test_reward_weights_cover_the_terms_with_penalties_negative():
 
 
 def test_env_estimators_are_the_online_ones_plus_fixed():
-    assert set(ENV_ESTIMATORS) - {"none", "oracle"} <= set(ESTIMATORS)
-    assert "batch" not in ENV_ESTIMATORS  # offline only
+    assert set(env_estimators()) == {*estimator_names(online=True), "none", "oracle"}
+    assert not set(estimator_names(online=False)) & set(env_estimators())  # offline ones
 
 
 @pytest.mark.parametrize("name", FLOAT_FIELDS)
@@ -79,7 +79,16 @@ def test_out_of_range_values_name_the_field_and_range(name, bad, allowed):
         ({"estimator": "batch"}, r"estimator must be one of coupled, paper, decentralized, none"),
         ({"action_mode": "torque"}, r"action_mode must be one of wheels, twist"),
         ({"shape_size": (1.0,)}, r"shape_size must be a pair"),
-        ({"shape_size": (1.0, 0.0)}, r"shape_size values must lie in \(0, inf\) m"),
+        ({"shape_size": (1.0, 0.0)}, r"shape_size values must lie in \(0, 100\] m"),
+        # a string is not a pair of its characters
+        ({"shape_size": "12"}, r"^shape_size must be a pair of numbers, got '12'$"),
+        ({"goal_distance": "01"}, r"^goal_distance must be a pair of numbers, got '01'$"),
+        ({"shape_size": (1.0, "2")}, r"^shape_size must be a pair of numbers"),
+        # beyond what the world and the estimators are built for: a ValueError naming the field
+        ({"shape_size": (1e9, 1e9)}, r"^shape_size values must lie in \(0, 100\] m"),
+        ({"max_wheel_speed": 1e12}, r"^max_wheel_speed must be at most .* = 1132 rad/s"),
+        ({"position_prior_std": 1e12}, r"^position_prior_std must lie in \(0, 100\] m"),
+        ({"vertices": [(0, 0), (1e9, 0), (0, 1e9)]}, r"^vertices must lie within 100 m"),
         ({"paper_delta": (0.3, 2.5)}, r"paper_delta values must lie in \(0, 2\]"),
         ({"goal_distance": (0.5, 0.2)}, r"goal_distance must be \(low, high\) with low <= high"),
         ({"goal_turn": (-4.0, 0.0)}, r"goal_turn values must lie in \[-3.14159, 3.14159\] rad"),

@@ -5,7 +5,6 @@ memory, no constant observation element, initial states randomised, the truth ne
 """
 
 import copy
-import importlib.util
 import math
 import pickle
 import warnings
@@ -21,7 +20,7 @@ from caster_env.env import ActiveCasterEnv
 from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, goal_error, reward_terms, total_reward
 from estimation.base import NoiseModel
-from estimation.factory import ESTIMATORS
+from estimation.factory import estimator_names
 from estimation.kinematics import (
     CasterGeometry,
     encoder_rates,
@@ -128,15 +127,7 @@ def test_no_observation_element_is_constant_over_a_rollout():
     assert constant.size == 0, f"constant observation elements: {constant}"
 
 
-def _estimator_param(name):
-    module = ESTIMATORS[name].split(":")[0]
-    missing = importlib.util.find_spec(module) is None
-    return pytest.param(name, marks=pytest.mark.skipif(missing, reason=f"{module} not written yet"))
-
-
-@pytest.mark.parametrize(
-    "estimator", [*map(_estimator_param, ["coupled", "paper", "decentralized"]), "none"]
-)
+@pytest.mark.parametrize("estimator", [*estimator_names(online=True), "none"])
 def test_observation_never_contains_the_true_positions(estimator):
     env = make(estimator=estimator)
     obs, info = env.reset(seed=11)

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from estimation.base import CasterEstimator
+from estimation.factory import estimator_names, make_estimator
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import SensorSpec, SimulatedRun, displaced_positions, simulate_log
 
 GEOMETRY = CasterGeometry()
 NOMINAL4 = ((0.5, 0.3), (-0.5, 0.3), (-0.5, -0.3), (0.5, -0.3))
-ONLINE = ("coupled", "paper", "decentralized")
+ONLINE = estimator_names(online=True)
 PLACEMENT = 0.07  # [m] casters up to 7 cm off nominal
 
 
@@ -90,8 +91,6 @@ def make():
     """Build an online estimator by name for the default geometry (nominal: 4 casters)."""
 
     def build(name: str, nominal=NOMINAL4, **kwargs) -> CasterEstimator:
-        from estimation.factory import make_estimator
-
         return make_estimator(name, GEOMETRY, nominal, **kwargs)
 
     return build

@@ -26,7 +26,7 @@ from estimation.calibrate import (
 )
 from estimation.data import example_paths, example_truth
 from estimation.data.make_example import make_example
-from estimation.factory import ESTIMATORS
+from estimation.factory import estimator_names
 from estimation.kinematics import CasterGeometry, FloatArray
 from estimation.logio import CalibrationLog, read_geometry, read_log
 from estimation.simulate import SensorSpec, SimulatedRun, simulate_log
@@ -284,7 +284,7 @@ def test_bundled_example_is_what_the_generator_makes(tmp_path: Path) -> None:
     assert sum(p.stat().st_size for p in (log_path, geometry_path)) < 1_000_000
 
 
-@pytest.mark.parametrize("name", list(ESTIMATORS))
+@pytest.mark.parametrize("name", estimator_names())
 def test_every_estimator_calibrates_the_example(name: str) -> None:
     log_path, geometry_path = example_paths()
     geometry, nominal = read_geometry(geometry_path)

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from estimation.factory import estimator_names
 from train import cli
 from train.bench_estimators import (
     COST_TARGET,
@@ -25,7 +26,7 @@ def summary():
 
 
 def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(summary):
-    for name in ("coupled", "paper", "decentralized", "batch"):
+    for name in estimator_names():
         est = summary["estimators"][name]
         assert est["available"]
         assert np.isfinite(est["final_max_mm"]) and np.isfinite(est["crlb_ratio_rms"])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agents.registry import agent_names
+from estimation.factory import estimator_names
 from estimation.simulate import SensorSpec
 from train import demo
 from train.bench_estimators import ADVANTAGE_TARGET
@@ -99,7 +100,7 @@ def test_experiment_estimate_beats_the_nominal_layout(quick):
 def test_estimators_side_by_side(quick):
     _, report, summary, _, _ = quick
     part = summary["estimators"]
-    assert set(part["final_rms"]) == {"coupled", "paper", "decentralized", "batch"}
+    assert set(part["final_rms"]) == set(estimator_names())
     # the project's headline: the default estimator is at least ADVANTAGE_TARGET x the paper's
     assert part["final_rms"]["coupled"] * ADVANTAGE_TARGET <= part["final_rms"]["paper"]
     assert all(v > 0 for v in part["crlb_rms_at"].values())
