@@ -1,7 +1,7 @@
 """The scripted human pusher of passive-mode runs behind the agent interface.
 
 In passive mode nobody drives the wheels: a person pushes the object (the paper's experiment,
-section 5.3), and :class:`~agents.operator.ScriptedPusher` plays that person. As an agent, its
+section 5.3), and :class:`~caster_env.operator.ScriptedPusher` plays that person. As an agent, its
 observation is what the person sees (the clock and the object's TRUE motion, never where the
 casters are) and its action is the push, the ``wrench`` of
 :meth:`caster_env.physics.CasterWorld.step`:
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from agents.base import Agent
-from agents.operator import ScriptedPusher
+from caster_env.operator import ScriptedPusher
 from estimation.kinematics import FloatArray
 
 OBSERVATION_SIZE = 7

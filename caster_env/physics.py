@@ -42,7 +42,9 @@ Bodies and constraints (DESIGN.md sections 3 and 5):
   the accessors derive from a step's state is computed once, when first asked for.
 
 Ground forces are read from the constraints' accumulated impulse vectors (Chipmunk's ``jAcc``;
-pymunk only exposes its length) through a memory layout that is checked at construction.
+pymunk only exposes its length). Everything beyond pymunk's public API (that read, the batch
+reads and writes, stepping Chipmunk directly) goes through :mod:`caster_env.chipmunk`, which
+checks the pymunk version and the memory layouts it relies on.
 
 What cannot be restored mid-episode: there is no ``set_state``; the solver's warm-start impulses
 and the ground bodies live inside Chipmunk. Start again with a new :class:`CasterWorld` (a fresh
@@ -56,13 +58,11 @@ import struct
 
 import numpy as np
 import pymunk
-import pymunk.batch as pmb
 from numpy.typing import ArrayLike
-from pymunk._chipmunk import ffi
-from pymunk._chipmunk import lib as _cp
 from pymunk.autogeometry import convex_decomposition
 
 from caster_env import contacts
+from caster_env.chipmunk import BodyBatch, check_body_order, impulse_pointers, space_stepper
 from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
@@ -73,12 +73,6 @@ __all__ = ["MAX_CASTERS", "CasterWorld", "WorldSpec", "wheel_loads"]
 CREEP_GAIN = 0.5  # largest loop gain of the once-per-step creep feedback
 SLIDING = 0.999  # a wheel whose force reaches this fraction of its limit is sliding
 _GROOVE_REACH = 10.0  # [m] groove length either side of the contact (never reached)
-_FIELDS = (pmb.BodyFields.ANGLE | pmb.BodyFields.POSITION | pmb.BodyFields.VELOCITY
-           | pmb.BodyFields.ANGULAR_VELOCITY)
-# Chipmunk 7 structs in 8-byte words: cpConstraint is 13 (maxForce at 6); cpPivotJoint continues
-# anchorA 13, anchorB 15, r1, r2, k, jAcc 25; cpGrooveJoint grv_n 13, grv_a 15, grv_b 17, anchorB,
-# grv_tn, clamp, r1, r2, k, jAcc 32.
-_MAX_FORCE, _PIVOT_ANCHOR, _PIVOT_JACC, _GROOVE_A, _GROOVE_JACC, _WORDS = 6, 13, 25, 15, 32, 40
 
 
 class CasterWorld:
@@ -143,11 +137,11 @@ class CasterWorld:
                     joint.max_bias, joint.max_force = 0.0, limit
                     space.add(joint)
                     joints.append(joint)
-        self._jacc = _impulse_pointers(joints) + _impulse_pointers(resistance)
-        self._check_body_order([body, *links, *grounds])
+        self._jacc = impulse_pointers(joints) + impulse_pointers(resistance)
+        check_body_order(space, [body, *links, *grounds])  # the batch rows
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
-        self._space_ptr = space._space
-        self._batch = _Batch(space, 1 + 3 * n)
+        self._step_space = space_stepper(space)
+        self._batch = BodyBatch(space, 1 + 3 * n)
         self._ground = self._batch.put[1 + n:]  # the ground rows, written by _pack_ground
         self._pack_ground = struct.Struct(f"{self._ground.size}d").pack_into  # (buffer, 0, *rows)
         self._put_bodies = self._batch.put[:1 + n]  # object and links, written back unchanged
@@ -170,13 +164,6 @@ class CasterWorld:
         joint.max_bias, joint.max_force = 0.0, limit
         self._space.add(joint)
         return joint
-
-    def _check_body_order(self, bodies: list[pymunk.Body]) -> None:
-        """Batch rows must be the object, the links, then the ground bodies (L, R per caster)."""
-        ids = pmb.Buffer()
-        pmb.get_space_bodies(self._space, pmb.BodyFields.BODY_ID, ids)
-        if list(memoryview(ids.int_buf()).cast("P")) != [b.id for b in bodies]:
-            raise RuntimeError("this pymunk build iterates bodies out of insertion order")
 
     # -------------------------------------------------------------------------- stepping
     def step(self, wheel_rate_commands: ArrayLike | None, n_substeps: int,
@@ -209,7 +196,7 @@ class CasterWorld:
         np.copyto(self._put_bodies, self._bodies)
         self._batch.write()
 
-        body, space = self._body, self._space_ptr
+        body, step_space = self._body, self._step_space
         if wrench is not None:
             fx, fy, torque = finite_floats(wrench, (3,), "wrench")
             lever = body.position - body.local_to_world(body.center_of_gravity)  # mass centre ->
@@ -220,7 +207,7 @@ class CasterWorld:
             if wrench is not None:
                 body.force = (fx, fy)
                 body.torque = torque
-            _cp.cpSpaceStep(space, dt)
+            step_space(dt)
         self.time += span
         self._dt_last = dt
         self._read_state()
@@ -384,53 +371,6 @@ class CasterWorld:
         return float(self._body.moment)
 
 
-class _Batch:
-    """Every body's angle, position, velocity and angular velocity in one call each way.
-
-    ``pymunk.batch`` with its structs built once and numpy arrays as its buffers (its Python
-    wrappers cost more than the Chipmunk calls). Rows follow the order the bodies were added.
-    """
-
-    def __init__(self, space: pymunk.Space, rows: int) -> None:
-        layout = pmb.get_body_layout(_FIELDS)
-        if layout.float_stride != 6 or [layout[getattr(pmb.BodyFields, f)][0] for f in
-                                        ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY")] != [
-                0, 1, 3, 5]:
-            raise RuntimeError("this pymunk build packs batch body fields differently")
-        self._space = space._space
-        self.put = np.zeros((rows, 6))  # what write() sends
-        self._got = np.zeros((rows + 1, 6))  # read() lands here (one spare row, never used)
-        self._buffers = (pmb.Buffer(), pmb.Buffer())
-        self._buffers[0].set_float_buf(self._got.reshape(-1))
-        self._buffers[1].set_float_buf(self.put.reshape(-1))
-        self._arrays = [b._float_arr for b in self._buffers]
-        self._data = []
-        for buffer in self._buffers:
-            data = ffi.new("pmBatchedData *")
-            data.fields = _FIELDS.value
-            data.floatArray = buffer._float_arr
-            data.intArray = buffer._int_arr
-            self._data.append(data)
-        self._get_fn = ffi.addressof(_cp, "pmSpaceBodyGetIteratorFuncBatched")
-        self._set_fn = ffi.addressof(_cp, "pmSpaceBodySetIteratorFuncBatched")
-        start = self._arrays[0].arr
-        self.read()
-        if self._arrays[0].arr != start or self._arrays[0].num != 6 * rows:
-            raise RuntimeError("pymunk batch reads did not land in the given buffer")
-
-    def read(self) -> FloatArray:
-        """``(rows, 6)`` view of the bodies' state, valid until the next read."""
-        self._arrays[0].num = 0
-        _cp.cpSpaceEachBody(self._space, self._get_fn, self._data[0])
-        return self._got[:-1]
-
-    def write(self) -> None:
-        """Send :attr:`put` to the bodies."""
-        self._arrays[1].num = 0
-        _cp.cpSpaceEachBody(self._space, self._set_fn, self._data[1])
-        self._arrays[1].num = self.put.size
-
-
 def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymunk.Body:
     """The object as a dynamic body of convex pieces, mass and inertia from their density."""
     body = pymunk.Body()
@@ -444,19 +384,3 @@ def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymu
     if not math.isclose(body.mass, mass, rel_tol=1e-6):
         raise ValueError(f"vertices: the convex pieces lost area ({body.mass:.4f} of {mass} kg)")
     return body
-
-
-def _impulse_pointers(joints: list[pymunk.Constraint]) -> list[ffi.CData]:
-    """``double *`` to each joint's accumulated impulse vector ``jAcc`` (on the ground body, body
-    b); ``p[0], p[1]`` are its x, y [N s] (a cffi index costs less than a numpy view's tolist)."""
-    pointers = []
-    for joint in joints:
-        words = np.frombuffer(ffi.buffer(ffi.cast("double *", joint._constraint), 8 * _WORDS),
-                              dtype=np.float64)
-        groove = isinstance(joint, pymunk.GrooveJoint)
-        probe, known = (_GROOVE_A, joint.groove_a) if groove else (_PIVOT_ANCHOR, joint.anchor_a)
-        if words[_MAX_FORCE] != joint.max_force or tuple(words[probe:probe + 2]) != tuple(known):
-            raise RuntimeError("this pymunk build has an unexpected Chipmunk constraint layout")
-        offset = _GROOVE_JACC if groove else _PIVOT_JACC
-        pointers.append(ffi.cast("double *", joint._constraint) + offset)
-    return pointers

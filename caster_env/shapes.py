@@ -19,12 +19,12 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import ArrayLike
 
+from estimation import defaults
 from estimation.kinematics import CasterGeometry, FloatArray
 
 SHAPES: tuple[str, ...] = ("rectangle", "l-shape", "triangle", "table")
 """Names accepted by :func:`named_shape`."""
 
-DEFAULT_SIZE: tuple[float, float] = (1.2, 0.8)  # bounding box (length x, width y) [m]
 DEFAULT_MARGIN = 0.1  # inset of the nominal casters from the outline [m]
 
 
@@ -40,12 +40,13 @@ def named_shape(name: str, size: tuple[float, float] | None = None) -> FloatArra
 
     Args:
         name: one of :data:`SHAPES`.
-        size: ``(length, width)`` of the bounding box [m]; default :data:`DEFAULT_SIZE`.
+        size: ``(length, width)`` of the bounding box [m]; default
+            :data:`estimation.defaults.OBJECT_SIZE`.
 
     Returns:
         ``(M, 2)`` vertices [m], counter-clockwise.
     """
-    length, width = DEFAULT_SIZE if size is None else size
+    length, width = defaults.OBJECT_SIZE if size is None else size
     for label, value in (("length", length), ("width", width)):
         if not (isinstance(value, (int, float, np.number)) and math.isfinite(value) and value > 0):
             raise ValueError(f"shape size {label} must be a positive number [m], got {value!r}")

@@ -1,7 +1,7 @@
 """What fixes a simulated world (:class:`WorldSpec`) and how its weight rests on the wheels.
 
 Pure numpy/scipy: :mod:`caster_env.physics` builds the pymunk world from a spec and re-exports
-both names (the contract of ``notes/world_api.md``).
+both names.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from caster_env.shapes import check_polygon, polygon_centroid, validate_casters
+from estimation import defaults
 from estimation.kinematics import CasterGeometry, FloatArray
 
 MAX_CASTERS = 8
@@ -50,13 +51,13 @@ class WorldSpec:
     vertices: np.ndarray
     caster_positions: np.ndarray
     geometry: CasterGeometry = CasterGeometry()
-    mass: float = 30.0  # [kg]
-    link_mass: float = 0.5  # [kg]
-    mu: float = 0.8
+    mass: float = defaults.OBJECT_MASS  # [kg]
+    link_mass: float = defaults.LINK_MASS  # [kg]
+    mu: float = defaults.FRICTION
     pivot_friction: float = 0.0  # [N m]
-    max_wheel_speed: float = 40.0  # [rad/s]
-    max_wheel_torque: float = 2.0  # [N m]
-    physics_dt: float = 1 / 500  # [s]
+    max_wheel_speed: float = defaults.MAX_WHEEL_SPEED  # [rad/s]
+    max_wheel_torque: float = defaults.MAX_WHEEL_TORQUE  # [N m]
+    physics_dt: float = 1 / defaults.PHYSICS_RATE  # [s]
     passive: bool = False
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     initial_phi: np.ndarray | None = None

@@ -119,7 +119,7 @@ def record(options: RecordArgs) -> Recording:
     """
     import numpy as np
 
-    from agents.operator import ScriptedPusher
+    from caster_env.operator import ScriptedPusher
     from caster_env.physics import CasterWorld, WorldSpec
     from caster_env.sensors import Encoders, PoseSensor
     from caster_env.shapes import default_nominal, named_shape

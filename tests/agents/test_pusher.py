@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from agents.operator import ScriptedPusher
 from agents.pusher import PusherAgent, pusher_observation
+from caster_env.operator import ScriptedPusher
 from caster_env.physics import CasterWorld, WorldSpec
 from caster_env.shapes import default_nominal, named_shape
 from estimation.kinematics import CasterGeometry

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.operator import ScriptedPusher
+from caster_env.operator import ScriptedPusher
 from caster_env.physics import CasterWorld, WorldSpec
 from caster_env.shapes import named_shape
 from estimation.kinematics import CasterGeometry, rotation, wrap_angle

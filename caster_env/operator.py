@@ -1,9 +1,9 @@
-"""A scripted human pusher for passive mode: follows a reference path by pushing the object.
+"""The passive world's scripted human pusher: follows a reference path by pushing the object.
 
-The pusher is the person in the paper's experiment (section 5.3) who moves the object by hand: it
-sees the object's TRUE pose and twist (as a person does), never where the casters are, and
-applies a wrench at the object frame's origin from a PD law on the pose error with force and
-torque limits. Paths:
+The pusher is the person in the paper's experiment (section 5.3) who moves the object by hand, a
+part of the world's passive scenarios (:mod:`caster_env.recording`): it sees the object's TRUE
+pose and twist (as a person does), never where the casters are, and applies a wrench at the
+object frame's origin from a PD law on the pose error with force and torque limits. Paths:
 
 * ``semicircle``: the paper's Fig. 8 run: forward along a half circle of ``radius`` (turning
   left, the object's x-axis along the path) at ``speed``, with smooth start and stop, then hold.
@@ -18,6 +18,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from estimation import defaults
 from estimation.kinematics import FloatArray, wrap_angle
 
 PATHS = ("semicircle", "random")
@@ -48,12 +49,12 @@ class ScriptedPusher:
         self,
         path: str = "semicircle",
         *,
-        duration: float = 30.0,
+        duration: float = defaults.LOG_DURATION,
         speed: float = 0.2,
         radius: float = 1.0,
         initial_pose: ArrayLike = (0.0, 0.0, 0.0),
         ramp: float = 1.0,
-        mass: float = 30.0,
+        mass: float = defaults.OBJECT_MASS,
         inertia: float = 5.2,
         frequency: float = 0.5,
         damping_ratio: float = 1.0,

@@ -1,0 +1,134 @@
+"""The one door to pymunk's and Chipmunk's internals, for what pymunk's public API does not give.
+
+:mod:`caster_env.physics` builds the world from pymunk's public classes; what it needs beyond
+them goes through here, on the pymunk major version checked below and with layout probes that
+raise ``RuntimeError`` on a build that does not match:
+
+* stepping a Space straight through Chipmunk's ``cpSpaceStep`` (pymunk's ``Space.step`` adds
+  Python bookkeeping per call the world does not need);
+* reading and writing every body's state in one call each way (``pymunk.batch`` with its structs
+  built once and numpy arrays as buffers; its Python wrappers cost more than the Chipmunk calls);
+* the accumulated impulse vector ``jAcc`` of a joint (pymunk exposes only its length), read from
+  the Chipmunk 7 constraint structs through cffi.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from functools import partial
+
+import numpy as np
+import pymunk
+import pymunk.batch as pmb
+from pymunk._chipmunk import ffi
+from pymunk._chipmunk import lib as _cp
+
+from estimation.kinematics import FloatArray
+
+SUPPORTED_MAJOR = 7
+"""The pymunk major version whose Chipmunk structs this module reads (``pyproject.toml`` pins
+``pymunk>=7,<8``)."""
+_FIELDS = (pmb.BodyFields.ANGLE | pmb.BodyFields.POSITION | pmb.BodyFields.VELOCITY
+           | pmb.BodyFields.ANGULAR_VELOCITY)
+# Chipmunk 7 structs in 8-byte words: cpConstraint is 13 (maxForce at 6); cpPivotJoint continues
+# anchorA 13, anchorB 15, r1, r2, k, jAcc 25; cpGrooveJoint grv_n 13, grv_a 15, grv_b 17, anchorB,
+# grv_tn, clamp, r1, r2, k, jAcc 32.
+_MAX_FORCE, _PIVOT_ANCHOR, _PIVOT_JACC, _GROOVE_A, _GROOVE_JACC, _WORDS = 6, 13, 25, 15, 32, 40
+
+
+def check_version(version: str = pymunk.version) -> None:
+    """Raise ``RuntimeError`` unless ``version`` is a pymunk of :data:`SUPPORTED_MAJOR`."""
+    major = version.split(".")[0]
+    if major != str(SUPPORTED_MAJOR):
+        raise RuntimeError(f"caster_env.chipmunk reads Chipmunk structs laid out as in pymunk "
+                           f"{SUPPORTED_MAJOR}.x; this is pymunk {version}")
+
+
+check_version()
+
+
+def space_stepper(space: pymunk.Space) -> Callable[[float], None]:
+    """A function stepping ``space`` by ``dt`` [s] in Chipmunk directly (call ``space.step(0)``
+    once first, so that pymunk has checked its bodies)."""
+    return partial(_cp.cpSpaceStep, space._space)
+
+
+def check_body_order(space: pymunk.Space, bodies: Sequence[pymunk.Body]) -> None:
+    """Raise ``RuntimeError`` unless Chipmunk iterates the space's bodies in the order given
+    (the rows of :class:`BodyBatch`)."""
+    ids = pmb.Buffer()
+    pmb.get_space_bodies(space, pmb.BodyFields.BODY_ID, ids)
+    if list(memoryview(ids.int_buf()).cast("P")) != [b.id for b in bodies]:
+        raise RuntimeError("this pymunk build iterates bodies out of insertion order")
+
+
+class BodyBatch:
+    """Every body's angle, position, velocity and angular velocity in one call each way.
+
+    Rows follow the order the bodies were added: ``(angle, x, y, vx, vy, w)`` [rad, m, m, m/s,
+    m/s, rad/s], the position and velocity of the body's mass centre.
+
+    Args:
+        space: the space whose bodies are read and written.
+        rows: its number of bodies.
+    """
+
+    def __init__(self, space: pymunk.Space, rows: int) -> None:
+        layout = pmb.get_body_layout(_FIELDS)
+        if layout.float_stride != 6 or [layout[getattr(pmb.BodyFields, f)][0] for f in
+                                        ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY")] != [
+                0, 1, 3, 5]:
+            raise RuntimeError("this pymunk build packs batch body fields differently")
+        self._space = space._space
+        self.put = np.zeros((rows, 6))  # what write() sends
+        self._got = np.zeros((rows + 1, 6))  # read() lands here (one spare row, never used)
+        self._buffers = (pmb.Buffer(), pmb.Buffer())
+        self._buffers[0].set_float_buf(self._got.reshape(-1))
+        self._buffers[1].set_float_buf(self.put.reshape(-1))
+        self._arrays = [b._float_arr for b in self._buffers]
+        self._data = []
+        for buffer in self._buffers:
+            data = ffi.new("pmBatchedData *")
+            data.fields = _FIELDS.value
+            data.floatArray = buffer._float_arr
+            data.intArray = buffer._int_arr
+            self._data.append(data)
+        self._get_fn = ffi.addressof(_cp, "pmSpaceBodyGetIteratorFuncBatched")
+        self._set_fn = ffi.addressof(_cp, "pmSpaceBodySetIteratorFuncBatched")
+        start = self._arrays[0].arr
+        self.read()
+        if self._arrays[0].arr != start or self._arrays[0].num != 6 * rows:
+            raise RuntimeError("pymunk batch reads did not land in the given buffer")
+
+    def read(self) -> FloatArray:
+        """``(rows, 6)`` view of the bodies' state, valid until the next read."""
+        self._arrays[0].num = 0
+        _cp.cpSpaceEachBody(self._space, self._get_fn, self._data[0])
+        return self._got[:-1]
+
+    def write(self) -> None:
+        """Send :attr:`put` to the bodies."""
+        self._arrays[1].num = 0
+        _cp.cpSpaceEachBody(self._space, self._set_fn, self._data[1])
+        self._arrays[1].num = self.put.size
+
+
+def impulse_pointers(joints: Sequence[pymunk.Constraint]) -> list[ffi.CData]:
+    """``double *`` to each joint's accumulated impulse vector ``jAcc`` (on body b); ``p[0],
+    p[1]`` are its x, y [N s] (a cffi index costs less than a numpy view's ``tolist``).
+
+    Raises:
+        RuntimeError: a joint whose struct does not hold its known ``max_force`` and anchor
+            where Chipmunk 7 keeps them.
+    """
+    pointers = []
+    for joint in joints:
+        words = np.frombuffer(ffi.buffer(ffi.cast("double *", joint._constraint), 8 * _WORDS),
+                              dtype=np.float64)
+        groove = isinstance(joint, pymunk.GrooveJoint)
+        probe, known = (_GROOVE_A, joint.groove_a) if groove else (_PIVOT_ANCHOR, joint.anchor_a)
+        if words[_MAX_FORCE] != joint.max_force or tuple(words[probe:probe + 2]) != tuple(known):
+            raise RuntimeError("this pymunk build has an unexpected Chipmunk constraint layout")
+        offset = _GROOVE_JACC if groove else _PIVOT_JACC
+        pointers.append(ffi.cast("double *", joint._constraint) + offset)
+    return pointers
