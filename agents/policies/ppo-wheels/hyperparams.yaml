@@ -1,4 +1,4 @@
-# PPO hyperparameters of `active-caster train --algo ppo` (agents/hyperparams.py: the layout).
+# PPO hyperparameters of `active-caster train --algo ppo` (layout: agents.hyperparams).
 # A `default` block for every env, then blocks keyed by env id; `action_mode` holds per-mode
 # overrides. Budgets: `n_timesteps` and `n_envs` are the defaults of --timesteps and --n-envs.
 # These are the settings of the shipped policies ppo/twist and ppo/wheels (agents/policies/);
@@ -6,14 +6,14 @@
 default:
   policy: MlpPolicy
   normalize: true            # VecNormalize: observations and rewards
-  n_envs: 4                  # subprocesses; 4 on 2 cores keep the policy's process busy
+  n_envs: 4                  # subprocesses
   eval_freq: 100000          # [timesteps] between evaluations on held-out episodes
   n_eval_episodes: 20
   checkpoint_freq: 100000    # [timesteps]
   residual: 0.0              # > 0 (or --residual): correct the resolved-rate controller
 
 ActiveCaster-v0:
-  n_timesteps: 1200000       # about 21 min on the 2-core machine (1000 env steps/s)
+  n_timesteps: 1200000
   n_steps: 512               # per env: a rollout is n_steps x n_envs = 2048 steps (~5 episodes)
   batch_size: 256
   n_epochs: 10

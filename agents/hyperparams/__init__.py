@@ -31,6 +31,7 @@ import inspect
 import os
 import re
 from collections.abc import Mapping
+from importlib.resources import files
 from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,12 @@ class YamlLoader(yaml.SafeLoader):
 
 
 YamlLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_1_2, list("-+0123456789."))
+
+
+def default_hyperparameters(algo: str) -> Traversable:
+    """The packaged hyperparameter file of ``algo``: ``agents/hyperparams/ALGO.yaml``."""
+    check_algo(algo)
+    return files(__name__) / f"{algo}.yaml"
 
 
 def check_algo(algo: str) -> None:

@@ -1,12 +1,12 @@
 # PPO hyperparameters of the residual policies `ppo` and `ppo/residual-twist` (agents/policies/):
-#   active-caster train --algo ppo --config train/hyperparams/ppo_residual.yaml \
+#   active-caster train --algo ppo --config agents/hyperparams/ppo_residual.yaml \
 #       --env-config effort_weight=0.005 success_bonus=30 [action_mode=twist] --seed 0
 # The policy corrects the resolved-rate controller (residual: 0.25 of the action box), which
 # already reaches the goal, so the updates are kept small (learning rate 1e-4, 5 epochs, clip 0.1,
-# target_kl 0.01, exploration std 0.14): with the settings of ppo.yaml the policy drifted from
-# the controller and got slower (2.06 -> 2.37 s to goal over 600k timesteps). The reward weights:
-# with the default effort weight 0.05 the effort of driving faster costs about what finishing
-# earlier gains, so the task metric (time to goal) is not what the return rewards.
+# target_kl 0.01, exploration std 0.14): with larger steps the policy drifts away from the
+# controller it corrects. The reward weights: with the default effort weight the effort of driving
+# faster costs about what finishing earlier gains, so the return would not reward the task metric
+# (time to goal).
 default:
   policy: MlpPolicy
   normalize: true
@@ -14,7 +14,7 @@ default:
   n_eval_episodes: 20
   checkpoint_freq: 50000
 ActiveCaster-v0:
-  n_timesteps: 600000        # about 8 min on the 2-core machine (1300 env steps/s)
+  n_timesteps: 600000
   n_envs: 8
   n_steps: 256
   batch_size: 256

@@ -1,4 +1,4 @@
-# SAC hyperparameters of `active-caster train --algo sac` (agents/hyperparams.py: the layout).
+# SAC hyperparameters of `active-caster train --algo sac` (layout: agents.hyperparams).
 # A `default` block for every env, then blocks keyed by env id; `action_mode` holds per-mode
 # overrides. Budgets: `n_timesteps` and `n_envs` are the defaults of --timesteps and --n-envs.
 default:
