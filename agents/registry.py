@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from agents.base import Agent
 from agents.observation import ObservationLayout
@@ -169,33 +170,39 @@ class PolicyAgent(Agent):
 
 
 def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
-    """Load the policy of any SB3 algorithm's ``.zip`` (and ``vecnormalize.pkl`` beside it).
+    """Load the policy of a Stable-Baselines3 ``.zip`` (SB3's ``ALGO.load``), with the
+    ``vecnormalize.pkl`` beside it.
 
-    Only the policy network is rebuilt (as ``BaseAlgorithm.load`` does), so no algorithm class or
-    env is needed. When the training run's ``config.yml`` is beside the ``.zip`` and says the run
-    was residual, the policy is returned on top of the resolved-rate controller of ``config``
-    (of the run's env when ``config`` is None).
+    When the training run's ``config.yml`` is beside the ``.zip`` it names the algorithm, and
+    when it says the run was residual the policy is returned on top of the resolved-rate
+    controller of ``config`` (of the run's env when ``config`` is None). Without it, the
+    algorithm is the first of SB3's (PPO, A2C, SAC, TD3, DDPG, DQN) that uses the file's
+    policy class and loads it.
 
     Args:
         path: the ``.zip`` written by ``model.save``.
         config: when given, the policy's spaces must fit an env of this config.
 
     Raises:
-        ValueError: the file is not an SB3 model, its spaces do not fit ``config``, or the
-            ``config.yml`` beside it is unreadable.
+        ValueError: the file is not a model of a known algorithm, its spaces do not fit
+            ``config``, or the ``config.yml`` beside it is unreadable.
     """
+    # Stable-Baselines3 and torch load only when a policy is: the controllers start fast
+    from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.save_util import load_from_zip_file
 
     path = Path(path)
     try:
-        data, params, _ = load_from_zip_file(path, device="cpu")
+        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
     except (ValueError, KeyError, OSError, RuntimeError) as exc:
         raise ValueError(f"{path}: not a Stable-Baselines3 model ({exc})") from None
-    if not data or "policy_class" not in data or "policy" not in params:
+    if not data or "policy_class" not in data:
         raise ValueError(f"{path}: not a Stable-Baselines3 model (no policy in it)")
-    kwargs = {k: v for k, v in data.get("policy_kwargs", {}).items() if k != "device"}
-    if data.get("use_sde") and "use_sde" not in kwargs:  # on-policy algorithms keep it apart
-        kwargs["use_sde"] = True
+    env_config, residual, algo = _run_record(path)
+    known = {cls.__name__.lower(): cls for cls in (PPO, A2C, SAC, TD3, DDPG, DQN)}
+    candidates = [known[algo]] if algo in known else [
+        cls for cls in known.values() if data["policy_class"] in cls.policy_aliases.values()]
     obs_space, act_space = data["observation_space"], data["action_space"]
     if config is not None:
         layout = ObservationLayout.from_config(config)
@@ -203,20 +210,27 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
             raise ValueError(f"{path}: policy for observations {obs_space.shape} and actions "
                              f"{act_space.shape}, the env has ({layout.size},) and "
                              f"({layout.action_size},)")
-    policy = data["policy_class"](obs_space, act_space, lambda _: 0.0, **kwargs)
-    policy.load_state_dict(params["policy"])
-    policy.set_training_mode(False)
+    model, problem = None, "no algorithm uses its policy class"
+    for cls in candidates:
+        small = {"buffer_size": 1} if issubclass(cls, OffPolicyAlgorithm) else {}  # no replay
+        try:
+            model = cls.load(path, device="cpu", **small)
+            break
+        except (AttributeError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+            problem = f"{cls.__name__}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+    if model is None:
+        raise ValueError(f"{path}: not a loadable Stable-Baselines3 model ({problem})")
+    model.policy.set_training_mode(False)
     normalizer = None
     stats = path.with_name(VECNORMALIZE_FILE)
     if stats.is_file():
-        with stats.open("rb") as file:
+        with stats.open("rb") as file:  # VecNormalize.load, without the env it would wrap
             normalizer = pickle.load(file)
         mean = getattr(getattr(normalizer, "obs_rms", None), "mean", None)
         if np.shape(mean) != obs_space.shape:
             raise ValueError(f"{stats}: not the VecNormalize statistics of this policy's "
                              f"observations {obs_space.shape}")
-    agent: Agent = PolicyAgent(policy, normalizer)
-    env_config, residual = _run_record(path)
+    agent: Agent = PolicyAgent(model.policy, normalizer)
     if residual:
         if config is None:
             config = EnvConfig.from_mapping(env_config)
@@ -231,14 +245,12 @@ def policy_settings(path: str | Path) -> dict[str, Any]:
     return {} if mode is None else {"action_mode": mode}
 
 
-def _run_record(path: Path) -> tuple[dict[str, Any], float]:
-    """``(env config fields, residual scale)`` of the training run whose ``config.yml`` is
-    beside the model ``path`` (``({}, 0.0)`` if there is none)."""
-    import yaml
-
+def _run_record(path: Path) -> tuple[dict[str, Any], float, str | None]:
+    """``(env config fields, residual scale, algorithm)`` of the training run whose
+    ``config.yml`` is beside the model ``path`` (``({}, 0.0, None)`` if there is none)."""
     record = path.with_name(RUN_CONFIG_FILE)
     if not record.is_file():
-        return {}, 0.0
+        return {}, 0.0, None
     try:
         doc = yaml.safe_load(record.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -248,8 +260,9 @@ def _run_record(path: Path) -> tuple[dict[str, Any], float]:
             not isinstance(doc.get("hyperparameters", {}), dict):
         raise ValueError(f"{record}: not the config.yml of a training run")
     residual = doc.get("hyperparameters", {}).get("residual", 0.0)
+    algo = doc.get("algo")
     return doc.get("env_config") or {}, check_residual_scale(
-        residual, f"{record}: hyperparameters.residual")
+        residual, f"{record}: hyperparameters.residual"), None if algo is None else str(algo)
 
 
 SHIPPED_POLICIES: dict[str, tuple[str, str]] = {

@@ -10,8 +10,10 @@
     eval.csv          one row per evaluation on held-out episodes (:data:`EVAL_COLUMNS`)
     checkpoints/      steps_000050000/ model.zip, vecnormalize.pkl (the newest also the replay
                       buffer of an off-policy algorithm), each written whole or not at all
+                      (:class:`Checkpoints`)
     logs/             from_000000000/ SB3's progress.csv and log.txt (TensorBoard events if
-                      tensorboard is installed), one folder per start or resume
+                      tensorboard is installed) and the evaluations' evaluations.npz, one
+                      folder per start or resume
 
 Files are replaced in one rename, so a killed run leaves each either as it was or complete.
 """
@@ -27,8 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.callbacks import CheckpointCallback
 
 import caster_env
 from agents.hyperparams import YamlLoader, algorithm_kwargs
@@ -132,27 +133,41 @@ def latest_checkpoint(folder: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
-def save_checkpoint(model: BaseAlgorithm, folder: Path) -> Path:
-    """Save the model, its statistics (and the replay buffer, only in the newest checkpoint) as
-    ``checkpoints/steps_T``: written beside it, then renamed, so it is whole or absent."""
-    root = folder / CHECKPOINTS
-    final = root / f"steps_{model.num_timesteps:09d}"
-    if final.is_dir():
-        return final
-    partial = root / f".partial-{final.name}"
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir(parents=True)
-    model.save(partial / MODEL_FILE)
-    normalizer = model.get_vec_normalize_env()
-    if normalizer is not None:
-        normalizer.save(str(partial / VECNORMALIZE_FILE))
-    if isinstance(model, OffPolicyAlgorithm):
-        model.save_replay_buffer(partial / REPLAY_FILE)
-    os.replace(partial, final)
-    for old in root.glob(f"steps_*/{REPLAY_FILE}"):
-        if old.parent != final:
-            old.unlink()
-    return final
+class Checkpoints(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` (model, ``VecNormalize`` statistics, replay buffer) writing the
+    run folder's layout: ``checkpoints/steps_T/`` is written beside as ``.partial-steps_T`` and
+    renamed when whole, and only the newest checkpoint keeps its replay buffer. It saves at every
+    call (its frequency is its caller's); :attr:`last` is the newest checkpoint's folder.
+
+    Args:
+        folder: the run folder.
+    """
+
+    _FILES = {"": MODEL_FILE, "vecnormalize_": VECNORMALIZE_FILE, "replay_buffer_": REPLAY_FILE}
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(save_freq=1, save_path=str(folder / CHECKPOINTS), name_prefix="steps",
+                         save_replay_buffer=True, save_vecnormalize=True)
+        self.root = folder / CHECKPOINTS
+        self.last: Path | None = None
+        self._partial = self.root
+
+    def _checkpoint_path(self, checkpoint_type: str = "", extension: str = "") -> str:
+        return str(self._partial / self._FILES[checkpoint_type])
+
+    def _on_step(self) -> bool:
+        final = self.root / f"steps_{self.num_timesteps:09d}"
+        if not final.is_dir():
+            self._partial = self.root / f".partial-{final.name}"
+            shutil.rmtree(self._partial, ignore_errors=True)
+            self._partial.mkdir(parents=True)
+            super()._on_step()
+            os.replace(self._partial, final)
+            for old in self.root.glob(f"steps_*/{REPLAY_FILE}"):
+                if old.parent != final:
+                    old.unlink()
+        self.last = final
+        return True
 
 
 def read_eval(folder: Path) -> list[dict[str, str]]:

@@ -3,9 +3,13 @@
 
 :func:`train` builds the vectorised envs (subprocesses when more than one), their ``VecNormalize``
 and the algorithm from a hyperparameter file (:mod:`agents.hyperparams`), evaluates on held-out
-episodes every ``eval_freq`` timesteps (a row of ``eval.csv``), checkpoints every
-``checkpoint_freq`` timesteps, logs through SB3's logger (TensorBoard only if it is installed) and
-shows a progress bar on request; or continues a run from its newest checkpoint.
+episodes every ``eval_freq`` timesteps (SB3's ``EvalCallback``; a row of ``eval.csv``),
+checkpoints every ``checkpoint_freq`` timesteps (SB3's ``CheckpointCallback``, into the run
+folder's layout), logs through SB3's logger (TensorBoard only if it is installed) and shows a
+progress bar on request; or continues a run from its newest checkpoint (``ALGO.load`` and
+``VecNormalize.load``). Evaluations and checkpoints happen between rollouts, where the model has
+learnt from every step counted (PPO has updated on its rollout, an off-policy algorithm has
+stored its transitions and trained on them).
 
 Seeding: SB3 is seeded with the run's seed (``seed=``: python, numpy, torch, the action space);
 training env ``i`` of a segment that starts at ``T`` timesteps is reset once with ``base + i``,
@@ -33,7 +37,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    EvalCallback,
+    EventCallback,
+)
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import (
@@ -45,25 +54,25 @@ from stable_baselines3.common.vec_env import (
 )
 
 import caster_env
-from agents.base import Agent
-from agents.evaluation import episode_seeds, run_episode, summarize
+from agents.evaluation import episode_seeds
 from agents.hyperparams import (
     ALGORITHMS,
     BUDGET_KEYS,
     algorithm_kwargs,
     check_algo,
+    default_hyperparameters,
     read_hyperparams,
 )
-from agents.registry import VECNORMALIZE_FILE, PolicyAgent
-from agents.residual import ResidualAgent, ResidualWrapper, check_residual_scale
+from agents.registry import VECNORMALIZE_FILE
+from agents.residual import ResidualWrapper, check_residual_scale
 from agents.run_folder import (
     MODEL_FILE,
     REPLAY_FILE,
+    Checkpoints,
     RunConfig,
     latest_checkpoint,
     one_line,
     read_eval,
-    save_checkpoint,
     start_segment,
     write_atomically,
     write_eval,
@@ -104,7 +113,6 @@ def train(
     algo: str | None = None,
     timesteps: int | None = None,
     hyperparameters: Path | None = None,
-    default_hyperparameters: Callable[[str], Any] | None = None,
     env_config: Mapping[str, Any] | None = None,
     n_envs: int | None = None,
     seed: int | None = None,
@@ -123,8 +131,8 @@ def train(
     Args:
         algo: ``"ppo"`` or ``"sac"`` (required for a new run).
         timesteps: target env steps; default the hyperparameter file's ``n_timesteps``.
-        hyperparameters: a hyperparameter YAML file (:mod:`agents.hyperparams`).
-        default_hyperparameters: ``algo -> file`` used when ``hyperparameters`` is None.
+        hyperparameters: a hyperparameter YAML file (:mod:`agents.hyperparams`); default the
+            packaged one of ``algo`` (:func:`agents.hyperparams.default_hyperparameters`).
         env_config: :class:`~caster_env.config.EnvConfig` fields to set.
         n_envs: parallel training envs; default the file's ``n_envs``, else 1.
         seed: the run's seed (default 0).
@@ -146,7 +154,7 @@ def train(
         run, start, checkpoint = _resume_config(Path(resume), timesteps, given)
         folder = Path(resume)
     else:
-        run = _new_config(algo, timesteps, hyperparameters, default_hyperparameters,
+        run = _new_config(algo, timesteps, hyperparameters,
                           env_config or {}, n_envs, seed, residual)
         start, checkpoint = 0, None
         folder = Path(out) if out is not None else _default_folder(run)
@@ -188,41 +196,36 @@ def make_vec_env(config: EnvConfig, n_envs: int, residual: float = 0.0) -> VecEn
     return VecMonitor(SubprocVecEnv(fns, start_method="forkserver"))
 
 
-class HeldOutEvaluation:
-    """Deterministic episodes of a model's policy on the held-out seeds of a run.
+class HeldOutEpisodes(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+    """An env whose resets go through the held-out episode seeds in turn.
+
+    A reset given a seed (SB3's ``VecEnv.seed`` before an evaluation) starts the list again, so
+    every evaluation runs the same episodes whatever the auto-resets between them.
 
     Args:
-        config: the env of the run.
-        seeds: reset seed of each episode.
-        residual: the run's residual scale (0: the policy acts alone).
+        env: the evaluation env.
+        seeds: reset seed of each held-out episode.
     """
 
-    def __init__(self, config: EnvConfig, seeds: list[int], residual: float = 0.0) -> None:
-        self.env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID, config=config))
-        self.seeds = seeds
-        self.config, self.residual = config, residual
+    def __init__(self, env: gym.Env, seeds: list[int]) -> None:
+        super().__init__(env)
+        self.seeds, self._next = list(seeds), 0
 
-    def __call__(self, model: BaseAlgorithm) -> dict[str, float]:
-        """One ``eval.csv`` row (without ``timesteps``) for the model as it is now."""
-        agent: Agent = PolicyAgent(model.policy, model.get_vec_normalize_env())
-        if self.residual > 0:
-            agent = ResidualAgent.from_config(self.config, agent, self.residual)
-        results, returns = [], []
-        for k, seed in enumerate(self.seeds):
-            results.append(run_episode(agent, self.env, seed, episode=k))
-            returns.append(float(self.env.return_queue[-1]))
-        metrics = summarize(results)
-        return {"mean_reward": float(np.mean(returns)), "std_reward": float(np.std(returns)),
-                "success_rate": metrics["success_rate"],
-                "mean_episode_length": float(np.mean([r.steps for r in results])),
-                "mean_time_to_goal": metrics["mean_time_to_goal"]}
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset with the next held-out seed (the first one when ``seed`` is given)."""
+        if seed is not None:
+            self._next = 0
+        episode_seed = self.seeds[self._next % len(self.seeds)]
+        self._next += 1
+        return self.env.reset(seed=episode_seed, options=options)
 
 
 # ---- the run config --------------------------------------------------------------------------
 
 
 def _new_config(algo: str | None, timesteps: int | None, hyperparameters: Path | None,
-                default: Callable[[str], Any] | None, env_config: Mapping[str, Any],
+                env_config: Mapping[str, Any],
                 n_envs: int | None, seed: int | None, residual: float | None) -> RunConfig:
     if algo is None:
         raise ValueError(f"--algo is required for a new run ({' or '.join(ALGORITHMS)})")
@@ -231,9 +234,7 @@ def _new_config(algo: str | None, timesteps: int | None, hyperparameters: Path |
         config = EnvConfig.from_mapping(env_config)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"--env-config: {one_line(exc)}") from None
-    if hyperparameters is None and default is None:
-        raise ValueError("no hyperparameter file given")
-    source = hyperparameters if hyperparameters is not None else default(algo)  # type: ignore[misc]
+    source = hyperparameters if hyperparameters is not None else default_hyperparameters(algo)
     hyper = read_hyperparams(source, algo, config.action_mode)
     budget = {key: hyper.pop(key) for key in BUDGET_KEYS if key in hyper}
     if residual is not None:
@@ -344,51 +345,88 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
         f"timesteps, {run.n_envs} env{'s' if run.n_envs > 1 else ''}, seed {run.seed}")
     logger = _logger(folder, start, log)
     model.set_logger(logger)
-    run_callback = _RunCallback(folder, run, start, log)
-    callbacks: list[BaseCallback] = [run_callback]
+    hyper = run.hyperparameters
+    rows = _EvalRows(folder, run, log)
+    eval_env = _evaluation_env(run, model.get_env())
+    evaluation = _BetweenRollouts(EvalCallback(
+        eval_env, callback_after_eval=rows, n_eval_episodes=hyper["n_eval_episodes"],
+        eval_freq=1, log_path=str(folder / "logs" / f"from_{start:09d}"), deterministic=True,
+        verbose=0, warn=False), hyper["eval_freq"], start)
+    checkpoints = _BetweenRollouts(Checkpoints(folder), hyper["checkpoint_freq"], start)
+    callbacks: list[BaseCallback] = [evaluation, checkpoints]
     if progress:
         callbacks.append(_progress_bar())
     try:
         began = time.perf_counter()
         model.learn(run.timesteps - start, callback=CallbackList(callbacks),
                     reset_num_timesteps=start == 0)
-        seconds = time.perf_counter() - began - run_callback.eval_seconds \
-            - run_callback.save_seconds
-        if not run_callback.rows or int(run_callback.rows[-1]["timesteps"]) != model.num_timesteps:
-            run_callback.evaluate()
+        seconds = time.perf_counter() - began - evaluation.seconds - checkpoints.seconds
+        if not rows.rows or int(rows.rows[-1]["timesteps"]) != model.num_timesteps:
+            evaluation.trigger()
     finally:
-        run_callback.evaluation.env.close()
+        eval_env.close()
         logger.close()
-    final = save_checkpoint(model, folder)
+    checkpoints.trigger()
+    final = checkpoints.callback.last
     for name in (MODEL_FILE, VECNORMALIZE_FILE):
         if (final / name).is_file():
             write_atomically(folder / name, (final / name).read_bytes())
-    summary = TrainSummary(folder, start, model.num_timesteps, seconds, run_callback.eval_seconds,
-                           {k: float(v) for k, v in run_callback.rows[-1].items()})
+    summary = TrainSummary(folder, start, model.num_timesteps, seconds, evaluation.seconds,
+                           {k: float(v) for k, v in rows.rows[-1].items()})
     log(f"trained {summary.timesteps - start} timesteps in {seconds:.1f} s: "
-        f"{summary.steps_per_second:.0f} env steps/s ({run_callback.eval_seconds:.1f} s of "
+        f"{summary.steps_per_second:.0f} env steps/s ({evaluation.seconds:.1f} s of "
         f"evaluation not counted); model {folder / MODEL_FILE}")
     return summary
 
 
-class _RunCallback(BaseCallback):
-    """Evaluate once ``eval_freq`` more timesteps are done (a row of ``eval.csv``), then
-    checkpoint once ``checkpoint_freq`` more are: both between rollouts, where the model has
-    learnt from every step counted (PPO has updated on its rollout, an off-policy algorithm has
-    stored its transitions and trained on them)."""
+def _evaluation_env(run: RunConfig, training_env: VecEnv) -> VecEnv:
+    """The held-out episodes' env: the training env's kind (residual, normalised with the
+    training statistics, which ``EvalCallback`` copies in before each evaluation)."""
+    seeds = episode_seeds(run.seed, run.hyperparameters["n_eval_episodes"])
+    factory = _EnvFactory(run.env_config, run.residual)
+    venv: VecEnv = VecMonitor(DummyVecEnv([lambda: HeldOutEpisodes(factory(), seeds)]))
+    if isinstance(training_env, VecNormalize):
+        venv = VecNormalize(venv, training=False, norm_obs=training_env.norm_obs,
+                            norm_reward=False, clip_obs=training_env.clip_obs,
+                            gamma=training_env.gamma, epsilon=training_env.epsilon)
+    return venv
 
-    def __init__(self, folder: Path, run: RunConfig, start: int, log: Log) -> None:
+
+class _BetweenRollouts(EventCallback):
+    """Run ``callback`` (its own frequency 1) once ``every`` more timesteps are done, at the start
+    of a rollout; :meth:`trigger` runs it now (after training). ``seconds`` is its wall time."""
+
+    callback: BaseCallback
+
+    def __init__(self, callback: BaseCallback, every: int, start: int) -> None:
+        super().__init__(callback)
+        self.every = every
+        self.next = _next_multiple(start, every)
+        self.seconds = 0.0
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps >= self.next:
+            self.trigger()
+            self.next = _next_multiple(self.num_timesteps, self.every)
+
+    def trigger(self) -> None:
+        """Run the callback now."""
+        began = time.perf_counter()
+        if isinstance(self.callback, EvalCallback):
+            self.callback.eval_env.seed(0)  # HeldOutEpisodes: the held-out episodes from the first
+        self._on_event()
+        self.seconds += time.perf_counter() - began
+
+
+class _EvalRows(BaseCallback):
+    """After each evaluation (``EvalCallback``'s ``callback_after_eval``): a row of
+    ``eval.csv``, written at once, and a line logged."""
+
+    def __init__(self, folder: Path, run: RunConfig, log: Log) -> None:
         super().__init__()
-        hyper = run.hyperparameters
         self.folder, self.log = folder, log
-        self.eval_freq, self.checkpoint_freq = hyper["eval_freq"], hyper["checkpoint_freq"]
-        self.next_eval = _next_multiple(start, self.eval_freq)
-        self.next_checkpoint = _next_multiple(start, self.checkpoint_freq)
-        self.evaluation = HeldOutEvaluation(run.env_config,
-                                            episode_seeds(run.seed, hyper["n_eval_episodes"]),
-                                            run.residual)
+        self.control_dt = run.env_config.control_dt
         self.rows = read_eval(folder)
-        self.eval_seconds = self.save_seconds = 0.0
         # training seconds of the earlier segments (the last row of a resumed run)
         self.seconds_before = float(self.rows[-1].get("seconds", "nan")) if self.rows else 0.0
         self.began = time.perf_counter()
@@ -396,38 +434,27 @@ class _RunCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self.began = time.perf_counter()
 
-    @property
-    def seconds(self) -> float:
-        """Wall time of the run's learning so far [s], its evaluations and checkpoints
-        included (what the user waits for; the start-up of the envs excluded)."""
-        return self.seconds_before + time.perf_counter() - self.began
-
-    def _on_rollout_start(self) -> None:
-        done = self.num_timesteps
-        if done >= self.next_eval:
-            self.evaluate()
-            self.next_eval = _next_multiple(done, self.eval_freq)
-        if done >= self.next_checkpoint:
-            began = time.perf_counter()
-            save_checkpoint(self.model, self.folder)
-            self.save_seconds += time.perf_counter() - began
-            self.next_checkpoint = _next_multiple(done, self.checkpoint_freq)
-
     def _on_step(self) -> bool:
-        return True
-
-    def evaluate(self) -> None:
-        """Evaluate the model now, append the row to ``eval.csv`` and log it."""
-        began, seconds = time.perf_counter(), self.seconds
-        row = {"timesteps": self.model.num_timesteps, **self.evaluation(self.model),
-               "seconds": seconds}
+        evaluation = self.parent
+        assert isinstance(evaluation, EvalCallback)
+        returns = np.array(evaluation.evaluations_results[-1], dtype=float)
+        lengths = np.array(evaluation.evaluations_length[-1], dtype=float)
+        success = np.array(evaluation.evaluations_successes[-1], dtype=bool)
+        times = self.control_dt * lengths[success]
+        row = {"timesteps": self.model.num_timesteps, "mean_reward": float(returns.mean()),
+               "std_reward": float(returns.std()), "success_rate": float(success.mean()),
+               "mean_episode_length": float(lengths.mean()),
+               "mean_time_to_goal": float(times.mean()) if times.size else math.nan,
+               # wall time of the run's learning so far [s], its evaluations and checkpoints
+               # included (what the user waits for; the start-up of the envs excluded)
+               "seconds": self.seconds_before + time.perf_counter() - self.began}
         self.rows.append({key: repr(value) for key, value in row.items()})
         write_eval(self.folder, self.rows)
-        self.eval_seconds += time.perf_counter() - began
         self.log(f"{row['timesteps']} timesteps: success {100 * row['success_rate']:.0f} %, "
                  f"mean reward {row['mean_reward']:.2f}, mean length "
                  f"{row['mean_episode_length']:.0f} steps, time to goal "
                  f"{row['mean_time_to_goal']:.2f} s")
+        return True
 
 
 class _TqdmBar(BaseCallback):

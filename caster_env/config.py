@@ -51,7 +51,7 @@ REWARD_FIELDS: tuple[str, ...] = ("progress_weight", "heading_scale", "effort_we
                                   "slip_weight", "success_bonus", "out_of_arena_penalty")
 """Fields that shape only the reward: the task (episodes, physics, sensors, success) is the same
 whatever their values, so a policy trained with other weights is judged on the default env."""
-MAX_CASTERS = 8
+MAX_CASTERS = defaults.MAX_CASTERS
 MAX_LENGTH = 100.0
 """Largest object size and prior std [m]: beyond any platform on casters, and far below the
 scale where the estimators' float64 arithmetic loses the pose sensor's millimetres."""

@@ -32,9 +32,6 @@ from estimation.simulate import displaced_positions
 SCENARIOS = {"push-semicircle": "semicircle", "push-random": "random"}
 """Scenario name -> the operator's path (:data:`caster_env.operator.PATHS`)."""
 MIN_DURATION = 1.0  # [s]
-MAX_DURATION = 3600.0
-"""Longest recording [s]: the log is simulated and held in memory whole (an hour is 360 000 rows
-at 100 Hz); a longer session is better recorded as several logs."""
 OBJECT = "rectangle"  # the outline pushed
 
 
@@ -76,7 +73,8 @@ def record(
     Args:
         seed: seed of the placement, the path and the sensor noise.
         scenario: one of :data:`SCENARIOS`.
-        duration: length of the log [s], in [:data:`MIN_DURATION`, :data:`MAX_DURATION`].
+        duration: length of the log [s], in [:data:`MIN_DURATION`,
+            :data:`estimation.defaults.MAX_LOG_DURATION`].
         n_casters: casters under the default object (1 to 8).
         placement_error: largest distance of a true caster from its nominal place [m].
         pose_latency: age of each pose sample when it is logged [s].
@@ -90,9 +88,9 @@ def record(
     sensors = sensors if sensors is not None else SensorSpec()
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
-    if not (math.isfinite(duration) and MIN_DURATION <= duration <= MAX_DURATION):
-        raise ValueError(f"duration must lie in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
-                         f"got {duration!r}")
+    if not (math.isfinite(duration) and MIN_DURATION <= duration <= defaults.MAX_LOG_DURATION):
+        raise ValueError(f"duration must lie in [{MIN_DURATION:g}, {defaults.MAX_LOG_DURATION:g}] "
+                         f"s, got {duration!r}")
     if isinstance(n_casters, bool) or not isinstance(n_casters, int) or not (
             1 <= n_casters <= MAX_CASTERS):
         raise ValueError(f"n_casters must be an integer in [1, {MAX_CASTERS}], got {n_casters!r}")

@@ -16,7 +16,7 @@ from caster_env.shapes import check_polygon, polygon_centroid, validate_casters
 from estimation import defaults
 from estimation.kinematics import CasterGeometry, FloatArray
 
-MAX_CASTERS = 8
+MAX_CASTERS = defaults.MAX_CASTERS
 LOAD_FLOOR = 0.05  # smallest caster load, as a fraction of an even share
 
 

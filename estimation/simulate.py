@@ -132,7 +132,7 @@ def simulate_log(
     Args:
         geometry: caster dimensions.
         true_positions: ``(N, 2)`` where the casters really are [m].
-        duration: length of the log [s].
+        duration: length of the log [s], at most :data:`estimation.defaults.MAX_LOG_DURATION`.
         trajectory: a name from :data:`TRAJECTORIES` or a twist profile function.
         sensors: sampling and noise of the sensors.
         seed: seed of the trajectory and all sensor noise.
@@ -142,6 +142,9 @@ def simulate_log(
     Returns:
         The log and the truth.
     """
+    if not (math.isfinite(duration) and 0 < duration <= defaults.MAX_LOG_DURATION):
+        raise ValueError(f"duration must lie in (0, {defaults.MAX_LOG_DURATION:g}] s, "
+                         f"got {duration!r}")
     sensors = sensors if sensors is not None else SensorSpec()
     rng = np.random.default_rng(seed)
     positions = np.asarray(true_positions, float)

@@ -1,55 +1,39 @@
-"""The ``active-caster`` console script: one sub-command per module listed in SUBCOMMANDS.
+"""The ``active-caster`` console script: one sub-command per module of :mod:`train.commands`.
 
-Each sub-command module exposes ``add_parser(subparsers)``, which registers its arguments and sets
-``func`` (called with the parsed namespace, returning the exit status). Heavy imports stay inside
-``func`` so that ``active-caster --help`` is instant.
+Each command module exposes ``add_parser(subparsers)``, which registers its arguments and sets
+``func`` (called with the parsed namespace, returning the exit status). A command's library code
+is imported only when it runs, so that ``active-caster --help`` is instant.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
 
-SUBCOMMANDS: dict[str, str] = {
-    "calibrate": "train.calibrate_cmd",
-    "bench": "train.bench",
-    "record": "train.record_cmd",
-    "evaluate": "train.evaluate_cmd",
-    "compare": "train.compare_cmd",
-    "train": "train.train_cmd",
-    "demo": "train.demo",
-}
+from train.args import OneLineParser, UsageError
+from train.commands import COMMANDS
 
 
-class UsageError(Exception):
-    """A problem with what the user gave (file, value, combination): one line, exit status 2."""
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors are one line on stderr and exit status 2, as the project's own:
-    ``PROG: error: MESSAGE (see PROG --help)`` instead of the usage block and the message."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> OneLineParser:
+    """The parser of every command."""
     parser = OneLineParser(
         prog="active-caster",
         description="Find where active casters sit under an object, and drive it.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in SUBCOMMANDS.values():
-        importlib.import_module(module).add_parser(sub)
+    for command in COMMANDS:
+        command.add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run a command; its exit status: 2 for a usage error (one line on stderr), 130 on Ctrl-C,
+    0 after ``--help``."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse's own exit: --help, or a bad argument (one line)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return int(args.func(args) or 0)
     except (UsageError, ValueError, OSError) as exc:

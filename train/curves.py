@@ -8,15 +8,15 @@ of the shipped policies is drawn by the same function.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from train.cli import OneLineParser
+from matplotlib.figure import Figure
+
+from agents.run_folder import read_eval
+from train.args import OneLineParser
 from train.outputs import atomic_path
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
 
 CURVE_FILE = "learning_curve.png"
 
@@ -25,8 +25,6 @@ def learning_curve_figure(runs: Sequence[tuple[str, Sequence[dict[str, str]]]],
                           reference_time: float | None = None) -> Figure:
     """Success rate and mean time to goal of each ``(label, eval rows)`` run against timesteps;
     ``reference_time`` [s] (a controller's time to goal) is drawn with its +10 % band."""
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(9.0, 3.6), layout="constrained")
     success, timing = fig.subplots(1, 2)
     for label, rows in runs:
@@ -59,10 +57,6 @@ def write_learning_curve(folder: Path, rows: Sequence[dict[str, str]]) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m train.curves --out F.png RUN [RUN ...]``: the curves of several runs."""
-    import sys
-
-    from agents.run_folder import read_eval
-
     parser = OneLineParser(prog="python -m train.curves",
                            description="learning curves of training runs")
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (with eval.csv)")

@@ -29,7 +29,7 @@ def write(tmp_path: Path, text: str) -> Path:
 @pytest.mark.parametrize("algo,name", [("ppo", "ppo"), ("sac", "sac"), ("ppo", "ppo_residual")])
 @pytest.mark.parametrize("mode", ["twist", "wheels"])
 def test_packaged_files_build_their_algorithm(algo: str, name: str, mode: str) -> None:
-    source = files("train.hyperparams") / f"{name}.yaml"
+    source = files("agents.hyperparams") / f"{name}.yaml"
     hyper = read_hyperparams(source, algo, mode)
     doc = yaml.safe_load(source.read_text())
     for key, value in (doc[caster_env.ENV_ID].get("action_mode", {}).get(mode) or {}).items():

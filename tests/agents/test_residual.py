@@ -25,6 +25,10 @@ from agents.run_folder import RunConfig
 from agents.training import train
 from caster_env.config import EnvConfig
 
+# SB3's evaluation sums an episode's rewards in float32 (VecMonitor): each of at most
+# MAX_EPISODE_STEPS additions rounds by 2**-24 of the running sum
+FLOAT32_SUM = caster_env.MAX_EPISODE_STEPS * 2.0**-24
+
 
 class Constant(Agent):
     def __init__(self, action: np.ndarray) -> None:
@@ -96,8 +100,8 @@ def test_a_residual_run_reloads_as_the_policy_on_the_controller(residual_run: Pa
     assert run.hyperparameters["residual"] == 0.2
     agent = load_policy(residual_run / "model.zip", run.env_config)
     assert isinstance(agent, ResidualAgent) and agent.scale == 0.2
-    # replaying the held-out episodes gives the last evaluation's returns (rel 1e-9: only the
-    # summation order may differ), so evaluation ran the same residual agent
+    # replaying the held-out episodes gives the last evaluation's returns (to SB3's float32
+    # sums), so evaluation ran the same residual agent
     env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID,
                                                         config=run.env_config))
     returns = []
@@ -106,7 +110,7 @@ def test_a_residual_run_reloads_as_the_policy_on_the_controller(residual_run: Pa
         returns.append(env.return_queue[-1])
     with (residual_run / "eval.csv").open(newline="") as file:
         last = list(csv.DictReader(file))[-1]
-    assert float(last["mean_reward"]) == pytest.approx(np.mean(returns), rel=1e-9)
+    assert float(last["mean_reward"]) == pytest.approx(np.mean(returns), rel=FLOAT32_SUM)
 
 
 def test_a_saved_policy_runs_in_its_own_action_mode(residual_run: Path) -> None:

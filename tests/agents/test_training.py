@@ -19,6 +19,10 @@ from agents.run_folder import CHECKPOINTS, EVAL_COLUMNS, RunConfig, latest_check
 from agents.training import segment_seeds, train
 from caster_env.config import EnvConfig
 
+# SB3's evaluation sums an episode's rewards in float32 (VecMonitor): each of at most
+# MAX_EPISODE_STEPS additions rounds by 2**-24 of the running sum
+FLOAT32_SUM = caster_env.MAX_EPISODE_STEPS * 2.0**-24
+
 
 def quiet(_: str) -> None:
     pass
@@ -100,7 +104,7 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
         assert 0.0 <= float(row["success_rate"]) <= 1.0
         assert 1 <= float(row["mean_episode_length"]) <= caster_env.MAX_EPISODE_STEPS
     # The saved policy and statistics are the evaluated ones bit for bit: replaying the held-out
-    # episodes gives the last row's returns (rel 1e-9 allows only summation-order rounding).
+    # episodes gives the last row's returns (to the float32 sums of SB3's VecMonitor).
     agent = load_policy(twist_run / "model.zip", run.env_config)
     env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID,
                                                         config=run.env_config))
@@ -108,7 +112,7 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
     for seed in episode_seeds(run.seed, 2):
         lengths.append(run_episode(agent, env, seed).steps)
         returns.append(env.return_queue[-1])
-    assert float(rows[-1]["mean_reward"]) == pytest.approx(np.mean(returns), rel=1e-9)
+    assert float(rows[-1]["mean_reward"]) == pytest.approx(np.mean(returns), rel=FLOAT32_SUM)
     assert float(rows[-1]["mean_episode_length"]) == np.mean(lengths)
 
 

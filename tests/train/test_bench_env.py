@@ -1,21 +1,16 @@
 """The env benchmark runs end to end and prints its figures (speed is shown, never asserted)."""
 
-import argparse
+import json
 import time
 
 import pytest
 
-from train import bench_env
-
-
-def parse(argv):
-    parser = argparse.ArgumentParser()
-    bench_env.add_arguments(parser)
-    return parser.parse_args(argv)
+from train.bench import env as bench_env
+from train.cli import main
 
 
 def test_bench_env_prints_throughput_ratio_breakdown_and_command(capsys):
-    assert bench_env.run(parse(["--steps", "30", "--casters", "1", "2", "--profile", "2"])) == 0
+    assert main(["bench", "env", "--steps", "30", "--casters", "1", "2", "--profile", "2"]) == 0
     out = capsys.readouterr().out
     assert "ActiveCaster-v0 N=1" in out and "ActiveCaster-v0 N=2" in out
     assert "cpu us/step" in out and "load average" in out  # what a shared machine's reader needs
@@ -33,9 +28,21 @@ def test_breakdown_parts_add_up_to_the_total():
     assert sum(parts.values()) == pytest.approx(total)
 
 
-def test_bench_env_rejects_bad_arguments():
+def test_bench_env_json_holds_the_printed_figures(capsys):
+    assert main(["bench", "env", "--steps", "20", "--casters", "1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (row,) = doc["envs"]
+    assert row["label"] == "ActiveCaster-v0 N=1" and row["steps"] == 20
+    assert row["steps_per_second"] == pytest.approx(row["steps"] / row["seconds"])
+    assert doc["command"] == "active-caster bench env --steps 20 --casters 1 --estimator coupled " \
+        "--seed 0"
+
+
+def test_bench_env_rejects_bad_arguments(capsys):
+    assert main(["bench", "env", "--casters", "9"]) == 2
+    assert "argument --casters: must be an integer in [1, 8], got '9'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--casters value in 1..8"):
-        bench_env.run(parse(["--casters", "9"]))
+        bench_env.run_env_bench(casters=[9])
 
 
 def test_timers_count_a_nested_call_in_its_own_component_only():

@@ -9,12 +9,11 @@ import pytest
 
 from estimation.factory import estimator_names
 from train import cli
-from train.bench_estimators import (
+from train.bench.estimators import (
     COST_TARGET,
     MAX_ERROR_TARGET,
     ODOMETRY_TARGET,
     format_report,
-    main,
     run_estimator_bench,
 )
 
@@ -78,8 +77,8 @@ def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
 
 def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    status = main(["--seeds", "1", "--casters", "3", "--duration", "8", "--quick",
-                   "--json", str(out)])
+    status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "8",
+                       "--quick", "--json", str(out)])
     data = json.loads(out.read_text())
     assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
     assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True,
@@ -98,8 +97,9 @@ def test_another_trajectory_is_named_in_the_report_and_the_command():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--casters", "0"], "n_casters"),
-    (["--duration", "1"], "duration must be at least 5 s"),
+    (["--casters", "0"], "--casters"),
+    (["--duration", "1"], "--duration: must be a number in [5, 3600] s"),
+    (["--trajectory", "translation"], "trajectory must be one of"),
     (["--json", "/no/such/folder/out.json"], "does not exist"),
 ])
 def test_bad_options_are_one_line_errors(argv, message, capsys):

@@ -15,9 +15,7 @@ from train import cli
     ([], ["COMMAND"]),
 ])
 def test_argument_errors_are_one_line_naming_the_option(argv, names, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(argv)
-    assert exit_info.value.code == 2
+    assert cli.main(argv) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err
@@ -26,7 +24,5 @@ def test_argument_errors_are_one_line_naming_the_option(argv, names, capsys):
 
 
 def test_help_still_prints_the_usage(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(["calibrate", "--help"])
-    assert exit_info.value.code == 0
+    assert cli.main(["calibrate", "--help"]) == 0
     assert "usage: active-caster calibrate" in capsys.readouterr().out

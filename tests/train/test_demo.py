@@ -16,9 +16,9 @@ from agents.registry import agent_names
 from estimation.factory import estimator_names
 from estimation.simulate import SensorSpec
 from train import demo
-from train.bench_estimators import ADVANTAGE_TARGET
+from train.bench.estimators import ADVANTAGE_TARGET
 from train.cli import main
-from train.demo_report import FIGURES
+from train.demo.report import FIGURES
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

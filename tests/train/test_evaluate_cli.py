@@ -9,7 +9,7 @@ import pytest
 
 from agents.evaluation import METRICS
 from train.cli import main
-from train.compare_cmd import OUTPUT_FILES
+from train.comparison import OUTPUT_FILES
 
 
 def run_cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -67,11 +67,11 @@ def test_compare_writes_table_csv_and_figures(tmp_path: Path,
 @pytest.mark.parametrize(("args", "message"), [
     (["evaluate", "--agent", "resolved-rate/ture"], "unknown agent 'resolved-rate/ture'"),
     (["evaluate", "--agent", "resolved-rate/true", "--episodes", "0"],
-     "--episodes must be an integer >= 1, got 0"),
+     "argument --episodes: must be an integer >= 1, got '0'"),
     (["evaluate", "--agent", "resolved-rate/true", "--episodes", "ten"],
-     "--episodes must be an integer >= 1, got 'ten'"),
+     "argument --episodes: must be an integer >= 1, got 'ten'"),
     (["evaluate", "--agent", "resolved-rate/true", "--workers", "0"],
-     "--workers must be an integer >= 1"),
+     "argument --workers: must be an integer >= 1"),
     (["evaluate", "--agent", "resolved-rate/true", "--env-config", "n_caster=3"],
      "unknown config key 'n_caster' (did you mean 'n_casters'?)"),
     (["evaluate", "--agent", "resolved-rate/true", "--env-config", "n_casters=12"],
@@ -86,7 +86,7 @@ def test_compare_writes_table_csv_and_figures(tmp_path: Path,
     (["compare", "--agents", "resolved-rate/true,nope"], "unknown agent 'nope'"),
     (["compare", "--agents", "resolved-rate/true,,resolved-rate/nominal"], "empty name"),
     (["compare", "--agents", "resolved-rate/true,resolved-rate/true"], "given twice"),
-    (["compare", "--episodes", "-1"], "--episodes must be an integer >= 1, got -1"),
+    (["compare", "--episodes", "-1"], "argument --episodes: must be an integer >= 1, got '-1'"),
 ])
 def test_bad_input_is_one_line_exit_2_and_no_output(args: list[str], message: str, tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:

@@ -82,8 +82,10 @@ def test_same_seed_same_log(tmp_path, capsys):
         (["--duration", "0"], "--duration"),
         (["--n-casters", "9"], "--n-casters"),
         (["--placement-error", "-0.1"], "--placement-error"),
-        (["--placement-error", "0.5"], "--placement-error"),
+        (["--placement-error", "0.5"], "placement_error 0.5 m"),  # a caster off the object
         (["--pose-latency", "-0.02"], "--pose-latency"),
+        (["--duration", "1e9"], "--duration"),  # refused, not a 745 GiB log in memory
+        (["--scenario", "push-nowhere"], "scenario must be one of push-semicircle, push-random"),
     ],
 )
 def test_bad_arguments_exit_2_without_files(tmp_path, capsys, args, message):

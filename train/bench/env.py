@@ -13,21 +13,23 @@ observation, info, reward, action), measured with timers around those functions.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import inspect
 import os
 import shlex
-import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass
 
 import gymnasium as gym
 
-from train.cli import OneLineParser
+import caster_env
+from caster_env import env as env_module
+from caster_env import physics, sensors
+from estimation.factory import DEFAULT_ESTIMATOR
 
 DEFAULT_CASTERS = (1, 4, 8)
+DEFAULT_STEPS = 5000
 REFERENCE_ENV = "LunarLander-v3"
 
 @dataclass(frozen=True)
@@ -48,17 +50,6 @@ class Throughput:
         return self.steps / self.cpu_seconds
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register the benchmark's options."""
-    parser.add_argument("--steps", type=int, default=5000, help="env steps per measurement")
-    parser.add_argument("--casters", type=int, nargs="+", default=list(DEFAULT_CASTERS),
-                        help="numbers of casters to measure (default: 1 4 8)")
-    parser.add_argument("--estimator", default="coupled", help="estimator inside the env")
-    parser.add_argument("--seed", type=int, default=0, help="seed of resets and actions")
-    parser.add_argument("--profile", type=int, metavar="N", default=None,
-                        help="also profile the env with N casters and print where the time goes")
-
-
 def measure(env_id: str, steps: int, seed: int = 0, **make_kwargs: object) -> Throughput:
     """Steps per second of ``gym.make(env_id, **make_kwargs)`` under seeded random actions."""
     env = gym.make(env_id, **make_kwargs)
@@ -76,15 +67,13 @@ def measure(env_id: str, steps: int, seed: int = 0, **make_kwargs: object) -> Th
 
 
 def figures(
-    steps: int = 5000, casters: tuple[int, ...] = DEFAULT_CASTERS, estimator: str = "coupled",
-    seed: int = 0,
+    steps: int = DEFAULT_STEPS, casters: tuple[int, ...] = DEFAULT_CASTERS,
+    estimator: str = DEFAULT_ESTIMATOR, seed: int = 0,
 ) -> tuple[list[Throughput], Throughput | None]:
     """The benchmark's numbers: ActiveCaster-v0 for each N and the reference (None: no Box2D)."""
-    import caster_env  # noqa: F401  (registers the env)
-
     rows = []
     for n in casters:
-        result = measure("ActiveCaster-v0", steps, seed,
+        result = measure(caster_env.ENV_ID, steps, seed,
                          config={"n_casters": n, "estimator": estimator})
         rows.append(Throughput(f"ActiveCaster-v0 N={n}", result.steps, result.seconds,
                                result.cpu_seconds))
@@ -96,7 +85,7 @@ def figures(
 
 
 def breakdown(
-    n_casters: int, steps: int, estimator: str = "coupled", seed: int = 0
+    n_casters: int, steps: int, estimator: str = DEFAULT_ESTIMATOR, seed: int = 0
 ) -> dict[str, float]:
     """Where an env step's time goes: microseconds per step in each component.
 
@@ -106,11 +95,7 @@ def breakdown(
     estimator's work inside a reset is the estimator's). ``other`` is the rest of the loop (the
     env's own glue, Gymnasium's wrappers).
     """
-    import caster_env  # noqa: F401
-    from caster_env import env as env_module
-    from caster_env import physics, sensors
-
-    env = gym.make("ActiveCaster-v0", config={"n_casters": n_casters, "estimator": estimator})
+    env = gym.make(caster_env.ENV_ID, config={"n_casters": n_casters, "estimator": estimator})
     env.action_space.seed(seed)
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
@@ -186,46 +171,62 @@ def _timers(
             setattr(owner, name, original)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Print the throughput table, the ratio to the reference, and the command."""
-    if args.steps < 1 or any(n < 1 or n > 8 for n in args.casters):
-        raise ValueError("--steps must be >= 1 and every --casters value in 1..8")
-    rows, reference = figures(args.steps, tuple(args.casters), args.estimator, args.seed)
-    print(f"{'env':<28} {'steps/s':>10} {'us/step':>9} {'cpu us/step':>12}")
+def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_CASTERS,
+                  estimator: str = DEFAULT_ESTIMATOR, seed: int = 0,
+                  profile: int | None = None) -> dict:
+    """Measure the throughputs (and the breakdown of one env with ``profile`` casters); a
+    JSON-ready summary with the load average of the machine at the end and the command."""
+    if steps < 1 or any(n < 1 or n > physics.MAX_CASTERS for n in casters):
+        raise ValueError(f"--steps must be >= 1 and every --casters value in "
+                         f"1..{physics.MAX_CASTERS}")
+    rows, reference = figures(steps, tuple(casters), estimator, seed)
+    summary = {
+        "envs": [{**asdict(row), "steps_per_second": row.steps_per_second,
+                  "cpu_steps_per_second": row.cpu_steps_per_second} for row in rows],
+        "reference": None if reference is None else {
+            **asdict(reference), "steps_per_second": reference.steps_per_second,
+            "cpu_steps_per_second": reference.cpu_steps_per_second},
+        "load_average": list(os.getloadavg()), "cores": os.cpu_count(),
+        "breakdown": None if profile is None else breakdown(profile, steps, estimator, seed),
+        "profile": profile,
+    }
+    command = ["active-caster", "bench", "env", "--steps", str(steps), "--casters",
+               *map(str, casters), "--estimator", estimator, "--seed", str(seed)]
+    if profile is not None:
+        command += ["--profile", str(profile)]
+    summary["command"] = shlex.join(command)
+    summary["checks"] = []  # speed is reported, its targets are judged on an idle machine
+    return summary
+
+
+def format_report(summary: dict) -> str:
+    """The throughput table, the ratio to the reference, the breakdown and the command."""
+    rows = [Throughput(**{k: row[k] for k in ("label", "steps", "seconds", "cpu_seconds")})
+            for row in summary["envs"]]
+    ref = summary["reference"]
+    reference = None if ref is None else Throughput(
+        **{k: ref[k] for k in ("label", "steps", "seconds", "cpu_seconds")})
+    lines = [f"{'env':<28} {'steps/s':>10} {'us/step':>9} {'cpu us/step':>12}"]
     for row in [*rows, *([reference] if reference else [])]:
-        print(f"{row.label:<28} {row.steps_per_second:>10.0f} {1e6 / row.steps_per_second:>9.1f}"
-              f" {1e6 / row.cpu_steps_per_second:>12.1f}")
+        lines.append(f"{row.label:<28} {row.steps_per_second:>10.0f} "
+                     f"{1e6 / row.steps_per_second:>9.1f} {1e6 / row.cpu_steps_per_second:>12.1f}")
     if reference is None:
-        print(f"{REFERENCE_ENV} skipped: Box2D is not installed (pip install swig box2d)")
+        lines.append(f"{REFERENCE_ENV} skipped: Box2D is not installed (pip install swig box2d)")
     else:
         for row in rows:
             ratio = row.steps_per_second / reference.steps_per_second
             cpu = row.cpu_steps_per_second / reference.cpu_steps_per_second
-            print(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f} (cpu time: {cpu:.2f})")
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"load average (1, 5, 15 min) at the end: {load} on {os.cpu_count()} cores")
-    if args.profile is not None:
-        parts = breakdown(args.profile, args.steps, args.estimator, args.seed)
+            lines.append(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f} (cpu time: {cpu:.2f})")
+    load = ", ".join(f"{v:.2f}" for v in summary["load_average"])
+    lines.append(f"load average (1, 5, 15 min) at the end: {load} on {summary['cores']} cores")
+    if summary["breakdown"] is not None:
+        parts = dict(summary["breakdown"])
         total = parts.pop("total")
-        print(f"\nwhere the time goes, N={args.profile}, timers on: {total:.1f} us/step")
+        lines.append(f"\nwhere the time goes, N={summary['profile']}, timers on: "
+                     f"{total:.1f} us/step")
         for label, us in parts.items():
-            print(f"  {label:<40} {us:>8.1f} us  {100 * us / total:>5.1f} %")
+            lines.append(f"  {label:<40} {us:>8.1f} us  {100 * us / total:>5.1f} %")
         rest = sum(us for label, us in parts.items() if not label.startswith("estimator"))
-        print(f"  {'all but the estimator (world + env loop)':<40} {rest:>8.1f} us")
-    command = ["active-caster", "bench", "env", "--steps", str(args.steps), "--casters",
-               *map(str, args.casters), "--estimator", args.estimator, "--seed", str(args.seed)]
-    if args.profile is not None:
-        command += ["--profile", str(args.profile)]
-    print(f"\ncommand: {shlex.join(command)}")
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run as ``python -m train.bench_env``."""
-    parser = OneLineParser(prog="python -m train.bench_env", description=__doc__)
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        lines.append(f"  {'all but the estimator (world + env loop)':<40} {rest:>8.1f} us")
+    lines.append(f"\ncommand: {summary['command']}")
+    return "\n".join(lines)

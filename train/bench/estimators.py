@@ -2,16 +2,16 @@
 and cost of every estimator, and the project's headline estimation targets.
 
 Each run is a kinematic log (:func:`estimation.simulate.simulate_log`, "push-turning" unless
-``--trajectory`` says otherwise, 100 Hz encoders with 4096 counts/rev, pose sensor 10 Hz / 5 mm /
-0.3 deg) of an object with N casters at the default layout of the 1.2 m x 0.8 m rectangle,
-misplaced by up to 7 cm. Every estimator of :data:`estimation.factory.ESTIMATORS` replays the same
-log through
+``--trajectory`` says otherwise, the default sensors) of an object with N casters at the default
+layout of the default rectangle, misplaced by up to :data:`PLACEMENT_ERROR`. Every registered
+estimator (:func:`estimation.estimator_names`) replays the same log through
 :func:`estimation.calibrate.calibrate`. Reported per estimator: largest and RMS caster position
-error at t = 5, 10, 20, 30 s (batch: at the end only), final error over ``sqrt(CRLB)`` per
-coordinate (RMS), the pooled NEES of the final positions per degree of freedom with its chi-square
-interval, and the cost per predict + update for N = 4 (batch: seconds per solve of the whole log).
-The CRLB is that of the interval measurement model (:mod:`estimation.crlb`), also given with the
-intervals treated as independent (what a filter fusing one interval at a time assumes).
+error at the times of :data:`train.experiments.CHECK_TIMES` (batch: at the end only), final error
+over ``sqrt(CRLB)`` per coordinate (RMS), the pooled NEES of the final positions per degree of
+freedom with its chi-square interval, and the cost per predict + update for N = 4 (batch: seconds
+per solve of the whole log). The CRLB is that of the interval measurement model
+(:mod:`estimation.crlb`), also given with the intervals treated as independent (what a filter
+fusing one interval at a time assumes).
 
 Odometry (the paper's Figs. 10 and 11, :func:`estimation.calibrate.odometry_rmse`: dead reckoning
 from the first pose sample, RMS distance to the pose samples) per run and pooled over the runs
@@ -25,51 +25,42 @@ Targets (PASS / FAIL):
 * coupled at least 10x more accurate (final RMS error) than paper;
 * coupled costs at most 50 us per predict + update for N = 4 (on an idle machine);
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
-  "delta" parameterisation and the paper's fictitious noise S, layout :data:`PAPER_NOMINAL`):
-  delta within 0.01 of (0.3, 0.4) on every seed;
+  "delta" parameterisation and the paper's fictitious noise S, layout
+  :data:`train.experiments.PAPER_NOMINAL`): delta within 0.01 of (0.3, 0.4) on every seed;
 * odometry RMSE with the coupled positions <= 25 % of that with the nominal positions: pooled
   over the runs against the pose sensor (calibrate's figure), and in the worst run from the true
   start against the true track. Per run, against the sensor, the floor set by the true positions
-  exceeds 25 % wherever the nominal layout happens to dead-reckon within the sensor's noise (e.g.
-  16 mm nominal against a 24 mm floor), so that figure is reported, not judged.
+  exceeds 25 % wherever the nominal layout happens to dead-reckon within the sensor's noise, so
+  that figure is reported, not judged.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from train.cli import OneLineParser
+from caster_env.shapes import default_nominal, named_shape
+from estimation import defaults
+from estimation.calibrate import calibrate, dead_reckon, odometry_rmse
+from estimation.consistency import average_interval, nees
+from estimation.crlb import crlb_for_run
+from estimation.factory import estimator_names, make_estimator
+from estimation.kinematics import CasterGeometry
+from estimation.simulate import SimulatedRun, displaced_positions, simulate_log
+from train.experiments import CHECK_TIMES, DELTA_TRUE, paper_case_run, paper_filter
 
-if TYPE_CHECKING:
-    from estimation.simulate import SimulatedRun
-
-CHECK_TIMES = (5.0, 10.0, 20.0, 30.0)  # [s]
 PLACEMENT_ERROR = 0.07  # [m]
 MAX_ERROR_TARGET = 0.003  # [m], coupled
 ADVANTAGE_TARGET = 10.0  # coupled RMS error is this many times smaller than paper's
-DELTA_TRUE = (0.3, 0.4)
-PAPER_NOMINAL = ((0.6, 0.4), (-0.3, 0.3), (0.4, -0.3))  # [m]
-"""Nominal layout of the paper's case (the paper does not give its own). Its centroid is off the
-reference point: a common scale (delta_a, delta_b) of a layout symmetric about the reference point
-leaves the least-squares twist of eq. (1) unchanged, so the paper's filter cannot see delta there
-(measured on the 1.2 m x 0.8 m corners: delta off by 0.04-0.32)."""
-PAPER_DRIFT = 1e-3  # [m/sqrt(s)]
-"""The paper's fictitious parameter noise S, added "to ensure convergence" (eqs. (12), (13))."""
 DELTA_TOLERANCE = 0.01
 ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
 COST_TARGET = 50.0  # [us] per predict + update of the default estimator, N = 4
 TIMING_REPEATS = 3
-DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws (the paper case diverged on seed 4 while
-# its EKF carried delta rather than ln delta)
+DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws
 DEFAULT_CASTERS = (3, 4, 5, 6)
 DEFAULT_TRAJECTORY = "push-turning"
 BENCH_TRAJECTORIES = ("push-turning", "swerving", "semicircle", "paper")
@@ -80,7 +71,7 @@ cannot identify the positions: its CRLB is infinite)."""
 def run_estimator_bench(
     seeds: Sequence[int] = DEFAULT_SEEDS,
     n_casters: Sequence[int] = DEFAULT_CASTERS,
-    duration: float = 30.0,
+    duration: float = defaults.LOG_DURATION,
     quick: bool = False,
     trajectory: str = DEFAULT_TRAJECTORY,
 ) -> dict:
@@ -100,8 +91,6 @@ def run_estimator_bench(
         odometry RMSEs and each estimator's largest final error) and ``checks`` (list of
         ``name``, ``target``, ``value``, ``passed``).
     """
-    from estimation.factory import ESTIMATORS
-
     seeds, n_casters = _check_config(seeds, n_casters, duration)
     if trajectory not in BENCH_TRAJECTORIES:
         raise ValueError(f"trajectory must be one of {', '.join(BENCH_TRAJECTORIES)}, "
@@ -109,7 +98,7 @@ def run_estimator_bench(
     if quick:
         seeds, n_casters = seeds[:1], ([4] if 4 in n_casters else n_casters[:1])
     runs = [(n, seed) for n in n_casters for seed in seeds]
-    records = {name: _Record() for name in ESTIMATORS}
+    records = {name: _Record() for name in estimator_names()}
     bound_std, independent_std, per_run = [], [], []
     for n, seed in runs:
         run, nominal = _bench_run(n, seed, duration, trajectory)
@@ -131,7 +120,8 @@ def run_estimator_bench(
                 row["odometry_from_truth_rmse_mm"][name] = 1e3 * record.odometry_from_truth[-1]
         per_run.append(row)
     estimators = {name: record.summary() for name, record in records.items()}
-    for name, cost in _timing(list(ESTIMATORS), duration, 1 if quick else TIMING_REPEATS).items():
+    repeats = 1 if quick else TIMING_REPEATS
+    for name, cost in _timing(list(estimator_names()), duration, repeats).items():
         estimators[name].update(cost)
     paper_case = _paper_case(seeds, duration)
     odometry = _odometry_summary(per_run, [n for n, e in estimators.items() if e["available"]])
@@ -188,11 +178,6 @@ class _Record:
     def add(self, name: str, run: SimulatedRun, nominal: np.ndarray, bound: np.ndarray,
             duration: float) -> None:
         """Replay ``run`` through a fresh ``name`` estimator and record its errors."""
-        from estimation.calibrate import calibrate
-        from estimation.consistency import nees
-        from estimation.factory import make_estimator
-        from estimation.kinematics import CasterGeometry
-
         if not self.available:
             return
         try:
@@ -220,8 +205,6 @@ class _Record:
         self.odometry_from_truth.append(_odometry_from_truth(run, result.positions))
 
     def summary(self) -> dict:
-        from estimation.consistency import average_interval
-
         if not self.available:
             return {"available": False}
         final = np.concatenate(self.final)
@@ -244,10 +227,6 @@ class _Record:
 
 def _bench_run(n: int, seed: int, duration: float,
                trajectory: str = DEFAULT_TRAJECTORY) -> tuple[SimulatedRun, np.ndarray]:
-    from caster_env.shapes import default_nominal, named_shape
-    from estimation.kinematics import CasterGeometry
-    from estimation.simulate import displaced_positions, simulate_log
-
     nominal = default_nominal(named_shape("rectangle"), n)
     true = displaced_positions(nominal, PLACEMENT_ERROR, np.random.default_rng([seed, n]))
     run = simulate_log(CasterGeometry(), true, duration=duration, trajectory=trajectory,
@@ -257,9 +236,6 @@ def _bench_run(n: int, seed: int, duration: float,
 
 def _odometry(run: SimulatedRun, positions: np.ndarray) -> float:
     """calibrate's odometry RMSE [m] of the run's log with ``positions``."""
-    from estimation.calibrate import odometry_rmse
-    from estimation.kinematics import CasterGeometry
-
     return odometry_rmse(run.log, CasterGeometry(), positions)
 
 
@@ -267,9 +243,6 @@ def _odometry_from_truth(run: SimulatedRun, positions: np.ndarray) -> float:
     """Odometry RMSE [m] with ``positions`` started at the true pose of the first sensor row and
     measured against the true track: calibrate's figure without the pose sensor's noise in its
     start and in its reference (simulation only)."""
-    from estimation.calibrate import dead_reckon
-    from estimation.kinematics import CasterGeometry
-
     log = run.log
     rows = np.flatnonzero(log.has_pose)
     pose = log.pose.copy()
@@ -281,9 +254,6 @@ def _odometry_from_truth(run: SimulatedRun, positions: np.ndarray) -> float:
 
 def _crlb(run: SimulatedRun) -> tuple[np.ndarray, np.ndarray]:
     """The run's CRLB, and the same with the intervals treated as independent."""
-    from estimation.crlb import crlb_for_run
-    from estimation.kinematics import CasterGeometry
-
     return (crlb_for_run(run, CasterGeometry()),
             crlb_for_run(run, CasterGeometry(), shared_readings=False))
 
@@ -291,9 +261,6 @@ def _crlb(run: SimulatedRun) -> tuple[np.ndarray, np.ndarray]:
 def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
     """Cost on one N = 4 log (generated beforehand): microseconds per predict + update for the
     online estimators, seconds per whole-log solve for an offline one (best of ``repeats``)."""
-    from estimation.factory import make_estimator
-    from estimation.kinematics import CasterGeometry
-
     run, nominal = _bench_run(4, 0, duration)
     log = run.log
     dts = np.concatenate([[log.t[1] - log.t[0]], np.diff(log.t)]).tolist()
@@ -320,25 +287,13 @@ def _timing(names: list[str], duration: float, repeats: int) -> dict[str, dict]:
 
 def _paper_case(seeds: Sequence[int], duration: float) -> dict:
     """The paper's simulation: true positions (0.3 a*, 0.4 b*), its trajectory, its filter."""
-    from estimation.base import NoiseModel
-    from estimation.calibrate import calibrate
-    from estimation.factory import make_estimator
-    from estimation.kinematics import CasterGeometry
-    from estimation.simulate import simulate_log
-
-    nominal = np.array(PAPER_NOMINAL)
-    true = nominal * DELTA_TRUE
-    noise = NoiseModel(position_drift_std=PAPER_DRIFT)
-    try:
-        make_estimator("paper", CasterGeometry(), nominal, parameterisation="delta")
-    except ImportError:
+    if "paper" not in estimator_names():
         return {"available": False}
     deltas, odometry = [], []
     for seed in seeds:
-        run = simulate_log(CasterGeometry(), true, duration=duration, trajectory="paper", seed=seed)
-        est = make_estimator("paper", CasterGeometry(), nominal, noise=noise,
-                             parameterisation="delta")
-        result = calibrate(run.log, CasterGeometry(), nominal, estimator=est,
+        run = paper_case_run(duration, seed)
+        est = paper_filter()
+        result = calibrate(run.log, CasterGeometry(), est.nominal, estimator=est,
                            history_every=duration)
         deltas.append(result.delta.tolist())
         odometry.append(result.odometry_rmse_estimated / result.odometry_rmse_nominal)
@@ -477,44 +432,6 @@ def _odometry_lines(summary: dict) -> list[str]:
     return lines
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``active-caster bench estimators``."""
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS),
-                        metavar="SEED", help="log seeds (default: 0 1 2 3 4 5)")
-    parser.add_argument("--casters", type=int, nargs="+", default=list(DEFAULT_CASTERS),
-                        metavar="N", help="caster counts (default: 3 4 5 6)")
-    parser.add_argument("--duration", type=float, default=30.0, metavar="S",
-                        help="log length [s] (default: 30)")
-    parser.add_argument("--trajectory", choices=BENCH_TRAJECTORIES, default=DEFAULT_TRAJECTORY,
-                        help="twist profile of the logs (default: push-turning; swerving: the "
-                        "same without the steady turn, which identifies the positions less)")
-    parser.add_argument("--quick", action="store_true", help="one seed, N = 4: a smoke run")
-    parser.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark, print the report (and write JSON); exit status 1 if a target fails."""
-    from train.outputs import atomic_path
-
-    if args.json and not Path(args.json).resolve().parent.is_dir():
-        raise OSError(f"{args.json}: folder {Path(args.json).parent} does not exist")
-    summary = run_estimator_bench(args.seeds, args.casters, args.duration, args.quick,
-                                  args.trajectory)
-    if args.json:
-        with atomic_path(args.json) as tmp:
-            tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))
-    print(format_report(summary))
-    return 0 if all(check["passed"] for check in summary["checks"]) else 1
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m train.bench_estimators``: the same as ``active-caster bench estimators``."""
-    parser = OneLineParser(prog="python -m train.bench_estimators",
-                           description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
 def _check_config(seeds: Sequence[int], n_casters: Sequence[int],
                   duration: float) -> tuple[list[int], list[int]]:
     seeds, n_casters = [int(s) for s in seeds], [int(n) for n in n_casters]
@@ -539,6 +456,3 @@ def _command(seeds: list[int], n_casters: list[int], duration: float, quick: boo
 def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

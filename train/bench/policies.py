@@ -11,25 +11,19 @@ training budget and wall time (the last row of its ``eval.csv``), and the target
 
 * success rate >= 95 %;
 * mean time to goal within 10 % of ``resolved-rate/true``'s (paired: the episodes both reached);
-* trained in at most 30 minutes on this machine (the run's own wall-time record).
+* trained in at most 30 minutes (the run's own wall-time record, on the machine it ran on).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
-from collections.abc import Sequence
 
-from train.bench_control import (
-    ESTIMATED,
-    TRUE,
-    _check,
-    add_episode_arguments,
-    paired_times,
-    print_bench,
-)
-from train.cli import OneLineParser
+from agents.evaluation import evaluate, summarize
+from agents.registry import SHIPPED_POLICIES, agent_names, shipped_policy_path
+from agents.run_folder import COMMAND_FILE, RunConfig, read_eval
+from train.bench.common import check, check_lines, paired_times
+from train.bench.control import DEFAULT_EPISODES, ESTIMATED, TRUE
+from train.evaluation import format_table
 
 SHIPPED = "ppo"
 SUCCESS_TARGET = 0.95
@@ -40,16 +34,11 @@ DEFAULT_SEED = 1
 
 def shipped_policies() -> list[str]:
     """Names of the shipped policies that are installed, in registry order."""
-    from agents.registry import SHIPPED_POLICIES, agent_names
-
     return [name for name in SHIPPED_POLICIES if name in agent_names()]
 
 
 def training_record(name: str) -> dict[str, float | str]:
     """Budget, wall time [s], action mode and residual scale of a shipped policy's run."""
-    from agents.registry import shipped_policy_path
-    from agents.run_folder import COMMAND_FILE, RunConfig, read_eval
-
     folder = shipped_policy_path(name).parent
     run, rows = RunConfig.read(folder), read_eval(folder)
     last = rows[-1] if rows else {}
@@ -60,10 +49,9 @@ def training_record(name: str) -> dict[str, float | str]:
             "command": commands[-1] if commands else ""}
 
 
-def run_policies_bench(episodes: int, seed: int, workers: int, progress: bool = False) -> dict:
+def run_policies_bench(episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
+                       workers: int = 1, progress: bool = False) -> dict:
     """Run ``resolved-rate/true`` and the shipped policies; a JSON-ready summary."""
-    from agents.evaluation import evaluate, summarize
-
     names = shipped_policies()
     if SHIPPED not in names:
         raise ValueError(f"the shipped policy {SHIPPED!r} is not installed")
@@ -76,12 +64,12 @@ def run_policies_bench(episodes: int, seed: int, workers: int, progress: bool = 
     minutes = record["seconds"] / 60.0
     time_ratio = ratios[SHIPPED]["time_ratio"]
     checks = [
-        _check(f"{SHIPPED} success rate", ppo["success_rate"], f">= {SUCCESS_TARGET:.0%}",
-               ppo["success_rate"] >= SUCCESS_TARGET, "{:.1%}"),
-        _check(f"{SHIPPED} / true time to goal", time_ratio, f"<= {1 + TIME_TOLERANCE:.2f}",
-               time_ratio <= 1.0 + TIME_TOLERANCE, "{:.3f}"),
-        _check(f"{SHIPPED} training wall time [min]", minutes, f"<= {TRAINING_MINUTES:g}",
-               minutes <= TRAINING_MINUTES, "{:.1f}"),
+        check(f"{SHIPPED} success rate", ppo["success_rate"], f">= {SUCCESS_TARGET:.0%}",
+              ppo["success_rate"] >= SUCCESS_TARGET, "{:.1%}"),
+        check(f"{SHIPPED} / true time to goal", time_ratio, f"<= {1 + TIME_TOLERANCE:.2f}",
+              time_ratio <= 1.0 + TIME_TOLERANCE, "{:.3f}"),
+        check(f"{SHIPPED} training wall time [min]", minutes, f"<= {TRAINING_MINUTES:g}",
+              minutes <= TRAINING_MINUTES, "{:.1f}"),
     ]
     return {"episodes": episodes, "seed": seed, "agents": summaries, "ratios": ratios,
             "training": training, "checks": checks,
@@ -91,8 +79,6 @@ def run_policies_bench(episodes: int, seed: int, workers: int, progress: bool = 
 
 def format_report(summary: dict) -> str:
     """The table, the ratios, the training records, the checks and the command."""
-    from train.evaluate_cmd import format_table
-
     lines = [f"bench policies: default ActiveCaster-v0, {summary['episodes']} held-out episodes "
              f"from seed {summary['seed']}", "", format_table(summary["agents"]), ""]
     for name, r in summary["ratios"].items():
@@ -102,32 +88,5 @@ def format_report(summary: dict) -> str:
         lines.append(f"  {name} ({mode}): time to goal / true {r['time_ratio']:.3f} (paired over "
                      f"{r['paired_episodes']} episodes); trained {t['timesteps']} timesteps in "
                      f"{minutes}: {t['command']}")
-    lines.append("")
-    lines += [f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: {c['value_text']} "
-              f"(target {c['target']})" for c in summary["checks"]]
-    lines += ["", f"reproduce: {summary['command']}"]
+    lines += ["", *check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``active-caster bench policies``."""
-    add_episode_arguments(parser, DEFAULT_SEED, ": not the training evaluations' 0")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark, print it; exit status 0 when every target passes, else 1."""
-    summary = run_policies_bench(args.episodes, args.seed, args.workers,
-                                 progress=not args.json and sys.stderr.isatty())
-    return print_bench(summary, args.json, format_report)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run as ``python -m train.bench_policies``."""
-    parser = OneLineParser(prog="active-caster bench policies",
-                           description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

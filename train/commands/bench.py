@@ -1,40 +1,143 @@
 """``active-caster bench {estimators,env,control,policies}``: the benchmarks behind the targets.
 
-Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``; this module only
-dispatches, so ``active-caster bench`` with no target runs all of them in turn.
+Each target's options are registered here and its run is one call into :mod:`train.bench`; an
+option not given takes the benchmark's own default (the library's, shown in ``--help``).
+``active-caster bench`` with no target runs all of them in turn with their defaults. The exit
+status is 1 when a target fails, 0 when all pass.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-from train.cli import OneLineParser
+from estimation import defaults
+from train.args import OneLineParser, UsageError, integer, number, progress_wanted
 
-BENCHMARKS: dict[str, tuple[str, str]] = {
-    "estimators": ("train.bench_estimators", "accuracy vs CRLB, NEES and cost of every estimator"),
-    "env": ("train.bench_env", "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
-    "control": ("train.bench_control", "resolved-rate with true, estimated, nominal kinematics"),
-    "policies": ("train.bench_policies", "the shipped RL policies against resolved-rate/true"),
+
+def given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The options among ``names`` that were given (the others keep the library's default)."""
+    return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
+
+
+def _estimators(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--seeds", type=integer(0), nargs="+", metavar="SEED",
+                        help="log seeds (default: 0 1 2 3 4 5)")
+    parser.add_argument("--casters", type=integer(1, defaults.MAX_CASTERS), nargs="+",
+                        dest="n_casters", metavar="N", help="caster counts (default: 3 4 5 6)")
+    parser.add_argument("--duration", type=number(5.0, defaults.MAX_LOG_DURATION, "s"),
+                        metavar="S", help=f"log length [s] (default: {defaults.LOG_DURATION:g})")
+    parser.add_argument("--trajectory", metavar="NAME",
+                        help="twist profile of the logs: push-turning (default), swerving (the "
+                        "same without the steady turn, which identifies the positions less), "
+                        "semicircle or paper")
+    parser.add_argument("--quick", action="store_true", help="one seed, N = 4: a smoke run")
+    parser.add_argument("--json", type=Path, metavar="OUT.json",
+                        help="also write the figures as JSON")
+
+    def run(args: argparse.Namespace) -> int:
+        if args.json and not args.json.resolve().parent.is_dir():
+            raise UsageError(f"--json {args.json}: folder {args.json.parent} does not exist")
+        # the benchmarks' libraries (numpy, gymnasium, torch) load only when they run
+        from train.bench import common, estimators
+        from train.outputs import write_json
+
+        summary = estimators.run_estimator_bench(
+            quick=args.quick, **given(args, "seeds", "n_casters", "duration", "trajectory"))
+        if args.json:
+            write_json(args.json, summary)
+        print(estimators.format_report(summary))
+        return common.status(summary)
+
+    return run
+
+
+def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--steps", type=integer(1), help="env steps per measurement (default 5000)")
+    parser.add_argument("--casters", type=integer(1, defaults.MAX_CASTERS), nargs="+",
+                        help="numbers of casters to measure (default: 1 4 8)")
+    parser.add_argument("--estimator", help="estimator inside the env (default: the default one)")
+    parser.add_argument("--seed", type=integer(0), help="seed of resets and actions (default 0)")
+    parser.add_argument("--profile", type=integer(1, defaults.MAX_CASTERS), metavar="N",
+                        help="also profile the env with N casters and print where the time goes")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+
+    def run(args: argparse.Namespace) -> int:
+        from train.bench import common, env  # see _estimators
+
+        summary = env.run_env_bench(
+            **given(args, "steps", "casters", "estimator", "seed", "profile"))
+        return common.print_bench(summary, args.json, env.format_report)
+
+    return run
+
+
+def _episode_options(parser: argparse.ArgumentParser, seed_note: str) -> None:
+    """``--episodes``, ``--seed``, ``--workers``, ``--json`` of the benchmarks that run agents."""
+    parser.add_argument("--episodes", type=integer(1), metavar="N",
+                        help="episodes per agent (default 100)")
+    parser.add_argument("--seed", type=integer(0), metavar="S",
+                        help=f"episode seed (default {seed_note})")
+    parser.add_argument("--workers", type=integer(1), default=min(2, os.cpu_count() or 1),
+                        metavar="K", help="processes (default: up to 2)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+
+
+def _control(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    _episode_options(parser, "0")
+
+    def run(args: argparse.Namespace) -> int:
+        from train.bench import common, control  # see _estimators
+
+        summary = control.run_control_bench(workers=args.workers,
+                                            progress=progress_wanted(args.json),
+                                            **given(args, "episodes", "seed"))
+        return common.print_bench(summary, args.json, control.format_report)
+
+    return run
+
+
+def _policies(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    _episode_options(parser, "1: not the training evaluations' 0")
+
+    def run(args: argparse.Namespace) -> int:
+        from train.bench import common, policies  # see _estimators
+
+        summary = policies.run_policies_bench(workers=args.workers,
+                                              progress=progress_wanted(args.json),
+                                              **given(args, "episodes", "seed"))
+        return common.print_bench(summary, args.json, policies.format_report)
+
+    return run
+
+
+TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
+    "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
+    "env": (_env, "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
+    "control": (_control, "resolved-rate with true, estimated, nominal kinematics"),
+    "policies": (_policies, "the shipped RL policies against resolved-rate/true"),
 }
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "bench", help="run the benchmarks", description=__doc__.splitlines()[0]
-    )
+    """Register ``bench`` and its targets on the ``active-caster`` command line."""
+    parser = subparsers.add_parser("bench", help="run the benchmarks",
+                                   description=__doc__.splitlines()[0])
     targets = parser.add_subparsers(dest="target", metavar="TARGET")
-    for name, (module, text) in BENCHMARKS.items():
+    for name, (register, text) in TARGETS.items():
         target = targets.add_parser(name, help=text, description=text)
-        importlib.import_module(module).add_arguments(target)
-        target.set_defaults(func=importlib.import_module(module).run)
-    parser.set_defaults(func=_run_all)
+        target.set_defaults(func=register(target))
+    parser.set_defaults(func=run_all)
 
 
-def _run_all(args: argparse.Namespace) -> int:
+def run_all(args: argparse.Namespace) -> int:
+    """Every target with its defaults, in turn; the worst exit status."""
     status = 0
-    for name, (module, _) in BENCHMARKS.items():
-        sub = OneLineParser(prog=f"active-caster bench {name}")
-        importlib.import_module(module).add_arguments(sub)
-        status = max(status, int(importlib.import_module(module).run(sub.parse_args([])) or 0))
+    for name, (register, _) in TARGETS.items():
+        parser = OneLineParser(prog=f"active-caster bench {name}")
+        run = register(parser)
+        status = max(status, run(parser.parse_args([])))
     return status

@@ -20,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from train.cli import UsageError
+from train.args import UsageError
 
 if TYPE_CHECKING:
     from estimation.calibrate import CalibrationResult

@@ -1,48 +1,50 @@
 """Figures of ``active-caster demo``: one function per figure, each returning a matplotlib Figure.
 
-Colours are fixed per estimator (:data:`ESTIMATOR_COLORS`) across every figure; the truth is
-black, the nominal layout grey, the pose sensor light grey, odometry with nominal positions red.
-Controller figures are ``active-caster compare``'s own (:mod:`train.compare_cmd`).
+Each estimator keeps its colour across every figure (:func:`estimator_color`: its place in the
+registry along :data:`ESTIMATOR_CYCLE`); the truth is black, the nominal layout grey, the pose
+sensor light grey, odometry with nominal positions red. Controller figures are
+``active-caster compare``'s own (:mod:`train.comparison`).
 """
 
 from __future__ import annotations
 
-import io
-from typing import TYPE_CHECKING
-
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
+from matplotlib.ticker import FuncFormatter, LogLocator
 
-if TYPE_CHECKING:
-    from matplotlib.axes import Axes
-    from matplotlib.figure import Figure
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
+from estimation.kinematics import FloatArray, rotation
+from train.comparison import png
+from train.demo.parts import EstimatorComparison, Experiment, PaperSimulation
 
-    from estimation.kinematics import FloatArray
-    from train.demo import EstimatorComparison, Experiment, PaperSimulation
-
-DPI = 110
-ESTIMATOR_COLORS = {"coupled": "tab:blue", "paper": "tab:orange", "decentralized": "tab:green",
-                    "batch": "tab:purple"}
+ESTIMATOR_CYCLE = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink",
+                   "tab:olive", "tab:cyan")
+"""Estimator colours in registry order: matplotlib's tab10 without the red and grey the other
+lines of the figures use."""
 TRUE_COLOR, NOMINAL_COLOR, SENSOR_COLOR, ODOMETRY_NOMINAL_COLOR = "k", "0.5", "0.7", "tab:red"
 CASTER_STYLES = ("-", "--", ":", "-.")
 ELLIPSE_SIGMAS = 3.0  # error ellipses at 3 standard deviations
 SNAPSHOTS = 7  # outlines drawn along a trajectory
 
 
-def png(fig: Figure) -> bytes:
-    """The figure as PNG bytes at :data:`DPI`."""
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=DPI)
-    return buffer.getvalue()
+__all__ = ["estimator_color", "estimators_figure", "experiment_convergence_figure",
+           "experiment_layout_figure", "experiment_odometry_figure", "paper_simulation_figure",
+           "png"]
+
+
+def estimator_color(name: str) -> str:
+    """The colour of a registered estimator (or of any other name, after them) in every figure."""
+    names = estimator_names()
+    index = names.index(name) if name in names else len(names)
+    return ESTIMATOR_CYCLE[index % len(ESTIMATOR_CYCLE)]
 
 
 def paper_simulation_figure(part: PaperSimulation) -> Figure:
     """Figs. 2-3 of the paper: the trajectory (left), then ``delta_a`` and ``delta_b`` over time
     for the paper's filter (shared pair, +-1 std band) and the default estimator (one pair per
     caster), each with an inset on the second half at the scale of the tolerance."""
-    from matplotlib.figure import Figure
-
-    from estimation.factory import DEFAULT_ESTIMATOR
-
     run, nominal = part.run, part.nominal
     fig = Figure(figsize=(14, 7.6), layout="constrained")
     axes = fig.subplot_mosaic([["traj", "a"], ["traj", "b"]], width_ratios=[1.0, 1.25])
@@ -87,8 +89,6 @@ def experiment_layout_figure(part: Experiment) -> Figure:
     """Fig. 7 of the paper: outline, nominal ("imaginary") and true caster positions and the
     estimates; per caster a wide zoom (everything, 3-sigma ellipses) and a close one (truth and
     the default estimator), both in millimetres from the true position."""
-    from matplotlib.figure import Figure
-
     rec = part.recording
     n = rec.nominal.shape[0]
     fig = Figure(figsize=(4.6 + 2.6 * n, 5.8), layout="constrained")
@@ -101,7 +101,7 @@ def experiment_layout_figure(part: Experiment) -> Figure:
             label="nominal (imaginary) position")
     ax.plot(*rec.true_positions.T, "o", color=TRUE_COLOR, ms=4, label="true position")
     for name, result in part.results.items():
-        ax.plot(*result.positions.T, "x", color=ESTIMATOR_COLORS[name], ms=8, mew=1.5,
+        ax.plot(*result.positions.T, "x", color=estimator_color(name), ms=8, mew=1.5,
                 label=f"estimated ({name})")
     for i, (p, q) in enumerate(zip(rec.nominal, rec.true_positions, strict=True)):
         ax.annotate("", q, p, arrowprops=dict(arrowstyle="->", color=NOMINAL_COLOR, lw=0.8))
@@ -125,8 +125,6 @@ def experiment_layout_figure(part: Experiment) -> Figure:
 def experiment_convergence_figure(part: Experiment) -> Figure:
     """Fig. 9 of the paper, as distances: each estimator's caster position error over the push
     (RMS over the casters, thick; each caster, thin), against the nominal layout's error."""
-    from matplotlib.figure import Figure
-
     rec = part.recording
     fig = Figure(figsize=(8.5, 4.6), layout="constrained")
     ax = fig.subplots()
@@ -136,7 +134,7 @@ def experiment_convergence_figure(part: Experiment) -> Figure:
     for name, result in part.results.items():
         hist = result.history
         error = 1e3 * np.linalg.norm(hist.positions - rec.true_positions, axis=2)  # [mm]
-        color = ESTIMATOR_COLORS[name]
+        color = estimator_color(name)
         ax.plot(hist.t, error, color=color, lw=0.6, alpha=0.45)
         final = 1e3 * _rms(np.linalg.norm(result.positions - rec.true_positions, axis=1))
         ax.plot(hist.t, np.sqrt(np.mean(error**2, axis=1)), color=color, lw=2.0,
@@ -153,15 +151,13 @@ def experiment_odometry_figure(part: Experiment) -> Figure:
     """Figs. 8, 10 and 11 of the paper: the sensor track against odometry with the nominal
     positions (Fig. 10) and with the estimated ones (Fig. 11), and each odometry's distance from
     the sensor over time (the true positions: what the model reaches in this world)."""
-    from matplotlib.figure import Figure
-
     rec = part.recording
     log = rec.log
     rows = log.has_pose
     sensor = log.pose[rows]
     first = next(iter(part.results.values()))  # the nominal track is the same in every result
     tracks = [("nominal", first.track_nominal, ODOMETRY_NOMINAL_COLOR, first.odometry_rmse_nominal)]
-    tracks += [(name, r.track_estimated, ESTIMATOR_COLORS[name], r.odometry_rmse_estimated)
+    tracks += [(name, r.track_estimated, estimator_color(name), r.odometry_rmse_estimated)
                for name, r in part.results.items()]
     tracks.append(("true", part.track_true, TRUE_COLOR, part.rmse_true))
     fig = Figure(figsize=(14, 5.4), layout="constrained")
@@ -194,13 +190,11 @@ def experiment_odometry_figure(part: Experiment) -> Figure:
 def estimators_figure(part: EstimatorComparison) -> Figure:
     """Every estimator's RMS caster error over time against the Cramer-Rao bound (left) and
     the final errors with the bound and each estimator's cost (right)."""
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(13, 4.8), layout="constrained")
     left, right = fig.subplots(1, 2, width_ratios=[1.8, 1.0])
     for name, times in part.times.items():
         style = dict(marker="o", ms=4) if times.size < 20 else {}
-        left.plot(times, 1e3 * part.rms_error[name], color=ESTIMATOR_COLORS[name], lw=1.6,
+        left.plot(times, 1e3 * part.rms_error[name], color=estimator_color(name), lw=1.6,
                   label=name, **style)
     left.plot(part.crlb_times, 1e3 * part.crlb_rms, "k--", lw=1.4,
               label="Cramer-Rao bound, sqrt(trace / N)")
@@ -211,7 +205,7 @@ def estimators_figure(part: EstimatorComparison) -> Figure:
     left.legend(fontsize=8)
     names = list(part.final_rms)
     values = [1e3 * part.final_rms[n] for n in names]
-    bars = right.bar(range(len(names)), values, color=[ESTIMATOR_COLORS[n] for n in names])
+    bars = right.bar(range(len(names)), values, color=[estimator_color(n) for n in names])
     right.bar_label(bars, [f"{v:.2f} mm\n{part.seconds[n]:.1f} s" for v, n in zip(values, names,
                                                                               strict=True)],
                     fontsize=8)
@@ -240,8 +234,8 @@ def _zoom(ax: Axes, part: Experiment, i: int, names: list[str], close: bool) -> 
     for m in names:
         centre = 1e3 * (part.results[m].positions[i] - true)
         cov = 1e6 * part.covariances[m][2 * i:2 * i + 2, 2 * i:2 * i + 2]  # [mm^2]
-        _ellipse(ax, centre, cov, ESTIMATOR_COLORS[m])
-        ax.plot(*centre, "x", color=ESTIMATOR_COLORS[m], ms=8, mew=1.5)
+        _ellipse(ax, centre, cov, estimator_color(m))
+        ax.plot(*centre, "x", color=estimator_color(m), ms=8, mew=1.5)
         points.append(centre)
         reach.append((m, np.abs(centre) + ELLIPSE_SIGMAS * np.sqrt(np.diag(cov))))
     ax.plot(0, 0, "o", color=TRUE_COLOR, ms=4)
@@ -268,7 +262,7 @@ def _draw_deltas(ax: Axes, part: PaperSimulation, j: int) -> None:
         hist = result.history
         delta = hist.positions[:, :, j] / part.nominal[:, j]
         std = hist.std[:, :, j] / np.abs(part.nominal[:, j])
-        color = ESTIMATOR_COLORS[name]
+        color = estimator_color(name)
         if name == "paper":  # one shared pair: every caster's ratio is the same
             ax.fill_between(hist.t, delta[:, 0] - std[:, 0], delta[:, 0] + std[:, 0],
                             color=color, alpha=0.25, lw=0)
@@ -281,8 +275,6 @@ def _draw_deltas(ax: Axes, part: PaperSimulation, j: int) -> None:
 
 def _draw_snapshots(ax: Axes, poses: FloatArray, outline: FloatArray, casters: FloatArray) -> None:
     """The outline and the true casters at :data:`SNAPSHOTS` poses along the path."""
-    from estimation.kinematics import rotation
-
     closed = np.vstack([outline, outline[:1]])
     for n, k in enumerate(np.linspace(0, poses.shape[0] - 1, SNAPSHOTS).astype(int)):
         turn = rotation(poses[k, 2])
@@ -297,8 +289,6 @@ def _draw_snapshots(ax: Axes, poses: FloatArray, outline: FloatArray, casters: F
 
 def _ellipse(ax: Axes, centre: FloatArray, cov: FloatArray, color: str) -> None:
     """The :data:`ELLIPSE_SIGMAS` ellipse of a 2 x 2 covariance."""
-    from matplotlib.patches import Ellipse
-
     eig, vec = np.linalg.eigh(cov)
     angle = float(np.degrees(np.arctan2(vec[1, 1], vec[0, 1])))
     width, height = 2 * ELLIPSE_SIGMAS * np.sqrt(np.maximum(eig[::-1], 0.0))
@@ -308,8 +298,6 @@ def _ellipse(ax: Axes, centre: FloatArray, cov: FloatArray, color: str) -> None:
 
 def _plain_log(ax: Axes) -> None:
     """Label a log y-axis with plain numbers (0.5, 2, 10) instead of powers of ten."""
-    from matplotlib.ticker import FuncFormatter, LogLocator
-
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
     ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}"))

@@ -1,11 +1,4 @@
-"""``active-caster demo``: the main job on embedded defaults, as a Markdown report with figures.
-
-::
-
-    active-caster demo [--out DIR] [--quick]
-
-Writes ``DIR/report.md`` (default ``demo-report``), its PNG figures and ``summary.json`` (every
-number of the report, SI units), in four parts:
+"""The four parts of ``active-caster demo``, each a seeded computation returning its results:
 
 1. the paper's simulation (its Figs. 2-3): the shared scale factors ``(delta_a, delta_b)`` of the
    paper's filter and the default estimator's per-caster ones converging to (0.3, 0.4);
@@ -15,40 +8,37 @@ number of the report, SI units), in four parts:
 3. every estimator on the same kinematic logs, error over time against the Cramer-Rao bound;
 4. every registered controller on the same seeded episodes of ``ActiveCaster-v0``.
 
-Everything is seeded (:class:`DemoSettings`); ``--quick`` runs fewer logs and episodes. Every file
-is rendered in memory first and written only once all four parts succeed, each through
-:func:`train.outputs.atomic_path`, ``report.md`` last.
+Everything is seeded (:class:`DemoSettings`); ``--quick`` runs fewer logs and episodes.
 """
 
 from __future__ import annotations
 
-import argparse
 import shlex
-import sys
-import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from train.cli import UsageError
+import numpy as np
 
-if TYPE_CHECKING:
-    from agents.evaluation import EpisodeResult
-    from estimation.calibrate import CalibrationResult
-    from estimation.kinematics import FloatArray
-    from estimation.simulate import SimulatedRun
-    from train.record_cmd import Recording
+from agents.evaluation import EpisodeResult, evaluate, summarize
+from agents.registry import agent_names
+from caster_env.recording import Recording, record
+from caster_env.shapes import default_nominal, named_shape
+from estimation import defaults
+from estimation.calibrate import CalibrationResult, calibrate, dead_reckon, odometry_rmse
+from estimation.crlb import crlb_for_run
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names, make_estimator
+from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.logio import CalibrationLog
+from estimation.simulate import SimulatedRun, displaced_positions, simulate_log
+from train.experiments import DELTA_TRUE, PAPER_NOMINAL, paper_case_run, paper_filter
 
-DEFAULT_OUT = "demo-report"
-REPORT = "report.md"
-SUMMARY = "summary.json"
 TOLERANCE_SIGMAS = 4.0
 """The paper-case check: the default estimator's delta within this many Cramer-Rao standard
 deviations (of its coordinate, over the nominal coordinate) of (0.3, 0.4)."""
 CRLB_STEP = 1.0  # [s] between the prefixes of a log whose bound is computed (part 3)
-EXPERIMENT_ESTIMATORS = ("coupled", "paper")  # part 2: the default one and the paper's
+EXPERIMENT_ESTIMATORS = (DEFAULT_ESTIMATOR, "paper")  # part 2: the default one and the paper's
+OBJECT = "rectangle"  # the outline of parts 2 and 3
 
 
 @dataclass(frozen=True)
@@ -71,15 +61,15 @@ class DemoSettings:
     """
 
     quick: bool = False
-    paper_duration: float = 30.0  # [s]
+    paper_duration: float = defaults.LOG_DURATION  # [s]
     paper_seed: int = 0
-    experiment_duration: float = 30.0  # [s]
+    experiment_duration: float = defaults.LOG_DURATION  # [s]
     experiment_seed: int = 0
-    experiment_casters: int = 4
-    experiment_placement_error: float = 0.06  # [m]
-    estimator_duration: float = 30.0  # [s]
+    experiment_casters: int = defaults.N_CASTERS
+    experiment_placement_error: float = defaults.PLACEMENT_ERROR  # [m]
+    estimator_duration: float = defaults.LOG_DURATION  # [s]
     estimator_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    estimator_placement_error: float = 0.06  # [m]
+    estimator_placement_error: float = defaults.PLACEMENT_ERROR  # [m]
     episodes: int = 30
     episode_seed: int = 0
 
@@ -177,108 +167,16 @@ class ControllerComparison:
     summaries: dict[str, dict[str, float]]
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``demo`` on the ``active-caster`` command line."""
-    parser = subparsers.add_parser(
-        "demo", help="reproduce the paper and compare estimators and controllers (a report)",
-        description="Run the paper's simulation and experiment (in the simulated world), every "
-        "estimator against the Cramer-Rao bound and every controller on the same episodes, on "
-        "embedded seeded defaults; write a Markdown report with figures.",
-    )
-    parser.add_argument("--out", default=DEFAULT_OUT, type=Path, metavar="DIR",
-                        help=f"output folder, created if missing (default {DEFAULT_OUT})")
-    parser.add_argument("--quick", action="store_true",
-                        help="fewer logs and episodes: the same report in less time")
-    parser.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Check ``--out``, run the four parts with a progress bar, write the report, say where."""
-    from tqdm import tqdm
-
-    from train.demo_report import render
-
-    out = Path(args.out)
-    check_out(out)
-    settings = DemoSettings.for_run(args.quick)
-    parts: list[tuple[str, Callable[[DemoSettings], object]]] = [
-        ("1/4 paper's simulation", paper_simulation),
-        ("2/4 paper's experiment", lambda s: experiment(s, out)),
-        ("3/4 estimators", compare_estimators),
-        ("4/4 controllers", compare_controllers),
-    ]
-    done, seconds = [], []
-    start = time.perf_counter()
-    with tqdm(total=len(parts), unit="part", file=sys.stderr, dynamic_ncols=True) as bar:
-        for label, part in parts:
-            bar.set_description(label)
-            begin = time.perf_counter()
-            done.append(part(settings))
-            seconds.append(time.perf_counter() - begin)
-            bar.update()
-    files = render(settings, out, *done, seconds=seconds, start=start)
-    write_files(out, files)
-    figures = [name for name in files if name.endswith(".png")]
-    print(f"wrote {out / REPORT} with {len(figures)} figures and {SUMMARY} into {out}/ "
-          f"in {time.perf_counter() - start:.0f} s")
-    return 0
-
-
-def check_out(out: Path) -> None:
-    """Refuse, before any work, an ``--out`` that cannot become a writable folder.
-
-    Raises:
-        UsageError: ``out`` is a file, lies under a file, or its nearest existing folder refuses
-            a new file (tried with a temporary file, removed at once).
-    """
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a folder")
-    existing = out
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise UsageError(f"--out {out}: {existing} is a file, not a folder")
-    try:
-        with tempfile.TemporaryFile(dir=existing):
-            pass
-    except OSError as exc:
-        raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror})") from None
-
-
-def write_files(out: Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` (name -> content) into ``out`` (created), each through ``atomic_path``;
-    :data:`REPORT` last, so a report on disk always has its figures beside it."""
-    from train.outputs import atomic_path
-
-    out.mkdir(parents=True, exist_ok=True)
-    for name in sorted(files, key=lambda n: n == REPORT):
-        with atomic_path(out / name) as tmp:
-            tmp.write_bytes(files[name])
-
-
 def paper_simulation(settings: DemoSettings) -> PaperSimulation:
     """Part 1: the paper's case (true = (0.3 a*, 0.4 b*), its trajectory), on the paper's filter
     (delta parameterisation, its fictitious noise S) and the default estimator.
 
-    The layout and S are those of ``active-caster bench estimators``
-    (:data:`train.bench_estimators.PAPER_NOMINAL`, :data:`~train.bench_estimators.PAPER_DRIFT`).
+    The case and the paper's filter are those of ``active-caster bench estimators``
+    (:mod:`train.experiments`).
     """
-    import numpy as np
-
-    from estimation.base import NoiseModel
-    from estimation.calibrate import calibrate
-    from estimation.crlb import crlb_for_run
-    from estimation.factory import DEFAULT_ESTIMATOR, make_estimator
-    from estimation.kinematics import CasterGeometry
-    from estimation.simulate import simulate_log
-    from train.bench_estimators import DELTA_TRUE, PAPER_DRIFT, PAPER_NOMINAL
-
     geometry, nominal = CasterGeometry(), np.array(PAPER_NOMINAL)
-    run = simulate_log(geometry, nominal * DELTA_TRUE, duration=settings.paper_duration,
-                       trajectory="paper", seed=settings.paper_seed)
-    paper = make_estimator("paper", geometry, nominal,
-                           noise=NoiseModel(position_drift_std=PAPER_DRIFT),
-                           parameterisation="delta")
+    run = paper_case_run(settings.paper_duration, settings.paper_seed)
+    paper = paper_filter(geometry)
     results = {name: calibrate(run.log, geometry, nominal, estimator=est)
                for name, est in (("paper", paper), (DEFAULT_ESTIMATOR, DEFAULT_ESTIMATOR))}
     crlb_std = np.sqrt(np.diag(crlb_for_run(run, geometry))).reshape(nominal.shape)
@@ -287,56 +185,43 @@ def paper_simulation(settings: DemoSettings) -> PaperSimulation:
                            tolerance=TOLERANCE_SIGMAS * crlb_std / np.abs(nominal))
 
 
-def experiment(settings: DemoSettings, out: Path) -> Experiment:
+def experiment(settings: DemoSettings) -> Experiment:
     """Part 2: ``active-caster record`` (push-semicircle) calibrated by each estimator of
     :data:`EXPERIMENT_ESTIMATORS`; odometry with the nominal, estimated and true positions."""
-    from caster_env.shapes import named_shape
-    from estimation.calibrate import calibrate, dead_reckon, odometry_rmse
-    from estimation.factory import make_estimator
-    from train.record_cmd import RecordArgs, record
-
-    recording = record(RecordArgs(out=out, seed=settings.experiment_seed,
-                                  scenario="push-semicircle",
-                                  duration=settings.experiment_duration,
-                                  n_casters=settings.experiment_casters,
-                                  placement_error=settings.experiment_placement_error))
+    recording = record(seed=settings.experiment_seed, scenario="push-semicircle",
+                       duration=settings.experiment_duration,
+                       n_casters=settings.experiment_casters,
+                       placement_error=settings.experiment_placement_error)
     log, geometry, nominal = recording.log, recording.geometry, recording.nominal
     results, covariances = {}, {}
     for name in EXPERIMENT_ESTIMATORS:
         est = make_estimator(name, geometry, nominal)
         results[name] = calibrate(log, geometry, nominal, estimator=est)
         covariances[name] = est.position_covariance.copy()
-    return Experiment(recording=recording, vertices=named_shape("rectangle"), results=results,
+    return Experiment(recording=recording, vertices=named_shape(OBJECT), results=results,
                       covariances=covariances,
                       track_true=dead_reckon(log, geometry, recording.true_positions),
                       rmse_true=odometry_rmse(log, geometry, recording.true_positions))
 
 
 def compare_estimators(settings: DemoSettings) -> EstimatorComparison:
-    """Part 3: every estimator of :data:`estimation.factory.ESTIMATORS` on the same push-turning
-    logs (the default rectangle, 4 casters, the kinematic model exact so the bound applies)."""
-    import numpy as np
-
-    from caster_env.shapes import default_nominal, named_shape
-    from estimation.calibrate import calibrate
-    from estimation.crlb import crlb_for_run
-    from estimation.factory import ESTIMATORS
-    from estimation.kinematics import CasterGeometry
-    from estimation.simulate import displaced_positions, simulate_log
-
+    """Part 3: every registered estimator (:func:`estimation.estimator_names`) on the same
+    push-turning logs (the default rectangle, 4 casters, the kinematic model exact so the bound
+    applies)."""
+    names = estimator_names()
     geometry = CasterGeometry()
-    nominal = default_nominal(named_shape("rectangle"), 4)
+    nominal = default_nominal(named_shape(OBJECT), 4)
     crlb_times = np.arange(CRLB_STEP, settings.estimator_duration + 1e-9, CRLB_STEP)
-    squared: dict[str, list[tuple[FloatArray, FloatArray]]] = {name: [] for name in ESTIMATORS}
-    final: dict[str, list[FloatArray]] = {name: [] for name in ESTIMATORS}
-    seconds: dict[str, float] = dict.fromkeys(ESTIMATORS, 0.0)
+    squared: dict[str, list[tuple[FloatArray, FloatArray]]] = {name: [] for name in names}
+    final: dict[str, list[FloatArray]] = {name: [] for name in names}
+    seconds: dict[str, float] = dict.fromkeys(names, 0.0)
     bound = np.zeros(crlb_times.size)
     for seed in settings.estimator_seeds:
         rng = np.random.default_rng(seed)
         true = displaced_positions(nominal, settings.estimator_placement_error, rng)
         run = simulate_log(geometry, true, duration=settings.estimator_duration,
                            trajectory="push-turning", seed=seed)
-        for name in ESTIMATORS:
+        for name in names:
             begin = time.perf_counter()
             result = calibrate(run.log, geometry, nominal, estimator=name)
             seconds[name] += time.perf_counter() - begin
@@ -363,9 +248,6 @@ def compare_estimators(settings: DemoSettings) -> EstimatorComparison:
 
 def prefix(run: SimulatedRun, rows: int) -> SimulatedRun:
     """The first ``rows`` rows of a simulated run, with its truth."""
-    from estimation.logio import CalibrationLog
-    from estimation.simulate import SimulatedRun
-
     log = run.log
     return SimulatedRun(
         log=CalibrationLog(t=log.t[:rows], encoders=log.encoders[:rows], pose=log.pose[:rows]),
@@ -377,9 +259,6 @@ def prefix(run: SimulatedRun, rows: int) -> SimulatedRun:
 def compare_controllers(settings: DemoSettings) -> ControllerComparison:
     """Part 4: every name of :func:`agents.registry.agent_names` on the same seeded episodes of
     ``ActiveCaster-v0`` with its default config (as ``active-caster compare`` runs them)."""
-    from agents.evaluation import evaluate, summarize
-    from agents.registry import agent_names
-
     results = evaluate(list(agent_names()), episodes=settings.episodes,
                        seed=settings.episode_seed)
     return ControllerComparison(results=results,

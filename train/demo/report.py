@@ -1,5 +1,5 @@
 """The report of ``active-caster demo``: Markdown text, ``summary.json`` and the figures, rendered
-in memory from the four parts' results (:mod:`train.demo`)."""
+in memory from the four parts' results (:mod:`train.demo.parts`)."""
 
 from __future__ import annotations
 
@@ -8,21 +8,31 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
-from typing import TYPE_CHECKING
+from pathlib import Path
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from pathlib import Path
+from caster_env.config import EnvConfig
+from estimation import defaults
+from estimation.base import NoiseModel
+from estimation.factory import DEFAULT_ESTIMATOR
+from estimation.kinematics import FloatArray
+from estimation.sensor_model import SensorSpec
+from train.comparison import bar_figure, trajectory_figure
+from train.demo import figures as figs
+from train.demo.parts import (
+    TOLERANCE_SIGMAS,
+    ControllerComparison,
+    DemoSettings,
+    EstimatorComparison,
+    Experiment,
+    PaperSimulation,
+)
+from train.evaluation import format_table
+from train.experiments import CHECK_TIMES, PAPER_DRIFT
 
-    from estimation.kinematics import FloatArray
-    from train.demo import (
-        ControllerComparison,
-        DemoSettings,
-        EstimatorComparison,
-        Experiment,
-        PaperSimulation,
-    )
+REPORT = "report.md"
+SUMMARY = "summary.json"
 
 FIGURES = {
     "paper_simulation": "paper_simulation.png",
@@ -44,10 +54,6 @@ def render(settings: DemoSettings, out: Path, paper: PaperSimulation, experiment
     ``seconds`` are the four parts' run times [s]; ``start`` is the ``time.perf_counter()`` of
     the run's start (the total reported includes rendering the figures).
     """
-    from train import demo_figures as figs
-    from train.compare_cmd import bar_figure, trajectory_figure
-    from train.demo import REPORT, SUMMARY
-
     trajectories = trajectory_figure(controllers.results)
     trajectories.suptitle(f"controllers on the same episodes (first {len(trajectories.axes)})")
     success = bar_figure(controllers.summaries, ("success_rate", "mean_time_to_goal"))
@@ -77,9 +83,6 @@ def summarize(settings: DemoSettings, out: Path, paper: PaperSimulation, experim
               estimators: EstimatorComparison, controllers: ControllerComparison,
               seconds: Sequence[float], total: float) -> dict:
     """Every number of the report, JSON-ready (SI units: m, rad, s; ``null`` for NaN)."""
-    from estimation.factory import DEFAULT_ESTIMATOR
-    from train.bench_estimators import CHECK_TIMES
-
     default = paper.results[DEFAULT_ESTIMATOR]
     deviation = np.abs(default.delta - paper.delta_true)
     rec = experiment.recording
@@ -99,7 +102,7 @@ def summarize(settings: DemoSettings, out: Path, paper: PaperSimulation, experim
                                   "delta_std": r.position_std / np.abs(paper.nominal)}
                            for name, r in paper.results.items()},
             "crlb_std": paper.crlb_std,
-            "tolerance_sigmas": _sigmas(),
+            "tolerance_sigmas": TOLERANCE_SIGMAS,
             "default_estimator": DEFAULT_ESTIMATOR,
             "default_delta_deviation": deviation,
             "default_delta_tolerance": paper.tolerance,
@@ -143,8 +146,6 @@ def summarize(settings: DemoSettings, out: Path, paper: PaperSimulation, experim
 
 def markdown(settings: DemoSettings, s: dict) -> str:
     """The report text from the summary (every number shown is in ``summary.json``)."""
-    from train.evaluate_cmd import format_table
-
     p1, p2, p3, p4 = (s[k] for k in ("paper_simulation", "experiment", "estimators",
                                      "controllers"))
     c = s["context"]
@@ -344,21 +345,14 @@ def _part3(settings: DemoSettings, p: dict, c: dict) -> list[str]:
 
 def _context(experiment: Experiment) -> dict:
     """The library defaults the report describes: sensors, casters, priors, object, env."""
-    from caster_env.config import EnvConfig
-    from caster_env.shapes import DEFAULT_SIZE
-    from estimation.base import NoiseModel
-    from estimation.simulate import SensorSpec
-    from train.bench_estimators import PAPER_DRIFT
-    from train.record_cmd import OBJECT_MASS
-
     env = EnvConfig()
     return {
         "sensors": asdict(SensorSpec()),
         "geometry": asdict(experiment.recording.geometry),
         "position_prior_std": NoiseModel().position_prior_std,
         "paper_drift": PAPER_DRIFT,
-        "object_mass": OBJECT_MASS,
-        "object_size": DEFAULT_SIZE,
+        "object_mass": defaults.OBJECT_MASS,
+        "object_size": defaults.OBJECT_SIZE,
         "env": {key: getattr(env, key) for key in (
             "shape", "shape_size", "n_casters", "placement_error", "goal_distance", "goal_turn",
             "success_distance", "success_angle")},
@@ -375,12 +369,6 @@ def _estimate_note(agents: dict) -> list[str]:
             f"(it drives with the nominal layout): {1e3 * nominal:.1f} mm on average, the largest "
             "caster per episode; the online estimate that `resolved-rate/estimated` drives with "
             f"ends {1e3 * estimated:.1f} mm from the truth on the same episodes.", ""]
-
-
-def _sigmas() -> float:
-    from train.demo import TOLERANCE_SIGMAS
-
-    return TOLERANCE_SIGMAS
 
 
 def _at(times: FloatArray, values: FloatArray, t: float) -> float:

@@ -84,4 +84,4 @@ hyperparameters:
       - 128
     activation_fn: tanh
     log_std_init: -1.0
-hyperparameters_file: /work/runs/ppo_twist2.yaml
+hyperparameters_file: hyperparams.yaml

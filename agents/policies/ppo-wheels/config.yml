@@ -85,4 +85,4 @@ hyperparameters:
       - 128
     activation_fn: tanh
     log_std_init: -1.0
-hyperparameters_file: /work/main/train/hyperparams/ppo.yaml
+hyperparameters_file: hyperparams.yaml

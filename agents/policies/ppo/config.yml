@@ -85,4 +85,4 @@ hyperparameters:
       - 128
     activation_fn: tanh
     log_std_init: -2.0
-hyperparameters_file: /work/runs/ppo_residual3.yaml
+hyperparameters_file: hyperparams.yaml
