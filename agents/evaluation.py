@@ -37,6 +37,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
 import caster_env  # noqa: F401  (registers ActiveCaster-v0)
 from agents.base import Agent
@@ -246,8 +247,6 @@ def _progress(results: Iterator[EpisodeResult], total: int,
     if not show:
         yield from results
         return
-    from tqdm import tqdm
-
     with tqdm(total=total, unit="episode", file=sys.stderr, dynamic_ncols=True) as bar:
         for result in results:
             bar.set_postfix_str(result.agent, refresh=False)

@@ -42,6 +42,7 @@ from stable_baselines3.common.callbacks import (
     CallbackList,
     EvalCallback,
     EventCallback,
+    ProgressBarCallback,
 )
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -52,6 +53,7 @@ from stable_baselines3.common.vec_env import (
     VecMonitor,
     VecNormalize,
 )
+from tqdm import tqdm
 
 import caster_env
 from agents.evaluation import episode_seeds
@@ -461,8 +463,6 @@ class _TqdmBar(BaseCallback):
     """A plain tqdm progress bar of timesteps on stderr (SB3's own needs rich)."""
 
     def _on_training_start(self) -> None:
-        from tqdm import tqdm
-
         total = self.locals["total_timesteps"] - self.model.num_timesteps
         self.bar = tqdm(total=total, unit="step", file=sys.stderr, dynamic_ncols=True)
 
@@ -476,8 +476,6 @@ class _TqdmBar(BaseCallback):
 
 def _progress_bar() -> BaseCallback:
     if importlib.util.find_spec("rich") is not None:
-        from stable_baselines3.common.callbacks import ProgressBarCallback
-
         return ProgressBarCallback()
     return _TqdmBar()
 

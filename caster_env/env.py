@@ -404,7 +404,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         if self._world is None:
             raise RuntimeError("call reset() before render()")
-        from caster_env.rendering import Renderer, Scene
+        from caster_env.rendering import Renderer, Scene  # pygame loads only when rendering
 
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.config.arena_radius,

@@ -1,4 +1,5 @@
-"""Top-down drawing of ``ActiveCaster-v0`` with pygame (imported here only, inside functions).
+"""Top-down drawing of ``ActiveCaster-v0`` with pygame (the env imports this module only when it
+renders, so pygame loads only then).
 
 Drawn: the arena (grey circle around the start), the goal pose (green outline), the object at
 its true pose (blue) and at its estimated pose (orange outline), each caster's link, axle and
@@ -14,9 +15,12 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # before pygame is imported
 
-from estimation.kinematics import CasterGeometry, FloatArray
+import numpy as np  # noqa: E402
+import pygame  # noqa: E402
+
+from estimation.kinematics import CasterGeometry, FloatArray  # noqa: E402
 
 WINDOW_SIZE = 600  # [px], square
 _MARGIN = 0.2  # [m] shown beyond the arena
@@ -59,8 +63,6 @@ class Renderer:
     """
 
     def __init__(self, mode: str, arena_radius: float, fps: float = 50.0, size: int = WINDOW_SIZE):
-        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        import pygame
 
         if mode not in ("human", "rgb_array"):
             raise ValueError(f"render mode must be human or rgb_array, got {mode!r}")
@@ -75,8 +77,6 @@ class Renderer:
 
     def draw(self, scene: Scene) -> np.ndarray | None:
         """Draw one frame; returns ``(size, size, 3)`` uint8 for ``rgb_array``, else ``None``."""
-        import pygame
-
         canvas, centre = self._canvas, scene.start[:2]
         canvas.fill(_WHITE)
         pygame.draw.circle(canvas, _GREY, self._px(centre[None], centre)[0],
@@ -101,14 +101,10 @@ class Renderer:
 
     def close(self) -> None:
         """Close the window (``human``)."""
-        import pygame
-
         if self.mode == "human":
             pygame.display.quit()
 
     def _draw_casters(self, canvas: Any, scene: Scene, centre: FloatArray) -> None:
-        import pygame
-
         g = scene.geometry
         pivots = to_world(scene.true_positions, scene.pose)
         for pivot, phi in zip(pivots, scene.joint_angles[:, 2], strict=True):

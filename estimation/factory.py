@@ -120,6 +120,8 @@ def make_estimator(
         raise ValueError(f"estimator must be one of {', '.join(_REGISTRY)}, got {name!r}")
     factory = _REGISTRY[name].load()
     estimator = factory(geometry, nominal, noise=noise, initial_pose=initial_pose, **options)
+    if getattr(estimator, "name", None) != name:
+        estimator.name = name  # type: ignore[misc]  # reports carry the name it was built by
     return with_pose_latency(estimator, pose_latency)
 
 
