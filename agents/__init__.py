@@ -1,1 +1,1 @@
-"""Controllers and operators behind one small interface (DESIGN.md section 2)."""
+"""Controllers and operators behind one small interface (docs/design.md section 2)."""

@@ -4,7 +4,7 @@ This is the "real" system the software is tested against, so it is built from ri
 contact constraints, never from the kinematic model: of ``estimation.kinematics`` it takes the
 caster dimensions (:class:`~estimation.kinematics.CasterGeometry`) only.
 
-Bodies and constraints (DESIGN.md sections 3 and 5):
+Bodies and constraints (docs/design.md sections 3 and 5):
 
 * The object: a dynamic body whose shapes are the polygon (a concave outline is split into convex
   pieces), density ``mass / area``, so mass, centre of mass and inertia follow from the shape. Its

@@ -2,7 +2,7 @@
 
 The one home of log-level odometry (:func:`dead_reckon`, :func:`odometry_rmse`) and of the
 excitation figure (:func:`excitation`): the paper's check of Figs. 10 and 11 (odometry with
-un-estimated vs estimated parameters against the external sensor), and DESIGN.md section 3's
+un-estimated vs estimated parameters against the external sensor), and docs/design.md section 3's
 warning that positions are only identifiable when the object turns.
 """
 
@@ -32,7 +32,7 @@ from estimation.logio import CalibrationLog, check_log
 MIN_EXCITATION = 0.5  # [rad]
 """Accumulated turning below which the positions are flagged as not identifiable.
 
-The joint rates depend on ``(a_i, b_i)`` only through ``w (a_i, b_i)`` (DESIGN.md section 3), so
+The joint rates depend on ``(a_i, b_i)`` only through ``w (a_i, b_i)`` (docs/design.md sec. 3), so
 a position error ``e`` displaces the dead-reckoned track by about ``e * integral |w| dt``. At
 0.5 rad, a 2 cm placement error moves the track by 1 cm, twice the default 5 mm pose-sensor noise:
 below that the external sensor cannot tell the positions from the prior.
@@ -303,7 +303,7 @@ def excitation(log: CalibrationLog, geometry: CasterGeometry) -> float:
     """Accumulated turning ``integral |w| dt`` [rad] told by the encoders alone.
 
     ``w`` of each interval is the median over the modules of their own yaw rates
-    (:func:`estimation.kinematics.module_headings`, DESIGN.md section 3), so one slipping module
+    (:func:`estimation.kinematics.module_headings`, docs/design.md sec. 3), so one slipping module
     does not fake or hide a turn; yaw increments are summed over :data:`EXCITATION_WINDOW` before
     ``|.|`` so that encoder quantisation does not accumulate.
     """

@@ -3,7 +3,7 @@
 The paper (Ohara, Lee, Okamoto, eqs. (3)-(13)) turns the encoders into one least-squares twist
 and compares the dead-reckoned pose with the external sensor; the redundancy between the casters
 is lost. Here every module's own three encoders measure the object's motion through that
-module's unknown position (DESIGN.md section 3), fused once per interval (``fusion_interval``,
+module's unknown position (docs/design.md section 3), fused once per interval (``fusion_interval``,
 and always when a pose sample arrives). Over an interval, module i's increment
 (:func:`~estimation.kinematics.module_increments`) obeys exactly, for a rigid object,
 
@@ -517,7 +517,7 @@ def _slipping_motion(
 def _reference_maps(positions: FloatArray) -> FloatArray:
     """``A_i^-1`` per module, ``(N, 3, 3)``: module increment -> reference point increment.
 
-    ``A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)`` (the rigid-body lever arm of DESIGN.md section 3,
+    ``A(a, b) U = (Ux - Uw b, Uy + Uw a, Uw)`` (the rigid-body lever arm of docs/design.md sec. 3,
     integrated over the interval), so ``A^-1 D = (Dx + Dw b, Dy - Dw a, Dw)``.
     """
     out = np.zeros((positions.shape[0], 3, 3))

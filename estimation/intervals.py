@@ -4,7 +4,7 @@ reference (:mod:`estimation.batch`) and the Cramer-Rao bound (:mod:`estimation.c
 A log is cut into intervals at every pose-sensor row and at least every ``fusion_interval``
 seconds (:func:`interval_boundaries`). Over one interval each module's own three encoders tell
 its object-frame pivot displacement and the object's yaw increment
-(:func:`~estimation.kinematics.module_increments`, DESIGN.md section 3):
+(:func:`~estimation.kinematics.module_increments`, docs/design.md section 3):
 
     z_i = (dx_P, dy_P, dPhi)_i = (Ux - Uw b_i, Uy + Uw a_i, Uw),    U = integral of (vx, vy, w) dt
 

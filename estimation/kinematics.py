@@ -1,6 +1,6 @@
 """Kinematic model of an object carried by N double-wheel casters: the one home of the model.
 
-Conventions (DESIGN.md section 3; Ohara, Lee, Okamoto, "Parameter Estimation Experiment and
+Conventions (docs/design.md section 3; Ohara, Lee, Okamoto, "Parameter Estimation Experiment and
 Development of Decentralized Caster Modules", eqs. (1)-(4)):
 
 * Object pose ``(x, y, Phi)`` in the world frame; object twist ``V = (vx, vy, w)`` in the
@@ -13,7 +13,7 @@ Development of Decentralized Caster Modules", eqs. (1)-(4)):
 
 Joint rates of one caster are ordered ``(theta_L_dot, theta_R_dot, phi_dot)``; encoder readings
 of N casters are a flat array ``(theta_L_0, theta_R_0, phi_0, theta_L_1, ...)``, the column
-order of the calibration log (DESIGN.md section 6).
+order of the calibration log (docs/design.md section 6).
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class CasterGeometry:
 def inverse_jacobian(
     geometry: CasterGeometry, a: ArrayLike, b: ArrayLike, phi: ArrayLike
 ) -> FloatArray:
-    """Inverse Jacobian of one caster, eq. (2) of the paper (DESIGN.md section 3).
+    """Inverse Jacobian of one caster, eq. (2) of the paper (docs/design.md section 3).
 
     Maps the object twist ``(vx, vy, w)`` [m/s, m/s, rad/s] (object frame) to the joint rates
     ``(theta_L_dot, theta_R_dot, phi_dot)`` [rad/s].
@@ -242,7 +242,7 @@ def module_motion(
 ) -> tuple[FloatArray, FloatArray]:
     """What one module's own three encoders say, with no knowledge of where it is mounted.
 
-    DESIGN.md section 3: ``e.v_P = r (thL_dot + thR_dot) / 2``, ``psi_dot = r (thL_dot -
+    docs/design.md section 3: ``e.v_P = r (thL_dot + thR_dot) / 2``, ``psi_dot = r (thL_dot -
     thR_dot) / (2 d)``, ``n.v_P = -s psi_dot`` (e, n: link direction and its left normal), and
     the object's yaw rate ``w = psi_dot - phi_dot``.
 
@@ -375,7 +375,7 @@ def module_increments(
     quantisation errors of the intermediate readings cancel (up to the slow change of ``phi``)
     and only the first and last reading's errors remain: the measurement the filters fuse per
     interval is as precise as one increment, however many samples the interval holds. For a
-    rigid object (DESIGN.md section 3):
+    rigid object (docs/design.md section 3):
 
         D_i = integral (vx, vy) dt + (integral w dt) (-b_i, a_i),    dPhi_i = integral w dt
 

@@ -1,4 +1,5 @@
-"""Encoders quantise as DESIGN.md says; the pose sensor keeps rate, noise, latency and dropouts."""
+"""Encoders quantise as docs/design.md says; the pose sensor keeps rate, noise, latency and
+dropouts."""
 
 from __future__ import annotations
 
