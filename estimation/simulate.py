@@ -55,10 +55,9 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
       and rate 0.08-0.16 rad/s (2.3-4.6 rad over 30 s, a loop or a few corners) with smooth
       random swerves on top (three random sinusoids per component, yaw rate up to about
       0.6 rad/s more), speed about 0.2-0.3 m/s. The headings it sweeps are what identifies the
-      casters' common offset from the pose sensor's point (with a swerve alone, heading std
-      0.3 rad on some logs, that offset's bound was 1.1 mm; with the turn 0.4-0.8 mm).
+      casters' common offset from the pose sensor's point.
     * ``swerving``: the same swerves without the steady turn (the heading wanders and comes
-      back: 1-1.4 rad of heading span on some logs).
+      back, which identifies that offset less).
     * ``semicircle``: the paper's experiment (Fig. 8): forward at 0.2 m/s on a half circle over the
       whole duration.
     * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.

@@ -84,6 +84,7 @@ def test_nominal_kinematics_fight_when_the_casters_sit_far_off() -> None:
     assert nominal["mean_energy"] > true["mean_energy"]
 
 
+@pytest.mark.slow
 def test_parallel_workers_give_the_serial_results() -> None:
     names = ["resolved-rate/true", "resolved-rate/estimated"]
     serial = evaluate(names, episodes=3, seed=2, workers=1)

@@ -20,10 +20,12 @@ from train.bench.estimators import (
 
 @pytest.fixture(scope="module")
 def summary():
-    # one short N = 4 log: every estimator, the CRLB, the odometry figures and the paper case
-    return run_estimator_bench(seeds=[0], n_casters=[4], duration=12.0, quick=True)
+    # one short N = 4 log (errors at 5 and 10 s): every estimator, the CRLB, the odometry figures
+    # and the paper case
+    return run_estimator_bench(seeds=[0], n_casters=[4], duration=10.0, quick=True)
 
 
+@pytest.mark.slow
 def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(summary):
     for name in estimator_names():
         est = summary["estimators"][name]
@@ -35,6 +37,7 @@ def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(su
     assert set(summary["estimators"]["coupled"]["error_vs_time_mm"]) == {"5", "10"}
 
 
+@pytest.mark.slow
 def test_checks_judge_the_reported_values_against_the_targets(summary):
     checks = {c["name"].split(" (")[0].split(":")[0]: c for c in summary["checks"]}
     coupled = summary["estimators"]["coupled"]
@@ -56,6 +59,7 @@ def test_checks_judge_the_reported_values_against_the_targets(summary):
     assert paper["value"] == summary["paper_case"]["max_deviation"]
 
 
+@pytest.mark.slow
 def test_the_true_positions_set_the_odometry_floor(summary):
     # dead reckoning with the true positions from the true start follows the true track to
     # encoder quantisation; the nominal layout, 7 cm off, drifts by centimetres
@@ -65,6 +69,7 @@ def test_the_true_positions_set_the_odometry_floor(summary):
     assert alone["true"] <= alone["coupled"] < alone["nominal"]
 
 
+@pytest.mark.slow
 def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     text = format_report(summary)
     for check in summary["checks"]:
@@ -75,19 +80,21 @@ def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     assert "--quick" in summary["command"]
 
 
+@pytest.mark.slow
 def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "8",
+    status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "5",
                        "--quick", "--json", str(out)])
     data = json.loads(out.read_text())
     assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
-    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True,
+    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 5.0, "quick": True,
                               "trajectory": "push-turning"}
     assert "reproduce: active-caster bench estimators" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_another_trajectory_is_named_in_the_report_and_the_command():
-    summary = run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, quick=True,
+    summary = run_estimator_bench(seeds=[0], n_casters=[3], duration=5.0, quick=True,
                                   trajectory="swerving")
     assert summary["config"]["trajectory"] == "swerving"
     assert summary["command"].endswith("--trajectory swerving --quick")

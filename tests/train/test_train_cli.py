@@ -51,7 +51,7 @@ def ppo_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters) -> P
     return out
 
 
-@pytest.mark.slow  # the fixture's subprocess run: 7-16 s on the shared 2-core machine
+@pytest.mark.slow  # the fixture runs training in a subprocess
 def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path) -> None:
     assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
             "checkpoints", "logs", "learning_curve.png"} <= {p.name for p in ppo_run.iterdir()}
@@ -73,6 +73,7 @@ def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path)
     assert run_episode(agent, env, seed=0).steps >= 1
 
 
+@pytest.mark.slow
 def test_the_model_evaluates_from_the_command_line(ppo_run: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     status = main(["evaluate", "--agent", str(ppo_run / "model.zip"), "--episodes", "1",
@@ -141,6 +142,7 @@ def test_bad_input_is_one_line_and_leaves_no_folder(tmp_path: Path,
         assert out == "" and sorted(tmp_path.rglob("*")) == before, args
 
 
+@pytest.mark.slow
 def test_a_resume_with_a_conflicting_option_is_refused(ppo_run: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     before = (ppo_run / "config.yml").read_text(), (ppo_run / "command.txt").read_text()

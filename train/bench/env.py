@@ -89,11 +89,11 @@ def breakdown(
 ) -> dict[str, float]:
     """Where an env step's time goes: microseconds per step in each component.
 
-    Each component's functions are wrapped in a ``perf_counter`` timer for the run (about 0.3 us
-    per wrapped call, so the total is slightly above the unwrapped loop's). A component's time is
-    exclusive: what a timed function spends in another component's functions counts there (the
-    estimator's work inside a reset is the estimator's). ``other`` is the rest of the loop (the
-    env's own glue, Gymnasium's wrappers).
+    Each component's functions are wrapped in a ``perf_counter`` timer for the run (each wrapped
+    call adds the timer's own cost, so the total is slightly above the unwrapped loop's). A
+    component's time is exclusive: what a timed function spends in another component's functions
+    counts there (the estimator's work inside a reset is the estimator's). ``other`` is the rest
+    of the loop (the env's own glue, Gymnasium's wrappers).
     """
     env = gym.make(caster_env.ENV_ID, config={"n_casters": n_casters, "estimator": estimator})
     env.action_space.seed(seed)

@@ -37,6 +37,7 @@ Targets (PASS / FAIL):
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -135,6 +136,8 @@ def run_estimator_bench(
         "paper_case": paper_case,
         "odometry": odometry,
         "runs": per_run,
+        "load_average": list(os.getloadavg()),  # the timings' conditions
+        "cores": os.cpu_count(),
     }
     summary["checks"] = _checks(estimators, paper_case, odometry)
     return summary

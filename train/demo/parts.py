@@ -78,7 +78,7 @@ class DemoSettings:
         """The full demo, or the ``--quick`` one (fewer and shorter estimator logs, fewer
         episodes)."""
         if quick:
-            return cls(quick=True, estimator_duration=20.0, estimator_seeds=(0, 1), episodes=10)
+            return cls(quick=True, estimator_duration=20.0, estimator_seeds=(0,), episodes=5)
         return cls()
 
     def command(self, out: Path) -> str:

@@ -1,0 +1,189 @@
+"""``docs/benchmarks.md`` written from the benchmarks' JSON output.
+
+::
+
+    python -m train.bench.docs [--folder docs/bench] [--out docs/benchmarks.md]
+
+Each benchmark's JSON document (one file per benchmark in the folder, written by the command of
+:data:`SOURCES`) becomes one section: its figures, its checks with PASS / FAIL, the command that
+produced it and, for timings, the load of the machine it ran on. A benchmark without its file is
+listed with the command that writes it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from train.args import OneLineParser
+from train.evaluation import format_table
+from train.experiments import CHECK_TIMES
+from train.outputs import atomic_path
+
+SOURCES: dict[str, tuple[str, str]] = {
+    "estimators": ("Estimators",
+                   "active-caster bench estimators --json docs/bench/estimators.json"),
+    "env": ("Environment speed",
+            "active-caster bench env --profile 4 --json > docs/bench/env.json"),
+    "control": ("Resolved-rate control",
+                "active-caster bench control --episodes 100 --seed 0 --workers 2 --json "
+                "> docs/bench/control.json"),
+    "policies": ("Shipped policies",
+                 "active-caster bench policies --episodes 100 --seed 1 --workers 2 --json "
+                 "> docs/bench/policies.json"),
+}
+"""Benchmark -> (section title, the command that writes its JSON file)."""
+HEADER = """# Benchmarks
+
+Measured figures of the benchmarks behind the project's targets, written by
+`python -m train.bench.docs` from the JSON files in `docs/bench/` (each section names the command
+that regenerates its file). Accuracy figures are seeded and repeat exactly; timings depend on the
+machine and on its load, which is given beside them.
+"""
+
+
+def render(docs: dict[str, dict | None]) -> str:
+    """The Markdown page from each benchmark's JSON document (``None``: not run)."""
+    sections = [HEADER]
+    for name, (title, command) in SOURCES.items():
+        doc = docs.get(name)
+        lines = [f"## {title}", ""]
+        if doc is None:
+            lines += [f"Not measured yet: `{command}`.", ""]
+        else:
+            lines += [*RENDER[name](doc), "", *_checks(doc), f"Figures written by `{command}`; "
+                      f"the benchmark's own command: `{doc['command']}`.", ""]
+        sections.append("\n".join(lines))
+    return "\n".join(sections)
+
+
+def _estimators(doc: dict) -> list[str]:
+    config, bound = doc["config"], doc["crlb_std_mm"]
+    times = [f"{t:g}" for t in CHECK_TIMES if t <= config["duration"] + 1e-9]
+    rows = ["| estimator | " + " | ".join(f"largest / RMS error at {t} s [mm]" for t in times)
+            + " | error / sqrt(CRLB) | NEES per dof [95 % band] | cost (N = 4) |",
+            "| --- |" + " ---: |" * (len(times) + 3)]
+    for name, est in doc["estimators"].items():
+        if not est.get("available"):
+            continue
+        cells = []
+        for t in times:
+            e = est["error_vs_time_mm"].get(t)
+            cells.append("-" if e is None else f"{e['max']:.2f} / {e['rms']:.2f}")
+        low, high = est["nees_interval"]
+        cost = (f"{est['us_per_step']:.0f} us per step" if "us_per_step" in est
+                else f"{est['solve_s']:.2f} s per log" if "solve_s" in est else "-")
+        rows.append(f"| `{name}` | " + " | ".join(cells) + f" | {est['crlb_ratio_rms']:.2f} | "
+                    f"{est['nees_per_dof']:.2f} [{low:.2f}, {high:.2f}] | {cost} |")
+    odometry = doc["odometry"]
+    runs = len(config["seeds"]) * len(config["n_casters"])
+    return [
+        f"{runs} simulated {config['trajectory']} logs of {config['duration']:g} s "
+        f"(N = {', '.join(map(str, config['n_casters']))} casters, seeds "
+        f"{', '.join(map(str, config['seeds']))}), the default sensors; sqrt(CRLB) per "
+        f"coordinate {bound['min']:.2f}-{bound['max']:.2f} mm.{_load(doc)}",
+        "",
+        *rows,
+        "",
+        "Odometry RMSE against the pose sensor, estimated over nominal positions, pooled over the "
+        "runs: " + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["pooled"].items())
+        + "; from the true start against the true track: "
+        + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["from_truth_pooled"].items()) + ".",
+    ]
+
+
+def _env(doc: dict) -> list[str]:
+    rows = ["| env | steps/s | us per step | CPU us per step |", "| --- | ---: | ---: | ---: |"]
+    envs = doc["envs"] + ([doc["reference"]] if doc["reference"] else [])
+    for row in envs:
+        rows.append(f"| {row['label']} | {row['steps_per_second']:.0f} | "
+                    f"{1e6 / row['steps_per_second']:.1f} | "
+                    f"{1e6 / row['cpu_steps_per_second']:.1f} |")
+    lines = [f"{doc['envs'][0]['steps']} random-action steps per env.{_load(doc)}", "", *rows]
+    if doc["reference"] is None:
+        lines += ["", "LunarLander-v3 was not measured (Box2D is not installed)."]
+    if doc.get("breakdown"):
+        parts = dict(doc["breakdown"])
+        total = parts.pop("total")
+        lines += ["", f"Where one step goes at N = {doc['profile']} ({total:.1f} us with the "
+                  "timers on): " + ", ".join(f"{k} {v:.1f} us" for k, v in parts.items()) + "."]
+    return lines
+
+
+def _control(doc: dict) -> list[str]:
+    lines = [f"{doc['episodes']} episodes of the default `ActiveCaster-v0` from seed "
+             f"{doc['seed']}.", "", format_table(doc["controllers"], markdown=True), ""]
+    for name, r in doc["ratios"].items():
+        lines.append(f"- `{name}` against `resolved-rate/true`: time to goal {r['time_ratio']:.3f} "
+                     f"(paired over {r['paired_episodes']} episodes), slip {r['slip']:.2f}, "
+                     f"internal force {r['internal_force']:.2f}, energy {r['energy']:.2f}.")
+    return lines
+
+
+def _policies(doc: dict) -> list[str]:
+    lines = [f"{doc['episodes']} held-out episodes of the default `ActiveCaster-v0` from seed "
+             f"{doc['seed']}.", "", format_table(doc["agents"], markdown=True), ""]
+    for name, r in doc["ratios"].items():
+        t = doc["training"][name]
+        minutes = "-" if t["seconds"] is None or math.isnan(t["seconds"]) else \
+            f"{t['seconds'] / 60:.1f} min"
+        lines.append(f"- `{name}` ({t['action_mode']}"
+                     + (f", residual {t['residual']:g}" if t["residual"] else "")
+                     + f"): time to goal / true {_number(r['time_ratio'], '{:.3f}')}; trained "
+                     f"{t['timesteps']} timesteps in {minutes} (`{t['command']}`).")
+    return lines
+
+
+RENDER: dict[str, Callable[[dict], list[str]]] = {
+    "estimators": _estimators, "env": _env, "control": _control, "policies": _policies}
+
+
+def _checks(doc: dict) -> list[str]:
+    if not doc.get("checks"):
+        return []
+    lines = [f"- {'PASS' if c['passed'] else 'FAIL'} {c['name']}: "
+             f"{c.get('value_text') or _number(c['value'], '{:.4g}')} (target {c['target']})"
+             for c in doc["checks"]]
+    return [*lines, ""]
+
+
+def _load(doc: dict) -> str:
+    load = doc.get("load_average")
+    if not load:
+        return ""
+    cores = f" on {doc['cores']} cores" if doc.get("cores") else ""
+    return f" Load average at the end: {load[0]:.2f} (1 min){cores}."
+
+
+def _number(value: float | None, fmt: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else \
+        fmt.format(value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write the page; exit status 2 for an unreadable JSON file."""
+    parser = OneLineParser(prog="python -m train.bench.docs", description=__doc__.splitlines()[0])
+    parser.add_argument("--folder", type=Path, default=Path("docs/bench"),
+                        help="the benchmarks' JSON files (default docs/bench)")
+    parser.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"),
+                        help="the page to write (default docs/benchmarks.md)")
+    args = parser.parse_args(argv)
+    docs: dict[str, dict | None] = {}
+    for name in SOURCES:
+        path = args.folder / f"{name}.json"
+        try:
+            docs[name] = json.loads(path.read_text()) if path.is_file() else None
+        except (OSError, json.JSONDecodeError) as exc:
+            print(f"train.bench.docs: error: {path}: {exc}", file=sys.stderr)
+            return 2
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(render(docs), encoding="utf-8")
+    print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
