@@ -81,24 +81,18 @@ def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
 
 
 @pytest.mark.slow
-def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
+def test_command_line_writes_the_json_it_reports_for_another_trajectory(tmp_path, capsys):
     out = tmp_path / "bench.json"
     status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "5",
-                       "--quick", "--json", str(out)])
+                       "--trajectory", "swerving", "--quick", "--json", str(out)])
     data = json.loads(out.read_text())
     assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
     assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 5.0, "quick": True,
-                              "trajectory": "push-turning"}
-    assert "reproduce: active-caster bench estimators" in capsys.readouterr().out
-
-
-@pytest.mark.slow
-def test_another_trajectory_is_named_in_the_report_and_the_command():
-    summary = run_estimator_bench(seeds=[0], n_casters=[3], duration=5.0, quick=True,
-                                  trajectory="swerving")
-    assert summary["config"]["trajectory"] == "swerving"
-    assert summary["command"].endswith("--trajectory swerving --quick")
-    assert format_report(summary).startswith("estimator benchmark: 1 swerving logs")
+                              "trajectory": "swerving"}
+    assert data["command"].endswith("--trajectory swerving --quick")
+    report = capsys.readouterr().out
+    assert report.startswith("estimator benchmark: 1 swerving logs")
+    assert f"reproduce: {data['command']}" in report
     with pytest.raises(ValueError, match="trajectory must be one of"):
         run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, trajectory="translation")
 

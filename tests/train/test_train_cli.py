@@ -1,6 +1,6 @@
-"""``active-caster train`` as a user runs it: a tiny PPO run in a subprocess, a run killed
-after its first checkpoint and resumed, the trained model loaded and driving the env, and one
-line with exit status 2 (no traceback, no run folder) for every bad input."""
+"""``active-caster train`` as a user runs it: a tiny PPO run in a subprocess killed after its
+first checkpoint and resumed in another, its folder whole, the trained model loaded and driving
+the env, and one line with exit status 2 (no traceback, no run folder) for every bad input."""
 
 import csv
 import os
@@ -39,56 +39,17 @@ def timesteps_of(folder: Path) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def ppo_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters) -> Path:
-    """``train --algo ppo`` in twist mode with two subprocess envs, 512 timesteps."""
+def killed_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters):
+    """``train --algo ppo`` in twist mode in a subprocess, killed (SIGKILL) once its first
+    checkpoint is written, then resumed in another for 256 more timesteps: ``(folder, timesteps
+    of the last checkpoint before the kill, eval.csv timesteps that were kept)``."""
     folder = tmp_path_factory.mktemp("cli")
     out = folder / "run"
-    done = run("--algo", "ppo", "--timesteps", "512", "--n-envs", "2", "--seed", "4",
-               "--env-config", "action_mode=twist", "--config",
-               str(tiny_hyperparameters(folder)), "--out", str(out))
-    assert done.returncode == 0, done.stderr
-    assert "Traceback" not in done.stderr
-    return out
-
-
-@pytest.mark.slow  # the fixture runs training in a subprocess
-def test_a_ppo_run_writes_its_folder_and_its_model_drives_the_env(ppo_run: Path) -> None:
-    assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
-            "checkpoints", "logs", "learning_curve.png"} <= {p.name for p in ppo_run.iterdir()}
-    assert (ppo_run / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    line = (ppo_run / "command.txt").read_text().splitlines()
-    assert len(line) == 1 and "train --algo ppo --timesteps 512 --n-envs 2" in line[0]
-    config = yaml.safe_load((ppo_run / "config.yml").read_text())
-    assert (config["algo"], config["timesteps"], config["n_envs"], config["seed"]) == \
-        ("ppo", 512, 2, 4)
-    assert config["env_config"]["action_mode"] == "twist"
-    assert timesteps_of(ppo_run) == [256, 512]
-    env_config = EnvConfig(action_mode="twist")
-    agent = load_policy(ppo_run / "model.zip", env_config)
-    assert agent.normalizer is not None  # vecnormalize.pkl was found beside the model
-    env = gym.make(caster_env.ENV_ID, config=env_config)
-    obs, _ = env.reset(seed=0)
-    action, _ = agent.predict(obs)
-    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
-    assert run_episode(agent, env, seed=0).steps >= 1
-
-
-@pytest.mark.slow
-def test_the_model_evaluates_from_the_command_line(ppo_run: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    status = main(["evaluate", "--agent", str(ppo_run / "model.zip"), "--episodes", "1",
-                   "--json", "--env-config", "action_mode=twist"])
-    assert status == 0 and '"success_rate"' in capsys.readouterr().out
-
-
-@pytest.mark.slow
-def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path,
-                                                       tiny_hyperparameters) -> None:
-    out = tmp_path / "run"
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
     process = subprocess.Popen(
-        command("--algo", "ppo", "--timesteps", "100000", "--config",
-                str(tiny_hyperparameters(tmp_path)), "--out", str(out)),
+        command("--algo", "ppo", "--timesteps", "100000", "--seed", "4", "--env-config",
+                "action_mode=twist", "--config", str(tiny_hyperparameters(folder)), "--out",
+                str(out)),
         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 90
     while latest_checkpoint(out) is None and process.poll() is None:
@@ -101,13 +62,49 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path,
     kept = [t for t in timesteps_of(out) if t <= done]
     resumed = run("--resume", str(out), "--timesteps", str(done + 256))
     assert resumed.returncode == 0, resumed.stderr
+    assert "Traceback" not in resumed.stderr
+    return out, done, kept
+
+
+@pytest.mark.slow  # the fixture runs training in subprocesses
+def test_a_killed_run_resumes_from_its_last_checkpoint(killed_run) -> None:
+    out, done, kept = killed_run
     steps = timesteps_of(out)
     assert steps[:len(kept)] == kept and steps == sorted(set(steps))  # continued, no repeats
     assert steps[-1] == latest_checkpoint(out)[0] >= done + 256
-    assert yaml.safe_load((out / "config.yml").read_text())["timesteps"] == done + 256
+    assert steps == list(range(256, done + 257, 256))  # every eval_freq, before and after
+    config = yaml.safe_load((out / "config.yml").read_text())
+    assert (config["algo"], config["timesteps"], config["n_envs"], config["seed"]) == \
+        ("ppo", done + 256, 1, 4)
+    assert config["env_config"]["action_mode"] == "twist"
     lines = (out / "command.txt").read_text().splitlines()
-    assert len(lines) == 2 and "--resume" in lines[1]
-    assert load_policy(out / "model.zip", EnvConfig()) is not None
+    assert len(lines) == 2 and "train --algo ppo --timesteps 100000 --seed 4" in lines[0]
+    assert "--resume" in lines[1]
+
+
+@pytest.mark.slow
+def test_the_run_folder_is_whole_and_its_model_drives_the_env(killed_run) -> None:
+    out, _, _ = killed_run
+    assert {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
+            "checkpoints", "logs", "learning_curve.png"} <= {p.name for p in out.iterdir()}
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    env_config = EnvConfig(action_mode="twist")
+    agent = load_policy(out / "model.zip", env_config)
+    assert agent.normalizer is not None  # vecnormalize.pkl was found beside the model
+    env = gym.make(caster_env.ENV_ID, config=env_config)
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    assert run_episode(agent, env, seed=0).steps >= 1
+
+
+@pytest.mark.slow
+def test_the_model_evaluates_from_the_command_line(killed_run,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    out, _, _ = killed_run
+    status = main(["evaluate", "--agent", str(out / "model.zip"), "--episodes", "1",
+                   "--json", "--env-config", "action_mode=twist"])
+    assert status == 0 and '"success_rate"' in capsys.readouterr().out
 
 
 def bad_inputs(tmp_path: Path, good: str) -> list[list[str]]:
@@ -143,11 +140,12 @@ def test_bad_input_is_one_line_and_leaves_no_folder(tmp_path: Path,
 
 
 @pytest.mark.slow
-def test_a_resume_with_a_conflicting_option_is_refused(ppo_run: Path,
+def test_a_resume_with_a_conflicting_option_is_refused(killed_run,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    before = (ppo_run / "config.yml").read_text(), (ppo_run / "command.txt").read_text()
-    status = main(["train", "--resume", str(ppo_run), "--timesteps", "1024", "--seed", "5"])
+    out, _, _ = killed_run
+    before = (out / "config.yml").read_text(), (out / "command.txt").read_text()
+    status = main(["train", "--resume", str(out), "--timesteps", "4096", "--seed", "5"])
     err = capsys.readouterr().err
     assert status == 2 and err.count("\n") == 1
     assert "--seed 5 (the run's is 4) conflicts with the run's config" in err
-    assert ((ppo_run / "config.yml").read_text(), (ppo_run / "command.txt").read_text()) == before
+    assert ((out / "config.yml").read_text(), (out / "command.txt").read_text()) == before

@@ -9,6 +9,7 @@ status is 1 when a target fails, 0 when all pass.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -86,39 +87,33 @@ def _episode_options(parser: argparse.ArgumentParser, seed_note: str) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
 
-def _control(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
-    _episode_options(parser, "0")
+def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], Callable]:
+    """The target of a benchmark that runs agents: ``train.bench.MODULE`` (``bench control``,
+    ``bench policies``), whose ``run_MODULE_bench`` takes the episode options."""
 
-    def run(args: argparse.Namespace) -> int:
-        from train.bench import common, control  # see _estimators
+    def register(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+        _episode_options(parser, seed_note)
 
-        summary = control.run_control_bench(workers=args.workers,
-                                            progress=progress_wanted(args.json),
-                                            **given(args, "episodes", "seed"))
-        return common.print_bench(summary, args.json, control.format_report)
+        def run(args: argparse.Namespace) -> int:
+            bench = importlib.import_module(f"train.bench.{module}")  # see _estimators
+            summary = getattr(bench, f"run_{module}_bench")(
+                workers=args.workers, progress=progress_wanted(args.json),
+                **given(args, "episodes", "seed"))
+            from train.bench.common import print_bench
 
-    return run
+            return print_bench(summary, args.json, bench.format_report)
 
+        return run
 
-def _policies(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
-    _episode_options(parser, "1: not the training evaluations' 0")
-
-    def run(args: argparse.Namespace) -> int:
-        from train.bench import common, policies  # see _estimators
-
-        summary = policies.run_policies_bench(workers=args.workers,
-                                              progress=progress_wanted(args.json),
-                                              **given(args, "episodes", "seed"))
-        return common.print_bench(summary, args.json, policies.format_report)
-
-    return run
+    return register
 
 
 TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
     "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
     "env": (_env, "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
-    "control": (_control, "resolved-rate with true, estimated, nominal kinematics"),
-    "policies": (_policies, "the shipped RL policies against resolved-rate/true"),
+    "control": (_agents("control", "0"), "resolved-rate with true, estimated, nominal kinematics"),
+    "policies": (_agents("policies", "1: not the training evaluations' 0"),
+                 "the shipped RL policies against resolved-rate/true"),
 }
 
 
