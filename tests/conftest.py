@@ -1,4 +1,5 @@
-"""Test-wide settings (headless rendering and plotting) and the smallest training setup."""
+"""Test-wide settings (headless rendering and plotting, one BLAS/torch thread per test process)
+and the smallest training setup."""
 
 import os
 from collections.abc import Callable
@@ -8,6 +9,10 @@ import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Each pytest-xdist worker fills a core: a second thread per process only contends (torch's
+# orthogonal weight init alone then takes a hundred times longer). Set before numpy and torch load.
+for _threads in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_threads, "1")
 
 # 128-step rollouts: 256 timesteps are 2 PPO updates (n_envs=1) or 1 (n_envs=2), each followed
 # by a held-out evaluation and a checkpoint

@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import caster_env
 from caster_env.config import EnvConfig
@@ -307,12 +308,11 @@ def test_sync_and_async_vector_envs_agree():
         vec.close()
 
 
-@pytest.mark.slow  # worker processes import torch: ~10 s
 def test_sb3_subproc_vec_env_steps():
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
-    # "module:id" makes gym import caster_env (and so register the env) in each worker process
-    vec = SubprocVecEnv([lambda: gym.make(f"caster_env:{ENV_ID}") for _ in range(2)])
+    # forked workers (training's forkserver ones, which import the registration through the
+    # "caster_env:" prefix, are tested in agents/test_training.py)
+    vec = SubprocVecEnv([lambda: gym.make(f"caster_env:{ENV_ID}") for _ in range(2)],
+                        start_method="fork")
     try:
         vec.seed(0)
         obs = vec.reset()

@@ -1,6 +1,7 @@
 """The Cramer-Rao bound: consistent with the batch optimum's Monte-Carlo spread, shrinking with
 excitation and log length, and unbounded without turning."""
 
+import functools
 import math
 from dataclasses import replace
 
@@ -91,6 +92,13 @@ def test_shared_readings_sharpen_the_relative_layout():
     assert np.sqrt(np.diag(exact)) == pytest.approx(np.sqrt(np.diag(independent)), rel=0.1)
 
 
+@functools.cache
+def _spread_run(seed: int):
+    """The spread test's log of ``seed``, made once for both noise settings (its arrays are
+    copied, never changed, by :func:`_with_slip`)."""
+    return simulate_log(GEOMETRY, _true(seed), duration=10.0, seed=100 + seed)
+
+
 def _with_slip(run, std, seed):
     """The log read by wheels slipping as the noise model allows: white rate noise of ``std``
     [rad/s] on every wheel at every sample."""
@@ -115,8 +123,7 @@ def test_batch_error_spread_matches_the_bound_over_seeds(slip):
     relative = np.kron(np.eye(n) - np.ones((n, n)) / n, np.eye(2))
     ratios, relative_ratios, std_ratio = [], [], []
     for seed in seeds:
-        run = simulate_log(GEOMETRY, _true(seed), duration=10.0, seed=100 + seed)
-        run = _with_slip(run, slip, 500 + seed)
+        run = _with_slip(_spread_run(seed), slip, 500 + seed)
         result = batch_estimate(run.log, GEOMETRY, NOMINAL, noise)
         bound = crlb_for_run(run, GEOMETRY, noise)
         error = (result.positions - run.true_positions).ravel()
