@@ -5,8 +5,8 @@ Built-in names:
 * ``resolved-rate/true``: :class:`~agents.resolved_rate.ResolvedRateAgent` in an env whose
   estimator is ``"oracle"`` (the true positions are in the observation);
 * ``resolved-rate/estimated``: the same controller, reading the env's online estimate (the
-  estimator is the env config's, ``"coupled"`` by default; ``"paper"`` or ``"decentralized"``
-  through ``--env-config estimator=...``);
+  estimator is the env config's, the default one unless ``--env-config estimator=...`` names
+  another registered online estimator, :func:`online_estimators`);
 * ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
   positions);
 * ``ppo``, ``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
@@ -34,14 +34,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from agents.base import Agent
 from agents.observation import ObservationLayout
 from agents.residual import ResidualAgent, check_residual_scale
 from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import EnvConfig
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 
-LEARNING_ESTIMATORS = ("coupled", "paper", "decentralized")
 VECNORMALIZE_FILE = "vecnormalize.pkl"
 MODEL_FILE = "model.zip"
 RUN_CONFIG_FILE = "config.yml"
@@ -55,8 +56,9 @@ class AgentSpec:
         name: the name users type.
         description: one line for listings.
         build: factory of the agent for the (final) env config.
-        estimators: env estimators the agent may run with, the first being its default; empty
-            means any (and the caller's config decides).
+        estimators: env estimators the agent may run with, the first being its default, or a
+            function giving them when asked (for a list that grows as estimators are
+            registered); empty means any (and the caller's config decides).
         fixed: env settings the agent needs (a trained policy's ``action_mode``): set when the
             caller gives none, an error when the caller gives another value.
     """
@@ -64,8 +66,12 @@ class AgentSpec:
     name: str
     description: str
     build: Callable[[EnvConfig], Agent]
-    estimators: tuple[str, ...] = ()
+    estimators: tuple[str, ...] | Callable[[], tuple[str, ...]] = ()
     fixed: Mapping[str, Any] = field(default_factory=dict)
+
+    def allowed_estimators(self) -> tuple[str, ...]:
+        """The env estimators this agent may run with, its default first (empty: any)."""
+        return self.estimators() if callable(self.estimators) else self.estimators
 
     def env_config(self, overrides: Mapping[str, Any] | None = None) -> EnvConfig:
         """The env config of this agent: the caller's ``overrides`` plus the agent's estimator
@@ -80,15 +86,23 @@ class AgentSpec:
             chosen = settings.setdefault(key, value)
             if chosen != value:
                 raise ValueError(f"agent {self.name} runs with {key}={value}, not {chosen!r}")
-        if self.estimators:
-            chosen = settings.setdefault("estimator", self.estimators[0])
-            if chosen not in self.estimators:
+        allowed = self.allowed_estimators()
+        if allowed:
+            chosen = settings.setdefault("estimator", allowed[0])
+            if chosen not in allowed:
                 raise ValueError(f"agent {self.name} runs with estimator "
-                                 f"{' or '.join(self.estimators)}, not {chosen!r}")
+                                 f"{' or '.join(allowed)}, not {chosen!r}")
         return EnvConfig.from_mapping(settings)
 
 
 _AGENTS: dict[str, AgentSpec] = {}
+
+
+def online_estimators() -> tuple[str, ...]:
+    """The estimators that learn the positions online, the default first: every registered
+    online estimator (:func:`estimation.estimator_names`)."""
+    names = estimator_names(online=True)
+    return (DEFAULT_ESTIMATOR, *(n for n in names if n != DEFAULT_ESTIMATOR))
 
 
 def register(spec: AgentSpec) -> None:
@@ -156,33 +170,39 @@ class PolicyAgent(Agent):
 
 
 def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
-    """Load the policy of any SB3 algorithm's ``.zip`` (and ``vecnormalize.pkl`` beside it).
+    """Load the policy of a Stable-Baselines3 ``.zip`` (SB3's ``ALGO.load``), with the
+    ``vecnormalize.pkl`` beside it.
 
-    Only the policy network is rebuilt (as ``BaseAlgorithm.load`` does), so no algorithm class or
-    env is needed. When the training run's ``config.yml`` is beside the ``.zip`` and says the run
-    was residual, the policy is returned on top of the resolved-rate controller of ``config``
-    (of the run's env when ``config`` is None).
+    When the training run's ``config.yml`` is beside the ``.zip`` it names the algorithm, and
+    when it says the run was residual the policy is returned on top of the resolved-rate
+    controller of ``config`` (of the run's env when ``config`` is None). Without it, the
+    algorithm is the first of SB3's (PPO, A2C, SAC, TD3, DDPG, DQN) that uses the file's
+    policy class and loads it.
 
     Args:
         path: the ``.zip`` written by ``model.save``.
         config: when given, the policy's spaces must fit an env of this config.
 
     Raises:
-        ValueError: the file is not an SB3 model, its spaces do not fit ``config``, or the
-            ``config.yml`` beside it is unreadable.
+        ValueError: the file is not a model of a known algorithm, its spaces do not fit
+            ``config``, or the ``config.yml`` beside it is unreadable.
     """
+    # Stable-Baselines3 and torch load only when a policy is: the controllers start fast
+    from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.save_util import load_from_zip_file
 
     path = Path(path)
     try:
-        data, params, _ = load_from_zip_file(path, device="cpu")
+        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
     except (ValueError, KeyError, OSError, RuntimeError) as exc:
         raise ValueError(f"{path}: not a Stable-Baselines3 model ({exc})") from None
-    if not data or "policy_class" not in data or "policy" not in params:
+    if not data or "policy_class" not in data:
         raise ValueError(f"{path}: not a Stable-Baselines3 model (no policy in it)")
-    kwargs = {k: v for k, v in data.get("policy_kwargs", {}).items() if k != "device"}
-    if data.get("use_sde") and "use_sde" not in kwargs:  # on-policy algorithms keep it apart
-        kwargs["use_sde"] = True
+    env_config, residual, algo = _run_record(path)
+    known = {cls.__name__.lower(): cls for cls in (PPO, A2C, SAC, TD3, DDPG, DQN)}
+    candidates = [known[algo]] if algo in known else [
+        cls for cls in known.values() if data["policy_class"] in cls.policy_aliases.values()]
     obs_space, act_space = data["observation_space"], data["action_space"]
     if config is not None:
         layout = ObservationLayout.from_config(config)
@@ -190,20 +210,27 @@ def load_policy(path: str | Path, config: EnvConfig | None = None) -> Agent:
             raise ValueError(f"{path}: policy for observations {obs_space.shape} and actions "
                              f"{act_space.shape}, the env has ({layout.size},) and "
                              f"({layout.action_size},)")
-    policy = data["policy_class"](obs_space, act_space, lambda _: 0.0, **kwargs)
-    policy.load_state_dict(params["policy"])
-    policy.set_training_mode(False)
+    model, problem = None, "no algorithm uses its policy class"
+    for cls in candidates:
+        small = {"buffer_size": 1} if issubclass(cls, OffPolicyAlgorithm) else {}  # no replay
+        try:
+            model = cls.load(path, device="cpu", **small)
+            break
+        except (AttributeError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+            problem = f"{cls.__name__}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+    if model is None:
+        raise ValueError(f"{path}: not a loadable Stable-Baselines3 model ({problem})")
+    model.policy.set_training_mode(False)
     normalizer = None
     stats = path.with_name(VECNORMALIZE_FILE)
     if stats.is_file():
-        with stats.open("rb") as file:
+        with stats.open("rb") as file:  # VecNormalize.load, without the env it would wrap
             normalizer = pickle.load(file)
         mean = getattr(getattr(normalizer, "obs_rms", None), "mean", None)
         if np.shape(mean) != obs_space.shape:
             raise ValueError(f"{stats}: not the VecNormalize statistics of this policy's "
                              f"observations {obs_space.shape}")
-    agent: Agent = PolicyAgent(policy, normalizer)
-    env_config, residual = _run_record(path)
+    agent: Agent = PolicyAgent(model.policy, normalizer)
     if residual:
         if config is None:
             config = EnvConfig.from_mapping(env_config)
@@ -218,14 +245,12 @@ def policy_settings(path: str | Path) -> dict[str, Any]:
     return {} if mode is None else {"action_mode": mode}
 
 
-def _run_record(path: Path) -> tuple[dict[str, Any], float]:
-    """``(env config fields, residual scale)`` of the training run whose ``config.yml`` is
-    beside the model ``path`` (``({}, 0.0)`` if there is none)."""
-    import yaml
-
+def _run_record(path: Path) -> tuple[dict[str, Any], float, str | None]:
+    """``(env config fields, residual scale, algorithm)`` of the training run whose
+    ``config.yml`` is beside the model ``path`` (``({}, 0.0, None)`` if there is none)."""
     record = path.with_name(RUN_CONFIG_FILE)
     if not record.is_file():
-        return {}, 0.0
+        return {}, 0.0, None
     try:
         doc = yaml.safe_load(record.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -235,8 +260,9 @@ def _run_record(path: Path) -> tuple[dict[str, Any], float]:
             not isinstance(doc.get("hyperparameters", {}), dict):
         raise ValueError(f"{record}: not the config.yml of a training run")
     residual = doc.get("hyperparameters", {}).get("residual", 0.0)
+    algo = doc.get("algo")
     return doc.get("env_config") or {}, check_residual_scale(
-        residual, f"{record}: hyperparameters.residual")
+        residual, f"{record}: hyperparameters.residual"), None if algo is None else str(algo)
 
 
 SHIPPED_POLICIES: dict[str, tuple[str, str]] = {
@@ -259,7 +285,7 @@ register(AgentSpec("resolved-rate/true", "resolved-rate control with the true ca
                    ResolvedRateAgent.from_config, ("oracle",)))
 register(AgentSpec("resolved-rate/estimated",
                    "resolved-rate control with the env's online position estimate",
-                   ResolvedRateAgent.from_config, LEARNING_ESTIMATORS))
+                   ResolvedRateAgent.from_config, online_estimators))
 register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nominal positions",
                    ResolvedRateAgent.from_config, ("none",)))
 for _name, (_, _description) in SHIPPED_POLICIES.items():

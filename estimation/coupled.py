@@ -3,7 +3,7 @@
 The paper (Ohara, Lee, Okamoto, eqs. (3)-(13)) turns the encoders into one least-squares twist
 and compares the dead-reckoned pose with the external sensor; the redundancy between the casters
 is lost. Here every module's own three encoders measure the object's motion through that
-module's unknown position (docs/design.md, "The kinematic model"), fused once per interval
+module's unknown position (docs/design.md section 3), fused once per interval
 (``fusion_interval``, and always when a pose sample arrives). State
 ``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1})`` at the last fusion.
 
@@ -32,21 +32,19 @@ where the pose sensor sees their common offset.
 
 Per fusion, four named steps (:meth:`CoupledEstimator._fuse`):
 
-1. **measure**: ``D`` and its noise ``R`` per module. For driven wheels
-   (:class:`~estimation.base.DrivenWheels`) ``R`` also carries the axle's side slip and the
-   command slip: a wheel turns at its command, so where the commanded positions are wrong its
-   readings may describe the commanded motion rather than the real one, by up to the lever arm
-   the interval's turn makes of the position uncertainty. That error lies along the wheel rows;
-   the module's lateral row (its link angle against the object's motion) is wheel-free.
+1. **measure**: ``D`` and its noise ``R`` per module; for driven wheels
+   (:class:`~estimation.base.DrivenWheels`) ``R`` also carries the axle's side slip.
 2. **check consistency**: first without the positions, the modules' own yaw increments, which
    must agree (the yaw of a rigid object is one number; a sliding module's wheels give it
-   another); then eq. (2)'s NIS, the chi-square gate of ``3 (m - 1)`` dof for ``m`` modules,
-   leaving out the module whose removal helps most while more than two remain. Modules found
-   slipping stay out for :attr:`DrivenWheels.slip_hold`. When every module agrees on the yaw
+   another), more than half of them; for driven wheels their common yaw must also match the
+   turn the pose sensor saw (driven wheels can all scrub one way while the object stays put).
+   Then eq. (2)'s NIS, the chi-square gate of ``3 (m - 1)`` dof for ``m`` modules, leaving out
+   the module whose removal helps most while more than two remain. Driven modules found
+   sliding stay out for :attr:`DrivenWheels.slip_hold`. When every module agrees on the yaw
    (nothing slips) but not on the positions for :attr:`~CoupledEstimator.restart_after`
    intervals in a row, the positions are wrong beyond their variance (a prior that does not
-   cover the real placement, or an undetected slip that moved them): their variance is widened
-   to ``(RESTART_SCALE * position_prior_std)^2`` and the encoders place them again (counted in
+   cover the real placement, or an undetected slip that moved them): they are placed again
+   from those intervals alone (:meth:`~CoupledEstimator._restart_positions`, counted in
    :attr:`~CoupledEstimator.position_restarts`).
 3. **update positions**: the iterated EKF update with eq. (2) over the consistent modules
    (Gauss-Newton on the bilinear model; no update when fewer than two agree, or when a driven
@@ -56,6 +54,9 @@ Per fusion, four named steps (:meth:`CoupledEstimator._fuse`):
    modules ``U`` comes from the pivot displacements alone, with the noise of their scatter
    (:func:`_slipping_motion`); driven wheels add the motion lag to ``cov(U)``; the positions
    drift by ``position_drift_std``.
+
+For driven wheels a caster is reported at its nominal position with the prior std until its
+own std falls below :attr:`DrivenWheels.report_after` of the prior.
 
 Per pose sample: ``H = [I 0]``, heading residual wrapped, chi-square gate.
 

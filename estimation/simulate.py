@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from estimation import defaults
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -23,36 +24,15 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.logio import CalibrationLog
+from estimation.sensor_model import SensorSpec, gross_error, read_encoders
+
+__all__ = ["TRAJECTORIES", "SensorSpec", "SimulatedRun", "displaced_positions", "simulate_log",
+           "twist_profile"]
 
 TwistProfile = Callable[[float], FloatArray]
 """Object-frame twist ``(vx, vy, w)`` [m/s, m/s, rad/s] as a function of time [s]."""
 
 TRAJECTORIES = ("push-turning", "swerving", "semicircle", "paper", "translation")
-
-
-@dataclass(frozen=True)
-class SensorSpec:
-    """Sampling of the simulated sensors.
-
-    Args:
-        encoder_rate: encoder sampling rate [Hz]; one log row per sample.
-        counts_per_rev: encoder resolution [counts/rev]; readings are floored to a count.
-        pose_rate: external pose sensor rate [Hz].
-        pose_position_std: Gaussian noise on x, y [m].
-        pose_heading_std: Gaussian noise on Phi [rad].
-        dropout_probability: chance that a due pose sample is missing.
-        outlier_probability: chance that a pose sample is replaced by a gross error.
-        outlier_scale: size of a gross error on x, y [m] (and scale/1 m on Phi [rad]).
-    """
-
-    encoder_rate: float = 100.0  # [Hz]
-    counts_per_rev: int = 4096  # [counts/rev]
-    pose_rate: float = 10.0  # [Hz]
-    pose_position_std: float = 0.005  # [m]
-    pose_heading_std: float = math.radians(0.3)  # [rad]
-    dropout_probability: float = 0.0
-    outlier_probability: float = 0.0
-    outlier_scale: float = 0.3  # [m]
 
 
 @dataclass(frozen=True)
@@ -75,10 +55,9 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
       and rate 0.08-0.16 rad/s (2.3-4.6 rad over 30 s, a loop or a few corners) with smooth
       random swerves on top (three random sinusoids per component, yaw rate up to about
       0.6 rad/s more), speed about 0.2-0.3 m/s. The headings it sweeps are what identifies the
-      casters' common offset from the pose sensor's point (with a swerve alone, heading std
-      0.3 rad on some logs, that offset's bound was 1.1 mm; with the turn 0.4-0.8 mm).
+      casters' common offset from the pose sensor's point.
     * ``swerving``: the same swerves without the steady turn (the heading wanders and comes
-      back: 1-1.4 rad of heading span on some logs).
+      back, which identifies that offset less).
     * ``semicircle``: the paper's experiment (Fig. 8): forward at 0.2 m/s on a half circle over the
       whole duration.
     * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.
@@ -136,7 +115,7 @@ def simulate_log(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
     *,
-    duration: float = 30.0,
+    duration: float = defaults.LOG_DURATION,
     trajectory: str | TwistProfile = "push-turning",
     sensors: SensorSpec | None = None,
     seed: int | None = 0,
@@ -152,7 +131,7 @@ def simulate_log(
     Args:
         geometry: caster dimensions.
         true_positions: ``(N, 2)`` where the casters really are [m].
-        duration: length of the log [s].
+        duration: length of the log [s], at most :data:`estimation.defaults.MAX_LOG_DURATION`.
         trajectory: a name from :data:`TRAJECTORIES` or a twist profile function.
         sensors: sampling and noise of the sensors.
         seed: seed of the trajectory and all sensor noise.
@@ -162,6 +141,9 @@ def simulate_log(
     Returns:
         The log and the truth.
     """
+    if not (math.isfinite(duration) and 0 < duration <= defaults.MAX_LOG_DURATION):
+        raise ValueError(f"duration must lie in (0, {defaults.MAX_LOG_DURATION:g}] s, "
+                         f"got {duration!r}")
     sensors = sensors if sensors is not None else SensorSpec()
     rng = np.random.default_rng(seed)
     positions = np.asarray(true_positions, float)
@@ -194,26 +176,17 @@ def simulate_log(
             phi = phi + h * rates[:, 2]
             pose = integrate_pose(pose, twist, h)
 
-    q = 2 * math.pi / sensors.counts_per_rev
-    encoders = (np.floor(joints / q) * q).reshape(rows, 3 * n)
-    encoders[:, 2::3] = wrap_angle(encoders[:, 2::3])
+    encoders = read_encoders(joints.reshape(rows, 3 * n), sensors.counts_per_rev)
 
     pose_meas = np.full((rows, 3), np.nan)
     every = max(1, int(round(sensors.encoder_rate / sensors.pose_rate)))
     due = np.arange(0, rows, every)
     keep = due[rng.random(due.size) >= sensors.dropout_probability]
-    noise = rng.normal(size=(keep.size, 3)) * [
-        sensors.pose_position_std,
-        sensors.pose_position_std,
-        sensors.pose_heading_std,
-    ]
-    pose_meas[keep] = true_pose[keep] + noise
+    pose_meas[keep] = true_pose[keep] + rng.normal(size=(keep.size, 3)) * sensors.pose_std
     is_outlier = rng.random(keep.size) < sensors.outlier_probability
     outliers = keep[is_outlier]
-    gross = rng.uniform(-1, 1, size=(outliers.size, 3)) * sensors.outlier_scale
-    pose_meas[outliers] = true_pose[outliers] + np.sign(gross) * (
-        0.5 * sensors.outlier_scale + np.abs(gross)
-    )
+    gross = gross_error(rng.uniform(-1, 1, size=(outliers.size, 3)), sensors.outlier_scale)
+    pose_meas[outliers] = true_pose[outliers] + gross
     pose_meas[:, 2] = wrap_angle(pose_meas[:, 2])
     log = CalibrationLog(t=t_all, encoders=encoders, pose=pose_meas)
     return SimulatedRun(

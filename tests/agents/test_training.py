@@ -19,6 +19,10 @@ from agents.run_folder import CHECKPOINTS, EVAL_COLUMNS, RunConfig, latest_check
 from agents.training import segment_seeds, train
 from caster_env.config import EnvConfig
 
+# SB3's evaluation sums an episode's rewards in float32 (VecMonitor): each of at most
+# MAX_EPISODE_STEPS additions rounds by 2**-24 of the running sum
+FLOAT32_SUM = caster_env.MAX_EPISODE_STEPS * 2.0**-24
+
 
 def quiet(_: str) -> None:
     pass
@@ -54,6 +58,7 @@ def twist_run(tmp_path_factory: pytest.TempPathFactory, run_tiny) -> Path:
     return run_tiny(folder, "run", episodes=2, env_config={"action_mode": "twist"})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_envs", [1, 2])
 def test_the_same_seed_gives_the_same_run(tmp_path: Path, n_envs: int, run_tiny) -> None:
     first = run_tiny(tmp_path, "a", n_envs=n_envs, timesteps=256)
@@ -82,6 +87,7 @@ def test_training_and_evaluation_seeds_never_meet() -> None:
         assert max(episode_seeds(seed, 1000)) < 2**32
 
 
+@pytest.mark.slow
 def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path) -> None:
     names = {p.name for p in twist_run.iterdir()}
     assert names == {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
@@ -100,7 +106,7 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
         assert 0.0 <= float(row["success_rate"]) <= 1.0
         assert 1 <= float(row["mean_episode_length"]) <= caster_env.MAX_EPISODE_STEPS
     # The saved policy and statistics are the evaluated ones bit for bit: replaying the held-out
-    # episodes gives the last row's returns (rel 1e-9 allows only summation-order rounding).
+    # episodes gives the last row's returns (to the float32 sums of SB3's VecMonitor).
     agent = load_policy(twist_run / "model.zip", run.env_config)
     env = gym.wrappers.RecordEpisodeStatistics(gym.make(caster_env.ENV_ID,
                                                         config=run.env_config))
@@ -108,10 +114,11 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
     for seed in episode_seeds(run.seed, 2):
         lengths.append(run_episode(agent, env, seed).steps)
         returns.append(env.return_queue[-1])
-    assert float(rows[-1]["mean_reward"]) == pytest.approx(np.mean(returns), rel=1e-9)
+    assert float(rows[-1]["mean_reward"]) == pytest.approx(np.mean(returns), rel=FLOAT32_SUM)
     assert float(rows[-1]["mean_episode_length"]) == np.mean(lengths)
 
 
+@pytest.mark.slow
 def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: Path) -> None:
     killed = tmp_path / "killed"
     shutil.copytree(twist_run, killed)
@@ -135,6 +142,7 @@ def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: 
     assert load_policy(killed / "model.zip", EnvConfig(action_mode="twist")) is not None
 
 
+@pytest.mark.slow
 def test_a_sac_run_keeps_the_replay_buffer_of_its_newest_checkpoint(tmp_path: Path) -> None:
     hyper = tmp_path / "sac.yaml"
     hyper.write_text("default: {learning_starts: 64, buffer_size: 2000, batch_size: 64, "
@@ -151,6 +159,7 @@ def test_a_sac_run_keeps_the_replay_buffer_of_its_newest_checkpoint(tmp_path: Pa
         assert pickle.load(file).size() == 384  # the resume went on filling the saved buffer
 
 
+@pytest.mark.slow
 def test_a_resume_keeps_the_run_config(twist_run: Path) -> None:
     cases = [({"algo": "sac"}, "--algo sac"), ({"seed": 3}, "--seed 3"),
              ({"n_envs": 2}, "--n-envs 2"),
@@ -181,6 +190,7 @@ def test_bad_options_leave_no_folder(tmp_path: Path, tiny_hyperparameters) -> No
         assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_failure_before_the_first_checkpoint_leaves_no_folder(tmp_path: Path,
                                                                tiny_hyperparameters) -> None:
     def fail_at_the_first_evaluation(line: str) -> None:

@@ -5,7 +5,6 @@ memory, no constant observation element, initial states randomised, the truth ne
 """
 
 import copy
-import importlib.util
 import math
 import pickle
 import warnings
@@ -14,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import caster_env
 from caster_env.config import EnvConfig
@@ -21,7 +21,7 @@ from caster_env.env import ActiveCasterEnv
 from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, goal_error, reward_terms, total_reward
 from estimation.base import NoiseModel
-from estimation.factory import ESTIMATORS
+from estimation.factory import estimator_names
 from estimation.kinematics import (
     CasterGeometry,
     encoder_rates,
@@ -128,15 +128,7 @@ def test_no_observation_element_is_constant_over_a_rollout():
     assert constant.size == 0, f"constant observation elements: {constant}"
 
 
-def _estimator_param(name):
-    module = ESTIMATORS[name].split(":")[0]
-    missing = importlib.util.find_spec(module) is None
-    return pytest.param(name, marks=pytest.mark.skipif(missing, reason=f"{module} not written yet"))
-
-
-@pytest.mark.parametrize(
-    "estimator", [*map(_estimator_param, ["coupled", "paper", "decentralized"]), "none"]
-)
+@pytest.mark.parametrize("estimator", [*estimator_names(online=True), "none"])
 def test_observation_never_contains_the_true_positions(estimator):
     env = make(estimator=estimator)
     obs, info = env.reset(seed=11)
@@ -316,12 +308,11 @@ def test_sync_and_async_vector_envs_agree():
         vec.close()
 
 
-@pytest.mark.slow  # worker processes import torch: ~10 s
 def test_sb3_subproc_vec_env_steps():
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
-    # "module:id" makes gym import caster_env (and so register the env) in each worker process
-    vec = SubprocVecEnv([lambda: gym.make(f"caster_env:{ENV_ID}") for _ in range(2)])
+    # forked workers (training's forkserver ones, which import the registration through the
+    # "caster_env:" prefix, are tested in agents/test_training.py)
+    vec = SubprocVecEnv([lambda: gym.make(f"caster_env:{ENV_ID}") for _ in range(2)],
+                        start_method="fork")
     try:
         vec.seed(0)
         obs = vec.reset()

@@ -7,25 +7,27 @@ import json
 import numpy as np
 import pytest
 
+from estimation.factory import estimator_names
 from train import cli
-from train.bench_estimators import (
+from train.bench.estimators import (
     COST_TARGET,
     MAX_ERROR_TARGET,
     ODOMETRY_TARGET,
     format_report,
-    main,
     run_estimator_bench,
 )
 
 
 @pytest.fixture(scope="module")
 def summary():
-    # one short N = 4 log: every estimator, the CRLB, the odometry figures and the paper case
-    return run_estimator_bench(seeds=[0], n_casters=[4], duration=12.0, quick=True)
+    # one short N = 4 log (errors at 5 and 10 s): every estimator, the CRLB, the odometry figures
+    # and the paper case
+    return run_estimator_bench(seeds=[0], n_casters=[4], duration=10.0, quick=True)
 
 
+@pytest.mark.slow
 def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(summary):
-    for name in ("coupled", "paper", "decentralized", "batch"):
+    for name in estimator_names():
         est = summary["estimators"][name]
         assert est["available"]
         assert np.isfinite(est["final_max_mm"]) and np.isfinite(est["crlb_ratio_rms"])
@@ -35,6 +37,7 @@ def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(su
     assert set(summary["estimators"]["coupled"]["error_vs_time_mm"]) == {"5", "10"}
 
 
+@pytest.mark.slow
 def test_checks_judge_the_reported_values_against_the_targets(summary):
     checks = {c["name"].split(" (")[0].split(":")[0]: c for c in summary["checks"]}
     coupled = summary["estimators"]["coupled"]
@@ -56,6 +59,7 @@ def test_checks_judge_the_reported_values_against_the_targets(summary):
     assert paper["value"] == summary["paper_case"]["max_deviation"]
 
 
+@pytest.mark.slow
 def test_the_true_positions_set_the_odometry_floor(summary):
     # dead reckoning with the true positions from the true start follows the true track to
     # encoder quantisation; the nominal layout, 7 cm off, drifts by centimetres
@@ -65,6 +69,7 @@ def test_the_true_positions_set_the_odometry_floor(summary):
     assert alone["true"] <= alone["coupled"] < alone["nominal"]
 
 
+@pytest.mark.slow
 def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     text = format_report(summary)
     for check in summary["checks"]:
@@ -75,30 +80,27 @@ def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     assert "--quick" in summary["command"]
 
 
-def test_command_line_writes_the_json_it_reports(tmp_path, capsys):
+@pytest.mark.slow
+def test_command_line_writes_the_json_it_reports_for_another_trajectory(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    status = main(["--seeds", "1", "--casters", "3", "--duration", "8", "--quick",
-                   "--json", str(out)])
+    status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "5",
+                       "--trajectory", "swerving", "--quick", "--json", str(out)])
     data = json.loads(out.read_text())
     assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
-    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 8.0, "quick": True,
-                              "trajectory": "push-turning"}
-    assert "reproduce: active-caster bench estimators" in capsys.readouterr().out
-
-
-def test_another_trajectory_is_named_in_the_report_and_the_command():
-    summary = run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, quick=True,
-                                  trajectory="swerving")
-    assert summary["config"]["trajectory"] == "swerving"
-    assert summary["command"].endswith("--trajectory swerving --quick")
-    assert format_report(summary).startswith("estimator benchmark: 1 swerving logs")
+    assert data["config"] == {"seeds": [1], "n_casters": [3], "duration": 5.0, "quick": True,
+                              "trajectory": "swerving"}
+    assert data["command"].endswith("--trajectory swerving --quick")
+    report = capsys.readouterr().out
+    assert report.startswith("estimator benchmark: 1 swerving logs")
+    assert f"reproduce: {data['command']}" in report
     with pytest.raises(ValueError, match="trajectory must be one of"):
         run_estimator_bench(seeds=[0], n_casters=[3], duration=8.0, trajectory="translation")
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--casters", "0"], "n_casters"),
-    (["--duration", "1"], "duration must be at least 5 s"),
+    (["--casters", "0"], "--casters"),
+    (["--duration", "1"], "--duration: must be a number in [5, 3600] s"),
+    (["--trajectory", "translation"], "trajectory must be one of"),
     (["--json", "/no/such/folder/out.json"], "does not exist"),
 ])
 def test_bad_options_are_one_line_errors(argv, message, capsys):

@@ -17,6 +17,7 @@ def _record(out, *extra: str) -> int:
     return main(["record", "--out", str(out), *extra])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "seed"), [("push-semicircle", "3"), ("push-random", "11")])
 def test_calibrate_finds_the_true_positions_of_a_recorded_push(tmp_path, capsys, scenario, seed):
     out = tmp_path / "run"
@@ -32,6 +33,7 @@ def test_calibrate_finds_the_true_positions_of_a_recorded_push(tmp_path, capsys,
     assert np.abs(truth - NOMINAL).max() > 0.005  # there was something to find
 
 
+@pytest.mark.slow
 def test_a_late_sensor_in_the_physics_world_is_calibrated_with_its_latency(tmp_path, capsys):
     # 80 ms late samples trail the object by ~2 cm; fused as current they bias the positions
     # (measured 6.6 mm on this push), at their capture times they meet the 5 mm target again,
@@ -82,8 +84,10 @@ def test_same_seed_same_log(tmp_path, capsys):
         (["--duration", "0"], "--duration"),
         (["--n-casters", "9"], "--n-casters"),
         (["--placement-error", "-0.1"], "--placement-error"),
-        (["--placement-error", "0.5"], "--placement-error"),
+        (["--placement-error", "0.5"], "placement_error 0.5 m"),  # a caster off the object
         (["--pose-latency", "-0.02"], "--pose-latency"),
+        (["--duration", "1e9"], "--duration"),  # refused, not a 745 GiB log in memory
+        (["--scenario", "push-nowhere"], "scenario must be one of push-semicircle, push-random"),
     ],
 )
 def test_bad_arguments_exit_2_without_files(tmp_path, capsys, args, message):
