@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import NamedTuple
 
 import numpy as np
 import pymunk
@@ -100,45 +101,12 @@ class CasterWorld:
                                else np.minimum(friction, spec.max_wheel_torque / self._r))
         self._space = space = pymunk.Space()
         space.iterations = int(spec.solver_iterations)
-        x0, y0, heading0 = spec.initial_pose
-        self._body = body = _object_body(space, spec.vertices, spec.mass)
+        parts = _add_world(space, spec, self.traction_limit, self.wheel_loads)
+        self._body = body = parts.bodies[0]
         self._cog = tuple(body.center_of_gravity)  # [m] object frame
-        body.angle = heading0  # angle first: Chipmunk turns a body about its mass centre
-        body.position = (x0, y0)
-        links, grounds, joints, resistance = [], [], [], []
-        for a, b, phi in zip(*spec.caster_positions.T, spec.initial_phi, strict=True):
-            link = pymunk.Body(spec.link_mass, spec.link_mass * self._d**2)  # mass at the wheels
-            link.center_of_gravity = (self._s, 0.0)
-            link.angle = heading0 + phi
-            link.position = body.local_to_world((a, b))
-            space.add(link, pymunk.PivotJoint(body, link, (a, b), (0.0, 0.0)))
-            if spec.pivot_friction > 0:
-                motor = pymunk.SimpleMotor(body, link, 0.0)
-                motor.max_force = spec.pivot_friction
-                space.add(motor)
-            links.append(link)
-        for i, link in enumerate(links):  # ground bodies after all links: rows 1 + N + 2 i + side
-            for side, sign in enumerate((-1.0, 1.0)):
-                ground = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-                space.add(ground)
-                grounds.append(ground)
-                contact = (self._s, sign * self._d)
-                limit = float(self.traction_limit[i, side])
-                if spec.passive:
-                    if side == 0:  # one sideways groove per caster, through the axle centre
-                        joints.append(self._groove(link, ground, (self._s, 0.0), (1.0, 0.0),
-                                                     float(self.traction_limit[i].sum())))
-                    if spec.rolling_resistance > 0:
-                        resistance.append(self._groove(
-                            link, ground, contact, (0.0, 1.0),
-                            spec.rolling_resistance * float(self.wheel_loads[i, side])))
-                else:
-                    joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # driven_ground
-                    joint.max_bias, joint.max_force = 0.0, limit
-                    space.add(joint)
-                    joints.append(joint)
+        joints, resistance = parts.joints, parts.resistance
         self._jacc = impulse_pointers(joints) + impulse_pointers(resistance)
-        check_body_order(space, [body, *links, *grounds])  # the batch rows
+        check_body_order(space, parts.bodies)  # the batch rows
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._step_space = space_stepper(space)
         self._batch = BodyBatch(space, 1 + 3 * n)
@@ -153,17 +121,6 @@ class CasterWorld:
         self._read_state()
         if spec.passive:
             self._omega = contacts.rolling_rates(*self._kinematics(), self._r)
-
-    def _groove(self, link: pymunk.Body, ground: pymunk.Body, contact: tuple[float, float],
-                direction: tuple[float, float], limit: float) -> pymunk.GrooveJoint:
-        """A groove on the link through ``contact`` along ``direction`` (link frame): the contact
-        cannot move across it relative to the ground body, up to the force ``limit`` [N]."""
-        reach = _GROOVE_REACH * np.asarray(direction)
-        joint = pymunk.GrooveJoint(link, ground, tuple(contact - reach), tuple(contact + reach),
-                                   (0.0, 0.0))
-        joint.max_bias, joint.max_force = 0.0, limit
-        self._space.add(joint)
-        return joint
 
     # -------------------------------------------------------------------------- stepping
     def step(self, wheel_rate_commands: ArrayLike | None, n_substeps: int,
@@ -371,16 +328,109 @@ class CasterWorld:
         return float(self._body.moment)
 
 
-def _object_body(space: pymunk.Space, vertices: FloatArray, mass: float) -> pymunk.Body:
-    """The object as a dynamic body of convex pieces, mass and inertia from their density."""
-    body = pymunk.Body()
+class _WorldParts(NamedTuple):
+    """One world's pymunk objects, as :func:`_add_world` added them to its space."""
+
+    bodies: list[pymunk.Body]  # the batch rows: object, links, ground bodies (L, R per caster)
+    constraints: list[pymunk.Constraint]  # every constraint, in the order added
+    joints: list[pymunk.Constraint]  # the wheel contacts (driven) or sideways grooves (passive)
+    resistance: list[pymunk.GrooveJoint]  # passive rolling resistance
+
+
+def _add_world(space: pymunk.Space, spec: WorldSpec, traction_limit: FloatArray,
+               loads: FloatArray) -> _WorldParts:
+    """Add one world's bodies and constraints to ``space``, always in the same order (bodies:
+    object, links, ground bodies; constraints: per caster its pivot and pivot friction, then the
+    wheel contacts), so that worlds sharing a space are solved exactly as alone."""
+    geometry = spec.geometry
+    s, d = geometry.offset, geometry.half_track
+    x0, y0, heading0 = spec.initial_pose
+    body = _object_body(spec.vertices, spec.mass)
+    space.add(body)
+    body.angle = heading0  # angle first: Chipmunk turns a body about its mass centre
+    body.position = (x0, y0)
+    links, grounds, constraints, joints, resistance = [], [], [], [], []
+    for a, b, phi in zip(*spec.caster_positions.T, spec.initial_phi, strict=True):
+        link = pymunk.Body(spec.link_mass, spec.link_mass * d**2)  # mass at the wheels
+        link.center_of_gravity = (s, 0.0)
+        link.angle = heading0 + phi
+        link.position = body.local_to_world((a, b))
+        constraints.append(pymunk.PivotJoint(body, link, (a, b), (0.0, 0.0)))
+        space.add(link, constraints[-1])
+        if spec.pivot_friction > 0:
+            motor = pymunk.SimpleMotor(body, link, 0.0)
+            motor.max_force = spec.pivot_friction
+            space.add(motor)
+            constraints.append(motor)
+        links.append(link)
+
+    def groove(link: pymunk.Body, ground: pymunk.Body, contact: tuple[float, float],
+               direction: tuple[float, float], limit: float) -> pymunk.GrooveJoint:
+        """A groove on the link through ``contact`` along ``direction`` (link frame): the contact
+        cannot move across it relative to the ground body, up to the force ``limit`` [N]."""
+        reach = _GROOVE_REACH * np.asarray(direction)
+        joint = pymunk.GrooveJoint(link, ground, tuple(contact - reach), tuple(contact + reach),
+                                   (0.0, 0.0))
+        joint.max_bias, joint.max_force = 0.0, limit
+        space.add(joint)
+        constraints.append(joint)
+        return joint
+
+    for i, link in enumerate(links):  # ground bodies after all links: rows 1 + N + 2 i + side
+        for side, sign in enumerate((-1.0, 1.0)):
+            ground = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            space.add(ground)
+            grounds.append(ground)
+            contact = (s, sign * d)
+            if spec.passive:
+                if side == 0:  # one sideways groove per caster, through the axle centre
+                    joints.append(groove(link, ground, (s, 0.0), (1.0, 0.0),
+                                         float(traction_limit[i].sum())))
+                if spec.rolling_resistance > 0:
+                    resistance.append(groove(link, ground, contact, (0.0, 1.0),
+                                             spec.rolling_resistance * float(loads[i, side])))
+            else:
+                joint = pymunk.PivotJoint(link, ground, contact, (0.0, -1.0))  # driven_ground
+                joint.max_bias, joint.max_force = 0.0, float(traction_limit[i, side])
+                space.add(joint)
+                constraints.append(joint)
+                joints.append(joint)
+    return _WorldParts([body, *links, *grounds], constraints, joints, resistance)
+
+
+def _object_body(vertices: FloatArray, mass: float) -> pymunk.Body:
+    """The object as a dynamic body with the mass, moment and centre of mass of its convex
+    pieces at their density (:func:`_mass_properties`), and no shapes: nothing collides, and
+    shapes would only cost the broad phase of a space shared by many worlds."""
+    m, moment, cog = _mass_properties(vertices, mass)
+    body = pymunk.Body(m, moment)
+    body.center_of_gravity = cog
+    return body
+
+
+_MASS_PROPERTIES: dict[tuple[bytes, float], tuple[float, float, tuple[float, float]]] = {}
+
+
+def _mass_properties(vertices: FloatArray, mass: float) -> tuple[float, float,
+                                                                 tuple[float, float]]:
+    """Mass [kg], moment [kg m^2] and centre of mass [m] of the outline's convex pieces at the
+    density ``mass / area``, as Chipmunk accumulates them from the shapes (the same numbers as a
+    body carrying the shapes); kept for the outlines seen, as most envs reuse one."""
+    key = (np.asarray(vertices, float).tobytes(), float(mass))
+    found = _MASS_PROPERTIES.get(key)
+    if found is not None:
+        return found
+    space, body = pymunk.Space(), pymunk.Body()
     closed = [tuple(v) for v in vertices] + [tuple(vertices[0])]
     pieces = convex_decomposition(closed, 1e-9 * float(np.ptp(vertices, axis=0).max()))
     shapes = [pymunk.Poly(body, [tuple(p) for p in piece]) for piece in pieces]
     for shape in shapes:
         shape.density = mass / polygon_area(vertices)  # [kg/m^2]
-        shape.filter = pymunk.ShapeFilter(categories=0, mask=0)  # nothing to collide with
     space.add(body, *shapes)
     if not math.isclose(body.mass, mass, rel_tol=1e-6):
         raise ValueError(f"vertices: the convex pieces lost area ({body.mass:.4f} of {mass} kg)")
-    return body
+    found = (body.mass, body.moment, tuple(body.center_of_gravity))
+    if len(_MASS_PROPERTIES) >= 64:  # random outlines: keep the cache small
+        _MASS_PROPERTIES.clear()
+    _MASS_PROPERTIES[key] = found
+    return found
