@@ -9,7 +9,8 @@ raise ``RuntimeError`` on a build that does not match:
 * reading and writing every body's state in one call each way (``pymunk.batch`` with its structs
   built once and numpy arrays as buffers; its Python wrappers cost more than the Chipmunk calls);
 * the accumulated impulse vector ``jAcc`` of a joint (pymunk exposes only its length), read from
-  the Chipmunk 7 constraint structs through cffi.
+  the Chipmunk 7 constraint structs through cffi, one joint at a time or many joints in one copy
+  (:func:`impulse_buffers`, :func:`read_impulses`).
 """
 
 from __future__ import annotations
@@ -132,3 +133,24 @@ def impulse_pointers(joints: Sequence[pymunk.Constraint]) -> list[ffi.CData]:
         offset = _GROOVE_JACC if groove else _PIVOT_JACC
         pointers.append(ffi.cast("double *", joint._constraint) + offset)
     return pointers
+
+
+def impulse_buffers(joints: Sequence[pymunk.Constraint], check: bool = True) -> list[ffi.buffer]:
+    """The 16 bytes of each joint's ``jAcc`` (x, y [N s]), for :func:`read_impulses`.
+
+    Args:
+        joints: pivot or groove joints.
+        check: probe each joint's struct as :func:`impulse_pointers` does (``False``: joints
+            built like ones already checked).
+    """
+    if check:
+        return [ffi.buffer(pointer, 16) for pointer in impulse_pointers(joints)]
+    return [ffi.buffer(ffi.cast("double *", joint._constraint)
+                       + (_GROOVE_JACC if isinstance(joint, pymunk.GrooveJoint) else _PIVOT_JACC),
+                       16) for joint in joints]
+
+
+def read_impulses(buffers: Sequence[ffi.buffer]) -> FloatArray:
+    """``(M, 2)`` impulse vectors of the joints behind ``buffers`` (:func:`impulse_buffers`), in
+    one copy (a join of the buffers costs a fraction of indexing M pointers)."""
+    return np.frombuffer(b"".join(buffers), dtype=np.float64).reshape(-1, 2)

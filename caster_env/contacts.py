@@ -1,17 +1,26 @@
-"""The world's wheel-ground contacts, once per control step, on Python floats (no pymunk).
+"""The world's wheel-ground contacts, once per control step (no pymunk).
 
 :class:`~caster_env.physics.CasterWorld` keeps the bodies; this is the arithmetic between its
-batch reads and writes, a few numbers per wheel (numpy's call overhead would cost more than the
-arithmetic). Wheels are ordered (L, R) per caster; vectors are world-frame ``(x, y)`` tuples.
-A link row is the link body's batch row ``(psi, x, y, vx, vy, psi_dot)``: angle [rad], origin
-(the steering axis) [m], velocity of its mass centre (the axle centre) [m/s], angular velocity
-[rad/s]. ``s``, ``d``, ``r``: caster offset, half track and wheel radius [m].
+batch reads and writes, a few numbers per wheel, on Python floats (numpy's call overhead would
+cost more than the arithmetic). :class:`~caster_env.physics.CasterWorlds` steps many worlds at
+once with the numpy functions at the end (``*_batch``): the same formulas by the same operations
+in the same order, so they give the same bits as the float functions world by world
+(``tests/caster_env/test_vector_physics.py``).
+
+Wheels are ordered (L, R) per caster; vectors are world-frame ``(x, y)`` tuples. A link row is
+the link body's batch row ``(psi, x, y, vx, vy, psi_dot)``: angle [rad], origin (the steering
+axis) [m], velocity of its mass centre (the axle centre) [m/s], angular velocity [rad/s]. ``s``,
+``d``, ``r``: caster offset, half track and wheel radius [m].
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
+import numpy as np
+
+from estimation.kinematics import FloatArray
 
 Vec = tuple[float, float]
 Link = Sequence[float]
@@ -145,3 +154,61 @@ def motor_power(directions: Sequence[Vec], forces: Sequence[Vec], omega: Sequenc
     """``sum |tau omega|`` [W] with the wheel torque ``tau = r F.e`` [N m]."""
     return sum(abs(r * (fx * directions[k // 2][0] + fy * directions[k // 2][1]) * omega_k)
                for k, ((fx, fy), omega_k) in enumerate(zip(forces, omega, strict=True)))
+
+
+# ---- K worlds at once ----------------------------------------------------------------------
+# Arrays lead with the world axis K. Sums over wheels run over a non-innermost axis, which numpy
+# adds in order (as the float functions do), where a sum over the innermost axis would pair.
+
+
+def driven_ground_batch(links: FloatArray, command: FloatArray, forces: FloatArray,
+                        creep_rate: FloatArray, max_speed: float | FloatArray, r: float,
+                        span: float) -> tuple[FloatArray, FloatArray]:
+    """:func:`driven_ground` of K worlds: ``links (K, N, 6)``, ``command (K, 2N)`` [rad/s],
+    ``forces (K, 2N, 2)`` [N], ``creep_rate (K, 2N)`` [m/(s N)], ``max_speed`` [rad/s] (or
+    ``(K, 1)``); returns the ground rows
+    ``(K, 2N, 6)`` and the clipped wheel rates ``(K, 2N)`` [rad/s]."""
+    half = 0.5 * span
+    psi_dot = np.repeat(links[..., 5], 2, axis=-1)
+    psi_mid = np.repeat(links[..., 0], 2, axis=-1) + half * psi_dot
+    c, s = np.cos(psi_mid), np.sin(psi_mid)
+    omega = np.clip(command, -max_speed, max_speed)
+    roll = r * omega
+    turn = roll * psi_dot  # [m/s^2]
+    w_g = np.sqrt(np.abs(turn))
+    angle = psi_mid - half * w_g
+    rows = np.zeros(command.shape + (6,))
+    rows[..., 0] = np.where(turn < 0, angle + math.pi, angle)
+    speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
+    rows[..., 3] = speed * c - forces[..., 0] * creep_rate
+    rows[..., 4] = speed * s - forces[..., 1] * creep_rate
+    rows[..., 5] = w_g
+    return rows, omega
+
+
+def slips_batch(links: FloatArray, omega: FloatArray, r: float, d: float) -> FloatArray:
+    """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s]."""
+    psi, vx, vy = links[..., 0], links[..., 3], links[..., 4]
+    c, s = np.cos(psi), np.sin(psi)
+    turn = d * links[..., 5]
+    roll_l, roll_r = r * omega[..., 0::2], r * omega[..., 1::2]
+    lx, ly = vx + turn * c - roll_l * c, vy + turn * s - roll_l * s
+    rx, ry = vx - turn * c - roll_r * c, vy - turn * s - roll_r * s
+    return np.stack([np.sqrt(lx * lx + ly * ly), np.sqrt(rx * rx + ry * ry)], axis=-1)
+
+
+def internal_force_batch(forces: FloatArray) -> FloatArray:
+    """:func:`internal_force` of K worlds: ``forces (K, 2N, 2)`` [N]; ``(K,)`` [N]."""
+    fx, fy = forces[..., 0], forces[..., 1]
+    total = np.sqrt(fx * fx + fy * fy).T.copy().sum(axis=0)  # wheel-major: added in order
+    summed = forces.sum(axis=1)
+    return total - np.sqrt(summed[:, 0] * summed[:, 0] + summed[:, 1] * summed[:, 1])
+
+
+def motor_power_batch(links: FloatArray, forces: FloatArray, omega: FloatArray,
+                      r: float) -> FloatArray:
+    """:func:`motor_power` of K worlds: ``links (K, N, 6)``, ``forces (K, 2N, 2)``, ``omega
+    (K, 2N)``; ``(K,)`` [W]."""
+    psi = np.repeat(links[..., 0], 2, axis=-1)
+    tangential = forces[..., 0] * np.cos(psi) + forces[..., 1] * np.sin(psi)  # [N]
+    return np.abs(r * tangential * omega).T.copy().sum(axis=0)

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -63,13 +64,20 @@ from numpy.typing import ArrayLike
 from pymunk.autogeometry import convex_decomposition
 
 from caster_env import contacts
-from caster_env.chipmunk import BodyBatch, check_body_order, impulse_pointers, space_stepper
+from caster_env.chipmunk import (
+    BodyBatch,
+    check_body_order,
+    impulse_buffers,
+    impulse_pointers,
+    read_impulses,
+    space_stepper,
+)
 from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
-from estimation.kinematics import FloatArray, wrap_angle_float
+from estimation.kinematics import FloatArray, wrap_angle, wrap_angle_float
 
-__all__ = ["MAX_CASTERS", "CasterWorld", "WorldSpec", "wheel_loads"]
+__all__ = ["MAX_CASTERS", "CasterWorld", "CasterWorlds", "WorldSpec", "wheel_loads"]
 
 CREEP_GAIN = 0.5  # largest loop gain of the once-per-step creep feedback
 SLIDING = 0.999  # a wheel whose force reaches this fraction of its limit is sliding
@@ -326,6 +334,236 @@ class CasterWorld:
     def object_moment(self) -> float:
         """The object's moment of inertia about its centre of mass [kg m^2]."""
         return float(self._body.moment)
+
+
+class CasterWorlds:
+    """K driven worlds of N casters each, in one pymunk Space, stepped together.
+
+    The vector env's physics (:class:`caster_env.vector.ActiveCasterVectorEnv`): world ``k``
+    behaves exactly as ``CasterWorld(specs[k])`` would, bit for bit, because worlds sharing a
+    space touch no common body and Chipmunk solves each world's constraints in the order they
+    were added (:func:`_add_world`; :meth:`replace` keeps that order). Per control step every
+    ground body is written and every body read in one ``pymunk.batch`` call each way, the
+    contact arithmetic runs in numpy over all wheels (:mod:`caster_env.contacts`, ``*_batch``)
+    and Chipmunk steps the space once per substep.
+
+    State (arrays with a leading world axis, SI units, angles [rad]): :attr:`time`, :attr:`pose`,
+    :attr:`twist`, :attr:`joint_angles`, :attr:`slip`, :attr:`wheel_forces`,
+    :attr:`internal_force`, :attr:`motor_power`, :attr:`pivot_points`; constants per world
+    :attr:`wheel_loads`, :attr:`traction_limit`.
+
+    Args:
+        specs: one driven world each, all with the same number of casters, physics step,
+            solver iterations and pivot friction (on or off).
+    """
+
+    def __init__(self, specs: Sequence[WorldSpec]) -> None:
+        if not specs:
+            raise ValueError("specs must hold at least one world")
+        first = specs[0]
+        self.n_worlds, self.n_casters = k, n = len(specs), first.n_casters
+        self._shape = (first.n_casters, first.physics_dt, first.solver_iterations,
+                       first.pivot_friction > 0)
+        self._r, self._s, self._d = (first.geometry.wheel_radius, first.geometry.offset,
+                                     first.geometry.half_track)
+        self._rows = 1 + 3 * n  # bodies per world: object, links, ground bodies
+        self._space = space = pymunk.Space()
+        space.iterations = int(first.solver_iterations)
+        self.specs: list[WorldSpec] = [first] * k
+        self._parts: list[_WorldParts] = []
+        self._impulses: list[list] = []
+        self.wheel_loads = np.zeros((k, n, 2))  # [N]
+        self.traction_limit = np.zeros((k, n, 2))  # [N]
+        self._max_wheel_speed = np.zeros((k, 1))  # [rad/s]
+        self._cog = np.zeros((k, 2))  # [m] object frame
+        for world, spec in enumerate(specs):
+            self._check(spec)
+            self._install(world, spec, None)
+        self._block = np.arange(k)  # world k's bodies are rows block[k] * rows ... + rows - 1
+        check_body_order(space, [b for parts in self._parts for b in parts.bodies])
+        space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
+        self._step_space = space_stepper(space)
+        self._batch = BodyBatch(space, k * self._rows)
+        self._put = self._batch.put.reshape(k, self._rows, 6)
+        self._got = self._batch.read().reshape(k, self._rows, 6)  # view, refreshed by reads
+        self.time = np.zeros(k)  # [s]
+        self._wheel_angle = np.zeros((k, 2 * n))  # [rad], accumulated, (L, R) per caster
+        self._omega = np.zeros((k, 2 * n))  # [rad/s]
+        self._forces = np.zeros((k, 2 * n, 2))  # [N] on the wheels, last substep
+        self._creep_rates: dict[int, FloatArray] = {}
+        self._impulse_buffers = [b for world in self._impulses for b in world]
+        self._read_state()
+
+    def _check(self, spec: WorldSpec) -> None:
+        if spec.passive:
+            raise ValueError("CasterWorlds steps driven worlds only (passive=False)")
+        shape = (spec.n_casters, spec.physics_dt, spec.solver_iterations, spec.pivot_friction > 0)
+        if shape != self._shape or (spec.geometry.wheel_radius, spec.geometry.offset,
+                                    spec.geometry.half_track) != (self._r, self._s, self._d):
+            raise ValueError("every world of a CasterWorlds needs the same number of casters, "
+                             "caster geometry, physics_dt, solver_iterations and pivot friction")
+
+    def _install(self, world: int, spec: WorldSpec, loads: FloatArray | None) -> None:
+        """Add world ``world``'s bodies and constraints at the end of the space."""
+        loads = wheel_loads(spec) if loads is None else loads
+        limit = np.minimum(spec.mu * loads, spec.max_wheel_torque / self._r)
+        parts = _add_world(self._space, spec, limit, loads)
+        impulses = impulse_buffers(parts.joints, check=not self._parts)  # all built alike
+        if world == len(self._parts):
+            self._parts.append(parts)
+            self._impulses.append(impulses)
+        else:
+            self._parts[world] = parts
+            self._impulses[world] = impulses
+        self.specs[world] = spec
+        self.wheel_loads[world], self.traction_limit[world] = loads, limit
+        self._max_wheel_speed[world] = spec.max_wheel_speed
+        self._cog[world] = parts.bodies[0].center_of_gravity
+
+    def replace(self, worlds: Sequence[int], specs: Sequence[WorldSpec],
+                loads: Sequence[FloatArray | None] | None = None) -> None:
+        """Start new worlds in the slots ``worlds`` (a new episode each), at time 0.
+
+        A world's bodies and constraints are removed last to first: Chipmunk fills each hole
+        with the last entry of its array, so the last world in the space moves into the slot,
+        in its order, and the new world goes to the end.
+
+        Args:
+            worlds: the slots.
+            specs: their new worlds, shaped as the others.
+            loads: their :func:`wheel_loads`, if already computed (``None``: computed here).
+        """
+        loads = [None] * len(specs) if loads is None else loads
+        for world, spec, load in zip(worlds, specs, loads, strict=True):
+            self._check(spec)
+            old = self._parts[world]
+            self._space.remove(*reversed(old.constraints))
+            self._space.remove(*reversed(old.bodies))
+            slot = self._block[world]
+            last = int(np.flatnonzero(self._block == self.n_worlds - 1)[0])
+            self._block[last], self._block[world] = slot, self.n_worlds - 1
+            self._install(world, spec, load)
+        worlds = list(worlds)
+        if worlds:
+            self.time[worlds] = 0.0
+            self._wheel_angle[worlds] = self._omega[worlds] = self._forces[worlds] = 0.0
+            self._creep_rates.clear()
+            self._impulse_buffers = [b for world in self._impulses for b in world]
+            self._space.step(0.0)
+            self._batch.read()
+            self._read_state()
+
+    def step(self, wheel_rate_commands: ArrayLike | None, n_substeps: int) -> None:
+        """Advance every world by ``n_substeps * physics_dt``.
+
+        Args:
+            wheel_rate_commands: ``(K, N, 2)`` commanded ``(theta_L_dot, theta_R_dot)`` per
+                world [rad/s], clipped to each world's ``max_wheel_speed``; ``None`` holds the
+                wheels still.
+            n_substeps: number of physics substeps, >= 1.
+        """
+        if not is_count(n_substeps):
+            raise ValueError(f"n_substeps must be an integer >= 1, got {n_substeps!r}")
+        k, n = self.n_worlds, self.n_casters
+        if wheel_rate_commands is None:
+            command = np.zeros((k, 2 * n))
+        else:
+            command = np.asarray(wheel_rate_commands, dtype=float)
+            if command.shape != (k, n, 2):
+                raise ValueError(f"wheel_rate_commands must have shape {(k, n, 2)}, "
+                                 f"got {command.shape}")
+            if not np.isfinite(command).all():
+                raise ValueError("wheel_rate_commands must be finite")
+            command = command.reshape(k, 2 * n)
+        dt = self.specs[0].physics_dt
+        span = n_substeps * dt  # [s]
+        rows, self._omega = contacts.driven_ground_batch(
+            self._state[:, 1:1 + n], command, self._forces, self._creep_rate(n_substeps),
+            self._max_wheel_speed, self._r, span)
+        self._put[:, :1 + n] = self._got[:, :1 + n]  # object and links written back unchanged
+        self._put[self._block, 1 + n:] = rows
+        self._batch.write()
+        step_space = self._step_space
+        for _ in range(n_substeps):
+            step_space(dt)
+        self.time += span
+        self._wheel_angle += span * self._omega
+        self._batch.read()
+        self._forces = -read_impulses(self._impulse_buffers).reshape(k, 2 * n, 2) / dt
+        self._read_state()
+
+    def _creep_rate(self, n_substeps: int) -> FloatArray:
+        """:meth:`CasterWorld._creep_rate` of every world, ``(K, 2N)``."""
+        rate = self._creep_rates.get(n_substeps)
+        if rate is None:
+            first = self.specs[0]
+            stiff = (first.solver_iterations * n_substeps * np.array(
+                [spec.link_mass for spec in self.specs]) / (CREEP_GAIN * first.physics_dt))
+            creep = np.array([spec.creep for spec in self.specs])
+            rate = (1.0 / np.maximum(creep[:, None, None] * self.wheel_loads,
+                                     stiff[:, None, None])).reshape(self.n_worlds, -1)
+            self._creep_rates[n_substeps] = rate
+        return rate
+
+    def _read_state(self) -> None:
+        """The last batch read in world order; the slips, once per step."""
+        self._state = self._got[self._block]  # (K, rows, 6), object, links, ground bodies
+        links = self._state[:, 1:1 + self.n_casters]
+        self._slip = contacts.slips_batch(links, self._omega, self._r, self._d)
+
+    # ----------------------------------------------------------------------- accessors
+    @property
+    def pose(self) -> FloatArray:
+        """``(K, 3)`` world poses ``(x, y, Phi)`` of the object frames, Phi wrapped."""
+        out = self._state[:, 0, :3][:, [1, 2, 0]]
+        out[:, 2] = wrap_angle(out[:, 2])
+        return out
+
+    @property
+    def twist(self) -> FloatArray:
+        """``(K, 3)`` object-frame twists ``(vx, vy, w)`` of the object frames' origins."""
+        angle, vx, vy, w = (self._state[:, 0, j] for j in (0, 3, 4, 5))
+        c, s = np.cos(angle), np.sin(angle)
+        gx, gy = self._cog[:, 0], self._cog[:, 1]
+        ox, oy = -(c * gx - s * gy), -(s * gx + c * gy)
+        vx, vy = vx - w * oy, vy + w * ox
+        return np.stack([c * vx + s * vy, -s * vx + c * vy, w], axis=-1)
+
+    @property
+    def joint_angles(self) -> FloatArray:
+        """``(K, N, 3)`` TRUE ``(theta_L, theta_R, phi)`` [rad]; wheels accumulated, phi
+        wrapped."""
+        out = np.empty((self.n_worlds, self.n_casters, 3))
+        out[..., 0], out[..., 1] = self._wheel_angle[:, 0::2], self._wheel_angle[:, 1::2]
+        heading = self._state[:, 0, 0]
+        out[..., 2] = wrap_angle(self._state[:, 1:1 + self.n_casters, 0] - heading[:, None])
+        return out
+
+    @property
+    def slip(self) -> FloatArray:
+        """``(K, N, 2)`` slip speed of each wheel contact [m/s]."""
+        return self._slip.copy()
+
+    @property
+    def wheel_forces(self) -> FloatArray:
+        """``(K, N, 2, 2)`` ground force on each wheel, world frame [N] (last substep)."""
+        return self._forces.reshape(self.n_worlds, self.n_casters, 2, 2).copy()
+
+    @property
+    def internal_force(self) -> FloatArray:
+        """``(K,)`` how much the wheels fight each other [N]."""
+        return contacts.internal_force_batch(self._forces)
+
+    @property
+    def motor_power(self) -> FloatArray:
+        """``(K,)`` mechanical power of the wheel motors [W]."""
+        return contacts.motor_power_batch(self._state[:, 1:1 + self.n_casters], self._forces,
+                                          self._omega, self._r)
+
+    @property
+    def pivot_points(self) -> FloatArray:
+        """``(K, N, 2)`` world positions of the steering axes [m]."""
+        return self._state[:, 1:1 + self.n_casters, 1:3].copy()
 
 
 class _WorldParts(NamedTuple):
