@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any, SupportsFloat
+from typing import Any, NamedTuple, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from caster_env.config import EnvConfig
+from caster_env.config import FIXED_ESTIMATORS, EnvConfig
 from caster_env.physics import CasterWorld, WorldSpec, wheel_loads
 from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, is_success, pose_error, reward_terms, total_reward
@@ -24,6 +24,10 @@ from estimation.simulate import displaced_positions
 
 RESET_OPTIONS = ("goal", "true_positions", "initial_pose", "initial_phi")
 """Per-episode overrides accepted by :meth:`ActiveCasterEnv.reset` (``options=...``)."""
+
+REPLAY_LIMIT = 100_000
+"""Actions of an episode kept for pickling it (33 min at 50 Hz); a longer episode is not
+replayable, and pickling it mid-episode raises ``ValueError``."""
 
 _PLACEMENT_TRIES = 100  # uniform placements drawn before giving up on a crowded layout
 
@@ -115,17 +119,24 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``reward_terms``,
     ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived this step),
     ``time`` [s]. Everything else the world knows (true twist, wheel forces, motor power) is on
-    :attr:`world`, read only when asked for, so the step stays lean.
+    :attr:`world`, read only when asked for, so the step stays lean. The arrays a step computes
+    anew are handed out as they are, read-only (the env never changes them afterwards), and the
+    episode's constants as copies; ``gym.make(..., copy_info=True)`` gives writable copies of
+    all.
 
     ## Arguments
 
-    ``gym.make("ActiveCaster-v0", config={...}, render_mode=None | "human" | "rgb_array")``;
-    ``config`` is a dict of :class:`~caster_env.config.EnvConfig` fields or an ``EnvConfig``.
+    ``gym.make("ActiveCaster-v0", config={...}, render_mode=None | "human" | "rgb_array",
+    copy_info=False)``; ``config`` is a dict of :class:`~caster_env.config.EnvConfig` fields or
+    an ``EnvConfig``. ``gym.make_vec("ActiveCaster-v0", num_envs=K, config={...})`` builds K of
+    them stepped together (:class:`caster_env.vector.ActiveCasterVectorEnv`): env ``i`` of it
+    reset with ``seed=s`` runs the episodes of this env reset with ``seed=s + i``.
     Pickling (and ``copy.deepcopy``) keeps the episode: the unpickled env rebuilds it from the
     random state at its reset, its options and the actions applied since, which the
     deterministic physics replays exactly (so it costs as much as the steps so far; the pygame
     window is not kept, rendering restarts on the next ``render``). The world itself cannot be
-    restored mid-episode any other way.
+    restored mid-episode any other way. The actions are kept for :data:`REPLAY_LIMIT` steps of an
+    episode: a longer one (no time limit) cannot be pickled before its next reset.
 
     ## Version History
 
@@ -135,33 +146,36 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
     def __init__(
-        self, config: EnvConfig | Mapping[str, Any] | None = None, render_mode: str | None = None
+        self, config: EnvConfig | Mapping[str, Any] | None = None, render_mode: str | None = None,
+        copy_info: bool = False,
     ) -> None:
         self.config = cfg = EnvConfig.from_mapping(config)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None, human or rgb_array, got {render_mode!r}")
-        self.render_mode = render_mode
+        if not isinstance(copy_info, bool):
+            raise ValueError(f"copy_info must be True or False, got {copy_info!r}")
+        self.render_mode, self.copy_info = render_mode, copy_info
         self.metadata = {**type(self).metadata, "render_fps": cfg.control_rate}
         self._geometry = cfg.geometry
         self._noise = cfg.noise_model
         self._weights = cfg.reward_weights
         self._vertices = cfg.outline(None) if cfg.fixed_outline else None
         self._nominal = cfg.nominal_for(self._vertices) if self._vertices is not None else None
-        n, a = cfg.n_casters, cfg.action_size
+        a = cfg.action_size
         self.action_space = spaces.Box(-1.0, 1.0, (a,), np.float32)
-        low, high = self._observation_bounds()
+        low, high = observation_bounds(cfg, self._vertices)
         self.observation_space = spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
         )
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._action = np.zeros(a)  # last applied (clipped) action
-        self._commands = np.zeros((n, 2))  # wheel-rate commands [rad/s]
+        self._action_floats = [0.0] * a
         self._twist_scale = np.array([cfg.max_speed, cfg.max_speed, cfg.max_yaw_rate])
         # per-step constants (config properties compute on every call)
         self._n_substeps, self._control_dt = cfg.n_substeps, cfg.control_dt
         self._steering_offset = self._noise.steering_offset  # [rad]
         self._world: CasterWorld | None = None
-        self._replay: tuple[dict[str, Any], dict[str, Any], list[FloatArray]] | None = None
+        self._replay: _Replay | None = None
         self._renderer: Any = None
 
     # ---- episode -------------------------------------------------------------------------
@@ -172,52 +186,24 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         """Start an episode: draw its parameters (see the class docstring), build the world."""
         super().reset(seed=seed)
         self._world = None  # a failed reset leaves no episode behind
-        opts = dict(options or {})
-        unknown = sorted(set(opts) - set(RESET_OPTIONS))
-        if unknown:
-            allowed = ", ".join(RESET_OPTIONS)
-            raise ValueError(f"unknown reset option {unknown[0]!r}; allowed: {allowed}")
-        replay = (self.np_random.bit_generator.state, opts, [])
+        opts = check_reset_options(options)
+        replay = _Replay(self.np_random.bit_generator.state, opts, self.action_space.shape[0])
         self._begin(opts)
         self._replay = replay
-        info = self._info(dict.fromkeys(self._weights, 0.0), self._pose, self._world.slip, False)
+        info = self._info(dict.fromkeys(self._weights, 0.0), False)
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
 
     def _begin(self, opts: dict[str, Any]) -> None:
         """Draw the episode's parameters, build its world, sensors and estimator, sense once."""
-        cfg, rng, n = self.config, self.np_random, self.config.n_casters
-        vertices = self._vertices if self._vertices is not None else cfg.outline(rng)
-        nominal = self._nominal if self._nominal is not None else cfg.nominal_for(vertices)
-        true = self._draw_true_positions(vertices, nominal)
-        start = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)])
-        phi = rng.uniform(-math.pi, math.pi, n)
-        distance, direction = rng.uniform(*cfg.goal_distance), rng.uniform(-math.pi, math.pi)
-        turn = rng.uniform(*cfg.goal_turn)
-        pose_noise = rng.normal(size=3) * self._noise.pose_covariance.diagonal() ** 0.5
-        if "true_positions" in opts:
-            true = validate_casters(vertices, _array(opts, "true_positions", (n, 2)),
-                                    self._geometry, name="true caster")
-        if "initial_pose" in opts:
-            start = _array(opts, "initial_pose", (3,))
-        if "initial_phi" in opts:
-            phi = _array(opts, "initial_phi", (n,))
-        goal = start + [distance * math.cos(direction), distance * math.sin(direction), turn]
-        if "goal" in opts:
-            goal = _array(opts, "goal", (3,))
-            if math.hypot(*(goal[:2] - start[:2])) >= cfg.arena_radius:
-                raise ValueError(f"reset option goal must lie within arena_radius = "
-                                 f"{cfg.arena_radius} m of the start, got {goal.tolist()}")
-        self._vertices_now, self._nominal_now, self._true = vertices, nominal, true
-        self._start, self._goal = start, goal
-        self._start_floats, self._goal_floats = start.tolist(), goal.tolist()
-        self._world = CasterWorld(WorldSpec(
-            vertices=vertices, caster_positions=true, geometry=self._geometry, mass=cfg.mass,
-            link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
-            max_wheel_speed=cfg.max_wheel_speed, max_wheel_torque=cfg.max_wheel_torque,
-            physics_dt=cfg.physics_dt, initial_pose=tuple(start), initial_phi=phi,
-        ))
+        cfg, rng = self.config, self.np_random
+        episode = draw_episode(cfg, rng, self._vertices, self._nominal, opts)
+        self._vertices_now, self._nominal_now, self._true = (
+            episode.vertices, episode.nominal, episode.true_positions)
+        self._start, self._goal = episode.start, episode.goal
+        self._start_floats, self._goal_floats = episode.start.tolist(), episode.goal.tolist()
+        self._world = CasterWorld(episode.spec, loads=episode.loads)
         self._encoders = Encoders(cfg.counts_per_rev)
         self._pose_sensor = PoseSensor(
             rate=cfg.pose_rate, position_std=cfg.pose_position_std,
@@ -225,9 +211,11 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             dropout_probability=cfg.pose_dropout, outlier_probability=cfg.pose_outlier,
             outlier_scale=cfg.pose_outlier_scale, rng=rng,
         )
-        self._estimator = self._make_estimator(nominal, true, start + pose_noise)
+        self._estimator = make_env_estimator(cfg, episode.nominal, episode.true_positions,
+                                             episode.estimate_start)
         self._action[:] = 0.0
-        self._commands[:] = 0.0
+        self._action_floats = [0.0] * self._action.size
+        self._commands = np.zeros((cfg.n_casters, 2))  # wheel-rate commands [rad/s]
         self._sense()
         self._error = pose_error(self._pose_floats, self._goal_floats, cfg.heading_scale)
 
@@ -240,19 +228,20 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("call reset() before step()")
         cfg = self.config
         self._set_action(action)
-        self._replay[2].append(self._action.copy())
+        self._replay.record(self._action)
         world.step(self._wheel_commands(), self._n_substeps)
         self._sense()
-        pose, slip = self._pose_floats, world.slip
+        pose = self._pose_floats
         error = pose_error(pose, self._goal_floats, cfg.heading_scale)
         success = is_success(pose, self._goal_floats, cfg.success_distance, cfg.success_angle)
         x0, y0, _ = self._start_floats
         left = math.hypot(pose[0] - x0, pose[1] - y0) > cfg.arena_radius
-        outcome = StepOutcome(self._error, error, self._action, slip, success, left)
+        outcome = StepOutcome(self._error, error, self._action_floats, world.slip_floats(),
+                              success, left)
         self._error = error
         terms = reward_terms(outcome)
         reward = total_reward(terms, self._weights)
-        info = self._info(terms, self._pose, slip, success)
+        info = self._info(terms, success)
         if self.render_mode == "human":
             self.render()
         return self._observation(), reward, success or left, False, info
@@ -274,19 +263,20 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         if not all_finite(flat):
             bad = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ValueError(f"action has a non-finite value {a[bad]} at index {bad}")
-        self._action[:] = [-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in flat]  # clip
+        self._action_floats = [-1.0 if v < -1.0 else (1.0 if v > 1.0 else v) for v in flat]
+        self._action = np.array(self._action_floats)  # clipped
 
     def _wheel_commands(self) -> FloatArray:
-        """Wheel-rate commands ``(N, 2)`` [rad/s] for the current action."""
+        """Wheel-rate commands ``(N, 2)`` [rad/s] for the current action (a new array)."""
         limit = self.config.max_wheel_speed
         if self.config.action_mode == "wheels":
-            np.multiply(self._action.reshape(-1, 2), limit, out=self._commands)
+            self._commands = self._action.reshape(-1, 2) * limit
             return self._commands
         twist = self._action * self._twist_scale
         jinv = stacked_inverse_jacobian(self._geometry, self._est_positions, self._phi)
         rates = (jinv @ twist).reshape(-1, 3)[:, :2]
         peak = float(np.abs(rates).max())
-        self._commands[:] = rates if peak <= limit else rates * (limit / peak)
+        self._commands = rates if peak <= limit else rates * (limit / peak)
         return self._commands
 
     def _sense(self) -> None:
@@ -319,81 +309,43 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             values += (math.sin(phi), math.cos(phi))
         values += self._est_positions.ravel().tolist()
         values += self._est_std.ravel().tolist()
-        values += self._action.tolist()
+        values += self._action_floats
         obs = np.array(values, np.float32)
         return np.minimum(np.maximum(obs, self._obs_low, out=obs), self._obs_high, out=obs)
 
-    def _info(
-        self, terms: dict[str, float], pose: FloatArray, slip: FloatArray, success: bool
-    ) -> dict[str, Any]:
-        """The step's info; every array is a fresh copy (the caller may keep or change it)."""
+    def _info(self, terms: dict[str, float], success: bool) -> dict[str, Any]:
+        """The step's info: arrays the env never changes afterwards, read-only, or writable
+        copies with ``copy_info``."""
         world = self._world
-        return {
-            "true_positions": self._true.copy(),
-            "nominal_positions": self._nominal_now.copy(),
-            "estimated_positions": self._est_positions.copy(),
-            "position_std": self._est_std.copy(),
-            "pose": pose.copy(),
-            "estimated_pose": self._est_pose.copy(),
-            "estimated_twist": self._est_twist.copy(),
-            "goal": self._goal.copy(),
+        info = {
+            "true_positions": self._true,
+            "nominal_positions": self._nominal_now,
+            "estimated_positions": self._est_positions,
+            "position_std": self._est_std,
+            "pose": self._pose,
+            "estimated_pose": self._est_pose,
+            "estimated_twist": self._est_twist,
+            "goal": self._goal,
             "is_success": success,
-            "slip": slip.copy(),
-            "internal_force": float(world.internal_force),
+            "slip": world.slip,
+            "internal_force": world.internal_force,
             "reward_terms": terms,
-            "wheel_commands": self._commands.copy(),
+            "wheel_commands": self._commands,
             "pose_sample": self._pose_arrived,
-            "time": float(world.time),
+            "time": world.time,
         }
-
-    # ---- episode parameters ---------------------------------------------------------------
-
-    def _draw_true_positions(self, vertices: FloatArray, nominal: FloatArray) -> FloatArray:
-        cfg = self.config
-        if cfg.placement == "exact":
-            return nominal.copy()
-        if cfg.placement == "paper":
-            return cfg.paper_positions(nominal)
-        for _ in range(_PLACEMENT_TRIES):
-            true = displaced_positions(nominal, cfg.placement_error, self.np_random)
-            try:
-                validate_casters(vertices, true, self._geometry, name="true caster")
-                wheel_loads(WorldSpec(vertices, true, self._geometry, cfg.mass, cfg.link_mass))
-            except ValueError:  # a caster off the object, two overlapping, or the object tips
-                continue
-            return true
-        raise ValueError(f"placement_error = {cfg.placement_error} m: no valid true positions in "
-                         f"{_PLACEMENT_TRIES} draws (casters off the object, overlapping, or the "
-                         f"object tipping over)")
-
-    def _make_estimator(
-        self, nominal: FloatArray, true: FloatArray, initial_pose: FloatArray
-    ) -> CasterEstimator:
-        # the pose sensor's latency is part of its spec, like its noise: every estimator fuses a
-        # sample at the time it was captured and carries its pose to now (DelayedPose)
-        name, latency = self.config.estimator, self.config.pose_latency
-        if name in ("none", "oracle"):
-            fixed = nominal if name == "none" else true
-            return with_pose_latency(
-                FixedPositionFilter(self._geometry, fixed, self._noise, initial_pose), latency)
-        return make_estimator(name, self._geometry, nominal, self._noise, initial_pose,
-                              pose_latency=latency)
-
-    def _observation_bounds(self) -> tuple[FloatArray, FloatArray]:
-        cfg, n = self.config, self.config.n_casters
-        v = 2.0 * cfg.wheel_radius * cfg.max_wheel_speed  # [m/s] twice the wheel surface speed
-        if self._vertices is not None:
-            extent = float(np.hypot(*self._vertices.T).max())  # [m]
-        else:
-            extent = max(cfg.shape_size)  # twice a random outline's radius, centroid shift included
-        high = np.concatenate([
-            [2 * cfg.arena_radius] * 2, [1.0, 1.0], [v, v, v / cfg.link_length],
-            np.ones(2 * n), np.full(2 * n, extent + 1.0),
-            np.full(2 * n, 10 * cfg.prior_std), np.ones(cfg.action_size),
-        ])
-        low = -high
-        low[7 + 4 * n : 7 + 6 * n] = 0.0
-        return low, high
+        for key in _EPISODE_ARRAYS:  # else shared by the episode's steps
+            info[key] = info[key].copy()
+        if self.copy_info:
+            for key in (*_ENV_ARRAYS, *_ESTIMATES):
+                info[key] = info[key].copy()
+            return info
+        for key in _ENV_ARRAYS:
+            info[key].flags.writeable = False
+        for key in _ESTIMATES:  # the estimator may keep its arrays: hand out read-only views
+            view = info[key] = info[key].view()
+            view.flags.writeable = False
+        return info
 
     # ---- rendering, pickling --------------------------------------------------------------
 
@@ -428,13 +380,15 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
         """The config, the random state and the episode so far (its seed state, options and
         actions): enough to rebuild it exactly, as the physics is deterministic."""
         rng = None if self._np_random is None else self._np_random.bit_generator.state
-        episode = None if self._world is None else self._replay
-        return {"config": self.config, "render_mode": self.render_mode, "spec": self.spec,
+        episode = None if self._world is None else self._replay.state()
+        return {"config": self.config, "render_mode": self.render_mode,
+                "copy_info": self.copy_info, "spec": self.spec,
                 "seed": self._np_random_seed, "rng": rng, "episode": episode}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         """Rebuild the env and replay the pickled episode's actions (no rendering meanwhile)."""
-        self.__init__(state["config"], state["render_mode"])  # type: ignore[misc]
+        self.__init__(state["config"], state["render_mode"],  # type: ignore[misc]
+                      state.get("copy_info", False))
         self.spec, self._np_random_seed = state["spec"], state["seed"]
         if state["episode"] is None:
             if state["rng"] is not None:
@@ -442,7 +396,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             return
         rng_state, opts, actions = state["episode"]
         self._np_random = _generator(rng_state)
-        self._replay = (rng_state, opts, [])
+        self._replay = _Replay(rng_state, opts, self.action_space.shape[0])
         self._begin(opts)
         mode, self.render_mode = self.render_mode, None
         try:
@@ -450,6 +404,166 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
                 self.step(action)
         finally:
             self.render_mode = mode
+
+
+_ENV_ARRAYS = ("pose", "slip", "wheel_commands")  # new every step
+_ESTIMATES = ("estimated_positions", "position_std", "estimated_pose", "estimated_twist")
+_EPISODE_ARRAYS = ("true_positions", "nominal_positions", "goal")  # fixed for an episode
+
+
+class Episode(NamedTuple):
+    """One episode's parameters, drawn by :func:`draw_episode` (object frame, world frame)."""
+
+    vertices: FloatArray  # (M, 2) outline [m]
+    nominal: FloatArray  # (N, 2) nominal positions [m]
+    true_positions: FloatArray  # (N, 2) [m]
+    start: FloatArray  # (3,) start pose [m, m, rad]
+    goal: FloatArray  # (3,) goal pose
+    estimate_start: FloatArray  # (3,) the estimator's initial pose: start + a pose-sensor draw
+    spec: WorldSpec  # the world
+    loads: FloatArray  # (N, 2) its wheel loads [N]
+
+
+def draw_episode(config: EnvConfig, rng: np.random.Generator, vertices: FloatArray | None,
+                 nominal: FloatArray | None, options: Mapping[str, Any]) -> Episode:
+    """Draw an episode's parameters from ``rng`` in the order of :class:`ActiveCasterEnv`'s
+    starting state (an option overrides a value but its draws are still taken).
+
+    Args:
+        config: the env's settings.
+        rng: the env's random stream.
+        vertices: the outline when the config fixes one (``None``: drawn first).
+        nominal: its nominal positions (with ``vertices``).
+        options: :data:`RESET_OPTIONS` (checked by :func:`check_reset_options`).
+
+    Raises:
+        ValueError: an option that does not fit, or no valid placement of the casters.
+    """
+    cfg, n, geometry = config, config.n_casters, config.geometry
+    vertices = vertices if vertices is not None else cfg.outline(rng)
+    nominal = nominal if nominal is not None else cfg.nominal_for(vertices)
+    true, loads = _draw_true_positions(cfg, rng, vertices, nominal)
+    start = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)])
+    phi = rng.uniform(-math.pi, math.pi, n)
+    distance, direction = rng.uniform(*cfg.goal_distance), rng.uniform(-math.pi, math.pi)
+    turn = rng.uniform(*cfg.goal_turn)
+    pose_noise = rng.normal(size=3) * cfg.noise_model.pose_covariance.diagonal() ** 0.5
+    if "true_positions" in options:
+        true = validate_casters(vertices, _array(options, "true_positions", (n, 2)), geometry,
+                                name="true caster")
+        loads = None
+    if "initial_pose" in options:
+        start = _array(options, "initial_pose", (3,))
+    if "initial_phi" in options:
+        phi = _array(options, "initial_phi", (n,))
+    goal = start + [distance * math.cos(direction), distance * math.sin(direction), turn]
+    if "goal" in options:
+        goal = _array(options, "goal", (3,))
+        if math.hypot(*(goal[:2] - start[:2])) >= cfg.arena_radius:
+            raise ValueError(f"reset option goal must lie within arena_radius = "
+                             f"{cfg.arena_radius} m of the start, got {goal.tolist()}")
+    spec = WorldSpec(
+        vertices=vertices, caster_positions=true, geometry=geometry, mass=cfg.mass,
+        link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
+        max_wheel_speed=cfg.max_wheel_speed, max_wheel_torque=cfg.max_wheel_torque,
+        physics_dt=cfg.physics_dt, initial_pose=tuple(start), initial_phi=phi,
+    )
+    for array in (vertices, nominal, true, goal):
+        array.flags.writeable = False  # handed out in every info of the episode
+    return Episode(vertices, nominal, true, start, goal, start + pose_noise, spec,
+                   wheel_loads(spec) if loads is None else loads)
+
+
+def _draw_true_positions(config: EnvConfig, rng: np.random.Generator, vertices: FloatArray,
+                         nominal: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+    """The true positions of the config's placement and, for a uniform draw, their wheel loads
+    (computed to check the draw)."""
+    cfg, geometry = config, config.geometry
+    if cfg.placement == "exact":
+        return nominal.copy(), None
+    if cfg.placement == "paper":
+        return cfg.paper_positions(nominal), None
+    for _ in range(_PLACEMENT_TRIES):
+        true = displaced_positions(nominal, cfg.placement_error, rng)
+        try:
+            validate_casters(vertices, true, geometry, name="true caster")
+            loads = wheel_loads(WorldSpec(vertices, true, geometry, cfg.mass, cfg.link_mass))
+        except ValueError:  # a caster off the object, two overlapping, or the object tips
+            continue
+        return true, loads
+    raise ValueError(f"placement_error = {cfg.placement_error} m: no valid true positions in "
+                     f"{_PLACEMENT_TRIES} draws (casters off the object, overlapping, or the "
+                     f"object tipping over)")
+
+
+def check_reset_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The reset options as a dict, ``ValueError`` naming an unknown one."""
+    opts = dict(options or {})
+    unknown = sorted(set(opts) - set(RESET_OPTIONS))
+    if unknown:
+        allowed = ", ".join(RESET_OPTIONS)
+        raise ValueError(f"unknown reset option {unknown[0]!r}; allowed: {allowed}")
+    return opts
+
+
+def make_env_estimator(config: EnvConfig, nominal: FloatArray, true: FloatArray,
+                       initial_pose: FloatArray) -> CasterEstimator:
+    """The config's estimator for one episode (``none`` and ``oracle`` hold the nominal or the
+    true positions and track the pose only)."""
+    # the pose sensor's latency is part of its spec, like its noise: every estimator fuses a
+    # sample at the time it was captured and carries its pose to now (DelayedPose)
+    name, latency, noise = config.estimator, config.pose_latency, config.noise_model
+    if name in FIXED_ESTIMATORS:
+        fixed = nominal if name == "none" else true
+        return with_pose_latency(
+            FixedPositionFilter(config.geometry, fixed, noise, initial_pose), latency)
+    return make_estimator(name, config.geometry, nominal, noise, initial_pose,
+                          pose_latency=latency)
+
+
+def observation_bounds(config: EnvConfig, vertices: FloatArray | None) -> tuple[FloatArray,
+                                                                                FloatArray]:
+    """``(low, high)`` of the observation (the class docstring's table); ``vertices`` the fixed
+    outline, ``None`` for random ones."""
+    cfg, n = config, config.n_casters
+    v = 2.0 * cfg.wheel_radius * cfg.max_wheel_speed  # [m/s] twice the wheel surface speed
+    if vertices is not None:
+        extent = float(np.hypot(*vertices.T).max())  # [m]
+    else:
+        extent = max(cfg.shape_size)  # twice a random outline's radius, centroid shift included
+    high = np.concatenate([
+        [2 * cfg.arena_radius] * 2, [1.0, 1.0], [v, v, v / cfg.link_length],
+        np.ones(2 * n), np.full(2 * n, extent + 1.0),
+        np.full(2 * n, 10 * cfg.prior_std), np.ones(cfg.action_size),
+    ])
+    low = -high
+    low[7 + 4 * n : 7 + 6 * n] = 0.0
+    return low, high
+
+
+class _Replay:
+    """The episode as pickling rebuilds it: the random state at its reset, its options and the
+    actions applied since (at most :data:`REPLAY_LIMIT`, in a buffer that grows by doubling)."""
+
+    def __init__(self, rng_state: dict[str, Any], options: dict[str, Any], size: int) -> None:
+        self.rng_state, self.options = rng_state, options
+        self._actions = np.empty((64, size))
+        self._count = 0
+
+    def record(self, action: FloatArray) -> None:
+        if self._count >= REPLAY_LIMIT:
+            self._count = REPLAY_LIMIT + 1  # past the limit: not replayable
+            return
+        if self._count == self._actions.shape[0]:
+            self._actions = np.concatenate([self._actions, np.empty_like(self._actions)])
+        self._actions[self._count] = action
+        self._count += 1
+
+    def state(self) -> tuple[dict[str, Any], dict[str, Any], FloatArray]:
+        if self._count > REPLAY_LIMIT:
+            raise ValueError(f"an episode of more than REPLAY_LIMIT = {REPLAY_LIMIT} steps cannot "
+                             "be pickled mid-episode; pickle it after a reset")
+        return self.rng_state, self.options, self._actions[:self._count].copy()
 
 
 def _generator(state: dict[str, Any]) -> np.random.Generator:

@@ -95,15 +95,16 @@ class CasterWorld:
 
     Args:
         spec: the world to build, in a fresh pymunk Space.
+        loads: ``wheel_loads(spec)`` when already computed (``None``: computed here).
     """
 
-    def __init__(self, spec: WorldSpec) -> None:
+    def __init__(self, spec: WorldSpec, loads: FloatArray | None = None) -> None:
         self.spec = spec
         self.n_casters = n = spec.n_casters
         self._r = spec.geometry.wheel_radius
         self._s, self._d = spec.geometry.offset, spec.geometry.half_track
         self.time = 0.0  # [s]
-        self.wheel_loads = wheel_loads(spec)  # (N, 2) [N]
+        self.wheel_loads = wheel_loads(spec) if loads is None else loads  # (N, 2) [N]
         friction = spec.mu * self.wheel_loads  # [N]
         self.traction_limit = (friction if spec.passive
                                else np.minimum(friction, spec.max_wheel_torque / self._r))
@@ -285,6 +286,10 @@ class CasterWorld:
     def slip(self) -> FloatArray:
         """``(N, 2)`` slip speed of each wheel contact, ``|v_contact - r omega e|`` [m/s]."""
         return np.array(self._slips()).reshape(self.n_casters, 2)
+
+    def slip_floats(self) -> list[float]:
+        """:attr:`slip` flat, ``(L, R)`` per caster, as Python floats (the env's reward)."""
+        return list(self._slips())
 
     @property
     def sliding(self) -> np.ndarray:

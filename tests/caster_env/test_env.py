@@ -326,8 +326,7 @@ def test_sb3_subproc_vec_env_steps():
 
 
 def test_reward_terms_are_pure_functions_of_the_outcome():
-    outcome = StepOutcome(0.5, 0.4, np.array([1.0, -1.0, 0.0, 0.0]), np.full((2, 2), 0.01),
-                          False, False)
+    outcome = StepOutcome(0.5, 0.4, [1.0, -1.0, 0.0, 0.0], [0.01] * 4, False, False)
     terms = reward_terms(outcome)
     assert terms == reward_terms(outcome)
     assert terms["progress"] == pytest.approx(0.1)
@@ -341,3 +340,18 @@ def test_reward_terms_are_pure_functions_of_the_outcome():
         total_reward(terms, {"speed": 1.0})
     distance, heading = goal_error(np.array([0.0, 0.0, 3.0]), np.array([3.0, 4.0, -3.0]))
     assert distance == pytest.approx(5.0) and heading == pytest.approx(2 * math.pi - 6.0)
+
+
+def test_reward_terms_of_many_envs_are_those_of_each_env_bit_for_bit():
+    """The vector env's outcome (arrays with an env axis) gives each env's floats exactly."""
+    rng = np.random.default_rng(0)
+    rows = [StepOutcome(*rng.normal(size=2), rng.uniform(-1, 1, 8).tolist(),
+                        rng.uniform(0, 0.1, 8).tolist(), bool(k % 2), bool(k % 3 == 0))
+            for k in range(5)]
+    batch = StepOutcome(*(np.array(column) for column in zip(*rows, strict=True)))
+    weights = EnvConfig().reward_weights
+    terms = reward_terms(batch)
+    for k, row in enumerate(rows):
+        single = reward_terms(row)
+        assert {name: float(value[k]) for name, value in terms.items()} == single
+        assert total_reward(terms, weights)[k] == total_reward(single, weights)
