@@ -151,10 +151,19 @@ class PoseSensor:
         history.append((float(t), values))
         while len(history) > 2 and history[1][0] <= t - self.latency:
             history.popleft()  # keep one pose at or before t - latency
-        if t < self._count * self._period - 1e-9 * self._period:
+        if not self._take_due(t):
             return None
+        return self._measure(self._pose_at(t - self.latency))
+
+    def _take_due(self, t: float) -> bool:
+        """Whether a sample is due at ``t`` [s] (then the next one is counted from it)."""
+        if t < self._count * self._period - 1e-9 * self._period:
+            return False
         self._count = int(math.floor(t / self._period + 1e-9)) + 1
-        seen = self._pose_at(t - self.latency)
+        return True
+
+    def _measure(self, seen: FloatArray | None) -> FloatArray | None:
+        """The due sample of the true pose ``seen`` (``None``: older than the first pose)."""
         # draw every random number of a due sample, so a seed gives the same noise whatever drops
         dropped = self.rng.random() < self.dropout_probability
         outlier = self.rng.random() < self.outlier_probability
@@ -188,3 +197,55 @@ class PoseSensor:
 def _is_number(value: object) -> bool:
     return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
             and math.isfinite(value))
+
+
+class PoseSensors:
+    """The pose sensors of K envs with one spec, each drawing from its own env's random stream.
+
+    Each behaves exactly as a :class:`PoseSensor` given the same stream (it is one, for its
+    draws); without latency the due times of all of them are checked at once and only the due
+    sensors are visited (with latency each keeps its own history and is visited every step).
+
+    Args:
+        n_envs: K.
+        **spec: :class:`PoseSensor`'s arguments but ``rng`` (checked there).
+    """
+
+    def __init__(self, n_envs: int, **spec: float) -> None:
+        self._spec = spec
+        self._sensors = [PoseSensor(**spec) for _ in range(n_envs)]  # checks the spec
+        first = self._sensors[0]
+        self._period, self._latency = first._period, first.latency  # [s]
+        self._count = np.zeros(n_envs)  # samples due so far, per env
+
+    def restart(self, envs: Sequence[int], rngs: Sequence[np.random.Generator]) -> None:
+        """New sensors for a new episode of the envs ``envs``, drawing from ``rngs``."""
+        for env, rng in zip(envs, rngs, strict=True):
+            self._sensors[env] = PoseSensor(**self._spec, rng=rng)
+        self._count[list(envs)] = 0.0
+
+    def sample(self, t: FloatArray, true_pose: FloatArray,
+               envs: np.ndarray | slice = slice(None)) -> tuple[FloatArray, np.ndarray]:
+        """:meth:`PoseSensor.sample` of the envs ``envs`` (all by default) at their times ``t``
+        ``(m,)`` [s] and true poses ``(m, 3)``: the measured poses ``(m, 3)`` (NaN rows where no
+        sample arrived) and whether one arrived ``(m,)``."""
+        ids = np.arange(len(self._sensors))[envs]
+        out = np.full((ids.size, 3), np.nan)
+        arrived = np.zeros(ids.size, bool)
+        if self._latency > 0:
+            for row, env in enumerate(ids.tolist()):
+                measured = self._sensors[env].sample(float(t[row]), true_pose[row])
+                if measured is not None:
+                    out[row], arrived[row] = measured, True
+            return out, arrived
+        if not np.isfinite(true_pose).all() or not np.isfinite(t).all():
+            raise ValueError("true_pose and t must be finite")
+        # PoseSensor._take_due of each env, at once
+        count = self._count[envs]
+        due = ~(t < count * self._period - 1e-9 * self._period)
+        self._count[ids[due]] = np.floor(t[due] / self._period + 1e-9) + 1
+        for row in np.flatnonzero(due).tolist():
+            measured = self._sensors[ids[row]]._measure(true_pose[row].copy())
+            if measured is not None:
+                out[row], arrived[row] = measured, True
+        return out, arrived
