@@ -1,0 +1,803 @@
+"""The batched form of the default estimator: K :class:`~estimation.coupled.CoupledEstimator`
+stepped together in numpy arrays with an env axis.
+
+Env ``k`` follows the steps of :mod:`estimation.coupled` (eqs. (1)-(4) of its docstring) on its
+own data, and gives the numbers its single estimator gives to within rounding (the batched sums
+and solves may add in another order; ``tests/estimation/test_coupled_batch.py`` drives both
+through the same encoder and pose streams). Per encoder sample every env's module increments
+are summed at once; per fusion the envs whose interval closed are fused together:
+
+1. **measure**: the interval's increments ``D`` and noise ``R`` of all of them at once (those
+   whose intervals hold the same number of samples, in practice all);
+2. **check consistency**: the yaw consensus over the modules of every env at once, dropping the
+   worst module of each env that disagrees until its rest agree; the check against the pose
+   sensor's turn; eq. (2)'s NIS gate over the envs grouped by their set of agreeing modules, with
+   the leave-one-out trials of the envs that fail it (a group per set again); the slip hold;
+   the rare misplacement restart env by env (:func:`estimation.coupled._place`);
+3. **update positions**: the iterated EKF update of each group, the envs that have converged
+   leaving the Gauss-Newton iterations;
+4. **propagate the pose**: eq. (3) with each env's modules masked to those used, or the rigid
+   fit of the pivots (:func:`_slipping_motion`) for the envs whose modules disagree; eq. (4).
+
+Then the pose samples of all the envs that have one, through the chi-square gate. It reuses the
+single estimator's linearisation, reference maps and constants, so a change there is a change
+here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from estimation.base import NoiseModel
+from estimation.batched import BatchedEstimator, Envs
+from estimation.coupled import (
+    _CONVERGED,
+    _MAX_ITERATIONS,
+    _TURN,
+    _TURN_SAMPLES,
+    RESTART_SCALE,
+    CoupledEstimator,
+    _linearisation,
+    _place,
+    _reference_maps,
+)
+from estimation.intervals import FUSION_INTERVAL
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    module_motion_matrix,
+    wrap_angle,
+)
+
+_TAU = 2.0 * math.pi
+
+
+class BatchedCoupledEstimator(BatchedEstimator):
+    """K coupled estimators of N casters each, stepped together (module docstring).
+
+    Args:
+        geometry: caster dimensions.
+        n_envs: K.
+        n_casters: N.
+        noise: sensor and prior assumptions (``noise.driven`` for driven wheels).
+        fusion_interval: as :class:`~estimation.coupled.CoupledEstimator`'s.
+        slip_check: as :class:`~estimation.coupled.CoupledEstimator`'s.
+    """
+
+    name = "coupled"
+
+    def __init__(self, geometry: CasterGeometry, n_envs: int, n_casters: int,
+                 noise: NoiseModel | None = None, *, fusion_interval: float = FUSION_INTERVAL,
+                 slip_check: bool = True) -> None:
+        # the single estimator checks the options
+        CoupledEstimator(geometry, np.arange(2.0 * n_casters).reshape(-1, 2), noise,
+                         fusion_interval=fusion_interval, slip_check=slip_check)
+        self.n_envs, self.n_casters = k, n = n_envs, n_casters
+        self.geometry = geometry
+        self.noise = noise = noise if noise is not None else NoiseModel()
+        self.driven = noise.driven
+        self.dim_x = d = 3 + 2 * n
+        self.fusion_interval = float(fusion_interval)
+        self._reach = self.fusion_interval * (1 - 1e-9)
+        self.slip_check = bool(slip_check)
+        self.R_pose = noise.pose_covariance
+        p = self.driven.check_probability if self.driven else noise.gate_probability
+        # chi-square gates indexed by the number of modules m
+        self._gates = np.array([math.inf if m < 2 or p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1)))
+                                for m in range(n + 1)])
+        self._yaw_gates = np.array([math.inf if m < 2 or p >= 1.0 else float(chi2.ppf(p, m - 1))
+                                    for m in range(n + 1)])
+        self._pose_gate = noise.gate
+        self._restart_after = CoupledEstimator.restart_after
+        self._difference_maps: dict[tuple[int, ...], FloatArray] = {}
+        # per env
+        self.nominal = np.zeros((k, n, 2))
+        self.x, self.P = np.zeros((k, d)), np.zeros((k, d, d))
+        self._started = np.zeros(k, bool)
+        self._capacity = 16
+        self._readings = np.zeros((k, self._capacity, 3 * n))  # row 0: the one fused last
+        self._increments = np.zeros((k, self._capacity, 3 * n))
+        self._steps, self._phi = np.zeros((k, self._capacity)), np.zeros((k, self._capacity, n))
+        self._last_reading = np.zeros((k, 3 * n))
+        self._moved = np.zeros((k, 3 * n))  # module increments since the last fusion
+        self._rows, self._span = np.zeros(k, np.int64), np.zeros(k)
+        self._due, self._time = np.zeros(k, bool), np.zeros(k)
+        self._held_until = np.zeros((k, n))
+        self._misplaced: list[list[tuple[FloatArray, FloatArray]]] = [[] for _ in range(k)]
+        self._headings = np.zeros((k, _TURN_SAMPLES, 2))  # (time, unwrapped heading), newest last
+        self._heading_count = np.zeros(k, np.int64)
+        self._increment, self._increment_span = np.zeros((k, 3)), np.zeros(k)
+        self._motion_map = np.zeros((k, n, 3, 3))
+        self._gated_in_a_row = np.zeros(k, np.int64)
+        self.y, self.nis = np.full((k, 3), np.nan), np.full(k, np.nan)
+        self.rejected, self.restarts = np.zeros(k, np.int64), np.zeros(k, np.int64)
+        self.slipped, self.inconsistent = np.zeros(k, np.int64), np.zeros(k, np.int64)
+        self.fusions, self.position_restarts = np.zeros(k, np.int64), np.zeros(k, np.int64)
+        self._views: tuple[FloatArray, ...] | None = None
+
+    # ---- episodes ------------------------------------------------------------------------
+
+    def start(self, envs: Sequence[int], nominal: FloatArray, initial_pose: FloatArray) -> None:
+        """:class:`~estimation.coupled.CoupledEstimator` ``(geometry, nominal[i], noise,
+        initial_pose[i])`` in env ``envs[i]``."""
+        ids = np.asarray(envs, dtype=np.int64)
+        if ids.size == 0:
+            return
+        n, prior = self.n_casters, self.noise.position_prior_std
+        nominal = np.asarray(nominal, float).reshape(ids.size, n, 2)
+        self.nominal[ids] = nominal
+        self.x[ids] = 0.0
+        self.x[ids, 3:] = nominal.reshape(ids.size, -1)
+        self.P[ids] = np.diag([0.0] * 3 + [prior**2] * 2 * n)
+        self._started[ids] = False
+        if initial_pose is not None:
+            self._restart_pose(ids, np.asarray(initial_pose, float).reshape(ids.size, 3))
+        self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
+        self._due[ids], self._time[ids], self._held_until[ids] = False, 0.0, 0.0
+        for env in ids.tolist():
+            self._misplaced[env] = []
+        self._heading_count[ids] = 0
+        self._increment[ids], self._increment_span[ids] = 0.0, 0.0
+        self._motion_map[ids] = (_slipping_maps(nominal) if n >= 2
+                                 else _reference_maps(nominal.reshape(-1, 2)).reshape(-1, n, 3, 3))
+        self._gated_in_a_row[ids] = 0
+        self.y[ids], self.nis[ids] = np.nan, np.nan
+        for counter in (self.rejected, self.restarts, self.slipped, self.inconsistent,
+                        self.fusions, self.position_restarts):
+            counter[ids] = 0
+        self._views = None
+
+    # ---- filter steps --------------------------------------------------------------------
+
+    def predict(self, encoders: FloatArray, dt: float, envs: Envs = slice(None)) -> None:
+        """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
+        ids = np.arange(self.n_envs)[envs]
+        reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
+        if not np.isfinite(reading).all():
+            raise ValueError("encoders must be finite")
+        self._views = None
+        due = self._due[ids]
+        if due.any():  # no update() since the interval closed
+            self._fuse(ids[due], None)
+        first = self._rows[ids] == 0  # the first reading only starts the first interval
+        if first.any():
+            start = ids[first]
+            self._readings[start, 0] = self._last_reading[start] = reading[first]
+            self._rows[start] = 1
+        if first.all():
+            return
+        dt = CoupledEstimator.check_dt(dt)
+        ids, reading = ids[~first], reading[~first]
+        rows = self._rows[ids]
+        if rows.max() >= self._capacity:
+            self._grow()
+        moved, increments, phi = _increment_step(self.geometry, self._last_reading[ids],
+                                                 reading, self.noise.steering_offset)
+        self._last_reading[ids] = reading
+        self._moved[ids] += moved
+        k = rows - 1  # the new sample
+        self._readings[ids, k + 1] = reading
+        self._steps[ids, k] = dt
+        self._increments[ids, k], self._phi[ids, k] = increments, phi
+        self._rows[ids] = k + 2
+        self._span[ids] += dt
+        # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
+        self._due[ids] = self._span[ids] >= self._reach
+
+    def update(self, poses: FloatArray, arrived: np.ndarray, envs: Envs = slice(None)) -> None:
+        """Fuse each env's encoders, then its pose sample where one arrived
+        (:meth:`CoupledEstimator.update`)."""
+        ids = np.arange(self.n_envs)[envs]
+        poses = np.asarray(poses, float).reshape(ids.size, 3)
+        arrived = np.asarray(arrived, bool)
+        self._views = None
+        skip = ids[~arrived]
+        fuse = skip[self._due[skip]]
+        self.y[skip], self.nis[skip] = np.nan, np.nan
+        ids, z = ids[arrived], poses[arrived]
+        if ids.size == 0:
+            if fuse.size:
+                self._fuse(fuse, None)
+            return
+        if not np.isfinite(z).all():
+            raise ValueError("a pose sample has a non-finite value")
+        ready = self._rows[ids] > 1
+        together = np.concatenate([fuse, ids[ready]])
+        if together.size:
+            pose_of = np.full((together.size, 3), np.nan)
+            pose_of[fuse.size:] = z[ready]
+            self._fuse(together, pose_of)
+        new = ~self._started[ids]
+        if new.any():
+            self._restart_pose(ids[new], z[new])
+            self._record_heading(ids[new], z[new, 2])
+            self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
+        ids, z = ids[~new], z[~new]
+        if ids.size == 0:
+            return
+        x, P, R = self.x[ids], self.P[ids], self.R_pose
+        # y = z - H x  (heading wrapped)
+        y = z - x[:, :3]
+        y[:, 2] = wrap_angle(y[:, 2])
+        # S = H P H^T + R
+        S = P[:, :3, :3] + R
+        nis = np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
+        self.y[ids], self.nis[ids] = y, nis
+        # the shared chi-square gate, with recovery from a lost lock (CasterEstimator.gate_pose)
+        accept = nis <= self._pose_gate
+        self._gated_in_a_row[ids[accept]] = 0
+        gated = ids[~accept]
+        self._gated_in_a_row[gated] += 1
+        restart = self._gated_in_a_row[ids] >= self._restart_after
+        restart &= ~accept
+        self._gated_in_a_row[ids[restart]] = 0
+        self.restarts[ids[restart]] += 1
+        self.rejected[ids[~accept & ~restart]] += 1
+        taken = accept | restart
+        self._record_heading(ids[taken], z[taken, 2])
+        if restart.any():
+            self._restart_pose(ids[restart], z[restart])
+        if not accept.any():
+            return
+        ids, x, P, y, S = ids[accept], x[accept], P[accept], y[accept], S[accept]
+        # K = P H^T S^-1
+        K = np.linalg.solve(S, P[:, :3, :]).transpose(0, 2, 1)
+        # x = x + K y
+        self.x[ids] = x + np.einsum("kij,kj->ki", K, y)
+        I_KH = np.broadcast_to(np.eye(self.dim_x), P.shape).copy()
+        I_KH[:, :, :3] -= K
+        # P = (I - K H) P (I - K H)^T + K R K^T
+        self.P[ids] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+
+    def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
+        """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
+        samples that end them (NaN rows: none), which driven wheels check their yaw against."""
+        poses = np.full((ids.size, 3), np.nan) if poses is None else poses
+        samples = self._rows[ids] - 1
+        for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
+            group = samples == count
+            envs, pose = ids[group], poses[group]
+            interval = self._measure(envs, count)
+            used, fitted, W = self._check_consistency(envs, interval, pose)
+            self._propagate_pose(envs, interval, used, W, fitted)
+            self._next_interval(envs, interval.span)
+
+    # ---- 1. measure ----------------------------------------------------------------------
+
+    def _measure(self, ids: np.ndarray, k: int) -> _Interval:
+        """:meth:`CoupledEstimator._measure` of the envs ``ids``, whose intervals hold ``k``
+        samples."""
+        n, g = self.n_casters, self.geometry
+        phi, steps = self._phi[ids, :k], self._steps[ids, :k]
+        increments = self._increments[ids, :k].reshape(ids.size, k, n, 3)
+        m = module_motion_matrix(g, phi)  # (E, k, N, 3, 3)
+        # module_increments: the samples' M(phi_mid) increments, summed
+        D = np.einsum("eknij,eknj->ekni", m, increments).sum(axis=1)
+        R = self._interval_covariance(m, increments, steps, self._readings[ids, :k + 1, 2::3])
+        span = self._span[ids]
+        turn = self._turn_rate(ids) * span
+        yaw_variance = R[..., 2, 2].copy()
+        driven = self.driven
+        if driven is not None:
+            # the axle's side slip moves the pivot along the link normal n
+            normal = np.zeros(phi.shape + (3,))
+            normal[..., 0], normal[..., 1] = -np.sin(phi), np.cos(phi)
+            dt2 = (driven.lateral_slip_std * steps) ** 2
+            R = R + np.einsum("ek,ekni,eknj->enij", dt2, normal, normal)
+            # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std
+            per_rate = 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * np.sum(
+                steps**2, axis=1)  # [rad^2 per (rad/s)^2]
+            yaw_variance += ((driven.rolling_wheel_std**2 - self.noise.wheel_rate_std**2)
+                             * per_rate)[:, None]
+        prior = _linearisations(self.x[ids, 3:].reshape(ids.size, n, 2), D, R)
+        return _Interval(D, R, prior, yaw_variance, span, turn)
+
+    def _interval_covariance(self, m: FloatArray, increments: FloatArray, steps: FloatArray,
+                             steering: FloatArray) -> FloatArray:
+        """:func:`estimation.intervals.interval_from_samples`'s covariance of every env:
+        ``m`` ``(E, k, N, 3, 3)``, ``increments`` ``(E, k, N, 3)``, ``steps`` ``(E, k)``,
+        ``steering`` ``(E, k + 1, N)``; ``(E, N, 3, 3)``."""
+        noise = self.noise
+        shift = (m[..., :2, :] @ increments[..., None])[..., 0]  # pivot displacements
+        slip = (noise.wheel_rate_std * steps)[..., None, None, None] ** 2 * _outer(m[..., :, :2])
+        independent = np.cumsum(slip, axis=1)[:, -1] - 0.0
+        variance = noise.encoder_angle_std**2
+        independent[..., :2, :2] += variance * _turning(shift, steering)
+        first, last = -m[:, 0], m[:, -1]
+        return independent + variance * (_outer(first) + _outer(last))
+
+    # ---- 2. check consistency ------------------------------------------------------------
+
+    def _check_consistency(self, ids: np.ndarray, interval: _Interval,
+                           pose: FloatArray) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+        """The modules each env uses ``(E, N)``, whether its positions were updated ``(E,)``
+        (then ``x`` and ``P`` hold the update) and the modules' weights of eq. (3)."""
+        n, e = self.n_casters, ids.size
+        fitted, W = np.zeros(e, bool), interval.prior[2].copy()
+        if n < 2:
+            return np.ones((e, n), bool), fitted, W
+        if not self.slip_check:
+            used = np.ones((e, n), bool)
+            fitted, x, P, W_fit = self._fit(ids, interval, tuple(range(n)), math.inf)[1:]
+            self.x[ids[fitted]], self.P[ids[fitted]], W[fitted] = x, P, W_fit
+            return used, fitted, W
+        now = self._time[ids] + interval.span
+        candidates = self._held_until[ids] <= now[:, None] + 1e-12
+        agree = self._agreeing_yaws(interval, candidates)
+        verified = (np.ones(e, bool) if self.driven is None
+                    else self._yaw_matches_pose(ids, interval, agree, pose))
+        agree[~verified] = False
+        slipping = candidates & ~agree
+        used = agree.copy()
+        turns = (np.ones(e, bool) if self.driven is None
+                 else interval.turn >= self.driven.min_turn_rate * interval.span)
+        go = np.flatnonzero((used.sum(axis=1) >= 2) & verified & turns)
+        if go.size:
+            used_go, fitted_go, left_out, x, P, W_fit = self._consistent_positions(
+                ids[go], interval.subset(go), used[go])
+            # every yaw agrees, so nothing slips, yet the positions do not: misplaced
+            misplaced = (candidates[go].all(axis=1) & ~slipping[go].any(axis=1)
+                         & (~fitted_go | left_out.any(axis=1)))
+            for row, env in enumerate(ids[go].tolist()):
+                if not misplaced[row]:
+                    self._misplaced[env].clear()
+                    continue
+                i = go[row]
+                self._misplaced[env].append((interval.D[i].copy(), interval.R[i].copy()))
+                if len(self._misplaced[env]) >= self._restart_after:
+                    self._restart_positions(env)
+                    used_go[row], fitted_go[row], left_out[row] = True, False, False
+            for row in np.flatnonzero(fitted_go).tolist():  # the updates, after any restart
+                env = ids[go[row]]
+                self.x[env], self.P[env], W[go[row]] = x[row], P[row], W_fit[row]
+            used[go], fitted[go] = used_go, fitted_go
+            slipping[go] |= left_out
+        if self.driven is not None:
+            held = np.where(slipping, (now + self.driven.slip_hold)[:, None], self._held_until[ids])
+            self._held_until[ids] = held
+        self.slipped[ids] += slipping.sum(axis=1)
+        self.inconsistent[ids] += ~fitted & (used.sum(axis=1) < 2)
+        return used, fitted, W
+
+    def _agreeing_yaws(self, interval: _Interval, candidates: np.ndarray) -> np.ndarray:
+        """:meth:`CoupledEstimator._agreeing_yaws` of every env at once."""
+        yaw, variance = interval.D[..., 2], interval.yaw_variance
+        agree = candidates.copy()
+        rows = np.arange(agree.shape[0])
+        while True:
+            active = rows[agree[rows].sum(axis=1) >= 2]
+            if active.size == 0:
+                break
+            count = agree[active].sum(axis=1)
+            weight = agree[active] / variance[active]
+            mean = np.einsum("ei,ei->e", weight, yaw[active]) / weight.sum(axis=1)
+            share = weight * (yaw[active] - mean[:, None]) ** 2
+            drop = share.sum(axis=1) > self._yaw_gates[count]
+            if not drop.any():
+                break
+            worst = np.argmax(share[drop], axis=1)
+            agree[active[drop], worst] = False
+            # the envs that agree now are done; the next round sees their count unchanged
+            rows = np.setdiff1d(rows, active[~drop], assume_unique=True)
+        agree[2 * agree.sum(axis=1) <= candidates.sum(axis=1)] = False
+        return agree
+
+    def _yaw_matches_pose(self, ids: np.ndarray, interval: _Interval, agree: np.ndarray,
+                          pose: FloatArray) -> np.ndarray:
+        """:meth:`CoupledEstimator._yaw_matches_pose` of every env at once."""
+        out = np.zeros(ids.size, bool)
+        check = np.flatnonzero(np.isfinite(pose[:, 0]) & self._started[ids] & agree.any(axis=1))
+        if check.size == 0:
+            return out
+        weight = agree[check] / interval.yaw_variance[check]
+        total = weight.sum(axis=1)
+        yaw = np.einsum("ei,ei->e", weight, interval.D[check, :, 2]) / total
+        lag = self.driven.motion_lag_yaw_std * interval.span[check]
+        # S = P_heading + R_heading + var(yaw) + lag^2
+        S = self.P[ids[check], 2, 2] + self.R_pose[2, 2] + 1.0 / total + lag**2
+        y = np.array([math.remainder(v, _TAU) for v in
+                      (pose[check, 2] - self.x[ids[check], 2] - yaw).tolist()])
+        out[check] = y * y <= S * self._yaw_gates[2]
+        return out
+
+    def _record_heading(self, ids: np.ndarray, heading: FloatArray) -> None:
+        """Keep an accepted pose sample's heading, unwrapped against the previous one."""
+        if ids.size == 0:
+            return
+        count = self._heading_count[ids]
+        previous = self._headings[ids, -1, 1]
+        unwrapped = np.where(count > 0, previous + np.array(
+            [math.remainder(v, _TAU) for v in (heading - previous).tolist()]), heading)
+        self._headings[ids, :-1] = self._headings[ids, 1:]
+        self._headings[ids, -1, 0], self._headings[ids, -1, 1] = self._time[ids], unwrapped
+        self._heading_count[ids] = np.minimum(count + 1, _TURN_SAMPLES)
+
+    def _turn_rate(self, ids: np.ndarray) -> FloatArray:
+        """:meth:`CoupledEstimator._turn_rate` of every env at once [rad/s]."""
+        count = self._heading_count[ids]
+        out = np.zeros(ids.size)
+        for c in np.unique(count[count >= 2]).tolist():  # envs with as many headings
+            rows = np.flatnonzero(count == c)
+            t, h = self._headings[ids[rows], -c:, 0], self._headings[ids[rows], -c:, 1]
+            t = t - t.mean(axis=1, keepdims=True)
+            spread = np.einsum("ei,ei->e", t, t)
+            ok = spread > 0.0
+            slope = np.einsum("ei,ei->e", t, h - h.mean(axis=1, keepdims=True)) / np.where(
+                ok, spread, 1.0)
+            rate = np.abs(slope) + 2.0 * self.noise.pose_heading_std / np.sqrt(
+                np.where(ok, spread, 1.0))
+            out[rows] = np.where(ok, rate, 0.0)
+        return out
+
+    def _consistent_positions(
+        self, ids: np.ndarray, interval: _Interval, used: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]:
+        """:meth:`CoupledEstimator._consistent_positions` of every env: eq. (2)'s gate over its
+        modules ``used`` ``(E, N)``, leaving out the module whose removal gives the smallest NIS
+        while more than two remain. Returns the modules used, whether each env was updated, the
+        modules left out and the updates ``(x, P, W)`` (rows of the updated envs meaningful)."""
+        e, n, d = ids.size, self.n_casters, self.dim_x
+        used = used.copy()
+        fitted, left_out = np.zeros(e, bool), np.zeros((e, n), bool)
+        x, P, W = np.zeros((e, d)), np.zeros((e, d, d)), np.zeros((e, n, 3, 3))
+        pending = np.arange(e)
+        while pending.size:
+            keys = [tuple(np.flatnonzero(row).tolist()) for row in used[pending]]
+            undecided = []
+            for key in sorted(set(keys)):  # envs sharing their set of modules
+                rows = pending[[i for i, other in enumerate(keys) if other == key]]
+                part = interval.subset(rows)
+                _, ok, x_fit, P_fit, W_fit = self._fit(ids[rows], part, key, self._gates[len(key)])
+                fitted[rows[ok]] = True
+                x[rows[ok]], P[rows[ok]], W[rows[ok]] = x_fit, P_fit, W_fit
+                if len(key) <= 2:
+                    continue
+                failed = rows[~ok]
+                if failed.size == 0:
+                    continue
+                trials = np.stack([
+                    self._fit(ids[failed], interval.subset(failed), key[:i] + key[i + 1:],
+                              math.inf, nis_only=True)[0] for i in range(len(key))], axis=1)
+                worst = np.array(key)[np.argmin(trials, axis=1)]
+                used[failed, worst] = False
+                left_out[failed, worst] = True
+                undecided.append(failed)
+            pending = np.concatenate(undecided) if undecided else np.zeros(0, np.int64)
+        return used, fitted, left_out, x, P, W
+
+    def _restart_positions(self, env: int) -> None:
+        """:meth:`CoupledEstimator._restart_positions` of one env."""
+        positions, covariance = _place(self._misplaced[env], self.x[env, 3:],
+                                       self.nominal[env].ravel(),
+                                       RESTART_SCALE * self.noise.position_prior_std)
+        self.x[env, 3:] = positions
+        self.P[env, 3:, :] = self.P[env, :, 3:] = 0.0
+        self.P[env, 3:, 3:] = covariance
+        self.position_restarts[env] += 1
+        self._misplaced[env].clear()
+
+    # ---- 3. update positions -------------------------------------------------------------
+
+    def _fit(self, ids: np.ndarray, interval: _Interval, used: tuple[int, ...], gate: float,
+             nis_only: bool = False) -> tuple[FloatArray, np.ndarray, FloatArray, FloatArray,
+                                              FloatArray]:
+        """:meth:`CoupledEstimator._fit` of the envs ``ids``, all with the modules ``used``:
+        the NIS at the current state ``(E,)``, whether it passed ``gate`` and the iterated
+        update ``(x, P, W)`` of those that did (``nis_only``: the NIS alone)."""
+        e, d = ids.size, self.dim_x
+        D, (u, Q, W, R) = interval.D, interval.prior
+        x_hat, P = self.x[ids], self.P[ids]
+        ref, others = used[-1], list(used[:-1])
+        m = len(others)
+        sel = list(used)
+        # H = Uw E: d(u_i - u_ref)/d(a, b) = Uw [[0, -1], [1, 0], [0, 0]] (+ for i, - for ref)
+        E = self._difference_map(used)
+        PE = P[:, :, 3:] @ E.T  # (e, d, 3m)
+        EPE = E @ PE[:, 3:]
+        nis = np.zeros(e)
+        ok = np.ones(e, bool)
+        x_lin, W_out = x_hat.copy(), W.copy()
+        PHT_out, sol_out = np.zeros((e, d, 3 * m)), np.zeros((e, 3 * m, d + 1))
+        active = np.arange(e)
+        diagonal = np.arange(m)
+        for iteration in range(_MAX_ITERATIONS):
+            if iteration:
+                u_a, Q_a, W_a, _ = _linearisations(x_lin[active, 3:].reshape(active.size, -1, 2),
+                                                   D[active], R[active])
+                W_out[active] = W_a
+            else:
+                u_a, Q_a, W_a = u, Q, W
+            # linearisation point of Uw: the weighted mean of these modules
+            Ws = W_a[:, sel]
+            w = np.linalg.solve(Ws.sum(axis=1), np.einsum("enij,enj->ei", Ws, u_a[:, sel])[
+                ..., None])[:, 2, 0]
+            # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
+            y = ((u_a[:, others] - u_a[:, [ref]]).reshape(active.size, -1)
+                 - w[:, None] * ((x_hat[active, 3:] - x_lin[active, 3:]) @ E.T))
+            # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
+            Rd = np.empty((active.size, m, 3, m, 3))
+            Rd[...] = Q_a[:, ref][:, None, :, None, :]
+            Rd[:, diagonal, :, diagonal, :] += Q_a[:, others].transpose(1, 0, 2, 3)
+            # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]
+            PHT = w[:, None, None] * PE[active]
+            rhs = np.concatenate([PHT.transpose(0, 2, 1), y[..., None]], axis=2)
+            S = (w * w)[:, None, None] * EPE[active] + Rd.reshape(active.size, 3 * m, 3 * m)
+            solution = np.linalg.solve(S, rhs)
+            if not iteration:
+                # NIS = y^T S^-1 y at the current state: the consistency check
+                nis = np.einsum("ei,ei->e", y, solution[..., -1])
+                if nis_only:
+                    return nis, ok, x_lin, P, W_out
+                ok = nis <= gate
+                if not ok.any():
+                    break
+                active, y, PHT, solution = active[ok], y[ok], PHT[ok], solution[ok]
+            # x = x_hat + K y
+            x_next = x_hat[active] + np.einsum("eij,ej->ei", PHT, solution[..., -1])
+            moved = np.abs(x_next[:, 3:] - x_lin[active, 3:]).max(axis=1)
+            x_lin[active] = x_next
+            PHT_out[active], sol_out[active] = PHT, solution
+            active = active[moved >= _CONVERGED]
+            if active.size == 0:
+                break
+        # P = P - K S K^T = P - P H^T S^-1 H P, symmetrised
+        P_new = P[ok] - PHT_out[ok] @ sol_out[ok, :, :-1]
+        return nis, ok, x_lin[ok], 0.5 * (P_new + P_new.transpose(0, 2, 1)), W_out[ok]
+
+    def _difference_map(self, used: tuple[int, ...]) -> FloatArray:
+        """:meth:`CoupledEstimator._difference_map` of the modules ``used``."""
+        E = self._difference_maps.get(used)
+        if E is None:
+            ref, others = used[-1], np.array(used[:-1], dtype=np.int64)
+            rows = 3 * np.arange(others.size)
+            E = np.zeros((3 * others.size, 2 * self.n_casters))
+            E[rows, 1 + 2 * others], E[rows + 1, 2 * others] = -1.0, 1.0
+            E[rows, 1 + 2 * ref], E[rows + 1, 2 * ref] = 1.0, -1.0
+            self._difference_maps[used] = E
+        return E
+
+    # ---- 4. propagate the pose -----------------------------------------------------------
+
+    def _propagate_pose(self, ids: np.ndarray, interval: _Interval, used: np.ndarray,
+                        W: FloatArray, updated: np.ndarray) -> None:
+        """:meth:`CoupledEstimator._propagate_pose` of every env, each with its modules
+        ``used``."""
+        e, n, d = ids.size, self.n_casters, self.dim_x
+        D, positions = interval.D, self.x[ids, 3:].reshape(e, n, 2)
+        G, U = np.zeros((e, n, 3, 3)), np.zeros((e, 3))
+        cov_u, gamma = np.zeros((e, 3, 3)), np.zeros((e, 3, 2 * n))
+        slipping = (used.sum(axis=1) < 2) & ~updated if n >= 2 else np.zeros(e, bool)
+        if slipping.any():
+            # no two modules agree: U from the pivots alone, noise from their scatter
+            G[slipping], U[slipping], cov_u[slipping] = _slipping_motion(
+                D[slipping], positions[slipping], self.P[ids[slipping], 3:, 3:])
+        rest = ~slipping
+        if rest.any():
+            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
+            mask = used[rest][..., None, None]
+            Wu = W[rest] * mask
+            cov = np.linalg.inv(Wu.sum(axis=1))
+            L = (cov[:, None] @ W[rest]) * mask
+            G_rest = L @ _reference_maps(positions[rest].reshape(-1, 2)).reshape(-1, n, 3, 3)
+            U_rest = np.einsum("enij,enj->ei", G_rest, D[rest])
+            # Gamma = d U / d positions: L_i Uw [[0, -1], [1, 0], [0, 0]]
+            g = np.empty((U_rest.shape[0], 3, n, 2))
+            g[..., 0] = U_rest[:, 2, None, None] * L[:, :, :, 1].transpose(0, 2, 1)
+            g[..., 1] = -U_rest[:, 2, None, None] * L[:, :, :, 0].transpose(0, 2, 1)
+            G[rest], U[rest], cov_u[rest] = G_rest, U_rest, cov
+            gamma[rest] = g.reshape(-1, 3, 2 * n)
+        if self.driven is not None:
+            lag = np.array([self.driven.motion_lag_std] * 2 + [self.driven.motion_lag_yaw_std])
+            cov_u = cov_u + ((lag * interval.span[:, None]) ** 2)[..., None] * np.eye(3)
+        started = self._started[ids]
+        if started.any():
+            s = ids[started]
+            pose, F, B = _integrate_pose_steps(self.x[s, :3], U[started])
+            T = np.broadcast_to(np.eye(d), (s.size, d, d)).copy()
+            T[:, :3, :3], T[:, :3, 3:] = F, -B @ gamma[started]
+            # x = f(x, U);  P = T P T^T + B cov(U) B^T
+            self.x[s, :3] = pose
+            P = T @ self.P[s] @ T.transpose(0, 2, 1)
+            P[:, :3, :3] += B @ cov_u[started] @ B.transpose(0, 2, 1)
+            self.P[s] = P
+        drift = self.noise.position_drift_std**2 * interval.span
+        self.P[ids, np.arange(3, d)[:, None], np.arange(3, d)[:, None]] += drift
+        self._increment[ids], self._increment_span[ids], self._motion_map[ids] = (
+            U, interval.span, G)
+
+    def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
+        """The last reading starts the next interval."""
+        self._readings[ids, 0] = self._readings[ids, self._rows[ids] - 1]
+        self._time[ids] += span
+        self._rows[ids], self._span[ids], self._moved[ids], self._due[ids] = 1, 0.0, 0.0, False
+        self.fusions[ids] += 1
+
+    def _restart_pose(self, ids: np.ndarray, z: FloatArray) -> None:
+        """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
+        self.x[ids, :3] = z
+        self.P[ids, :3, :] = 0.0
+        self.P[ids, :, :3] = 0.0
+        self.P[ids, :3, :3] = self.R_pose
+        self._started[ids] = True
+
+    def _grow(self) -> None:
+        self._capacity *= 2
+        for name in ("_readings", "_increments", "_steps", "_phi"):
+            old = getattr(self, name)
+            new = np.zeros((old.shape[0], self._capacity) + old.shape[2:])
+            new[:, :old.shape[1]] = old
+            setattr(self, name, new)
+
+    # ---- views ---------------------------------------------------------------------------
+
+    def _computed_views(self) -> tuple[FloatArray, ...]:
+        """``(pose, twist, positions, position_std)`` of every env, computed once per step."""
+        if self._views is None:
+            k, n = self.n_envs, self.n_casters
+            # CoupledEstimator._dead_reckoned: the last fusion's pose moved by the readings
+            # since, through the last fusion's map from module increments to U
+            U, span = self._increment.copy(), self._increment_span.copy()
+            pose = self.x[:, :3].copy()
+            moving = self._rows >= 2
+            if moving.any():
+                D = self._moved[moving].reshape(-1, n, 3)
+                U[moving] = np.einsum("enij,enj->ei", self._motion_map[moving], D)
+                span[moving] = self._span[moving]
+                pose[moving] = _integrate_pose_steps(pose[moving], U[moving])[0]
+            pose[~self._started] = np.nan
+            pose[:, 2] = wrap_angle(pose[:, 2])
+            twist = np.where(span[:, None] > 0, U / np.where(span > 0, span, 1.0)[:, None], 0.0)
+            std = np.sqrt(np.diagonal(self.P, axis1=1, axis2=2)[:, 3:]).reshape(k, n, 2)
+            positions = self.x[:, 3:].reshape(k, n, 2).copy()
+            if self.driven is not None:
+                held = std.max(axis=2) > self.driven.report_after * self.noise.position_prior_std
+                positions[held] = self.nominal[held]
+                std[held] = self.noise.position_prior_std
+            self._views = (pose, twist, positions, std)
+        return self._views
+
+    @property
+    def pose(self) -> FloatArray:
+        return self._computed_views()[0].copy()
+
+    @property
+    def twist(self) -> FloatArray:
+        return self._computed_views()[1].copy()
+
+    @property
+    def positions(self) -> FloatArray:
+        return self._computed_views()[2].copy()
+
+    @property
+    def position_std(self) -> FloatArray:
+        return self._computed_views()[3].copy()
+
+
+class _Interval:
+    """The fusion intervals of E envs (:class:`estimation.coupled.Interval` with an env axis)."""
+
+    def __init__(self, D: FloatArray, R: FloatArray,
+                 prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+                 yaw_variance: FloatArray, span: FloatArray, turn: FloatArray) -> None:
+        self.D, self.R, self.prior = D, R, prior
+        self.yaw_variance, self.span, self.turn = yaw_variance, span, turn
+
+    def subset(self, rows: np.ndarray) -> _Interval:
+        return _Interval(self.D[rows], self.R[rows], tuple(a[rows] for a in self.prior),
+                         self.yaw_variance[rows], self.span[rows], self.turn[rows])
+
+
+def _linearisations(positions: FloatArray, D: FloatArray,
+                    R: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`estimation.coupled._linearisation` of every env: ``positions`` ``(E, N, 2)``,
+    ``D`` ``(E, N, 3)``, ``R`` ``(E, N, 3, 3)`` (module by module, so all modules at once)."""
+    e, n = D.shape[:2]
+    u, Q, W, R_out = _linearisation(positions.reshape(-1, 2), D.reshape(-1, 3),
+                                    R.reshape(-1, 3, 3))
+    return u.reshape(e, n, 3), Q.reshape(e, n, 3, 3), W.reshape(e, n, 3, 3), R
+
+
+def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: FloatArray,
+                    steering_offset: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`estimation.kinematics.module_increment_step` of every env, ``(E, 3N)`` readings:
+    the same operations, the same bits. Returns ``moved (E, 3N)``, ``increments (E, 3N)`` and
+    ``phi_mid (E, N)``."""
+    r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
+    ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
+    left = current[:, 0::3] - previous[:, 0::3]
+    right = current[:, 1::3] - previous[:, 1::3]
+    turn = wrap_angle(current[:, 2::3] - previous[:, 2::3])
+    phi = previous[:, 2::3] + (0.5 * turn + steering_offset)
+    c, sn = np.cos(phi), np.sin(phi)
+    moved = np.empty_like(current)
+    moved[:, 0::3] = (c * ka - sn * kn) * left + (c * ka + sn * kn) * right
+    moved[:, 1::3] = (sn * ka + c * kn) * left + (sn * ka - c * kn) * right
+    moved[:, 2::3] = kw * left - kw * right - turn
+    increments = np.empty_like(current)
+    increments[:, 0::3], increments[:, 1::3], increments[:, 2::3] = left, right, turn
+    return moved, increments, phi
+
+
+def _integrate_pose_steps(pose: FloatArray,
+                          U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`estimation.kinematics.integrate_pose_step` ``(pose, U, 1)`` of every env: the end
+    poses ``(E, 3)`` and the Jacobians ``F``, ``B`` ``(E, 3, 3)``."""
+    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    c, s = np.cos(heading_mid), np.sin(heading_mid)
+    dx, dy = (c * U[:, 0] - s * U[:, 1]) * 1.0, (s * U[:, 0] + c * U[:, 1]) * 1.0
+    out = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + U[:, 2] * 1.0], axis=1)
+    e = pose.shape[0]
+    F = np.broadcast_to(np.eye(3), (e, 3, 3)).copy()
+    F[:, 0, 2], F[:, 1, 2] = -dy, dx
+    B = np.zeros((e, 3, 3))
+    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c * 1.0, -s * 1.0, -0.5 * 1.0 * dy
+    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s * 1.0, c * 1.0, 0.5 * 1.0 * dx
+    B[:, 2, 2] = 1.0
+    return out, F, B
+
+
+def _slipping_maps(positions: FloatArray) -> FloatArray:
+    """The map ``G`` ``(E, N, 3, 3)`` of :func:`_slipping_motion` (it depends on the positions
+    alone)."""
+    n = positions.shape[1]
+    centre = positions.mean(axis=1)
+    turned = (positions - centre[:, None]) @ _TURN.T  # J q_i
+    spread = np.sum(turned**2, axis=(1, 2))
+    G = np.zeros(positions.shape[:2] + (3, 3))
+    G[:, :, 2, :2] = turned / spread[:, None, None]
+    G[:, :, :2, :2] = (np.eye(2) / n
+                       - (centre @ _TURN.T)[:, None, :, None] * G[:, :, None, 2, :2])
+    return G
+
+
+def _slipping_motion(D: FloatArray, positions: FloatArray,
+                     P_positions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`estimation.coupled._slipping_motion` of every env: ``D`` ``(E, N, 3)``,
+    ``positions`` ``(E, N, 2)``, their covariance ``(E, 2N, 2N)``; returns ``(G, U, cov_U)``."""
+    n = positions.shape[1]
+    G = _slipping_maps(positions)
+    U = np.einsum("enij,enj->ei", G, D)
+    residual = D[..., :2] - U[:, None, :2] - U[:, 2, None, None] * (positions @ _TURN.T)
+    var = np.sum(residual**2, axis=(1, 2)) / max(2 * n - 3, 1)
+    cov_u = n * var[:, None, None] * np.einsum("enij,enkj->eik", G[..., :2], G[..., :2])
+    # the modules' own yaw increments bound how wrong a rigid fit of slipping pivots may turn
+    cov_u[:, 2, 2] += np.sum((D[..., 2] - U[:, 2, None]) ** 2, axis=1) / (n - 1)
+    mean_map = (np.arange(2 * n) % 2 == np.arange(2)[:, None]) / n
+    turn_w = U[:, 2, None, None] * _TURN
+    cov_u[:, :2, :2] += turn_w @ mean_map @ P_positions @ mean_map.T @ turn_w.transpose(0, 2, 1)
+    return G, U, cov_u
+
+
+def _turning(shift: FloatArray, steering: FloatArray) -> FloatArray:
+    """:func:`estimation.intervals._turning` of one interval of every env, by the float
+    function's sums in its order: ``shift`` ``(E, k, N, 2)``, ``steering`` ``(E, k + 1, N)``;
+    ``(E, N, 2, 2)``."""
+    halves = 0.5 * shift
+    k = shift.shape[1]
+    shape = steering.shape[:1] + steering.shape[2:]
+    xx, xy, yy = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    dx, dy = np.zeros(shape), np.zeros(shape)
+    for j in range(k + 1):
+        if j:
+            new = steering[:, j] != steering[:, j - 1]  # a new run
+            xx = np.where(new, xx + dy * dy, xx)
+            xy = np.where(new, xy + -dy * dx, xy)
+            yy = np.where(new, yy + dx * dx, yy)
+            dx, dy = np.where(new, 0.0, dx), np.where(new, 0.0, dy)
+        wx, wy = np.zeros(shape), np.zeros(shape)
+        if j:
+            wx, wy = wx + halves[:, j - 1, :, 0], wy + halves[:, j - 1, :, 1]
+        if j < k:
+            wx, wy = wx + halves[:, j, :, 0], wy + halves[:, j, :, 1]
+        dx, dy = dx + wx, dy + wy
+    xx, xy, yy = xx + dy * dy, xy + -dy * dx, yy + dx * dx
+    return np.stack([np.stack([xx, xy], -1), np.stack([xy, yy], -1)], -2)
+
+
+def _outer(blocks: FloatArray) -> FloatArray:
+    """``A A^T`` of every block in ``(..., r, c)``."""
+    return blocks @ np.swapaxes(blocks, -1, -2)
