@@ -274,7 +274,7 @@ class ActiveCasterVectorEnv(VectorEnv):
             self._commands = self._action.reshape(k, -1, 2) * limit
             return self._commands
         twist = self._action * self._twist_scale
-        positions = self._estimators.positions
+        positions = self._estimates[2]
         jinv = inverse_jacobian(self._geometry, positions[..., 0], positions[..., 1], self._phi)
         rates = np.einsum("knij,kj->kni", jinv, twist)[..., :2]
         peak = np.abs(rates).reshape(k, -1).max(axis=1)
@@ -299,12 +299,13 @@ class ActiveCasterVectorEnv(VectorEnv):
         est.predict(reading, self._control_dt, envs)
         est.update(samples, arrived, envs)
         self._arrived[envs] = arrived
+        self._estimates = est.views()
 
     def _observation(self) -> np.ndarray:
         """``(K, 7 + 6N + A)`` float32, as :meth:`ActiveCasterEnv._observation` computes each
         row (the same operations, the same bits)."""
-        est, n = self._estimators, self.n_casters
-        pose = est.pose
+        n = self.n_casters
+        pose, twist, positions, std = self._estimates
         x, y, heading = pose[:, 0], pose[:, 1], pose[:, 2]
         dx, dy = self._goal[:, 0] - x, self._goal[:, 1] - y
         c, s = np.cos(heading), np.sin(heading)
@@ -312,10 +313,10 @@ class ActiveCasterVectorEnv(VectorEnv):
         obs = np.empty((self.num_envs, self._obs_low.size))
         obs[:, 0], obs[:, 1] = c * dx + s * dy, c * dy - s * dx
         obs[:, 2], obs[:, 3] = np.sin(turn), np.cos(turn)
-        obs[:, 4:7] = est.twist
+        obs[:, 4:7] = twist
         obs[:, 7:7 + 2 * n:2], obs[:, 8:7 + 2 * n:2] = np.sin(self._phi), np.cos(self._phi)
-        obs[:, 7 + 2 * n:7 + 4 * n] = est.positions.reshape(self.num_envs, -1)
-        obs[:, 7 + 4 * n:7 + 6 * n] = est.position_std.reshape(self.num_envs, -1)
+        obs[:, 7 + 2 * n:7 + 4 * n] = positions.reshape(self.num_envs, -1)
+        obs[:, 7 + 4 * n:7 + 6 * n] = std.reshape(self.num_envs, -1)
         obs[:, 7 + 6 * n:] = self._action
         out = obs.astype(np.float32)
         return np.minimum(np.maximum(out, self._obs_low, out=out), self._obs_high, out=out)
@@ -324,16 +325,17 @@ class ActiveCasterVectorEnv(VectorEnv):
               slip: FloatArray | None = None) -> dict[str, Any]:
         """The single env's info of every env, as arrays with an env axis and ``_key`` masks
         (``mask``: the envs it is for)."""
-        worlds, est, k = self._worlds, self._estimators, self.num_envs
+        worlds, k = self._worlds, self.num_envs
         slip = worlds.slip.reshape(k, -1) if slip is None else slip
+        pose, twist, positions, std = self._estimates
         info: dict[str, Any] = {
             "true_positions": self._true.copy(),
             "nominal_positions": self._nominal_now.copy(),
-            "estimated_positions": est.positions,
-            "position_std": est.position_std,
+            "estimated_positions": positions.copy(),
+            "position_std": std.copy(),
             "pose": self._pose.copy(),
-            "estimated_pose": est.pose,
-            "estimated_twist": est.twist,
+            "estimated_pose": pose.copy(),
+            "estimated_twist": twist.copy(),
             "goal": self._goal.copy(),
             "is_success": success,
             "slip": slip.reshape(k, -1, 2),
@@ -379,12 +381,12 @@ class ActiveCasterVectorEnv(VectorEnv):
     def _scene(self, env: int) -> Any:
         from caster_env.rendering import Scene
 
-        est = self._estimators
+        pose, _, positions, std = self._estimates
         return Scene(
             vertices=self._vertices_now[env], pose=self._pose[env], goal=self._goal[env],
             start=self._start[env], true_positions=self._true[env],
-            estimated_positions=est.positions[env], position_std=est.position_std[env],
-            estimated_pose=est.pose[env], joint_angles=self._worlds.joint_angles[env],
+            estimated_positions=positions[env], position_std=std[env],
+            estimated_pose=pose[env], joint_angles=self._worlds.joint_angles[env],
             geometry=self._geometry, arena_radius=self.config.arena_radius,
         )
 
@@ -420,11 +422,14 @@ def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
 
 def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
     """``info`` with a ``_key`` mask beside every key (nested dicts too), Gymnasium's vector
-    convention."""
+    convention (the masks are rows of one new array)."""
+    keys = [key for key, value in info.items() if not isinstance(value, dict)]
+    masks = np.empty((len(info), mask.size), bool)
+    masks[:] = mask
     out: dict[str, Any] = {}
-    for key, value in info.items():
-        out[key] = _with_masks(value, mask) if isinstance(value, dict) else value
-        out[f"_{key}"] = mask.copy()
+    for row, (key, value) in enumerate(info.items()):
+        out[key] = _with_masks(value, mask) if key not in keys else value
+        out[f"_{key}"] = masks[row]
     return out
 
 

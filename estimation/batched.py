@@ -62,6 +62,11 @@ class BatchedEstimator(ABC):
         """:meth:`CasterEstimator.update` of each env: ``poses`` ``(m, 3)``, used where
         ``arrived`` ``(m,)`` is true (a skip elsewhere)."""
 
+    def views(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(pose, twist, positions, position_std)`` at once: arrays the estimator does not
+        change afterwards (the next :meth:`predict` or :meth:`update` makes new ones)."""
+        return self.pose, self.twist, self.positions, self.position_std
+
     @property
     @abstractmethod
     def pose(self) -> FloatArray:

@@ -41,7 +41,6 @@ from estimation.coupled import (
     _TURN_SAMPLES,
     RESTART_SCALE,
     CoupledEstimator,
-    _linearisation,
     _place,
     _reference_maps,
 )
@@ -49,7 +48,6 @@ from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
-    module_motion_matrix,
     wrap_angle,
 )
 
@@ -111,13 +109,15 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._headings = np.zeros((k, _TURN_SAMPLES, 2))  # (time, unwrapped heading), newest last
         self._heading_count = np.zeros(k, np.int64)
         self._increment, self._increment_span = np.zeros((k, 3)), np.zeros(k)
-        self._motion_map = np.zeros((k, n, 3, 3))
+        # the last fusion's map G from module increments to U, as rows: U = G_rows @ moved
+        self._motion_rows = np.zeros((k, 3, 3 * n))
         self._gated_in_a_row = np.zeros(k, np.int64)
         self.y, self.nis = np.full((k, 3), np.nan), np.full(k, np.nan)
         self.rejected, self.restarts = np.zeros(k, np.int64), np.zeros(k, np.int64)
         self.slipped, self.inconsistent = np.zeros(k, np.int64), np.zeros(k, np.int64)
         self.fusions, self.position_restarts = np.zeros(k, np.int64), np.zeros(k, np.int64)
         self._views: tuple[FloatArray, ...] | None = None
+        self._placed: tuple[FloatArray, FloatArray] | None = None  # positions and std views
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -142,14 +142,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self._misplaced[env] = []
         self._heading_count[ids] = 0
         self._increment[ids], self._increment_span[ids] = 0.0, 0.0
-        self._motion_map[ids] = (_slipping_maps(nominal) if n >= 2
-                                 else _reference_maps(nominal.reshape(-1, 2)).reshape(-1, n, 3, 3))
+        self._motion_rows[ids] = _rows(_slipping_maps(nominal) if n >= 2 else _reference_maps(
+            nominal.reshape(-1, 2)).reshape(-1, n, 3, 3))
         self._gated_in_a_row[ids] = 0
         self.y[ids], self.nis[ids] = np.nan, np.nan
         for counter in (self.rejected, self.restarts, self.slipped, self.inconsistent,
                         self.fusions, self.position_restarts):
             counter[ids] = 0
-        self._views = None
+        self._views = self._placed = None
 
     # ---- filter steps --------------------------------------------------------------------
 
@@ -195,6 +195,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
+        if arrived.any() or self._due[ids].any():
+            self._placed = None
         skip = ids[~arrived]
         fuse = skip[self._due[skip]]
         self.y[skip], self.nis[skip] = np.nan, np.nan
@@ -225,7 +227,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         y[:, 2] = wrap_angle(y[:, 2])
         # S = H P H^T + R
         S = P[:, :3, :3] + R
-        nis = np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
+        S_inv = _inverse3(S)
+        nis = (y * (S_inv @ y[..., None])[..., 0]).sum(axis=1)
         self.y[ids], self.nis[ids] = y, nis
         # the shared chi-square gate, with recovery from a lost lock (CasterEstimator.gate_pose)
         accept = nis <= self._pose_gate
@@ -243,11 +246,11 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self._restart_pose(ids[restart], z[restart])
         if not accept.any():
             return
-        ids, x, P, y, S = ids[accept], x[accept], P[accept], y[accept], S[accept]
+        ids, x, P, y, S_inv = ids[accept], x[accept], P[accept], y[accept], S_inv[accept]
         # K = P H^T S^-1
-        K = np.linalg.solve(S, P[:, :3, :]).transpose(0, 2, 1)
+        K = (S_inv @ P[:, :3, :]).transpose(0, 2, 1)
         # x = x + K y
-        self.x[ids] = x + np.einsum("kij,kj->ki", K, y)
+        self.x[ids] = x + (K @ y[..., None])[..., 0]
         I_KH = np.broadcast_to(np.eye(self.dim_x), P.shape).copy()
         I_KH[:, :, :3] -= K
         # P = (I - K H) P (I - K H)^T + K R K^T
@@ -270,45 +273,61 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
     def _measure(self, ids: np.ndarray, k: int) -> _Interval:
         """:meth:`CoupledEstimator._measure` of the envs ``ids``, whose intervals hold ``k``
-        samples."""
-        n, g = self.n_casters, self.geometry
+        samples, written out entry by entry over the envs (numpy's small-matrix products and
+        inverses cost a call per matrix)."""
+        e, n, g, noise = ids.size, self.n_casters, self.geometry, self.noise
         phi, steps = self._phi[ids, :k], self._steps[ids, :k]
-        increments = self._increments[ids, :k].reshape(ids.size, k, n, 3)
-        m = module_motion_matrix(g, phi)  # (E, k, N, 3, 3)
-        # module_increments: the samples' M(phi_mid) increments, summed
-        D = np.einsum("eknij,eknj->ekni", m, increments).sum(axis=1)
-        R = self._interval_covariance(m, increments, steps, self._readings[ids, :k + 1, 2::3])
-        span = self._span[ids]
-        turn = self._turn_rate(ids) * span
-        yaw_variance = R[..., 2, 2].copy()
+        inc = self._increments[ids, :k].reshape(e, k, n, 3)
+        left, right = inc[..., 0], inc[..., 1]
+        # module_motion_matrix M(phi) = [[ma, mb, 0], [mc, md, 0], [kw, -kw, -1]]
+        r = g.wheel_radius
+        ka, kn, kw = 0.5 * r, -g.offset * r / (2.0 * g.half_track), r / (2.0 * g.half_track)
+        c, sn = np.cos(phi), np.sin(phi)
+        ma, mb, mc, md = c * ka - sn * kn, c * ka + sn * kn, sn * ka + c * kn, sn * ka - c * kn
+        # D: the samples' M(phi_mid) increments summed, which the per-sample sums already are
+        D = self._moved[ids].reshape(e, n, 3)
+        # the slip allowance: sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T
+        w2 = ((noise.wheel_rate_std * steps) ** 2)[..., None]
+        R = np.empty((e, n, 3, 3))
+        r00 = (w2 * (ma * ma + mb * mb)).sum(axis=1)
+        r01 = (w2 * (ma * mc + mb * md)).sum(axis=1)
+        r02 = (w2 * (ma * kw - mb * kw)).sum(axis=1)
+        r11 = (w2 * (mc * mc + md * md)).sum(axis=1)
+        r12 = (w2 * (mc * kw - md * kw)).sum(axis=1)
+        r22 = w2.sum(axis=1) * (2.0 * kw * kw)
+        # the runs of equal steering readings turning the pivot displacements
+        variance = noise.encoder_angle_std**2
+        shift_x, shift_y = ma * left + mb * right, mc * left + md * right
+        txx, txy, tyy = _turning(shift_x, shift_y, self._readings[ids, :k + 1, 2::3])
+        r00, r01, r11 = r00 + variance * txx, r01 + variance * txy, r11 + variance * tyy
+        # the first and last readings' quantisation: sigma_q^2 (M_first M_first^T + M_last ...)
+        for sample in (0, k - 1):
+            a, b, cc, dd = ma[:, sample], mb[:, sample], mc[:, sample], md[:, sample]
+            r00 = r00 + variance * (a * a + b * b)
+            r01 = r01 + variance * (a * cc + b * dd)
+            r02 = r02 + variance * (a * kw - b * kw)
+            r11 = r11 + variance * (cc * cc + dd * dd)
+            r12 = r12 + variance * (cc * kw - dd * kw)
+            r22 = r22 + variance * (2.0 * kw * kw + 1.0)
+        yaw_variance = r22.copy()
         driven = self.driven
         if driven is not None:
-            # the axle's side slip moves the pivot along the link normal n
-            normal = np.zeros(phi.shape + (3,))
-            normal[..., 0], normal[..., 1] = -np.sin(phi), np.cos(phi)
-            dt2 = (driven.lateral_slip_std * steps) ** 2
-            R = R + np.einsum("ek,ekni,eknj->enij", dt2, normal, normal)
+            # the axle's side slip moves the pivot along the link normal n = (-sin, cos)
+            dt2 = ((driven.lateral_slip_std * steps) ** 2)[..., None]
+            r00 = r00 + (dt2 * sn * sn).sum(axis=1)
+            r01 = r01 - (dt2 * sn * c).sum(axis=1)
+            r11 = r11 + (dt2 * c * c).sum(axis=1)
             # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std
-            per_rate = 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * np.sum(
-                steps**2, axis=1)  # [rad^2 per (rad/s)^2]
-            yaw_variance += ((driven.rolling_wheel_std**2 - self.noise.wheel_rate_std**2)
+            per_rate = 2.0 * kw**2 * np.sum(steps**2, axis=1)  # [rad^2 per (rad/s)^2]
+            yaw_variance += ((driven.rolling_wheel_std**2 - noise.wheel_rate_std**2)
                              * per_rate)[:, None]
-        prior = _linearisations(self.x[ids, 3:].reshape(ids.size, n, 2), D, R)
-        return _Interval(D, R, prior, yaw_variance, span, turn)
-
-    def _interval_covariance(self, m: FloatArray, increments: FloatArray, steps: FloatArray,
-                             steering: FloatArray) -> FloatArray:
-        """:func:`estimation.intervals.interval_from_samples`'s covariance of every env:
-        ``m`` ``(E, k, N, 3, 3)``, ``increments`` ``(E, k, N, 3)``, ``steps`` ``(E, k)``,
-        ``steering`` ``(E, k + 1, N)``; ``(E, N, 3, 3)``."""
-        noise = self.noise
-        shift = (m[..., :2, :] @ increments[..., None])[..., 0]  # pivot displacements
-        slip = (noise.wheel_rate_std * steps)[..., None, None, None] ** 2 * _outer(m[..., :, :2])
-        independent = np.cumsum(slip, axis=1)[:, -1] - 0.0
-        variance = noise.encoder_angle_std**2
-        independent[..., :2, :2] += variance * _turning(shift, steering)
-        first, last = -m[:, 0], m[:, -1]
-        return independent + variance * (_outer(first) + _outer(last))
+        R[..., 0, 0], R[..., 1, 1], R[..., 2, 2] = r00, r11, r22
+        R[..., 0, 1] = R[..., 1, 0] = r01
+        R[..., 0, 2] = R[..., 2, 0] = r02
+        R[..., 1, 2] = R[..., 2, 1] = r12
+        span = self._span[ids]
+        prior = _linearisations(self.x[ids, 3:].reshape(e, n, 2), D, R)
+        return _Interval(D, R, prior, yaw_variance, span, self._turn_rate(ids) * span)
 
     # ---- 2. check consistency ------------------------------------------------------------
 
@@ -513,8 +532,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
                 u_a, Q_a, W_a = u, Q, W
             # linearisation point of Uw: the weighted mean of these modules
             Ws = W_a[:, sel]
-            w = np.linalg.solve(Ws.sum(axis=1), np.einsum("enij,enj->ei", Ws, u_a[:, sel])[
-                ..., None])[:, 2, 0]
+            b = (Ws @ u_a[:, sel, :, None]).sum(axis=1)[..., 0]
+            w = (_inverse3(Ws.sum(axis=1))[:, 2] * b).sum(axis=1)
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
             y = ((u_a[:, others] - u_a[:, [ref]]).reshape(active.size, -1)
                  - w[:, None] * ((x_hat[active, 3:] - x_lin[active, 3:]) @ E.T))
@@ -537,7 +556,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
                     break
                 active, y, PHT, solution = active[ok], y[ok], PHT[ok], solution[ok]
             # x = x_hat + K y
-            x_next = x_hat[active] + np.einsum("eij,ej->ei", PHT, solution[..., -1])
+            x_next = x_hat[active] + (PHT @ solution[..., -1:])[..., 0]
             moved = np.abs(x_next[:, 3:] - x_lin[active, 3:]).max(axis=1)
             x_lin[active] = x_next
             PHT_out[active], sol_out[active] = PHT, solution
@@ -568,8 +587,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         ``used``."""
         e, n, d = ids.size, self.n_casters, self.dim_x
         D, positions = interval.D, self.x[ids, 3:].reshape(e, n, 2)
-        G, U = np.zeros((e, n, 3, 3)), np.zeros((e, 3))
-        cov_u, gamma = np.zeros((e, 3, 3)), np.zeros((e, 3, 2 * n))
+        G, U = np.empty((e, 3, 3 * n)), np.empty((e, 3))
+        cov_u, gamma = np.empty((e, 3, 3)), np.zeros((e, 3, 2 * n))
         slipping = (used.sum(axis=1) < 2) & ~updated if n >= 2 else np.zeros(e, bool)
         if slipping.any():
             # no two modules agree: U from the pivots alone, noise from their scatter
@@ -579,11 +598,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if rest.any():
             # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
             mask = used[rest][..., None, None]
-            Wu = W[rest] * mask
-            cov = np.linalg.inv(Wu.sum(axis=1))
+            cov = _inverse3((W[rest] * mask).sum(axis=1))
             L = (cov[:, None] @ W[rest]) * mask
-            G_rest = L @ _reference_maps(positions[rest].reshape(-1, 2)).reshape(-1, n, 3, 3)
-            U_rest = np.einsum("enij,enj->ei", G_rest, D[rest])
+            # G_i = L_i A_i^-1, A^-1 = [[1, 0, b], [0, 1, -a], [0, 0, 1]]
+            a, b = positions[rest][..., 0, None], positions[rest][..., 1, None]
+            G_rest = L.copy()
+            G_rest[..., 2] = L[..., 0] * b - L[..., 1] * a + L[..., 2]
+            G_rest = _rows(G_rest)
+            U_rest = (G_rest @ D[rest].reshape(-1, 3 * n, 1))[..., 0]
             # Gamma = d U / d positions: L_i Uw [[0, -1], [1, 0], [0, 0]]
             g = np.empty((U_rest.shape[0], 3, n, 2))
             g[..., 0] = U_rest[:, 2, None, None] * L[:, :, :, 1].transpose(0, 2, 1)
@@ -606,7 +628,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self.P[s] = P
         drift = self.noise.position_drift_std**2 * interval.span
         self.P[ids, np.arange(3, d)[:, None], np.arange(3, d)[:, None]] += drift
-        self._increment[ids], self._increment_span[ids], self._motion_map[ids] = (
+        self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
 
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
@@ -637,28 +659,36 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def _computed_views(self) -> tuple[FloatArray, ...]:
         """``(pose, twist, positions, position_std)`` of every env, computed once per step."""
         if self._views is None:
-            k, n = self.n_envs, self.n_casters
             # CoupledEstimator._dead_reckoned: the last fusion's pose moved by the readings
-            # since, through the last fusion's map from module increments to U
-            U, span = self._increment.copy(), self._increment_span.copy()
-            pose = self.x[:, :3].copy()
-            moving = self._rows >= 2
-            if moving.any():
-                D = self._moved[moving].reshape(-1, n, 3)
-                U[moving] = np.einsum("enij,enj->ei", self._motion_map[moving], D)
-                span[moving] = self._span[moving]
-                pose[moving] = _integrate_pose_steps(pose[moving], U[moving])[0]
+            # since, through the last fusion's map from module increments to U (U = 0 and the
+            # pose unmoved where no reading came since)
+            U = (self._motion_rows @ self._moved[..., None])[..., 0]
+            pose = _integrate_poses(self.x[:, :3], U)
             pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
-            twist = np.where(span[:, None] > 0, U / np.where(span > 0, span, 1.0)[:, None], 0.0)
+            moving = self._rows >= 2
+            span = np.where(moving, self._span, self._increment_span)
+            U = np.where(moving[:, None], U, self._increment)
+            twist = U / np.where(span > 0, span, np.inf)[:, None]
+            self._views = (pose, twist, *self._placements())
+        return self._views
+
+    def _placements(self) -> tuple[FloatArray, FloatArray]:
+        """The positions and their std as reported (:meth:`CoupledEstimator.positions`), once
+        per change of the state."""
+        if self._placed is None:
+            k, n = self.n_envs, self.n_casters
             std = np.sqrt(np.diagonal(self.P, axis1=1, axis2=2)[:, 3:]).reshape(k, n, 2)
             positions = self.x[:, 3:].reshape(k, n, 2).copy()
             if self.driven is not None:
                 held = std.max(axis=2) > self.driven.report_after * self.noise.position_prior_std
                 positions[held] = self.nominal[held]
                 std[held] = self.noise.position_prior_std
-            self._views = (pose, twist, positions, std)
-        return self._views
+            self._placed = positions, std
+        return self._placed
+
+    def views(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        return self._computed_views()
 
     @property
     def pose(self) -> FloatArray:
@@ -693,12 +723,43 @@ class _Interval:
 
 def _linearisations(positions: FloatArray, D: FloatArray,
                     R: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`estimation.coupled._linearisation` of every env: ``positions`` ``(E, N, 2)``,
-    ``D`` ``(E, N, 3)``, ``R`` ``(E, N, 3, 3)`` (module by module, so all modules at once)."""
-    e, n = D.shape[:2]
-    u, Q, W, R_out = _linearisation(positions.reshape(-1, 2), D.reshape(-1, 3),
-                                    R.reshape(-1, 3, 3))
-    return u.reshape(e, n, 3), Q.reshape(e, n, 3, 3), W.reshape(e, n, 3, 3), R
+    """:func:`estimation.coupled._linearisation` of every module of every env, entry by entry:
+    ``positions`` ``(E, N, 2)``, ``D`` ``(E, N, 3)``, ``R`` ``(E, N, 3, 3)``; ``(u, Q, W, R)``.
+
+    ``A^-1 = [[1, 0, b], [0, 1, -a], [0, 0, 1]]``, so ``u = (Dx + Dw b, Dy - Dw a, Dw)`` and
+    ``Q = A^-1 R A^-T``; ``W = Q^-1`` (:func:`_inverse3`)."""
+    a, b = positions[..., 0], positions[..., 1]
+    u = np.empty(D.shape)
+    u[..., 0] = D[..., 0] + D[..., 2] * b
+    u[..., 1] = D[..., 1] - D[..., 2] * a
+    u[..., 2] = D[..., 2]
+    r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    r11, r12, r22 = R[..., 1, 1], R[..., 1, 2], R[..., 2, 2]
+    q02, q12 = r02 + b * r22, r12 - a * r22
+    Q = np.empty(R.shape)
+    Q[..., 0, 0] = r00 + b * r02 + b * q02
+    Q[..., 1, 1] = r11 - a * r12 - a * q12
+    Q[..., 0, 1] = Q[..., 1, 0] = r01 + b * r12 - a * q02
+    Q[..., 0, 2] = Q[..., 2, 0] = q02
+    Q[..., 1, 2] = Q[..., 2, 1] = q12
+    Q[..., 2, 2] = r22
+    return u, Q, _inverse3(Q), R
+
+
+def _inverse3(S: FloatArray) -> FloatArray:
+    """Inverses of symmetric positive definite ``3 x 3`` matrices ``(..., 3, 3)``, by the
+    adjugate."""
+    s00, s01, s02 = S[..., 0, 0], S[..., 0, 1], S[..., 0, 2]
+    s11, s12, s22 = S[..., 1, 1], S[..., 1, 2], S[..., 2, 2]
+    c00, c01, c02 = s11 * s22 - s12 * s12, s02 * s12 - s01 * s22, s01 * s12 - s02 * s11
+    c11, c12, c22 = s00 * s22 - s02 * s02, s01 * s02 - s00 * s12, s00 * s11 - s01 * s01
+    scale = 1.0 / (s00 * c00 + s01 * c01 + s02 * c02)
+    out = np.empty(S.shape)
+    out[..., 0, 0], out[..., 1, 1], out[..., 2, 2] = c00 * scale, c11 * scale, c22 * scale
+    out[..., 0, 1] = out[..., 1, 0] = c01 * scale
+    out[..., 0, 2] = out[..., 2, 0] = c02 * scale
+    out[..., 1, 2] = out[..., 2, 1] = c12 * scale
+    return out
 
 
 def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: FloatArray,
@@ -720,6 +781,22 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
     increments = np.empty_like(current)
     increments[:, 0::3], increments[:, 1::3], increments[:, 2::3] = left, right, turn
     return moved, increments, phi
+
+
+def _integrate_poses(pose: FloatArray, U: FloatArray) -> FloatArray:
+    """The end poses of :func:`_integrate_pose_steps` alone."""
+    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    c, s = np.cos(heading_mid), np.sin(heading_mid)
+    out = np.empty(pose.shape)
+    out[:, 0] = pose[:, 0] + (c * U[:, 0] - s * U[:, 1]) * 1.0
+    out[:, 1] = pose[:, 1] + (s * U[:, 0] + c * U[:, 1]) * 1.0
+    out[:, 2] = pose[:, 2] + U[:, 2] * 1.0
+    return out
+
+
+def _rows(G: FloatArray) -> FloatArray:
+    """``(E, N, 3, 3)`` maps ``G_i`` as rows ``(E, 3, 3N)``: ``U = rows @ D.ravel()``."""
+    return G.transpose(0, 2, 1, 3).reshape(G.shape[0], 3, -1)
 
 
 def _integrate_pose_steps(pose: FloatArray,
@@ -757,45 +834,51 @@ def _slipping_maps(positions: FloatArray) -> FloatArray:
 def _slipping_motion(D: FloatArray, positions: FloatArray,
                      P_positions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.coupled._slipping_motion` of every env: ``D`` ``(E, N, 3)``,
-    ``positions`` ``(E, N, 2)``, their covariance ``(E, 2N, 2N)``; returns ``(G, U, cov_U)``."""
-    n = positions.shape[1]
+    ``positions`` ``(E, N, 2)``, their covariance ``(E, 2N, 2N)``; returns ``(G, U, cov_U)``
+    with ``G`` as rows (:func:`_rows`)."""
+    e, n = positions.shape[:2]
     G = _slipping_maps(positions)
-    U = np.einsum("enij,enj->ei", G, D)
-    residual = D[..., :2] - U[:, None, :2] - U[:, 2, None, None] * (positions @ _TURN.T)
+    rows = _rows(G)
+    U = (rows @ D.reshape(e, 3 * n, 1))[..., 0]
+    turned = np.empty(positions.shape)  # J p_i
+    turned[..., 0], turned[..., 1] = -positions[..., 1], positions[..., 0]
+    residual = D[..., :2] - U[:, None, :2] - U[:, 2, None, None] * turned
     var = np.sum(residual**2, axis=(1, 2)) / max(2 * n - 3, 1)
-    cov_u = n * var[:, None, None] * np.einsum("enij,enkj->eik", G[..., :2], G[..., :2])
+    pivots = _rows(G[..., :2])  # (E, 3, 2N)
+    cov_u = n * var[:, None, None] * (pivots @ pivots.transpose(0, 2, 1))
     # the modules' own yaw increments bound how wrong a rigid fit of slipping pivots may turn
     cov_u[:, 2, 2] += np.sum((D[..., 2] - U[:, 2, None]) ** 2, axis=1) / (n - 1)
-    mean_map = (np.arange(2 * n) % 2 == np.arange(2)[:, None]) / n
-    turn_w = U[:, 2, None, None] * _TURN
-    cov_u[:, :2, :2] += turn_w @ mean_map @ P_positions @ mean_map.T @ turn_w.transpose(0, 2, 1)
-    return G, U, cov_u
+    # the mean position's covariance, turned by Uw J on either side
+    mean = P_positions.reshape(e, n, 2, n, 2).sum(axis=(1, 3)) / (n * n)
+    w2 = U[:, 2] ** 2
+    cov_u[:, 0, 0] += w2 * mean[:, 1, 1]
+    cov_u[:, 0, 1] -= w2 * mean[:, 1, 0]
+    cov_u[:, 1, 0] -= w2 * mean[:, 0, 1]
+    cov_u[:, 1, 1] += w2 * mean[:, 0, 0]
+    return rows, U, cov_u
 
 
-def _turning(shift: FloatArray, steering: FloatArray) -> FloatArray:
-    """:func:`estimation.intervals._turning` of one interval of every env, by the float
-    function's sums in its order: ``shift`` ``(E, k, N, 2)``, ``steering`` ``(E, k + 1, N)``;
-    ``(E, N, 2, 2)``."""
-    halves = 0.5 * shift
-    k = shift.shape[1]
-    shape = steering.shape[:1] + steering.shape[2:]
-    xx, xy, yy = np.zeros(shape), np.zeros(shape), np.zeros(shape)
-    dx, dy = np.zeros(shape), np.zeros(shape)
+def _turning(shift_x: FloatArray, shift_y: FloatArray,
+             steering: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`estimation.intervals._turning` of one interval of every env and module, by the
+    float function's sums in its order: the samples' pivot displacements ``(E, k, N)`` each way
+    and the steering readings ``(E, k + 1, N)``; the entries ``xx, xy, yy`` ``(E, N)`` of
+    ``sum over runs (J D_run)(J D_run)^T``."""
+    hx, hy = 0.5 * shift_x, 0.5 * shift_y
+    k = shift_x.shape[1]
+    xx = xy = yy = dx = dy = np.zeros(steering.shape[:1] + steering.shape[2:])
     for j in range(k + 1):
         if j:
             new = steering[:, j] != steering[:, j - 1]  # a new run
-            xx = np.where(new, xx + dy * dy, xx)
-            xy = np.where(new, xy + -dy * dx, xy)
-            yy = np.where(new, yy + dx * dx, yy)
+            xx, xy, yy = (np.where(new, xx + dy * dy, xx), np.where(new, xy + -dy * dx, xy),
+                          np.where(new, yy + dx * dx, yy))
             dx, dy = np.where(new, 0.0, dx), np.where(new, 0.0, dy)
-        wx, wy = np.zeros(shape), np.zeros(shape)
-        if j:
-            wx, wy = wx + halves[:, j - 1, :, 0], wy + halves[:, j - 1, :, 1]
-        if j < k:
-            wx, wy = wx + halves[:, j, :, 0], wy + halves[:, j, :, 1]
+        if 0 < j < k:  # half of each of the two samples the reading bounds
+            wx, wy = hx[:, j - 1] + hx[:, j], hy[:, j - 1] + hy[:, j]
+        else:
+            wx, wy = (hx[:, j - 1], hy[:, j - 1]) if j else (hx[:, j], hy[:, j])
         dx, dy = dx + wx, dy + wy
-    xx, xy, yy = xx + dy * dy, xy + -dy * dx, yy + dx * dx
-    return np.stack([np.stack([xx, xy], -1), np.stack([xy, yy], -1)], -2)
+    return xx + dy * dy, xy + -dy * dx, yy + dx * dx
 
 
 def _outer(blocks: FloatArray) -> FloatArray:

@@ -14,9 +14,10 @@ from estimation.simulate import SensorSpec
 
 GEOMETRY = CasterGeometry()
 NOMINAL4 = np.array(((0.5, 0.3), (-0.5, 0.3), (-0.5, -0.3), (0.5, -0.3)))
-# the batched sums and solves may add in another order: rounding, amplified at most by the
-# iterations and the gates' ~1e3 condition; a branch taken differently would move ~1e-3
-TOLERANCE = 1e-9
+# the batched sums and solves add in another order: rounding (1e-16 relative), which a filter
+# amplifies where a state is weakly observed (one caster's position, seen through the pose
+# sensor alone, to ~1e-9 m); a branch taken differently would move the estimate by ~1e-3
+TOLERANCE = 1e-7
 
 
 def _slipped(run, caster: int, start: int, rows: int, extra: float) -> np.ndarray:
@@ -38,6 +39,10 @@ def _lockstep(runs, encoders, noise, initial, corrupt=None, **options):
     worst = 0.0
     t = runs[0].log.t
     for row in range(len(t)):
+        if corrupt is not None and row == corrupt[0]:  # what an undetected slip would leave
+            for i, est in enumerate(singles):
+                est.x[3:5] += corrupt[1]
+                batch.x[i, 3:5] += corrupt[1]
         dt = float(t[row] - t[row - 1]) if row else 0.0
         poses = np.array([run.log.pose[row] for run in runs])
         arrived = np.isfinite(poses[:, 0])
@@ -46,10 +51,6 @@ def _lockstep(runs, encoders, noise, initial, corrupt=None, **options):
         for i, est in enumerate(singles):
             est.predict(encoders[i][row], dt)
             est.update(poses[i] if arrived[i] else None)
-        if corrupt is not None and row == corrupt[0]:
-            for i, est in enumerate(singles):
-                est.x[3:5] += corrupt[1]
-                batch.x[i, 3:5] += corrupt[1]
         for name in ("pose", "twist", "positions", "position_std"):
             single = np.array([getattr(est, name) for est in singles])
             both = np.isfinite(single)
