@@ -442,7 +442,7 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, vertices: FloatArr
     cfg, n, geometry = config, config.n_casters, config.geometry
     vertices = vertices if vertices is not None else cfg.outline(rng)
     nominal = nominal if nominal is not None else cfg.nominal_for(vertices)
-    true, loads = _draw_true_positions(cfg, rng, vertices, nominal)
+    placed = _draw_placement(cfg, rng, vertices, nominal)
     start = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)])
     phi = rng.uniform(-math.pi, math.pi, n)
     distance, direction = rng.uniform(*cfg.goal_distance), rng.uniform(-math.pi, math.pi)
@@ -451,7 +451,7 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, vertices: FloatArr
     if "true_positions" in options:
         true = validate_casters(vertices, _array(options, "true_positions", (n, 2)), geometry,
                                 name="true caster")
-        loads = None
+        placed = _world(cfg, vertices, true)
     if "initial_pose" in options:
         start = _array(options, "initial_pose", (3,))
     if "initial_phi" in options:
@@ -462,35 +462,43 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, vertices: FloatArr
         if math.hypot(*(goal[:2] - start[:2])) >= cfg.arena_radius:
             raise ValueError(f"reset option goal must lie within arena_radius = "
                              f"{cfg.arena_radius} m of the start, got {goal.tolist()}")
-    spec = WorldSpec(
-        vertices=vertices, caster_positions=true, geometry=geometry, mass=cfg.mass,
-        link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
-        max_wheel_speed=cfg.max_wheel_speed, max_wheel_torque=cfg.max_wheel_torque,
-        physics_dt=cfg.physics_dt, initial_pose=tuple(start), initial_phi=phi,
-    )
+    spec, loads = placed
+    spec = spec.started(tuple(start), phi)
+    true = spec.caster_positions
     for array in (vertices, nominal, true, goal):
         array.flags.writeable = False  # handed out in every info of the episode
-    return Episode(vertices, nominal, true, start, goal, start + pose_noise, spec,
-                   wheel_loads(spec) if loads is None else loads)
+    return Episode(vertices, nominal, true, start, goal, start + pose_noise, spec, loads)
 
 
-def _draw_true_positions(config: EnvConfig, rng: np.random.Generator, vertices: FloatArray,
-                         nominal: FloatArray) -> tuple[FloatArray, FloatArray | None]:
-    """The true positions of the config's placement and, for a uniform draw, their wheel loads
-    (computed to check the draw)."""
-    cfg, geometry = config, config.geometry
+def _world(config: EnvConfig, vertices: FloatArray,
+           true: FloatArray) -> tuple[WorldSpec, FloatArray]:
+    """The world of the config with casters at ``true`` and its wheel loads (``ValueError``
+    for casters off the object, overlapping, or an object that tips over)."""
+    cfg = config
+    spec = WorldSpec(
+        vertices=vertices, caster_positions=true, geometry=cfg.geometry, mass=cfg.mass,
+        link_mass=cfg.link_mass, mu=cfg.mu, pivot_friction=cfg.pivot_friction,
+        max_wheel_speed=cfg.max_wheel_speed, max_wheel_torque=cfg.max_wheel_torque,
+        physics_dt=cfg.physics_dt,
+    )
+    return spec, wheel_loads(spec)
+
+
+def _draw_placement(config: EnvConfig, rng: np.random.Generator, vertices: FloatArray,
+                    nominal: FloatArray) -> tuple[WorldSpec, FloatArray]:
+    """The world with the true positions of the config's placement, and its wheel loads (a
+    uniform draw that does not fit is drawn again)."""
+    cfg = config
     if cfg.placement == "exact":
-        return nominal.copy(), None
+        return _world(cfg, vertices, nominal.copy())
     if cfg.placement == "paper":
-        return cfg.paper_positions(nominal), None
+        return _world(cfg, vertices, cfg.paper_positions(nominal))
     for _ in range(_PLACEMENT_TRIES):
         true = displaced_positions(nominal, cfg.placement_error, rng)
         try:
-            validate_casters(vertices, true, geometry, name="true caster")
-            loads = wheel_loads(WorldSpec(vertices, true, geometry, cfg.mass, cfg.link_mass))
+            return _world(cfg, vertices, true)
         except ValueError:  # a caster off the object, two overlapping, or the object tips
             continue
-        return true, loads
     raise ValueError(f"placement_error = {cfg.placement_error} m: no valid true positions in "
                      f"{_PLACEMENT_TRIES} draws (casters off the object, overlapping, or the "
                      f"object tipping over)")

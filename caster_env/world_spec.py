@@ -6,10 +6,12 @@ both names.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import minimize
 
 from caster_env.shapes import check_polygon, polygon_centroid, validate_casters
@@ -88,19 +90,29 @@ class WorldSpec:
         if not is_count(self.solver_iterations):
             raise ValueError(f"solver_iterations must be an integer >= 1, "
                              f"got {self.solver_iterations!r}")
-        pose = np.array(self.initial_pose, dtype=float)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise ValueError(f"initial_pose must be 3 finite numbers (x, y, Phi), "
-                             f"got {self.initial_pose!r}")
-        phi = np.zeros(len(positions)) if self.initial_phi is None else np.array(self.initial_phi,
-                                                                                 dtype=float)
-        if phi.shape != (len(positions),) or not np.all(np.isfinite(phi)):
-            raise ValueError(f"initial_phi must hold {len(positions)} finite link angles [rad], "
-                             f"got shape {phi.shape}")
         object.__setattr__(self, "vertices", vertices)
         object.__setattr__(self, "caster_positions", positions)
+        self._set_start(self.initial_pose, self.initial_phi)
+
+    def _set_start(self, initial_pose: object, initial_phi: object) -> None:
+        pose = np.array(initial_pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"initial_pose must be 3 finite numbers (x, y, Phi), "
+                             f"got {initial_pose!r}")
+        n = len(self.caster_positions)
+        phi = np.zeros(n) if initial_phi is None else np.array(initial_phi, dtype=float)
+        if phi.shape != (n,) or not np.all(np.isfinite(phi)):
+            raise ValueError(f"initial_phi must hold {n} finite link angles [rad], "
+                             f"got shape {phi.shape}")
         object.__setattr__(self, "initial_pose", tuple(float(v) for v in pose))
         object.__setattr__(self, "initial_phi", phi)
+
+    def started(self, initial_pose: ArrayLike, initial_phi: ArrayLike | None) -> WorldSpec:
+        """This world starting at another pose and link angles (only they are checked again: a
+        new episode of an object whose outline and casters were checked once)."""
+        spec = copy.copy(self)
+        spec._set_start(initial_pose, initial_phi)
+        return spec
 
     @property
     def n_casters(self) -> int:

@@ -92,14 +92,18 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._pose_gate = noise.gate
         self._restart_after = CoupledEstimator.restart_after
         self._difference_maps: dict[tuple[int, ...], FloatArray] = {}
+        self._all = np.arange(k)
         # per env
         self.nominal = np.zeros((k, n, 2))
         self.x, self.P = np.zeros((k, d)), np.zeros((k, d, d))
         self._started = np.zeros(k, bool)
         self._capacity = 16
-        self._readings = np.zeros((k, self._capacity, 3 * n))  # row 0: the one fused last
-        self._increments = np.zeros((k, self._capacity, 3 * n))
-        self._steps, self._phi = np.zeros((k, self._capacity)), np.zeros((k, self._capacity, n))
+        # the readings since the last fusion (row 0: the one fused last) and per sample the joint
+        # increments, the time step and the link angles; sample-major, so that the sums over an
+        # interval's samples run over the outer axis
+        self._readings = np.zeros((self._capacity, k, 3 * n))  # [rad]
+        self._increments = np.zeros((self._capacity, k, 3 * n))  # [rad]
+        self._steps, self._phi = np.zeros((self._capacity, k)), np.zeros((self._capacity, k, n))
         self._last_reading = np.zeros((k, 3 * n))
         self._moved = np.zeros((k, 3 * n))  # module increments since the last fusion
         self._rows, self._span = np.zeros(k, np.int64), np.zeros(k)
@@ -166,7 +170,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         first = self._rows[ids] == 0  # the first reading only starts the first interval
         if first.any():
             start = ids[first]
-            self._readings[start, 0] = self._last_reading[start] = reading[first]
+            self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
         if first.all():
             return
@@ -180,9 +184,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._last_reading[ids] = reading
         self._moved[ids] += moved
         k = rows - 1  # the new sample
-        self._readings[ids, k + 1] = reading
-        self._steps[ids, k] = dt
-        self._increments[ids, k], self._phi[ids, k] = increments, phi
+        self._readings[k + 1, ids] = reading
+        self._steps[k, ids] = dt
+        self._increments[k, ids], self._phi[k, ids] = increments, phi
         self._rows[ids] = k + 2
         self._span[ids] += dt
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
@@ -276,9 +280,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
         samples, written out entry by entry over the envs (numpy's small-matrix products and
         inverses cost a call per matrix)."""
         e, n, g, noise = ids.size, self.n_casters, self.geometry, self.noise
-        phi, steps = self._phi[ids, :k], self._steps[ids, :k]
-        inc = self._increments[ids, :k].reshape(e, k, n, 3)
-        left, right = inc[..., 0], inc[..., 1]
+        envs = slice(None) if e == self.n_envs and (ids == self._all).all() else ids
+        phi, steps = self._phi[:k, envs], self._steps[:k, envs]  # (k, E, N), (k, E)
+        inc = self._increments[:k, envs]
+        left, right = inc[..., 0::3], inc[..., 1::3]
         # module_motion_matrix M(phi) = [[ma, mb, 0], [mc, md, 0], [kw, -kw, -1]]
         r = g.wheel_radius
         ka, kn, kw = 0.5 * r, -g.offset * r / (2.0 * g.half_track), r / (2.0 * g.half_track)
@@ -288,21 +293,20 @@ class BatchedCoupledEstimator(BatchedEstimator):
         D = self._moved[ids].reshape(e, n, 3)
         # the slip allowance: sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T
         w2 = ((noise.wheel_rate_std * steps) ** 2)[..., None]
-        R = np.empty((e, n, 3, 3))
-        r00 = (w2 * (ma * ma + mb * mb)).sum(axis=1)
-        r01 = (w2 * (ma * mc + mb * md)).sum(axis=1)
-        r02 = (w2 * (ma * kw - mb * kw)).sum(axis=1)
-        r11 = (w2 * (mc * mc + md * md)).sum(axis=1)
-        r12 = (w2 * (mc * kw - md * kw)).sum(axis=1)
-        r22 = w2.sum(axis=1) * (2.0 * kw * kw)
+        r00 = (w2 * (ma * ma + mb * mb)).sum(axis=0)
+        r01 = (w2 * (ma * mc + mb * md)).sum(axis=0)
+        r02 = (w2 * (ma * kw - mb * kw)).sum(axis=0)
+        r11 = (w2 * (mc * mc + md * md)).sum(axis=0)
+        r12 = (w2 * (mc * kw - md * kw)).sum(axis=0)
+        r22 = w2.sum(axis=0) * (2.0 * kw * kw)
         # the runs of equal steering readings turning the pivot displacements
         variance = noise.encoder_angle_std**2
-        shift_x, shift_y = ma * left + mb * right, mc * left + md * right
-        txx, txy, tyy = _turning(shift_x, shift_y, self._readings[ids, :k + 1, 2::3])
+        txx, txy, tyy = _turning(ma * left + mb * right, mc * left + md * right,
+                                 self._readings[:k + 1, envs, 2::3])
         r00, r01, r11 = r00 + variance * txx, r01 + variance * txy, r11 + variance * tyy
         # the first and last readings' quantisation: sigma_q^2 (M_first M_first^T + M_last ...)
         for sample in (0, k - 1):
-            a, b, cc, dd = ma[:, sample], mb[:, sample], mc[:, sample], md[:, sample]
+            a, b, cc, dd = ma[sample], mb[sample], mc[sample], md[sample]
             r00 = r00 + variance * (a * a + b * b)
             r01 = r01 + variance * (a * cc + b * dd)
             r02 = r02 + variance * (a * kw - b * kw)
@@ -314,29 +318,28 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if driven is not None:
             # the axle's side slip moves the pivot along the link normal n = (-sin, cos)
             dt2 = ((driven.lateral_slip_std * steps) ** 2)[..., None]
-            r00 = r00 + (dt2 * sn * sn).sum(axis=1)
-            r01 = r01 - (dt2 * sn * c).sum(axis=1)
-            r11 = r11 + (dt2 * c * c).sum(axis=1)
+            r00 = r00 + (dt2 * sn * sn).sum(axis=0)
+            r01 = r01 - (dt2 * sn * c).sum(axis=0)
+            r11 = r11 + (dt2 * c * c).sum(axis=0)
             # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std
-            per_rate = 2.0 * kw**2 * np.sum(steps**2, axis=1)  # [rad^2 per (rad/s)^2]
+            per_rate = 2.0 * kw**2 * np.sum(steps**2, axis=0)  # [rad^2 per (rad/s)^2]
             yaw_variance += ((driven.rolling_wheel_std**2 - noise.wheel_rate_std**2)
                              * per_rate)[:, None]
+        R = np.empty((e, n, 3, 3))
         R[..., 0, 0], R[..., 1, 1], R[..., 2, 2] = r00, r11, r22
         R[..., 0, 1] = R[..., 1, 0] = r01
         R[..., 0, 2] = R[..., 2, 0] = r02
         R[..., 1, 2] = R[..., 2, 1] = r12
-        span = self._span[ids]
-        prior = _linearisations(self.x[ids, 3:].reshape(e, n, 2), D, R)
-        return _Interval(D, R, prior, yaw_variance, span, self._turn_rate(ids) * span)
+        return _Interval(D, R, self.x[ids, 3:].reshape(e, n, 2), yaw_variance, self._span[ids])
 
     # ---- 2. check consistency ------------------------------------------------------------
 
     def _check_consistency(self, ids: np.ndarray, interval: _Interval,
                            pose: FloatArray) -> tuple[np.ndarray, np.ndarray, FloatArray]:
         """The modules each env uses ``(E, N)``, whether its positions were updated ``(E,)``
-        (then ``x`` and ``P`` hold the update) and the modules' weights of eq. (3)."""
+        (then ``x`` and ``P`` hold the update) and the updated envs' weights of eq. (3)."""
         n, e = self.n_casters, ids.size
-        fitted, W = np.zeros(e, bool), interval.prior[2].copy()
+        fitted, W = np.zeros(e, bool), np.zeros((e, n, 3, 3))
         if n < 2:
             return np.ones((e, n), bool), fitted, W
         if not self.slip_check:
@@ -352,9 +355,11 @@ class BatchedCoupledEstimator(BatchedEstimator):
         agree[~verified] = False
         slipping = candidates & ~agree
         used = agree.copy()
-        turns = (np.ones(e, bool) if self.driven is None
-                 else interval.turn >= self.driven.min_turn_rate * interval.span)
-        go = np.flatnonzero((used.sum(axis=1) >= 2) & verified & turns)
+        go = np.flatnonzero((used.sum(axis=1) >= 2) & verified)
+        if self.driven is not None and go.size:
+            # the object's turn over the interval at the rate the pose sensor confirmed
+            turn = self._turn_rate(ids[go]) * interval.span[go]
+            go = go[turn >= self.driven.min_turn_rate * interval.span[go]]
         if go.size:
             used_go, fitted_go, left_out, x, P, W_fit = self._consistent_positions(
                 ids[go], interval.subset(go), used[go])
@@ -584,7 +589,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def _propagate_pose(self, ids: np.ndarray, interval: _Interval, used: np.ndarray,
                         W: FloatArray, updated: np.ndarray) -> None:
         """:meth:`CoupledEstimator._propagate_pose` of every env, each with its modules
-        ``used``."""
+        ``used``, weighted by ``W`` where its positions were ``updated`` (else as linearised at
+        the interval's start)."""
         e, n, d = ids.size, self.n_casters, self.dim_x
         D, positions = interval.D, self.x[ids, 3:].reshape(e, n, 2)
         G, U = np.empty((e, 3, 3 * n)), np.empty((e, 3))
@@ -595,6 +601,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
             G[slipping], U[slipping], cov_u[slipping] = _slipping_motion(
                 D[slipping], positions[slipping], self.P[ids[slipping], 3:, 3:])
         rest = ~slipping
+        need = rest & ~updated  # modules weighted as linearised at the interval's start
+        if need.any():
+            W = W.copy()
+            W[need] = interval.subset(np.flatnonzero(need)).prior[2]
         if rest.any():
             # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
             mask = used[rest][..., None, None]
@@ -633,7 +643,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
         """The last reading starts the next interval."""
-        self._readings[ids, 0] = self._readings[ids, self._rows[ids] - 1]
+        self._readings[0, ids] = self._readings[self._rows[ids] - 1, ids]
         self._time[ids] += span
         self._rows[ids], self._span[ids], self._moved[ids], self._due[ids] = 1, 0.0, 0.0, False
         self.fusions[ids] += 1
@@ -650,9 +660,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._capacity *= 2
         for name in ("_readings", "_increments", "_steps", "_phi"):
             old = getattr(self, name)
-            new = np.zeros((old.shape[0], self._capacity) + old.shape[2:])
-            new[:, :old.shape[1]] = old
-            setattr(self, name, new)
+            setattr(self, name, np.concatenate([old, np.zeros_like(old)]))
 
     # ---- views ---------------------------------------------------------------------------
 
@@ -708,17 +716,27 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
 
 class _Interval:
-    """The fusion intervals of E envs (:class:`estimation.coupled.Interval` with an env axis)."""
+    """The fusion intervals of E envs (:class:`estimation.coupled.Interval` with an env axis):
+    ``D``, ``R``, the positions ``(E, N, 2)`` they are linearised at (``prior``, computed when
+    first needed), ``yaw_variance`` and ``span``."""
 
-    def __init__(self, D: FloatArray, R: FloatArray,
-                 prior: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
-                 yaw_variance: FloatArray, span: FloatArray, turn: FloatArray) -> None:
-        self.D, self.R, self.prior = D, R, prior
-        self.yaw_variance, self.span, self.turn = yaw_variance, span, turn
+    def __init__(self, D: FloatArray, R: FloatArray, positions: FloatArray,
+                 yaw_variance: FloatArray, span: FloatArray,
+                 prior: tuple[FloatArray, ...] | None = None) -> None:
+        self.D, self.R, self.positions = D, R, positions
+        self.yaw_variance, self.span, self._prior = yaw_variance, span, prior
+
+    @property
+    def prior(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:func:`_linearisations` at the interval's positions ``(u, Q, W, R)``."""
+        if self._prior is None:
+            self._prior = _linearisations(self.positions, self.D, self.R)
+        return self._prior
 
     def subset(self, rows: np.ndarray) -> _Interval:
-        return _Interval(self.D[rows], self.R[rows], tuple(a[rows] for a in self.prior),
-                         self.yaw_variance[rows], self.span[rows], self.turn[rows])
+        prior = None if self._prior is None else tuple(a[rows] for a in self._prior)
+        return _Interval(self.D[rows], self.R[rows], self.positions[rows],
+                         self.yaw_variance[rows], self.span[rows], prior)
 
 
 def _linearisations(positions: FloatArray, D: FloatArray,
@@ -861,22 +879,22 @@ def _slipping_motion(D: FloatArray, positions: FloatArray,
 def _turning(shift_x: FloatArray, shift_y: FloatArray,
              steering: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.intervals._turning` of one interval of every env and module, by the
-    float function's sums in its order: the samples' pivot displacements ``(E, k, N)`` each way
-    and the steering readings ``(E, k + 1, N)``; the entries ``xx, xy, yy`` ``(E, N)`` of
+    float function's sums in its order: the samples' pivot displacements ``(k, E, N)`` each way
+    and the steering readings ``(k + 1, E, N)``; the entries ``xx, xy, yy`` ``(E, N)`` of
     ``sum over runs (J D_run)(J D_run)^T``."""
     hx, hy = 0.5 * shift_x, 0.5 * shift_y
-    k = shift_x.shape[1]
-    xx = xy = yy = dx = dy = np.zeros(steering.shape[:1] + steering.shape[2:])
+    k = shift_x.shape[0]
+    xx = xy = yy = dx = dy = np.zeros(steering.shape[1:])
     for j in range(k + 1):
         if j:
-            new = steering[:, j] != steering[:, j - 1]  # a new run
+            new = steering[j] != steering[j - 1]  # a new run
             xx, xy, yy = (np.where(new, xx + dy * dy, xx), np.where(new, xy + -dy * dx, xy),
                           np.where(new, yy + dx * dx, yy))
             dx, dy = np.where(new, 0.0, dx), np.where(new, 0.0, dy)
         if 0 < j < k:  # half of each of the two samples the reading bounds
-            wx, wy = hx[:, j - 1] + hx[:, j], hy[:, j - 1] + hy[:, j]
+            wx, wy = hx[j - 1] + hx[j], hy[j - 1] + hy[j]
         else:
-            wx, wy = (hx[:, j - 1], hy[:, j - 1]) if j else (hx[:, j], hy[:, j])
+            wx, wy = (hx[j - 1], hy[j - 1]) if j else (hx[j], hy[j])
         dx, dy = dx + wx, dy + wy
     return xx + dy * dy, xy + -dy * dx, yy + dx * dx
 
