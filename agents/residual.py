@@ -7,9 +7,10 @@ in ``[-1, 1]``. A policy whose output is zero is the controller itself, so learn
 working behaviour and only has to improve on it (Johannink et al., "Residual Reinforcement
 Learning for Robot Control", 2019; Silver et al., "Residual Policy Learning", 2018).
 
-:class:`ResidualWrapper` gives a training env this action interface; :class:`ResidualAgent` runs
-a trained policy the same way in an ordinary env (evaluation, comparison). Both call
-:func:`residual_action`, the one home of the rule.
+:class:`ResidualWrapper` gives a training env this action interface (:class:`ResidualVectorWrapper`
+a vector env, all its envs at once); :class:`ResidualAgent` runs a trained policy the same way in
+an ordinary env (evaluation, comparison). All call :func:`residual_action`, the one home of the
+rule.
 """
 
 from __future__ import annotations
@@ -125,3 +126,49 @@ class ResidualWrapper(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray
             residual_action(base, correction, self.scale))
         info["base_action"] = base
         return self._observation, reward, terminated, truncated, info
+
+
+class ResidualVectorWrapper(gym.vector.VectorWrapper):
+    """:class:`ResidualWrapper` of every env of a vector env of ``ActiveCaster-v0`` (the
+    controller acts on the batch of observations; ``info["base_action"]`` holds its actions).
+
+    Args:
+        env: a vector env of ``ActiveCaster-v0`` (``gym.make_vec``).
+        scale: the correction's full scale, a fraction of the action box.
+        base: the controller; default the resolved-rate controller of the env's config.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, scale: float, base: Agent | None = None) -> None:
+        super().__init__(env)
+        self.scale = check_residual_scale(scale, "scale")
+        self.base = base if base is not None else ResolvedRateAgent.from_config(
+            env.unwrapped.config)
+        self._observation: np.ndarray | None = None
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the envs and the controller."""
+        self.base.reset()
+        self._observation, info = self.env.reset(seed=seed, options=options)
+        return self._observation, info
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step the envs with the controller's actions corrected by ``actions``."""
+        if self._observation is None:
+            raise RuntimeError("call reset() before step()")
+        correction = np.asarray(actions, dtype=np.float64)
+        if correction.shape != self.action_space.shape:
+            raise ValueError(f"actions must have shape {self.action_space.shape}, "
+                             f"got {correction.shape}")
+        if not np.isfinite(correction).all():  # the clip in residual_action would hide an inf
+            env, index = (int(v[0]) for v in np.nonzero(~np.isfinite(correction)))
+            raise ValueError(f"actions has a non-finite value {correction[env, index]} at env "
+                             f"{env}, index {index}")
+        base, _ = self.base.predict(self._observation)
+        self._observation, rewards, terminated, truncated, info = self.env.step(
+            residual_action(base, correction, self.scale))
+        info["base_action"], info["_base_action"] = base, np.ones(self.num_envs, bool)
+        return self._observation, rewards, terminated, truncated, info

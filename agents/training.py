@@ -1,7 +1,9 @@
 """Training Stable-Baselines3 agents on ``ActiveCaster-v0`` into a run folder
 (:mod:`agents.run_folder`) that a killed run resumes from.
 
-:func:`train` builds the vectorised envs (subprocesses when more than one), their ``VecNormalize``
+:func:`train` builds the training envs (by default ``ActiveCaster-v0``'s native vector env,
+:class:`caster_env.vector.ActiveCasterVectorEnv`, through :func:`agents.vec.to_sb3`; or single
+envs in SB3's ``SubprocVecEnv``, ``DummyVecEnv`` for one), their ``VecNormalize``
 and the algorithm from a hyperparameter file (:mod:`agents.hyperparams`), evaluates on held-out
 episodes every ``eval_freq`` timesteps (SB3's ``EvalCallback``; a row of ``eval.csv``),
 checkpoints every ``checkpoint_freq`` timesteps (SB3's ``CheckpointCallback``, into the run
@@ -14,9 +16,10 @@ stored its transitions and trained on them).
 Seeding: SB3 is seeded with the run's seed (``seed=``: python, numpy, torch, the action space);
 training env ``i`` of a segment that starts at ``T`` timesteps is reset once with ``base + i``,
 ``base = 2**32 + SeedSequence([seed, T])`` (:func:`segment_seeds`), and its later episodes follow
-its own random stream. Evaluation episode ``k`` is reset with
-``agents.evaluation.episode_seeds(seed, n_eval_episodes)[k]``, a 32-bit number: no training reset
-seed is ever an evaluation seed, and the rows of ``eval.csv`` are the episodes of
+its own random stream (the same episodes whichever way the envs are vectorised). Evaluation
+episode ``k`` is reset with ``agents.evaluation.episode_seeds(seed, n_eval_episodes)[k]``, a
+32-bit number: no training reset seed is ever an evaluation seed, and the rows of ``eval.csv``
+are the episodes of
 ``active-caster evaluate --agent RUN/model.zip --seed SEED --episodes N``.
 """
 
@@ -66,7 +69,7 @@ from agents.hyperparams import (
     read_hyperparams,
 )
 from agents.registry import VECNORMALIZE_FILE
-from agents.residual import ResidualWrapper, check_residual_scale
+from agents.residual import ResidualVectorWrapper, ResidualWrapper, check_residual_scale
 from agents.run_folder import (
     MODEL_FILE,
     REPLAY_FILE,
@@ -79,6 +82,7 @@ from agents.run_folder import (
     write_atomically,
     write_eval,
 )
+from agents.vec import to_sb3
 from caster_env.config import EnvConfig
 
 Log = Callable[[str], None]
@@ -124,6 +128,7 @@ def train(
     command: str = "",
     progress: bool = False,
     log: Log = print,
+    vectorization: str = "native",
 ) -> TrainSummary:
     """Train a new run into ``out``, or continue the run in ``resume`` from its last checkpoint.
 
@@ -146,10 +151,16 @@ def train(
         command: the command line, recorded in ``command.txt``.
         progress: show a progress bar on stderr.
         log: where progress lines go.
+        vectorization: how the training envs run (:data:`VECTORIZATIONS`): ``"native"`` (the
+            vector env, one process) or ``"processes"`` (single envs in subprocesses). The same
+            episodes either way; only the speed differs, so it is not part of the run.
 
     Raises:
         ValueError: a bad option, file or folder, or an option conflicting with the resumed run.
     """
+    if vectorization not in VECTORIZATIONS:
+        raise ValueError(f"--vec-env must be one of {', '.join(VECTORIZATIONS)}, "
+                         f"got {vectorization!r}")
     if resume is not None:
         given = {"algo": algo, "hyperparameters": hyperparameters, "env_config": env_config,
                  "n_envs": n_envs, "seed": seed, "out": out, "residual": residual}
@@ -164,7 +175,7 @@ def train(
             raise ValueError(f"--out {folder}: exists and is not empty "
                              "(continue a run with --resume)")
     torch.set_num_threads(1)
-    model = _build_model(run, start, checkpoint)
+    model = _build_model(run, start, checkpoint, vectorization)
     try:
         created = start_segment(folder, run, start, command)
         try:
@@ -186,10 +197,22 @@ def segment_seeds(seed: int, start: int) -> tuple[int, int]:
     return (seed if start == 0 else int(state[0])), 2**32 + int(state[1])
 
 
-def make_vec_env(config: EnvConfig, n_envs: int, residual: float = 0.0) -> VecEnv:
-    """``n_envs`` training envs (subprocesses when more than one) recording episode statistics;
+VECTORIZATIONS = ("native", "processes")
+"""How :func:`make_vec_env` runs the training envs."""
+
+
+def make_vec_env(config: EnvConfig, n_envs: int, residual: float = 0.0,
+                 vectorization: str = "native") -> VecEnv:
+    """``n_envs`` training envs recording episode statistics: the native vector env
+    (``"native"``) or single envs in subprocesses (``"processes"``; in this process for one);
     with ``residual > 0`` their action is a correction of that scale to the resolved-rate
-    controller (:class:`agents.residual.ResidualWrapper`)."""
+    controller (:mod:`agents.residual`)."""
+    if vectorization == "native":
+        envs = gym.make_vec(f"caster_env:{caster_env.ENV_ID}", num_envs=n_envs, config=config)
+        if residual > 0:
+            envs = ResidualVectorWrapper(envs, residual)
+        # SB3 reads is_success (evaluation, success rates); the rest of the info is not used
+        return VecMonitor(to_sb3(envs, info_keys=("is_success",)))
     fns = [_EnvFactory(config, residual) for _ in range(n_envs)]
     if n_envs == 1:
         return VecMonitor(DummyVecEnv(fns))
@@ -305,13 +328,14 @@ def _default_folder(run: RunConfig) -> Path:
 # ---- model, files, loop ----------------------------------------------------------------------
 
 
-def _build_model(run: RunConfig, start: int, checkpoint: Path | None) -> BaseAlgorithm:
+def _build_model(run: RunConfig, start: int, checkpoint: Path | None,
+                 vectorization: str = "native") -> BaseAlgorithm:
     """The algorithm over fresh training envs, new or from ``checkpoint``, with the segment's
     seeds set (its envs are reset when learning starts)."""
     cls = ALGORITHMS[run.algo]
     kwargs = algorithm_kwargs(run.algo, run.hyperparameters, run.hyperparameters_file)
     policy, normalize = kwargs.pop("policy"), run.hyperparameters["normalize"]
-    venv = make_vec_env(run.env_config, run.n_envs, run.residual)
+    venv = make_vec_env(run.env_config, run.n_envs, run.residual, vectorization)
     try:
         if checkpoint is None:
             if normalize:

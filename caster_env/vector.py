@@ -124,6 +124,7 @@ class ActiveCasterVectorEnv(VectorEnv):
         self._pose, self._arrived = np.zeros((k, 3)), np.zeros(k, bool)
         self._worlds: CasterWorlds | None = None
         self._renderer: Any = None
+        self._frames: Any = None  # render_env's canvas
 
     def _make_estimators(self) -> BatchedEstimator:
         """The config's estimator for every env: its batched form, else a loop of single ones."""
@@ -378,6 +379,18 @@ class ActiveCasterVectorEnv(VectorEnv):
             grid[row * size:(row + 1) * size, column * size:(column + 1) * size] = frame
         return grid
 
+    def render_env(self, env: int) -> np.ndarray:
+        """Env ``env``'s frame as an RGB array (whatever the render mode)."""
+        from caster_env.rendering import Renderer  # pygame loads only when rendering
+
+        if self._worlds is None:
+            raise RuntimeError("call reset() before render_env()")
+        if not 0 <= env < self.num_envs:
+            raise ValueError(f"env must lie in 0..{self.num_envs - 1}, got {env!r}")
+        if self._frames is None:
+            self._frames = Renderer("rgb_array", self.config.arena_radius)
+        return self._frames.draw(self._scene(env))
+
     def _scene(self, env: int) -> Any:
         from caster_env.rendering import Scene
 
@@ -392,9 +405,10 @@ class ActiveCasterVectorEnv(VectorEnv):
 
     def close(self, **kwargs: Any) -> None:
         """Close the render window, if any (safe to call twice)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for renderer in (self._renderer, self._frames):
+            if renderer is not None:
+                renderer.close()
+        self._renderer = self._frames = None
         self.closed = True
 
     def __reduce__(self) -> Any:

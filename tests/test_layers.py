@@ -96,6 +96,7 @@ LAZY = {
     **{f"train/commands/{p.name}": None for p in (ROOT / "train" / "commands").glob("*.py")},
     "agents/registry.py": {"stable_baselines3"},  # torch only when a policy is loaded
     "caster_env/env.py": {"caster_env"},  # caster_env.rendering (pygame) only when rendering
+    "caster_env/vector.py": {"caster_env"},  # the same
     "estimation/calibrate.py": {"matplotlib"},  # only when a plot is asked for
 }
 

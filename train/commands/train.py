@@ -4,7 +4,7 @@
 
     active-caster train --algo ppo|sac [--timesteps T] [--config FILE.yaml]
                         [--env-config key=value ...] [--n-envs K] [--seed S] [--out DIR]
-                        [--residual SCALE]
+                        [--residual SCALE] [--vec-env native|processes]
     active-caster train --resume DIR [--timesteps T]
 
 Hyperparameters come from ``agents/hyperparams/ALGO.yaml`` unless ``--config`` names another
@@ -15,6 +15,10 @@ default: the file's ``residual``, 0 = none). The run folder (default
 (:mod:`train.curves`). ``--resume DIR`` continues a run from its last checkpoint with the run's
 own config (an option that conflicts with it is an error); ``--timesteps`` then sets a new
 target.
+
+The K training envs run as ``ActiveCaster-v0``'s native vector env by default (all K worlds
+stepped together in this process); ``--vec-env processes`` runs single envs in SB3's
+``SubprocVecEnv`` instead (the same episodes, slower).
 """
 
 from __future__ import annotations
@@ -41,8 +45,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="hyperparameter file (default agents/hyperparams/ALGO.yaml)")
     add_env_config(parser)
     parser.add_argument("--n-envs", type=integer(0), metavar="K",
-                        help="parallel training envs, subprocesses when K > 1 (default: the "
-                        "file's n_envs)")
+                        help="parallel training envs (default: the file's n_envs)")
+    parser.add_argument("--vec-env", choices=("native", "processes"), default="native",
+                        help="the K envs as the native vector env in this process (default), "
+                        "or single envs in subprocesses")
     parser.add_argument("--seed", type=integer(0), metavar="S", help="seed of the run (default 0)")
     parser.add_argument("--out", type=Path, metavar="DIR",
                         help="new run folder (default runs/ALGO-MODE-seedS-TIME)")
@@ -65,6 +71,6 @@ def run(args: argparse.Namespace) -> int:
         algo=args.algo, timesteps=args.timesteps, hyperparameters=args.config,
         env_config=parse_env_config(args.env_config), n_envs=args.n_envs, seed=args.seed,
         out=args.out, resume=args.resume, residual=args.residual, command=command_line(),
-        progress=progress_wanted())
+        progress=progress_wanted(), vectorization=args.vec_env)
     print(f"learning curve {write_learning_curve(summary.folder, read_eval(summary.folder))}")
     return 0
