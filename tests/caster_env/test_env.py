@@ -16,6 +16,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import caster_env
+from caster_env import env as env_module
 from caster_env.config import EnvConfig
 from caster_env.env import ActiveCasterEnv
 from caster_env.pose_filter import FixedPositionFilter
@@ -106,6 +107,47 @@ def test_observations_and_infos_share_no_memory():
         for key, value in i1.items():
             if isinstance(value, np.ndarray):
                 assert not np.shares_memory(value, i2[key]), key
+
+
+def test_info_arrays_are_read_only_unless_copies_are_asked_for():
+    env = make()
+    env.reset(seed=0)
+    info = env.step(np.zeros(8, np.float32))[4]
+    for key in ("pose", "slip", "wheel_commands", "estimated_positions", "estimated_pose"):
+        with pytest.raises(ValueError, match="read-only"):
+            info[key][0] = 1.0
+    info["true_positions"][0] = 9.0  # the episode's constants come as copies
+    assert env.step(np.zeros(8, np.float32))[4]["true_positions"][0, 0] != 9.0
+    copied = gym.make(ENV_ID, copy_info=True)
+    copied.reset(seed=0)
+    info = copied.step(np.zeros(8, np.float32))[4]
+    for value in info.values():
+        if isinstance(value, np.ndarray):
+            value[...] = 0.0  # writable, and the env's own arrays are untouched
+    obs, reward, *_ = copied.step(np.zeros(8, np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(reward)
+    with pytest.raises(ValueError, match="copy_info"):
+        ActiveCasterEnv(copy_info="yes")
+
+
+def test_the_replay_log_is_bounded(monkeypatch):
+    """An episode without a time limit keeps at most REPLAY_LIMIT actions for pickling (its
+    memory stops growing there); pickling it past that is an error, after a reset it works."""
+    monkeypatch.setattr(env_module, "REPLAY_LIMIT", 40)
+    env = ActiveCasterEnv()
+    env.reset(seed=3)
+    for _ in range(40):
+        env.step(np.full(8, 0.1))
+    clone = pickle.loads(pickle.dumps(env))
+    np.testing.assert_array_equal(clone.step(np.zeros(8))[0], env.step(np.zeros(8))[0])
+    size = env._replay._actions.nbytes
+    for _ in range(100):
+        env.step(np.full(8, 0.1))
+    assert env._replay._actions.nbytes == size
+    with pytest.raises(ValueError, match="REPLAY_LIMIT"):
+        pickle.dumps(env)
+    env.reset(seed=3)
+    assert pickle.loads(pickle.dumps(env)).reset(seed=1)[0].shape == (7 + 6 * 4 + 8,)
 
 
 def test_no_observation_element_is_constant_over_a_rollout():
