@@ -1,40 +1,66 @@
-"""``active-caster bench env``: ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3.
+"""``active-caster bench env``: how fast ``ActiveCaster-v0`` runs, against LunarLander-v3.
 
-Both envs are made with ``gym.make`` (so both carry Gymnasium's default wrappers), stepped with
-seeded random actions, no rendering, reset when an episode ends (reset time included), in the
-same process. Steps/s are wall-clock; the CPU time of the stepping thread is shown beside it, as
-on a machine shared with other work the wall clock also counts their load. LunarLander-v3 needs
-Box2D (``pip install swig box2d``), which is not a dependency of this project: without it the
-comparison is skipped with a message.
+In one run, one process (no rendering, seeded random actions, episodes reset as they end, reset
+time included):
 
-``--profile N`` adds where the time of one env step goes (physics, sensors, estimator,
-observation, info, reward, action), measured with timers around those functions.
+* the native vector env ``gym.make_vec("ActiveCaster-v0", num_envs=K)`` for each K (default 1,
+  16, 64, 256; N = 4 casters, the default estimator), in env-steps per second, beside the
+  physics-only baseline of the same K worlds (:class:`~caster_env.physics.CasterWorlds` stepped
+  with the same commands and nothing else) and LunarLander-v3's single env;
+* the single env ``gym.make("ActiveCaster-v0")`` for each N (default 1, 4, 8);
+* SB3 PPO in ``active-caster train`` (:func:`agents.training.train`, the packaged PPO
+  hyperparameters, their ``n_envs``) with the native vector env and with the former setup of
+  single envs in ``SubprocVecEnv`` (``DummyVecEnv`` for one), in env-steps per second of the
+  training loop;
+* ``--workers`` processes, each stepping its own native vector env, against one such process.
+
+Steps/s are wall-clock; the CPU time of the stepping thread is shown beside them, as on a
+machine shared with other work the wall clock also counts their load. The targets of the issue
+are judged PASS / FAIL (:func:`speed_checks`). LunarLander-v3 needs Box2D (``pip install swig
+box2d``), not a dependency of this project: without it its comparisons are n/a and fail.
+
+``--profile N`` adds where the time of one single-env step goes at N casters, and of one
+vector step at the largest K.
 """
 
 from __future__ import annotations
 
 import contextlib
 import inspect
+import math
+import multiprocessing
 import os
 import shlex
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import gymnasium as gym
+import yaml
 
 import caster_env
 from caster_env import env as env_module
 from caster_env import physics, sensors
+from caster_env import vector as vector_module
 from estimation.factory import DEFAULT_ESTIMATOR
+from train.bench.common import check
 
 DEFAULT_CASTERS = (1, 4, 8)
+DEFAULT_ENVS = (1, 16, 64, 256)
 DEFAULT_STEPS = 5000
+DEFAULT_PPO_TIMESTEPS = 8192  # four PPO rollouts of the packaged hyperparameters
+DEFAULT_WORKERS = 2
+VECTOR_CASTERS = 4
 REFERENCE_ENV = "LunarLander-v3"
+JUDGED_K = 64  # the vector env the targets are judged at
+ENV_STEPS = 20_000  # at least this many env-steps per vector env measurement
+
 
 @dataclass(frozen=True)
 class Throughput:
-    """One measured env."""
+    """One measured env: ``steps`` env-steps (all envs together) in ``seconds``."""
 
     label: str
     steps: int
@@ -66,28 +92,103 @@ def measure(env_id: str, steps: int, seed: int = 0, **make_kwargs: object) -> Th
     return Throughput(env_id, steps, seconds, cpu_seconds)
 
 
-def figures(
-    steps: int = DEFAULT_STEPS, casters: tuple[int, ...] = DEFAULT_CASTERS,
-    estimator: str = DEFAULT_ESTIMATOR, seed: int = 0,
-) -> tuple[list[Throughput], Throughput | None]:
-    """The benchmark's numbers: ActiveCaster-v0 for each N and the reference (None: no Box2D)."""
-    rows = []
-    for n in casters:
-        result = measure(caster_env.ENV_ID, steps, seed,
-                         config={"n_casters": n, "estimator": estimator})
-        rows.append(Throughput(f"ActiveCaster-v0 N={n}", result.steps, result.seconds,
-                               result.cpu_seconds))
+def vector_steps(k: int) -> int:
+    """Vector steps of a measurement at K envs: at least 1000 (two rounds of 500-step episodes,
+    resets at their rate) and :data:`ENV_STEPS` env-steps."""
+    return max(1000, -(-ENV_STEPS // k))
+
+
+def measure_vector(k: int, steps: int, seed: int = 0, estimator: str = DEFAULT_ESTIMATOR
+                   ) -> tuple[Throughput, Throughput]:
+    """The native vector env of K envs and its physics-only baseline: the same K worlds (the
+    env's first episodes) stepped with the same commands, no sensing, estimator or reward."""
+    envs = gym.make_vec(caster_env.ENV_ID, num_envs=k,
+                        config={"n_casters": VECTOR_CASTERS, "estimator": estimator})
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps)]
+    envs.reset(seed=seed)
+    worlds = physics.CasterWorlds(envs.unwrapped.worlds.specs)
+    limit = envs.unwrapped.config.max_wheel_speed
+    commands = [a.reshape(k, -1, 2).astype(float) * limit for a in actions]
+    substeps = envs.unwrapped.config.n_substeps
+    start, cpu_start = time.perf_counter(), time.thread_time()
+    for action in actions:
+        envs.step(action)
+    native = Throughput(f"native K={k}", k * steps, time.perf_counter() - start,
+                        time.thread_time() - cpu_start)
+    start, cpu_start = time.perf_counter(), time.thread_time()
+    for command in commands:
+        worlds.step(command, substeps)
+    baseline = Throughput(f"physics only K={k}", k * steps, time.perf_counter() - start,
+                          time.thread_time() - cpu_start)
+    envs.close()
+    return native, baseline
+
+
+def measure_ppo(vectorization: str, timesteps: int, seed: int = 0) -> Throughput:
+    """Env-steps per second of the training loop of ``active-caster train --algo ppo`` (the
+    packaged hyperparameters, their ``n_envs``; one held-out episode at the end, not timed)
+    with the training envs run as ``vectorization``."""
+    from agents.hyperparams import YamlLoader, default_hyperparameters
+    from agents.training import train  # torch and SB3 load only for this measurement
+
+    doc = yaml.load(default_hyperparameters("ppo").read_text(), Loader=YamlLoader)
+    doc["default"].update(n_eval_episodes=1, eval_freq=10 * timesteps,
+                          checkpoint_freq=10 * timesteps)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "ppo.yaml"
+        path.write_text(yaml.safe_dump(doc))
+        cpu_start = time.thread_time()
+        summary = train(algo="ppo", timesteps=timesteps, hyperparameters=path, seed=seed,
+                        out=Path(folder) / "run", log=lambda line: None,
+                        vectorization=vectorization)
+        cpu = time.thread_time() - cpu_start
+    return Throughput(f"PPO, {vectorization}", summary.timesteps, summary.seconds, cpu)
+
+
+def _worker(k: int, steps: int, seed: int, ready: object, go: object,
+            out: object) -> None:
+    """One worker process of :func:`measure_workers`: its own vector env, stepped once all are
+    built."""
+    envs = gym.make_vec(caster_env.ENV_ID, num_envs=k, config={"n_casters": VECTOR_CASTERS})
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps)]
+    envs.reset(seed=seed)
+    ready.wait()  # type: ignore[attr-defined]
+    go.wait()  # type: ignore[attr-defined]
+    start = time.monotonic()
+    for action in actions:
+        envs.step(action)
+    out.put((start, time.monotonic()))  # type: ignore[attr-defined]
+
+
+def measure_workers(workers: int, k: int, steps: int, seed: int = 0) -> Throughput:
+    """``workers`` processes stepping a native vector env of K envs each at once: all their
+    env-steps over the time from the first start to the last end."""
+    context = multiprocessing.get_context("spawn")
+    ready, go, out = context.Barrier(workers + 1), context.Barrier(workers + 1), context.Queue()
+    processes = [context.Process(target=_worker, args=(k, steps, seed + 1000 * i, ready, go, out))
+                 for i in range(workers)]
+    for process in processes:
+        process.start()
     try:
-        reference = measure(REFERENCE_ENV, steps, seed, continuous=True)
-    except gym.error.DependencyNotInstalled:
-        reference = None
-    return rows, reference
+        ready.wait()
+        go.wait()
+        spans = [out.get(timeout=600) for _ in processes]
+    finally:
+        for process in processes:
+            process.join(timeout=60)
+            if process.is_alive():
+                process.kill()
+    seconds = max(end for _, end in spans) - min(start for start, _ in spans)
+    return Throughput(f"{workers} process{'es' if workers > 1 else ''} x native K={k}",
+                      workers * k * steps, seconds, math.nan)
 
 
 def breakdown(
     n_casters: int, steps: int, estimator: str = DEFAULT_ESTIMATOR, seed: int = 0
 ) -> dict[str, float]:
-    """Where an env step's time goes: microseconds per step in each component.
+    """Where a single-env step's time goes: microseconds per step in each component.
 
     Each component's functions are wrapped in a ``perf_counter`` timer for the run (each wrapped
     call adds the timer's own cost, so the total is slightly above the unwrapped loop's). A
@@ -100,7 +201,7 @@ def breakdown(
     actions = [env.action_space.sample() for _ in range(steps)]
     env.reset(seed=seed)
     est_cls = type(env.unwrapped._estimator)
-    world_reads = ["pose", "joint_angle_floats", "slip", "internal_force"]  # what the env reads
+    world_reads = ["pose", "joint_angle_floats", "slip_floats", "slip", "internal_force"]
     views = ["pose", "twist", "positions", "position_std"]  # what the env takes from the estimator
     components = {
         "physics: CasterWorld.step": [(physics.CasterWorld, "step")],
@@ -125,6 +226,46 @@ def breakdown(
                 env.reset()
         total = time.perf_counter() - start
     env.close()
+    return _per_step(total, seconds, steps, components)
+
+
+def vector_breakdown(k: int, steps: int, estimator: str = DEFAULT_ESTIMATOR,
+                     seed: int = 0) -> dict[str, float]:
+    """Where a vector step's time goes at K envs, as :func:`breakdown` (microseconds per
+    env-step)."""
+    envs = gym.make_vec(caster_env.ENV_ID, num_envs=k,
+                        config={"n_casters": VECTOR_CASTERS, "estimator": estimator})
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps)]
+    envs.reset(seed=seed)
+    est_cls = type(envs.unwrapped._estimators)
+    vec = vector_module.ActiveCasterVectorEnv
+    components = {
+        "physics: CasterWorlds.step": [(physics.CasterWorlds, "step")],
+        "pose sensors": [(sensors.PoseSensors, "sample")],
+        f"estimator predict ({est_cls.__name__})": [(est_cls, "predict")],
+        f"estimator update ({est_cls.__name__})": [(est_cls, "update")],
+        "estimator views": [(est_cls, "views")],
+        "encoders, sensing glue": [(vec, "_sense")],
+        "observation": [(vec, "_observation")],
+        "info dict": [(vec, "_info")],
+        "reward": [(vector_module, "reward_terms"), (vector_module, "total_reward")],
+        "action -> wheel commands": [(vec, "_set_actions"), (vec, "_wheel_commands")],
+        "episode draws (autoreset)": [(vector_module, "draw_episode")],
+        "new worlds (autoreset)": [(physics.CasterWorlds, "replace")],
+        "new estimators (autoreset)": [(est_cls, "start")],
+    }
+    with _timers(components) as seconds:
+        start = time.perf_counter()
+        for action in actions:
+            envs.step(action)
+        total = time.perf_counter() - start
+    envs.close()
+    return _per_step(total, seconds, k * steps, components)
+
+
+def _per_step(total: float, seconds: dict[str, float], steps: int,
+              components: dict[str, list]) -> dict[str, float]:
     out = {"total": 1e6 * total / steps}
     out.update({label: 1e6 * seconds[label] / steps for label in components})
     out["other"] = out["total"] - sum(out[label] for label in components)
@@ -171,62 +312,171 @@ def _timers(
             setattr(owner, name, original)
 
 
+def speed_checks(summary: dict) -> list[dict]:
+    """The issue's targets on the figures of :func:`run_env_bench` (a target whose figures were
+    not measured, Box2D missing or the part skipped, fails as n/a)."""
+    ref = summary["reference"]
+    ref_rate = ref["steps_per_second"] if ref else math.nan
+    native = {row["k"]: row for row in summary["vector"]}
+    judged = native.get(JUDGED_K)
+    single = {row["n_casters"]: row for row in summary["envs"]}.get(VECTOR_CASTERS)
+    ppo = summary.get("ppo") or {}
+    scaling = summary.get("workers") or {}
+
+    def rate(row: dict | None, key: str = "steps_per_second") -> float:
+        return math.nan if not row else row[key]
+
+    def ratio(a: float, b: float) -> float:
+        return a / b if b and not (math.isnan(a) or math.isnan(b)) else math.nan
+
+    checks = [
+        (f"native vector env K={JUDGED_K} / {REFERENCE_ENV} single env steps/s",
+         ratio(rate(judged), ref_rate), 1.0),
+        (f"native vector env K={JUDGED_K} / physics-only baseline of the same worlds",
+         ratio(rate(judged), rate(judged, "physics_steps_per_second")), 0.6),
+        (f"single env N={VECTOR_CASTERS} / {REFERENCE_ENV} steps/s",
+         ratio(rate(single), ref_rate), 0.5),
+        ("SB3 PPO env-steps/s, native vector env / single envs in processes",
+         ratio(rate(ppo.get("native")), rate(ppo.get("processes"))), 3.0),
+        (f"{scaling.get('workers', DEFAULT_WORKERS)} worker processes / one, native K="
+         f"{scaling.get('k', JUDGED_K)} each", ratio(rate(scaling.get("many")),
+                                                     rate(scaling.get("one"))), 1.7),
+    ]
+    return [check(name, value, f">= {target:g}", value >= target, "{:.2f}")
+            for name, value, target in checks]
+
+
 def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_CASTERS,
                   estimator: str = DEFAULT_ESTIMATOR, seed: int = 0,
-                  profile: int | None = None) -> dict:
-    """Measure the throughputs (and the breakdown of one env with ``profile`` casters); a
-    JSON-ready summary with the load average of the machine at the end and the command."""
+                  profile: int | None = None, envs: Sequence[int] = DEFAULT_ENVS,
+                  ppo_timesteps: int = DEFAULT_PPO_TIMESTEPS,
+                  workers: int = DEFAULT_WORKERS, quick: bool = False) -> dict:
+    """Measure everything of the module docstring; a JSON-ready summary with the checks, the
+    load average of the machine at the end and the command.
+
+    Args:
+        steps: single-env steps per measurement (LunarLander-v3 too).
+        casters: the single env's numbers of casters.
+        estimator: the env's estimator.
+        seed: seed of resets and actions.
+        profile: also the breakdowns (single env at this N, the vector env at the largest K).
+        envs: the vector env's K.
+        ppo_timesteps: timesteps of each PPO measurement (0: none).
+        workers: worker processes of the scaling measurement (1: none).
+        quick: a smoke run (few steps, K = 1 and 4, no PPO or workers).
+    """
+    if quick:
+        steps, envs, ppo_timesteps, workers = min(steps, 200), (1, 4), 0, 1
     if steps < 1 or any(n < 1 or n > physics.MAX_CASTERS for n in casters):
         raise ValueError(f"--steps must be >= 1 and every --casters value in "
                          f"1..{physics.MAX_CASTERS}")
-    rows, reference = figures(steps, tuple(casters), estimator, seed)
+    if any(k < 1 for k in envs) or ppo_timesteps < 0 or workers < 1:
+        raise ValueError("every --envs value must be >= 1, --ppo-timesteps >= 0, --workers >= 1")
+    count = (lambda k: max(20, steps // (5 * k))) if quick else vector_steps
+    rows = []
+    for n in casters:
+        result = measure(caster_env.ENV_ID, steps, seed,
+                         config={"n_casters": n, "estimator": estimator})
+        rows.append({**_row(Throughput(f"single env N={n}", result.steps, result.seconds,
+                                       result.cpu_seconds)), "n_casters": n})
+    vector = []
+    for k in envs:
+        native, baseline = measure_vector(k, count(k), seed, estimator)
+        vector.append({**_row(native), "k": k,
+                       "physics_steps_per_second": baseline.steps_per_second,
+                       "physics_cpu_steps_per_second": baseline.cpu_steps_per_second})
+    try:
+        reference = _row(measure(REFERENCE_ENV, steps, seed, continuous=True))
+    except gym.error.DependencyNotInstalled:
+        reference = None
+    ppo = None
+    if ppo_timesteps:
+        ppo = {mode: _row(measure_ppo(mode, ppo_timesteps, seed))
+               for mode in ("native", "processes")}
+    scaling = None
+    if workers > 1:
+        k = JUDGED_K if JUDGED_K in envs else max(envs)
+        one = measure_workers(1, k, vector_steps(k), seed)
+        many = measure_workers(workers, k, vector_steps(k), seed)
+        scaling = {"workers": workers, "k": k, "one": _row(one), "many": _row(many)}
     summary = {
-        "envs": [{**asdict(row), "steps_per_second": row.steps_per_second,
-                  "cpu_steps_per_second": row.cpu_steps_per_second} for row in rows],
-        "reference": None if reference is None else {
-            **asdict(reference), "steps_per_second": reference.steps_per_second,
-            "cpu_steps_per_second": reference.cpu_steps_per_second},
-        "load_average": list(os.getloadavg()), "cores": os.cpu_count(),
+        "envs": rows, "vector": vector, "reference": reference, "ppo": ppo, "workers": scaling,
+        "load_average": list(os.getloadavg()), "cores": os.cpu_count(), "profile": profile,
         "breakdown": None if profile is None else breakdown(profile, steps, estimator, seed),
-        "profile": profile,
+        "vector_breakdown": None if profile is None else vector_breakdown(
+            max(envs), count(max(envs)), estimator, seed),
     }
     command = ["active-caster", "bench", "env", "--steps", str(steps), "--casters",
-               *map(str, casters), "--estimator", estimator, "--seed", str(seed)]
+               *map(str, casters), "--envs", *map(str, envs), "--estimator", estimator,
+               "--seed", str(seed), "--ppo-timesteps", str(ppo_timesteps), "--workers",
+               str(workers)]
+    if quick:
+        command = ["active-caster", "bench", "env", "--quick", "--casters", *map(str, casters),
+                   "--estimator", estimator, "--seed", str(seed)]
     if profile is not None:
         command += ["--profile", str(profile)]
     summary["command"] = shlex.join(command)
-    summary["checks"] = []  # speed is reported, its targets are judged on an idle machine
+    summary["checks"] = speed_checks(summary)
     return summary
 
 
+def _row(result: Throughput) -> dict:
+    return {**asdict(result), "steps_per_second": result.steps_per_second,
+            "cpu_steps_per_second": result.cpu_steps_per_second}
+
+
 def format_report(summary: dict) -> str:
-    """The throughput table, the ratio to the reference, the breakdown and the command."""
-    rows = [Throughput(**{k: row[k] for k in ("label", "steps", "seconds", "cpu_seconds")})
-            for row in summary["envs"]]
+    """The throughput tables, the ratios, the checks, the breakdowns and the command."""
+    from train.bench.common import check_lines
+
     ref = summary["reference"]
-    reference = None if ref is None else Throughput(
-        **{k: ref[k] for k in ("label", "steps", "seconds", "cpu_seconds")})
-    lines = [f"{'env':<28} {'steps/s':>10} {'us/step':>9} {'cpu us/step':>12}"]
-    for row in [*rows, *([reference] if reference else [])]:
-        lines.append(f"{row.label:<28} {row.steps_per_second:>10.0f} "
-                     f"{1e6 / row.steps_per_second:>9.1f} {1e6 / row.cpu_steps_per_second:>12.1f}")
-    if reference is None:
+    ref_rate = ref["steps_per_second"] if ref else math.nan
+    lines = [f"{'native vector env (N=' + str(VECTOR_CASTERS) + ')':<28} {'env-steps/s':>12} "
+             f"{'us/env-step':>12} {'cpu us':>8} {'physics only/s':>15} {'env / physics':>14} "
+             f"{'/ ' + REFERENCE_ENV:>18}"]
+    for row in summary["vector"]:
+        rate = row["steps_per_second"]
+        lines.append(f"{row['label']:<28} {rate:>12.0f} {1e6 / rate:>12.1f} "
+                     f"{1e6 / row['cpu_steps_per_second']:>8.1f} "
+                     f"{row['physics_steps_per_second']:>15.0f} "
+                     f"{rate / row['physics_steps_per_second']:>14.2f} "
+                     f"{rate / ref_rate if ref else math.nan:>18.2f}")
+    lines.append("")
+    lines.append(f"{'single env':<28} {'steps/s':>12} {'us/step':>12} {'cpu us':>8}")
+    for row in [*summary["envs"], *([ref] if ref else [])]:
+        lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} "
+                     f"{1e6 / row['steps_per_second']:>12.1f} "
+                     f"{1e6 / row['cpu_steps_per_second']:>8.1f}")
+    if ref is None:
         lines.append(f"{REFERENCE_ENV} skipped: Box2D is not installed (pip install swig box2d)")
     else:
-        for row in rows:
-            ratio = row.steps_per_second / reference.steps_per_second
-            cpu = row.cpu_steps_per_second / reference.cpu_steps_per_second
-            lines.append(f"ratio {row.label} / {REFERENCE_ENV}: {ratio:.2f} (cpu time: {cpu:.2f})")
+        for row in summary["envs"]:
+            lines.append(f"ratio {row['label']} / {REFERENCE_ENV}: "
+                         f"{row['steps_per_second'] / ref_rate:.2f} (cpu time: "
+                         f"{row['cpu_steps_per_second'] / ref['cpu_steps_per_second']:.2f})")
+    if summary.get("ppo"):
+        lines.append("")
+        for row in summary["ppo"].values():
+            lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} env-steps/s "
+                         f"({row['steps']} timesteps, the packaged hyperparameters)")
+    if summary.get("workers"):
+        w = summary["workers"]
+        lines.append("")
+        for row in (w["one"], w["many"]):
+            lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} env-steps/s")
     load = ", ".join(f"{v:.2f}" for v in summary["load_average"])
     lines.append(f"load average (1, 5, 15 min) at the end: {load} on {summary['cores']} cores")
-    if summary["breakdown"] is not None:
-        parts = dict(summary["breakdown"])
-        total = parts.pop("total")
-        lines.append(f"\nwhere the time goes, N={summary['profile']}, timers on: "
-                     f"{total:.1f} us/step")
-        for label, us in parts.items():
-            lines.append(f"  {label:<40} {us:>8.1f} us  {100 * us / total:>5.1f} %")
-        rest = sum(us for label, us in parts.items() if not label.startswith("estimator"))
-        lines.append(f"  {'all but the estimator (world + env loop)':<40} {rest:>8.1f} us")
+    lines += ["", *check_lines(summary["checks"])]
+    for key, title in (("breakdown", f"single env, N={summary['profile']}, us per step"),
+                       ("vector_breakdown", "vector env, largest K, us per env-step")):
+        if summary.get(key):
+            parts = dict(summary[key])
+            total = parts.pop("total")
+            lines.append(f"\nwhere the time goes, {title}, timers on: {total:.1f}")
+            for label, us in parts.items():
+                lines.append(f"  {label:<42} {us:>8.2f}  {100 * us / total:>5.1f} %")
+            if key == "breakdown":
+                rest = sum(us for label, us in parts.items() if not label.startswith("estimator"))
+                lines.append(f"  {'all but the estimator (world + env loop)':<42} {rest:>8.2f}")
     lines.append(f"\ncommand: {summary['command']}")
     return "\n".join(lines)

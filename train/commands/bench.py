@@ -57,20 +57,32 @@ def _estimators(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace
 
 
 def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
-    parser.add_argument("--steps", type=integer(1), help="env steps per measurement (default 5000)")
+    parser.add_argument("--steps", type=integer(1),
+                        help="single-env steps per measurement (default 5000)")
     parser.add_argument("--casters", type=integer(1, defaults.MAX_CASTERS), nargs="+",
-                        help="numbers of casters to measure (default: 1 4 8)")
+                        help="the single env's numbers of casters (default: 1 4 8)")
+    parser.add_argument("--envs", type=integer(1), nargs="+", metavar="K",
+                        help="the native vector env's numbers of envs (default: 1 16 64 256)")
     parser.add_argument("--estimator", help="estimator inside the env (default: the default one)")
     parser.add_argument("--seed", type=integer(0), help="seed of resets and actions (default 0)")
+    parser.add_argument("--ppo-timesteps", type=integer(0), metavar="T",
+                        help="timesteps of each PPO throughput measurement (default 8192; "
+                        "0: none)")
+    parser.add_argument("--workers", type=integer(1), metavar="W",
+                        help="processes of the scaling measurement (default 2; 1: none)")
     parser.add_argument("--profile", type=integer(1, defaults.MAX_CASTERS), metavar="N",
-                        help="also profile the env with N casters and print where the time goes")
+                        help="also profile the single env with N casters and the vector env, "
+                        "and print where the time goes")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run: few steps, K = 1 and 4, no PPO or workers")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
     def run(args: argparse.Namespace) -> int:
         from train.bench import common, env  # see _estimators
 
         summary = env.run_env_bench(
-            **given(args, "steps", "casters", "estimator", "seed", "profile"))
+            quick=args.quick, **given(args, "steps", "casters", "estimator", "seed", "profile",
+                                      "envs", "ppo_timesteps", "workers"))
         return common.print_bench(summary, args.json, env.format_report)
 
     return run
@@ -110,7 +122,8 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
 
 TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
     "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
-    "env": (_env, "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
+    "env": (_env, "ActiveCaster-v0 steps/s, native vector and single, PPO and process "
+            "scaling, next to LunarLander-v3"),
     "control": (_agents("control", "0"), "resolved-rate with true, estimated, nominal kinematics"),
     "policies": (_agents("policies", "1: not the training evaluations' 0"),
                  "the shipped RL policies against resolved-rate/true"),
