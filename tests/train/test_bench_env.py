@@ -1,4 +1,5 @@
-"""The env benchmark runs end to end and prints its figures (speed is shown, never asserted)."""
+"""The env benchmark runs end to end and prints its figures (speed is shown and judged by the
+benchmark, never asserted by a test); its checks are a pure function of the figures."""
 
 import json
 import time
@@ -9,40 +10,82 @@ from train.bench import env as bench_env
 from train.cli import main
 
 
-def test_bench_env_prints_throughput_ratio_breakdown_and_command(capsys):
-    assert main(["bench", "env", "--steps", "30", "--casters", "1", "2", "--profile", "2"]) == 0
+def test_bench_env_prints_throughput_ratios_checks_breakdowns_and_command(capsys):
+    assert main(["bench", "env", "--quick", "--casters", "1", "2", "--profile", "2"]) in (0, 1)
     out = capsys.readouterr().out
-    assert "ActiveCaster-v0 N=1" in out and "ActiveCaster-v0 N=2" in out
-    assert "cpu us/step" in out and "load average" in out  # what a shared machine's reader needs
+    assert "native K=1" in out and "native K=4" in out and "physics only/s" in out
+    assert "single env N=1" in out and "single env N=2" in out
+    assert "cpu us" in out and "load average" in out  # what a shared machine's reader needs
     # LunarLander-v3 needs Box2D, which is not a dependency: either compared or skipped, said so
-    assert "ratio ActiveCaster-v0 N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
-    assert "physics: CasterWorld.step" in out and "estimator predict" in out and "other" in out
-    assert "all but the estimator" in out
-    assert "command: active-caster bench env --steps 30 --casters 1 2" in out
+    assert "ratio single env N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
+    assert out.count("PASS") + out.count("FAIL") == 5
+    assert "physics: CasterWorld.step" in out and "physics: CasterWorlds.step" in out
+    assert "estimator update (BatchedCoupledEstimator)" in out and "all but the estimator" in out
+    assert "command: active-caster bench env --quick --casters 1 2" in out
 
 
 def test_breakdown_parts_add_up_to_the_total():
-    parts = bench_env.breakdown(1, 20)
-    total = parts.pop("total")
-    assert all(value >= 0 for name, value in parts.items() if name != "other")
-    assert sum(parts.values()) == pytest.approx(total)
+    for parts in (bench_env.breakdown(1, 20), bench_env.vector_breakdown(3, 12)):
+        total = parts.pop("total")
+        assert all(value >= 0 for name, value in parts.items() if name != "other")
+        assert sum(parts.values()) == pytest.approx(total)
 
 
 def test_bench_env_json_holds_the_printed_figures(capsys):
-    assert main(["bench", "env", "--steps", "20", "--casters", "1", "--json"]) == 0
+    main(["bench", "env", "--quick", "--casters", "1", "--json"])
     doc = json.loads(capsys.readouterr().out)
     (row,) = doc["envs"]
-    assert row["label"] == "ActiveCaster-v0 N=1" and row["steps"] == 20
+    assert row["label"] == "single env N=1" and row["steps"] == 200
     assert row["steps_per_second"] == pytest.approx(row["steps"] / row["seconds"])
-    assert doc["command"] == "active-caster bench env --steps 20 --casters 1 --estimator coupled " \
+    assert [r["k"] for r in doc["vector"]] == [1, 4]
+    assert all(r["steps"] % r["k"] == 0 and r["physics_steps_per_second"] > 0
+               for r in doc["vector"])
+    assert doc["ppo"] is None and doc["workers"] is None
+    assert doc["command"] == "active-caster bench env --quick --casters 1 --estimator coupled " \
         "--seed 0"
+    assert len(doc["checks"]) == 5
+
+
+def _figures(native: float, physics: float, lunar: float | None, single: float,
+             ppo: tuple[float, float], workers: tuple[float, float]) -> dict:
+    rate = lambda value: {"steps_per_second": value}  # noqa: E731
+    return {"vector": [{"k": 64, **rate(native), "physics_steps_per_second": physics}],
+            "reference": None if lunar is None else rate(lunar),
+            "envs": [{"n_casters": 4, **rate(single)}],
+            "ppo": {"native": rate(ppo[0]), "processes": rate(ppo[1])},
+            "workers": {"workers": 2, "k": 64, "many": rate(workers[0]), "one": rate(workers[1])}}
+
+
+def test_the_checks_judge_each_target():
+    passing = bench_env.speed_checks(_figures(30e3, 40e3, 25e3, 13e3, (3e3, 900), (34e3, 20e3)))
+    assert [c["passed"] for c in passing] == [True] * 5
+    assert [c["target"] for c in passing] == [">= 1", ">= 0.6", ">= 0.5", ">= 3", ">= 1.7"]
+    assert passing[0]["value"] == pytest.approx(1.2) and passing[1]["value"] == 0.75
+    failing = bench_env.speed_checks(_figures(20e3, 40e3, 25e3, 12e3, (2e3, 900), (30e3, 20e3)))
+    assert [c["passed"] for c in failing] == [False] * 5
+    missing = bench_env.speed_checks(_figures(30e3, 40e3, None, 13e3, (3e3, 900), (34e3, 20e3)))
+    assert [c["passed"] for c in missing] == [False, True, False, True, True]
+    assert missing[0]["value_text"] == "n/a"
+    skipped = bench_env.speed_checks({**_figures(1, 1, 1, 1, (1, 1), (1, 1)), "ppo": None})
+    assert skipped[3]["value"] is None and not skipped[3]["passed"]
 
 
 def test_bench_env_rejects_bad_arguments(capsys):
     assert main(["bench", "env", "--casters", "9"]) == 2
     assert "argument --casters: must be an integer in [1, 8], got '9'" in capsys.readouterr().err
+    assert main(["bench", "env", "--envs", "0"]) == 2
     with pytest.raises(ValueError, match="--casters value in 1..8"):
         bench_env.run_env_bench(casters=[9])
+    with pytest.raises(ValueError, match="--envs"):
+        bench_env.run_env_bench(envs=[0])
+
+
+@pytest.mark.slow
+def test_ppo_and_worker_measurements_run():
+    ppo = bench_env.measure_ppo("native", 512)
+    assert ppo.steps == 2048 and ppo.steps_per_second > 0  # one rollout of 4 x 512
+    many = bench_env.measure_workers(2, 2, 30)
+    assert many.steps == 2 * 2 * 30 and many.seconds > 0
 
 
 def test_timers_count_a_nested_call_in_its_own_component_only():
