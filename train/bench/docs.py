@@ -96,20 +96,48 @@ def _estimators(doc: dict) -> list[str]:
 
 
 def _env(doc: dict) -> list[str]:
-    rows = ["| env | steps/s | us per step | CPU us per step |", "| --- | ---: | ---: | ---: |"]
-    envs = doc["envs"] + ([doc["reference"]] if doc["reference"] else [])
-    for row in envs:
+    ref = doc["reference"]
+    lines = [f"Random actions, N = 4 casters, the default estimator, one process.{_load(doc)}", ""]
+    rows = ["| native vector env | env-steps/s | us per env-step | physics only [env-steps/s] | "
+            "env / physics | env / LunarLander-v3 |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for row in doc.get("vector", []):
+        rate = row["steps_per_second"]
+        versus = _number(rate / ref["steps_per_second"] if ref else None, "{:.2f}")
+        rows.append(f"| K = {row['k']} ({row['steps']} env-steps) | {rate:.0f} | "
+                    f"{1e6 / rate:.1f} | {row['physics_steps_per_second']:.0f} | "
+                    f"{rate / row['physics_steps_per_second']:.2f} | {versus} |")
+    lines += [*rows, ""]
+    spaces = doc.get("spaces")
+    if spaces:
+        lines += [f"Chipmunk's own step of K = {spaces['k']} worlds: {spaces['one space']:.1f} us "
+                  f"per env-step in one space, {spaces['a space per world']:.1f} in a space per "
+                  "world (least of repeated runs).", ""]
+    rows = ["| single env | steps/s | us per step | CPU us per step |",
+            "| --- | ---: | ---: | ---: |"]
+    for row in doc["envs"] + ([ref] if ref else []):
         rows.append(f"| {row['label']} | {row['steps_per_second']:.0f} | "
                     f"{1e6 / row['steps_per_second']:.1f} | "
                     f"{1e6 / row['cpu_steps_per_second']:.1f} |")
-    lines = [f"{doc['envs'][0]['steps']} random-action steps per env.{_load(doc)}", "", *rows]
-    if doc["reference"] is None:
+    lines += rows
+    if ref is None:
         lines += ["", "LunarLander-v3 was not measured (Box2D is not installed)."]
-    if doc.get("breakdown"):
-        parts = dict(doc["breakdown"])
-        total = parts.pop("total")
-        lines += ["", f"Where one step goes at N = {doc['profile']} ({total:.1f} us with the "
-                  "timers on): " + ", ".join(f"{k} {v:.1f} us" for k, v in parts.items()) + "."]
+    if doc.get("ppo"):
+        runs = list(doc["ppo"].values())
+        lines += ["", "SB3 PPO in `active-caster train` (the packaged hyperparameters, "
+                  f"{runs[0]['steps']} timesteps): " + "; ".join(
+                      f"{row['label']} {row['steps_per_second']:.0f} env-steps/s"
+                      for row in runs) + "."]
+    if doc.get("workers"):
+        w = doc["workers"]
+        lines += ["", f"{w['many']['label']}: {w['many']['steps_per_second']:.0f} env-steps/s; "
+                  f"{w['one']['label']}: {w['one']['steps_per_second']:.0f}."]
+    for key, what in (("breakdown", f"one single-env step at N = {doc.get('profile')}"),
+                      ("vector_breakdown", "one vector env-step at the largest K")):
+        if doc.get(key):
+            parts = dict(doc[key])
+            total = parts.pop("total")
+            lines += ["", f"Where {what} goes ({total:.1f} us with the timers on): "
+                      + ", ".join(f"{k} {v:.2f} us" for k, v in parts.items()) + "."]
     return lines
 
 

@@ -125,6 +125,31 @@ def measure_vector(k: int, steps: int, seed: int = 0, estimator: str = DEFAULT_E
     return native, baseline
 
 
+def measure_spaces(k: int, steps: int = 30, repeats: int = 5,
+                   seed: int = 0) -> dict[str, float]:
+    """Chipmunk's own step of K worlds [us per env-step], in one Space and in a Space per world:
+    the same worlds, stepped in turn, the least of ``repeats`` runs of each (the layout
+    :class:`~caster_env.physics.CasterWorlds` uses is the faster)."""
+    envs = gym.make_vec(caster_env.ENV_ID, num_envs=k, config={"n_casters": VECTOR_CASTERS})
+    envs.reset(seed=seed)
+    specs = envs.unwrapped.worlds.specs
+    shared = physics.CasterWorlds(specs)
+    alone = [physics.CasterWorlds([spec]) for spec in specs]
+    substeps, dt = envs.unwrapped.config.n_substeps, specs[0].physics_dt
+    layouts = {"one space": [shared._step_space],
+               "a space per world": [world._step_space for world in alone]}
+    best = dict.fromkeys(layouts, math.inf)
+    for _ in range(repeats):
+        for name, steppers in layouts.items():
+            start = time.perf_counter()
+            for _ in range(steps * substeps):
+                for step_space in steppers:
+                    step_space(dt)
+            best[name] = min(best[name], 1e6 * (time.perf_counter() - start) / (steps * k))
+    envs.close()
+    return best
+
+
 def measure_ppo(vectorization: str, timesteps: int, seed: int = 0) -> Throughput:
     """Env-steps per second of the training loop of ``active-caster train --algo ppo`` (the
     packaged hyperparameters, their ``n_envs``; one held-out episode at the end, not timed)
@@ -385,6 +410,8 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         vector.append({**_row(native), "k": k,
                        "physics_steps_per_second": baseline.steps_per_second,
                        "physics_cpu_steps_per_second": baseline.cpu_steps_per_second})
+    spaces = measure_spaces(JUDGED_K if JUDGED_K in envs else max(envs),
+                            steps=5 if quick else 30, repeats=2 if quick else 5, seed=seed)
     try:
         reference = _row(measure(REFERENCE_ENV, steps, seed, continuous=True))
     except gym.error.DependencyNotInstalled:
@@ -401,6 +428,7 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         scaling = {"workers": workers, "k": k, "one": _row(one), "many": _row(many)}
     summary = {
         "envs": rows, "vector": vector, "reference": reference, "ppo": ppo, "workers": scaling,
+        "spaces": {"k": JUDGED_K if JUDGED_K in envs else max(envs), **spaces},
         "load_average": list(os.getloadavg()), "cores": os.cpu_count(), "profile": profile,
         "breakdown": None if profile is None else breakdown(profile, steps, estimator, seed),
         "vector_breakdown": None if profile is None else vector_breakdown(
@@ -441,6 +469,11 @@ def format_report(summary: dict) -> str:
                      f"{row['physics_steps_per_second']:>15.0f} "
                      f"{rate / row['physics_steps_per_second']:>14.2f} "
                      f"{rate / ref_rate if ref else math.nan:>18.2f}")
+    spaces = summary.get("spaces")
+    if spaces:
+        lines.append(f"Chipmunk alone, K={spaces['k']}: one space {spaces['one space']:.1f} "
+                     f"us/env-step, a space per world {spaces['a space per world']:.1f} "
+                     "(least of repeated runs)")
     lines.append("")
     lines.append(f"{'single env':<28} {'steps/s':>12} {'us/step':>12} {'cpu us':>8}")
     for row in [*summary["envs"], *([ref] if ref else [])]:
