@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from caster_env.scalar import all_finite
-from estimation.kinematics import FloatArray, wrap_angle_float
+from estimation.kinematics import FloatArray, wrap_angle, wrap_angle_float
 from estimation.sensor_model import (
     SensorSpec,
     encoder_quantum,
@@ -202,9 +202,10 @@ def _is_number(value: object) -> bool:
 class PoseSensors:
     """The pose sensors of K envs with one spec, each drawing from its own env's random stream.
 
-    Each behaves exactly as a :class:`PoseSensor` given the same stream (it is one, for its
-    draws); without latency the due times of all of them are checked at once and only the due
-    sensors are visited (with latency each keeps its own history and is visited every step).
+    Each behaves exactly as a :class:`PoseSensor` given the same stream: without latency the due
+    times of all of them are checked at once, each due sensor draws its numbers in its order from
+    its own stream, and their arithmetic is done for all at once (the same operations, the same
+    bits); with latency each is a :class:`PoseSensor`, with its own history, sampled in turn.
 
     Args:
         n_envs: K.
@@ -242,10 +243,25 @@ class PoseSensors:
             raise ValueError("true_pose and t must be finite")
         # PoseSensor._take_due of each env, at once
         count = self._count[envs]
-        due = ~(t < count * self._period - 1e-9 * self._period)
+        due = np.flatnonzero(~(t < count * self._period - 1e-9 * self._period))
+        if due.size == 0:
+            return out, arrived
         self._count[ids[due]] = np.floor(t[due] / self._period + 1e-9) + 1
-        for row in np.flatnonzero(due).tolist():
-            measured = self._sensors[ids[row]]._measure(true_pose[row].copy())
-            if measured is not None:
-                out[row], arrived[row] = measured, True
+        # PoseSensor._measure of each due env: its draws in its order from its own stream, the
+        # arithmetic for all of them at once (uniform(-1, 1) is -1 + 2 u, normal is 0 + 1 z)
+        parts: list[FloatArray] = []
+        for env in ids[due].tolist():
+            rng = self._sensors[env].rng
+            parts += (rng.random(2), rng.standard_normal(3), rng.random(3))
+        draws = np.concatenate(parts).reshape(due.size, 8)
+        first = self._sensors[ids[0]]
+        noise = draws[:, 2:5] * first._noise_std
+        outlier = draws[:, 1] < first.outlier_probability
+        if outlier.any():
+            gross = gross_error(-1.0 + 2.0 * draws[outlier, 5:], first.outlier_scale)
+            noise[outlier] = gross
+        measured = true_pose[due] + noise
+        measured[:, 2] = wrap_angle(measured[:, 2])
+        kept = ~(draws[:, 0] < first.dropout_probability)
+        out[due[kept]], arrived[due[kept]] = measured[kept], True
         return out, arrived

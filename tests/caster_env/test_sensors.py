@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from caster_env.sensors import Encoders, PoseSensor
+from caster_env.sensors import Encoders, PoseSensor, PoseSensors
 
 
 def test_encoders_floor_to_a_count_in_log_order():
@@ -130,3 +130,29 @@ def test_pose_sensor_rejects_time_going_back():
     sensor.sample(1.0, np.zeros(3))
     with pytest.raises(ValueError, match="t must not decrease"):
         sensor.sample(0.5, np.zeros(3))
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.05])
+def test_pose_sensors_of_many_envs_are_each_envs_pose_sensor(latency):
+    """The batched sensors draw each env's numbers from its stream in its order: the samples,
+    drops and outliers of each env's PoseSensor, bit for bit, envs started at different times."""
+    spec = {"dropout_probability": 0.2, "outlier_probability": 0.3, "latency": latency}
+    rng = np.random.default_rng(1)
+    poses = rng.normal(size=(150, 3, 3))
+    singles = [PoseSensor(**spec, rng=np.random.default_rng(10 + j)) for j in range(3)]
+    batch = PoseSensors(3, **spec)
+    batch.restart([0, 1, 2], [np.random.default_rng(10 + j) for j in range(3)])
+    t = np.zeros(3)
+    for step in range(150):
+        if step == 40:  # env 1 starts a new episode
+            singles[1] = PoseSensor(**spec, rng=np.random.default_rng(99))
+            batch.restart([1], [np.random.default_rng(99)])
+            t[1] = 0.0
+        measured, arrived = batch.sample(t, poses[step])
+        for j, sensor in enumerate(singles):
+            expected = sensor.sample(float(t[j]), poses[step, j])
+            assert arrived[j] == (expected is not None)
+            if expected is not None:
+                assert np.array_equal(measured[j], expected)
+        t += 0.02
+    assert arrived.dtype == bool
