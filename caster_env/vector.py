@@ -213,11 +213,13 @@ class ActiveCasterVectorEnv(VectorEnv):
         worlds.step(self._wheel_commands(), self._n_substeps)
         self._sense(slice(None))
         pose, goal = self._pose, self._goal
-        distance, heading = _goal_error(pose, goal)
+        # the distances to the goal and from the start, in one pass of math.hypot
+        lengths = _hypot(np.concatenate([goal[:, 0] - pose[:, 0], pose[:, 0] - self._start[:, 0]]),
+                         np.concatenate([goal[:, 1] - pose[:, 1], pose[:, 1] - self._start[:, 1]]))
+        distance, heading = lengths[:k], wrap_angle(goal[:, 2] - pose[:, 2])
         error = distance + cfg.heading_scale * np.abs(heading)
         success = (distance <= cfg.success_distance) & (np.abs(heading) <= cfg.success_angle)
-        left = _hypot(pose[:, 0] - self._start[:, 0],
-                      pose[:, 1] - self._start[:, 1]) > cfg.arena_radius
+        left = lengths[k:] > cfg.arena_radius
         slip = worlds.slip.reshape(k, -1)
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error
@@ -332,11 +334,11 @@ class ActiveCasterVectorEnv(VectorEnv):
         info: dict[str, Any] = {
             "true_positions": self._true.copy(),
             "nominal_positions": self._nominal_now.copy(),
-            "estimated_positions": positions.copy(),
+            "estimated_positions": positions.copy(),  # kept by the estimator until they change
             "position_std": std.copy(),
             "pose": self._pose.copy(),
-            "estimated_pose": pose.copy(),
-            "estimated_twist": twist.copy(),
+            "estimated_pose": pose,  # new every step
+            "estimated_twist": twist,
             "goal": self._goal.copy(),
             "is_success": success,
             "slip": slip.reshape(k, -1, 2),

@@ -64,7 +64,8 @@ class BatchedEstimator(ABC):
 
     def views(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(pose, twist, positions, position_std)`` at once: arrays the estimator does not
-        change afterwards (the next :meth:`predict` or :meth:`update` makes new ones)."""
+        change afterwards (the pose and twist are new after every :meth:`predict` or
+        :meth:`update`; the positions and their std may be kept while they do not change)."""
         return self.pose, self.twist, self.positions, self.position_std
 
     @property

@@ -159,7 +159,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
     def predict(self, encoders: FloatArray, dt: float, envs: Envs = slice(None)) -> None:
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
-        ids = np.arange(self.n_envs)[envs]
+        ids = self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
         if not np.isfinite(reading).all():
             raise ValueError("encoders must be finite")
@@ -175,27 +175,31 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if first.all():
             return
         dt = CoupledEstimator.check_dt(dt)
-        ids, reading = ids[~first], reading[~first]
+        if first.any():
+            ids, reading = ids[~first], reading[~first]
         rows = self._rows[ids]
         if rows.max() >= self._capacity:
             self._grow()
-        moved, increments, phi = _increment_step(self.geometry, self._last_reading[ids],
+        every = isinstance(envs, slice) and envs == slice(None) and not first.any()
+        sel = slice(None) if every else ids
+        moved, increments, phi = _increment_step(self.geometry, self._last_reading[sel],
                                                  reading, self.noise.steering_offset)
-        self._last_reading[ids] = reading
-        self._moved[ids] += moved
+        self._last_reading[sel] = reading
+        self._moved[sel] += moved
         k = rows - 1  # the new sample
         self._readings[k + 1, ids] = reading
         self._steps[k, ids] = dt
         self._increments[k, ids], self._phi[k, ids] = increments, phi
-        self._rows[ids] = k + 2
-        self._span[ids] += dt
+        self._rows[sel] = k + 2
+        span = self._span[sel] + dt
+        self._span[sel] = span
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
-        self._due[ids] = self._span[ids] >= self._reach
+        self._due[sel] = span >= self._reach
 
     def update(self, poses: FloatArray, arrived: np.ndarray, envs: Envs = slice(None)) -> None:
         """Fuse each env's encoders, then its pose sample where one arrived
         (:meth:`CoupledEstimator.update`)."""
-        ids = np.arange(self.n_envs)[envs]
+        ids = self._all[envs]
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
@@ -689,9 +693,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
             std = np.sqrt(np.diagonal(self.P, axis1=1, axis2=2)[:, 3:]).reshape(k, n, 2)
             positions = self.x[:, 3:].reshape(k, n, 2).copy()
             if self.driven is not None:
-                held = std.max(axis=2) > self.driven.report_after * self.noise.position_prior_std
-                positions[held] = self.nominal[held]
-                std[held] = self.noise.position_prior_std
+                prior = self.noise.position_prior_std
+                held = (std.max(axis=2) > self.driven.report_after * prior)[..., None]
+                positions, std = np.where(held, self.nominal, positions), np.where(held, prior, std)
             self._placed = positions, std
         return self._placed
 
@@ -787,17 +791,17 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
     ``phi_mid (E, N)``."""
     r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
     ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
-    left = current[:, 0::3] - previous[:, 0::3]
-    right = current[:, 1::3] - previous[:, 1::3]
-    turn = wrap_angle(current[:, 2::3] - previous[:, 2::3])
+    increments = current - previous
+    left, right = increments[:, 0::3], increments[:, 1::3]
+    turn = wrap_angle(increments[:, 2::3])
+    increments[:, 2::3] = turn
     phi = previous[:, 2::3] + (0.5 * turn + steering_offset)
     c, sn = np.cos(phi), np.sin(phi)
+    c_ka, s_kn, s_ka, c_kn = c * ka, sn * kn, sn * ka, c * kn
     moved = np.empty_like(current)
-    moved[:, 0::3] = (c * ka - sn * kn) * left + (c * ka + sn * kn) * right
-    moved[:, 1::3] = (sn * ka + c * kn) * left + (sn * ka - c * kn) * right
+    moved[:, 0::3] = (c_ka - s_kn) * left + (c_ka + s_kn) * right
+    moved[:, 1::3] = (s_ka + c_kn) * left + (s_ka - c_kn) * right
     moved[:, 2::3] = kw * left - kw * right - turn
-    increments = np.empty_like(current)
-    increments[:, 0::3], increments[:, 1::3], increments[:, 2::3] = left, right, turn
     return moved, increments, phi
 
 
