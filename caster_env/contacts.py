@@ -166,35 +166,39 @@ def driven_ground_batch(links: FloatArray, command: FloatArray, forces: FloatArr
                         span: float) -> tuple[FloatArray, FloatArray]:
     """:func:`driven_ground` of K worlds: ``links (K, N, 6)``, ``command (K, 2N)`` [rad/s],
     ``forces (K, 2N, 2)`` [N], ``creep_rate (K, 2N)`` [m/(s N)], ``max_speed`` [rad/s] (or
-    ``(K, 1)``); returns the ground rows
-    ``(K, 2N, 6)`` and the clipped wheel rates ``(K, 2N)`` [rad/s]."""
+    ``(K, 1)``); returns the ground rows ``(K, 2N, 6)`` and the clipped wheel rates ``(K, 2N)``
+    [rad/s]."""
     half = 0.5 * span
-    psi_dot = np.repeat(links[..., 5], 2, axis=-1)
-    psi_mid = np.repeat(links[..., 0], 2, axis=-1) + half * psi_dot
-    c, s = np.cos(psi_mid), np.sin(psi_mid)
+    psi_dot = links[..., 5]
+    psi_mid = links[..., 0] + half * psi_dot
+    # per caster, then each value for both of its wheels
+    psi_mid, psi_dot, c, s = np.repeat(
+        np.stack([psi_mid, psi_dot, np.cos(psi_mid), np.sin(psi_mid)]), 2, axis=-1)
     omega = np.clip(command, -max_speed, max_speed)
     roll = r * omega
     turn = roll * psi_dot  # [m/s^2]
     w_g = np.sqrt(np.abs(turn))
-    angle = psi_mid - half * w_g
     rows = np.zeros(command.shape + (6,))
-    rows[..., 0] = np.where(turn < 0, angle + math.pi, angle)
+    rows[..., 0] = psi_mid - half * w_g
+    rows[..., 0] += np.where(turn < 0, math.pi, 0.0)
     speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
-    rows[..., 3] = speed * c - forces[..., 0] * creep_rate
-    rows[..., 4] = speed * s - forces[..., 1] * creep_rate
+    rows[..., 3:5] = speed[..., None] * np.stack([c, s], axis=-1) - forces * creep_rate[..., None]
     rows[..., 5] = w_g
     return rows, omega
 
 
 def slips_batch(links: FloatArray, omega: FloatArray, r: float, d: float) -> FloatArray:
     """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s]."""
-    psi, vx, vy = links[..., 0], links[..., 3], links[..., 4]
-    c, s = np.cos(psi), np.sin(psi)
-    turn = d * links[..., 5]
-    roll_l, roll_r = r * omega[..., 0::2], r * omega[..., 1::2]
-    lx, ly = vx + turn * c - roll_l * c, vy + turn * s - roll_l * s
-    rx, ry = vx - turn * c - roll_r * c, vy - turn * s - roll_r * s
-    return np.stack([np.sqrt(lx * lx + ly * ly), np.sqrt(rx * rx + ry * ry)], axis=-1)
+    psi = links[..., 0]
+    e = np.stack([np.cos(psi), np.sin(psi)], axis=-1)  # (K, N, 2)
+    turn = (d * links[..., 5])[..., None] * e
+    roll = (r * omega).reshape(omega.shape[0], -1, 2)
+    velocity = links[..., 3:5]
+    # the contact velocities less r omega e: L = v + turn - roll_L e, R = v - turn - roll_R e
+    left = velocity + turn - roll[..., 0, None] * e
+    right = velocity - turn - roll[..., 1, None] * e
+    both = np.stack([left, right], axis=-2)  # (K, N, 2 wheels, 2)
+    return np.sqrt(both[..., 0] * both[..., 0] + both[..., 1] * both[..., 1])
 
 
 def internal_force_batch(forces: FloatArray) -> FloatArray:
