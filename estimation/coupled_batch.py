@@ -32,6 +32,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.stats import chi2
 
+from estimation import base
 from estimation.base import NoiseModel
 from estimation.batched import BatchedEstimator, Envs
 from estimation.coupled import (
@@ -52,6 +53,9 @@ from estimation.kinematics import (
 )
 
 _TAU = 2.0 * math.pi
+# CasterEstimator's gap rule (a sample this many times the typical one); estimation.base defines
+# it from the estimators' clock on, which this form follows
+GAP_FACTOR = getattr(base, "GAP_FACTOR", 3.0)
 
 
 class BatchedCoupledEstimator(BatchedEstimator):
@@ -107,7 +111,11 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._last_reading = np.zeros((k, 3 * n))
         self._moved = np.zeros((k, 3 * n))  # module increments since the last fusion
         self._rows, self._span = np.zeros(k, np.int64), np.zeros(k)
-        self._due, self._time = np.zeros(k, bool), np.zeros(k)
+        self._due = np.zeros(k, bool)
+        # CasterEstimator.clock (time of the newest reading since the first [s]), its typical
+        # sample interval and gap (advance_clock), and whether rows are missing in the interval
+        self.clock, self._typical_dt = np.zeros(k), np.full(k, np.nan)
+        self._gap = np.zeros(k, bool)
         self._held_until = np.zeros((k, n))
         self._misplaced: list[list[tuple[FloatArray, FloatArray]]] = [[] for _ in range(k)]
         self._headings = np.zeros((k, _TURN_SAMPLES, 2))  # (time, unwrapped heading), newest last
@@ -138,13 +146,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.x[ids, 3:] = nominal.reshape(ids.size, -1)
         self.P[ids] = np.diag([0.0] * 3 + [prior**2] * 2 * n)
         self._started[ids] = False
-        if initial_pose is not None:
-            self._restart_pose(ids, np.asarray(initial_pose, float).reshape(ids.size, 3))
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
-        self._due[ids], self._time[ids], self._held_until[ids] = False, 0.0, 0.0
+        self._due[ids], self._held_until[ids] = False, 0.0
+        self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
         for env in ids.tolist():
             self._misplaced[env] = []
         self._heading_count[ids] = 0
+        if initial_pose is not None:
+            self._restart_pose(ids, np.asarray(initial_pose, float).reshape(ids.size, 3))
         self._increment[ids], self._increment_span[ids] = 0.0, 0.0
         self._motion_rows[ids] = _rows(_slipping_maps(nominal) if n >= 2 else _reference_maps(
             nominal.reshape(-1, 2)).reshape(-1, n, 3, 3))
@@ -182,6 +191,13 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self._grow()
         every = isinstance(envs, slice) and envs == slice(None) and not first.any()
         sel = slice(None) if every else ids
+        # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
+        self.clock[sel] += dt
+        typical = self._typical_dt[sel]
+        gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
+        self._typical_dt[sel] = np.where(np.isnan(typical), dt,
+                                         np.where(gap, typical, typical + 0.1 * (dt - typical)))
+        self._gap[sel] |= gap
         moved, increments, phi = _increment_step(self.geometry, self._last_reading[sel],
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading
@@ -224,7 +240,6 @@ class BatchedCoupledEstimator(BatchedEstimator):
         new = ~self._started[ids]
         if new.any():
             self._restart_pose(ids[new], z[new])
-            self._record_heading(ids[new], z[new, 2])
             self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
         ids, z = ids[~new], z[~new]
         if ids.size == 0:
@@ -248,8 +263,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._gated_in_a_row[ids[restart]] = 0
         self.restarts[ids[restart]] += 1
         self.rejected[ids[~accept & ~restart]] += 1
-        taken = accept | restart
-        self._record_heading(ids[taken], z[taken, 2])
+        self._record_heading(ids[accept], z[accept, 2])
         if restart.any():
             self._restart_pose(ids[restart], z[restart])
         if not accept.any():
@@ -351,13 +365,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
             fitted, x, P, W_fit = self._fit(ids, interval, tuple(range(n)), math.inf)[1:]
             self.x[ids[fitted]], self.P[ids[fitted]], W[fitted] = x, P, W_fit
             return used, fitted, W
-        now = self._time[ids] + interval.span
-        candidates = self._held_until[ids] <= now[:, None] + 1e-12
+        now = self.clock[ids]
+        measured = ~self._gap[ids]  # the motion across missing rows was not measured
+        candidates = (self._held_until[ids] <= now[:, None] + 1e-12) & measured[:, None]
         agree = self._agreeing_yaws(interval, candidates)
         verified = (np.ones(e, bool) if self.driven is None
                     else self._yaw_matches_pose(ids, interval, agree, pose))
         agree[~verified] = False
-        slipping = candidates & ~agree
+        slipping = candidates & ~agree  # no module slips in a gap: none is used
         used = agree.copy()
         go = np.flatnonzero((used.sum(axis=1) >= 2) & verified)
         if self.driven is not None and go.size:
@@ -388,7 +403,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             held = np.where(slipping, (now + self.driven.slip_hold)[:, None], self._held_until[ids])
             self._held_until[ids] = held
         self.slipped[ids] += slipping.sum(axis=1)
-        self.inconsistent[ids] += ~fitted & (used.sum(axis=1) < 2)
+        self.inconsistent[ids] += ~fitted & (used.sum(axis=1) < 2) | ~measured
         return used, fitted, W
 
     def _agreeing_yaws(self, interval: _Interval, candidates: np.ndarray) -> np.ndarray:
@@ -411,7 +426,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             agree[active[drop], worst] = False
             # the envs that agree now are done; the next round sees their count unchanged
             rows = np.setdiff1d(rows, active[~drop], assume_unique=True)
-        agree[2 * agree.sum(axis=1) <= candidates.sum(axis=1)] = False
+        agree[2 * agree.sum(axis=1) <= self.n_casters] = False
         return agree
 
     def _yaw_matches_pose(self, ids: np.ndarray, interval: _Interval, agree: np.ndarray,
@@ -441,7 +456,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         unwrapped = np.where(count > 0, previous + np.array(
             [math.remainder(v, _TAU) for v in (heading - previous).tolist()]), heading)
         self._headings[ids, :-1] = self._headings[ids, 1:]
-        self._headings[ids, -1, 0], self._headings[ids, -1, 1] = self._time[ids], unwrapped
+        self._headings[ids, -1, 0], self._headings[ids, -1, 1] = self.clock[ids], unwrapped
         self._heading_count[ids] = np.minimum(count + 1, _TURN_SAMPLES)
 
     def _turn_rate(self, ids: np.ndarray) -> FloatArray:
@@ -648,17 +663,19 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
         """The last reading starts the next interval."""
         self._readings[0, ids] = self._readings[self._rows[ids] - 1, ids]
-        self._time[ids] += span
         self._rows[ids], self._span[ids], self._moved[ids], self._due[ids] = 1, 0.0, 0.0, False
+        self._gap[ids] = False
         self.fusions[ids] += 1
 
     def _restart_pose(self, ids: np.ndarray, z: FloatArray) -> None:
-        """Take the pose from the sample: uncertainty R, uncorrelated with the rest."""
+        """Take the pose from the sample: uncertainty R, uncorrelated with the rest; its heading
+        is a heading the pose sensor saw."""
         self.x[ids, :3] = z
         self.P[ids, :3, :] = 0.0
         self.P[ids, :, :3] = 0.0
         self.P[ids, :3, :3] = self.R_pose
         self._started[ids] = True
+        self._record_heading(ids, z[:, 2])
 
     def _grow(self) -> None:
         self._capacity *= 2

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimation.base import DrivenWheels, NoiseModel
+from estimation.base import CasterEstimator, DrivenWheels, NoiseModel
 from estimation.batched import BATCHED_FORMS, batched_form
 from estimation.coupled import CoupledEstimator
 from estimation.coupled_batch import BatchedCoupledEstimator
@@ -106,6 +106,26 @@ def test_driven_wheels_and_other_caster_counts(sim, n):
     worst, batch, singles = _lockstep(runs, encoders, noise, [run.true_pose[0] for run in runs])
     assert worst <= TOLERANCE
     assert batch.slipped.tolist() == [est.slipped for est in singles]
+
+
+# the majority rule of the yaw consensus counts all modules in coupled.py from its estimator clock
+# on (estimation.base.CasterEstimator.advance_clock); the batched form follows that version
+@pytest.mark.skipif(not hasattr(CasterEstimator, "advance_clock"),
+                    reason="needs coupled.py with the estimator clock, which the batched form "
+                    "follows")
+def test_a_module_held_out_while_another_slips(sim):
+    """Driven wheels, a second module slipping while the first is still held out after its own
+    slip: the yaw consensus then has fewer candidates than modules (its majority rule)."""
+    noise = NoiseModel(wheel_rate_std=2.0, driven=DrivenWheels())
+    runs = [sim(seed) for seed in (0, 1, 2)]
+    encoders = []
+    for i, run in enumerate(runs):
+        first = _slipped(run, 3, 400 + 40 * i, 60, 3.0)
+        encoders.append(first + _slipped(run, 1, 480 + 40 * i, 50, 3.0) - run.log.encoders)
+    worst, batch, singles = _lockstep(runs, encoders, noise, [run.true_pose[0] for run in runs])
+    assert worst <= TOLERANCE
+    assert batch.slipped.tolist() == [est.slipped for est in singles]
+    assert batch.inconsistent.tolist() == [est.inconsistent for est in singles]
 
 
 def test_options_and_a_restarted_env(sim):
