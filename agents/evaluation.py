@@ -18,6 +18,9 @@ metric                     unit     definition
 ``mean_internal_force``    N        the wheels fighting each other, averaged over steps
 ``mean_energy``            J        motor energy of an episode (motor power x control step)
 ``final_estimator_error``  m        largest ``|estimated - true|`` caster position at the end
+``final_estimator_nees``   1        ``((estimated - true) / position_std)^2`` at the end, mean
+                                    over the coordinates (1 for an honest estimator; pooled over
+                                    the episodes; NaN for a fixed estimate)
 =========================  =======  ===============================================================
 
 Episodes run in parallel processes when asked (``workers > 1``); each is seeded on its own, so the
@@ -53,6 +56,7 @@ METRICS: dict[str, str] = {
     "mean_internal_force": "N",
     "mean_energy": "J",
     "final_estimator_error": "m",
+    "final_estimator_nees": "",
 }
 """Metric name -> unit, in report order."""
 
@@ -74,9 +78,17 @@ class EpisodeResult:
         mean_internal_force: internal force averaged over the steps [N].
         energy: motor energy over the episode [J].
         final_estimator_error: largest ``|estimated - true|`` caster position at the end [m].
+        final_estimator_nees: NEES per degree of freedom of the positions at the end, the mean of
+            ``((estimated - true) / position_std)^2`` over the coordinates.
         trajectory: ``(steps + 1, 3)`` true world poses ``(x, y, Phi)`` from the start [m, m, rad].
         goal: ``(3,)`` goal pose.
         vertices: ``(M, 2)`` object outline in the object frame [m].
+        estimate: ``(steps + 1, 2)`` the position estimate's course from the reset: the largest
+            ``|estimated - true|`` caster error and the mean reported std [m].
+        final_estimator_z: ``(2N,)`` ``(estimated - true) / position_std`` of every coordinate at
+            the end (NaN for a fixed estimate).
+        nominal_error: largest ``|nominal - true|`` caster position [m], what the estimate
+            started from.
     """
 
     agent: str
@@ -91,9 +103,13 @@ class EpisodeResult:
     mean_internal_force: float
     energy: float
     final_estimator_error: float
+    final_estimator_nees: float
     trajectory: FloatArray
     goal: FloatArray
     vertices: FloatArray
+    estimate: FloatArray
+    final_estimator_z: FloatArray
+    nominal_error: float
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -117,7 +133,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
     obs, info = env.reset(seed=seed, options=None if options is None else dict(options))
     world = env.unwrapped.world
     dt = env.unwrapped.config.control_dt  # [s]
-    poses = [info["pose"]]
+    poses, estimate = [info["pose"]], [_estimate_course(info)]
     state, start = None, np.ones(1, dtype=bool)
     slip = force = energy = 0.0
     steps, done = 0, False
@@ -128,6 +144,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         done = terminated or truncated
         steps += 1
         poses.append(info["pose"])
+        estimate.append(_estimate_course(info))
         slip += float(info["slip"].mean())
         force += info["internal_force"]
         energy += world.motor_power * dt  # [J], power of the step's last substep
@@ -140,9 +157,40 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         final_position_error=math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
         final_heading_error=abs(wrap_angle_float(goal[2] - pose[2])),
         mean_slip=slip / steps, mean_internal_force=force / steps, energy=energy,
-        final_estimator_error=float(estimator_error.max()), trajectory=np.array(poses),
+        final_estimator_error=float(estimator_error.max()),
+        final_estimator_nees=_nees_per_dof(info),
+        trajectory=np.array(poses),
         goal=goal, vertices=np.array(world.spec.vertices, dtype=float),
+        estimate=np.array(estimate), final_estimator_z=_z_scores(info),
+        nominal_error=float(np.linalg.norm(info["nominal_positions"] - info["true_positions"],
+                                           axis=1).max()),
     )
+
+
+def _estimate_course(info: Mapping[str, Any]) -> tuple[float, float]:
+    """The largest caster error and the mean reported std of one step's estimate [m]."""
+    error = info["estimated_positions"] - info["true_positions"]
+    return float(np.sqrt((error**2).sum(axis=1)).max()), float(info["position_std"].mean())
+
+
+def _z_scores(info: Mapping[str, Any]) -> FloatArray:
+    """``(estimated - true) / position_std`` per coordinate; NaN where the std is 0."""
+    std = info["position_std"].ravel()
+    error = (info["estimated_positions"] - info["true_positions"]).ravel()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(std > 0, error / np.where(std > 0, std, 1.0), np.nan)
+
+
+def _nees_per_dof(info: Mapping[str, Any]) -> float:
+    """NEES per coordinate of the end estimate; NaN for a fixed estimate (std 0: ``none``,
+    ``oracle``), which claims nothing to be judged on."""
+    z = _z_scores(info)
+    return math.nan if np.isnan(z).any() else float(np.mean(z**2))
+
+
+def _nan_mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else math.nan
 
 
 def summarize(results: Sequence[EpisodeResult]) -> dict[str, float]:
@@ -160,6 +208,7 @@ def summarize(results: Sequence[EpisodeResult]) -> dict[str, float]:
         "mean_internal_force": float(np.mean([r.mean_internal_force for r in results])),
         "mean_energy": float(np.mean([r.energy for r in results])),
         "final_estimator_error": float(np.mean([r.final_estimator_error for r in results])),
+        "final_estimator_nees": _nan_mean([r.final_estimator_nees for r in results]),
     }
 
 

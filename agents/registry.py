@@ -9,6 +9,8 @@ Built-in names:
   another registered online estimator, :func:`online_estimators`);
 * ``resolved-rate/nominal``: the same controller in an env with estimator ``"none"`` (the nominal
   positions);
+* ``random``: uniformly random actions (:class:`~agents.random_agent.RandomAgent`) with the env's
+  online estimate, the harshest driver an estimator meets;
 * ``ppo``, ``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
   ``agents/policies/`` (each folder holds the model, its normalisation statistics, the run's
   ``config.yml``, ``command.txt``, ``eval.csv`` and hyperparameter file; see
@@ -38,6 +40,7 @@ import yaml
 
 from agents.base import Agent
 from agents.observation import ObservationLayout
+from agents.random_agent import RandomAgent
 from agents.residual import ResidualAgent, check_residual_scale
 from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import EnvConfig
@@ -288,6 +291,9 @@ register(AgentSpec("resolved-rate/estimated",
                    ResolvedRateAgent.from_config, online_estimators))
 register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nominal positions",
                    ResolvedRateAgent.from_config, ("none",)))
+register(AgentSpec("random", "uniformly random actions, the env's online estimate beside them "
+                   "(the harshest driver of an estimator)", RandomAgent.from_config,
+                   online_estimators))
 for _name, (_, _description) in SHIPPED_POLICIES.items():
     _path = shipped_policy_path(_name)
     if _path.is_file():

@@ -28,6 +28,7 @@ COLUMNS: dict[str, tuple[str, float, str]] = {
     "mean_internal_force": ("internal force [N]", 1.0, "{:.1f}"),
     "mean_energy": ("energy [J]", 1.0, "{:.1f}"),
     "final_estimator_error": ("estimator error [mm]", 1000.0, "{:.1f}"),
+    "final_estimator_nees": ("estimator NEES/dof", 1.0, "{:.2f}"),
 }
 
 
@@ -82,7 +83,7 @@ def format_table(summaries: Summaries, markdown: bool = False) -> str:
     """One row per agent, one column per metric, in readable units (aligned text or Markdown);
     NaN or None (a JSON document's null) shows as ``-``."""
     header = ["agent"] + [title for title, _, _ in COLUMNS.values()]
-    rows = [[name] + ["-" if metrics[key] is None or math.isnan(metrics[key])
+    rows = [[name] + ["-" if metrics.get(key) is None or math.isnan(metrics[key])
                       else fmt.format(metrics[key] * factor)
                       for key, (_, factor, fmt) in COLUMNS.items()]
             for name, metrics in summaries.items()]

@@ -57,9 +57,11 @@ def test_every_number_is_finite(quick):
     _, report, summary, _, _ = quick
     assert not re.search(r"\b(nan|inf)\b", report, re.IGNORECASE)
     # JSON null stands for NaN: allowed only where a value may not exist (an offline estimator
-    # has no snapshot at every check time; no time to goal without a success)
+    # has no snapshot at every check time; no time to goal without a success; no NEES for the
+    # fixed positions of resolved-rate/true and /nominal, which claim no std)
     missing = [path for path, value in _leaves(summary) if value is None]
-    allowed = re.compile(r"estimators/rms_error_at/batch/|/mean_time_to_goal$")
+    allowed = re.compile(r"estimators/rms_error_at/batch/|/mean_time_to_goal$"
+                         r"|/final_estimator_nees$")
     assert all(allowed.search(path) for path in missing), missing
     numbers = [v for _, v in _leaves(summary) if isinstance(v, float)]
     assert numbers and all(math.isfinite(v) for v in numbers)

@@ -1,4 +1,5 @@
-"""``active-caster bench {estimators,env,control,policies}``: the benchmarks behind the targets.
+"""``active-caster bench {estimators,env,control,policies,online}``: the benchmarks behind the
+targets.
 
 Each target's options are registered here and its run is one call into :mod:`train.bench`; an
 option not given takes the benchmark's own default (the library's, shown in ``--help``).
@@ -108,12 +109,43 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
     return register
 
 
+def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--agents", metavar="A,B,...",
+                        help="agents, comma-separated (default: resolved-rate/estimated, ppo, "
+                        "ppo/residual-twist, ppo/twist, ppo/wheels, random)")
+    parser.add_argument("--estimator", help="the env's online estimator (default: the default "
+                        "one)")
+    parser.add_argument("--plot", type=Path, metavar="OUT.png",
+                        help="also draw the error against time")
+    _episode_options(parser, "7: no test or tuning used it")
+
+    def run(args: argparse.Namespace) -> int:
+        if args.plot and not args.plot.resolve().parent.is_dir():
+            raise UsageError(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
+        from train.bench import common, online  # see _estimators
+
+        options = given(args, "episodes", "seed", "estimator")
+        if args.agents is not None:
+            options["agents"] = [a.strip() for a in args.agents.split(",") if a.strip()]
+            if not options["agents"]:
+                raise UsageError("--agents: no agent named")
+        summary = online.run_online_bench(workers=args.workers,
+                                          progress=progress_wanted(args.json), **options)
+        if args.plot:
+            online.plot(summary, str(args.plot))
+        return common.print_bench(summary, args.json, online.format_report)
+
+    return run
+
+
 TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
     "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
     "env": (_env, "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
     "control": (_agents("control", "0"), "resolved-rate with true, estimated, nominal kinematics"),
     "policies": (_agents("policies", "1: not the training evaluations' 0"),
                  "the shipped RL policies against resolved-rate/true"),
+    "online": (_online, "the online estimate under every agent: error, NEES, worse than "
+               "nominal"),
 }
 
 

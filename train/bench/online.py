@@ -1,0 +1,207 @@
+"""``active-caster bench online``: the online estimate the observation hands to the agents.
+
+Every agent runs the same seeded episodes of the default ``ActiveCaster-v0`` with the env's
+online estimator (the default one, or ``--estimator``). Judged at the episode's end, on the
+truth the estimator never sees (:class:`agents.evaluation.EpisodeResult`):
+
+* the largest caster error: median, 95th percentile and maximum, beside the nominal layout's;
+* the share of episodes ending worse than the nominal layout (largest error above the nominal
+  one's);
+* the pooled NEES per degree of freedom, ``mean((estimated - true)^2 / std^2)`` over every
+  coordinate of every episode, with its chi-square 95 % band for that many coordinates
+  (:func:`estimation.consistency.average_interval`);
+* the share of coordinates more than 3 std off (0.27 % for an honest Gaussian estimate);
+* the error against time, median and 10-90 % band over the episodes, as a figure (``--plot``).
+
+Targets (PASS / FAIL): for every agent at most 2 % of episodes worse than nominal, NEES per dof
+within [0.5, 2.0], at most 2 % of coordinates beyond 3 std; for every agent that reaches the
+goal in at least half of its episodes a median end error at most half the nominal layout's;
+under ``resolved-rate/estimated`` a median of at most 8 mm and a 95th percentile of at most
+25 mm, success at least 99 % and time to goal within 5 % of ``resolved-rate/true`` (paired);
+under ``ppo`` a median of at most 20 mm. The default episode seed is one no test or tuning used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents.evaluation import EpisodeResult, evaluate
+from agents.registry import agent_names
+from caster_env.config import EnvConfig
+from estimation.consistency import average_interval
+from train.bench.common import check, check_lines, paired_times
+
+DEFAULT_AGENTS = ("resolved-rate/estimated", "ppo", "ppo/residual-twist", "ppo/twist",
+                  "ppo/wheels", "random")
+DEFAULT_EPISODES = 100
+DEFAULT_SEED = 7  # no test and no tuning used these episodes
+REFERENCE = "resolved-rate/true"
+CONTROLLER = "resolved-rate/estimated"
+WORSE_TARGET = 0.02
+NEES_BAND = (0.5, 2.0)
+BEYOND_TARGET = 0.02
+HALF_NOMINAL = 0.5
+CONTROLLER_MEDIAN, CONTROLLER_P95 = 0.008, 0.025  # [m]
+CONTROLLER_SUCCESS, CONTROLLER_TIME = 0.99, 0.05
+PPO_MEDIAN = 0.020  # [m]
+
+
+def agent_summary(results: Sequence[EpisodeResult]) -> dict:
+    """The estimate's figures over one agent's episodes (errors [m])."""
+    error = np.array([r.final_estimator_error for r in results])
+    nominal = np.array([r.nominal_error for r in results])
+    z = np.concatenate([r.final_estimator_z for r in results])
+    dof = results[0].final_estimator_z.size
+    fixed = bool(np.isnan(z).any())
+    low, high = (math.nan, math.nan) if fixed else average_interval(dof, len(results))
+    times = [r.time_to_goal for r in results if r.success]
+    return {
+        "episodes": len(results),
+        "median_error": float(np.median(error)),
+        "p95_error": float(np.percentile(error, 95)),
+        "max_error": float(error.max()),
+        "nominal_median_error": float(np.median(nominal)),
+        "worse_than_nominal": float(np.mean(error > nominal)),
+        "nees_per_dof": math.nan if fixed else float(np.mean(z**2)),
+        "nees_band": [low / dof, high / dof],
+        "beyond_3_std": math.nan if fixed else float(np.mean(np.abs(z) > 3.0)),
+        "success_rate": float(np.mean([r.success for r in results])),
+        "mean_time_to_goal": float(np.mean(times)) if times else math.nan,
+        "course": course(results),
+    }
+
+
+def course(results: Sequence[EpisodeResult], step: float = 0.1) -> dict:
+    """Median and 10-90 % band of the largest error, and the median of the mean std, against
+    time, every ``step`` seconds while at least half of the episodes last [s, m]."""
+    control_dt = EnvConfig().control_dt  # [s] the bench runs the default env
+    courses = [r.estimate for r in results]
+    every = max(1, int(round(step / control_dt)))
+    t, median, low, high, std = [], [], [], [], []
+    for row in range(0, max(c.shape[0] for c in courses), every):
+        alive = np.array([c[row] for c in courses if c.shape[0] > row])
+        if 2 * len(alive) < len(courses):
+            break
+        t.append(row * control_dt)
+        median.append(float(np.median(alive[:, 0])))
+        low.append(float(np.percentile(alive[:, 0], 10)))
+        high.append(float(np.percentile(alive[:, 0], 90)))
+        std.append(float(np.median(alive[:, 1])))
+    return {"t": t, "median": median, "p10": low, "p90": high, "std": std}
+
+
+def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEFAULT_EPISODES,
+                     seed: int = DEFAULT_SEED, estimator: str | None = None, workers: int = 1,
+                     progress: bool = False) -> dict:
+    """Run the agents (and ``resolved-rate/true`` for the time reference); a JSON-ready summary.
+
+    Raises:
+        ValueError: an unknown agent or estimator, or a bad count.
+    """
+    names = list(dict.fromkeys(agents))
+    unknown = [name for name in names if name not in agent_names()]
+    if unknown:
+        raise ValueError(f"unknown agent {unknown[0]!r}; known: {', '.join(agent_names())}")
+    settings = {} if estimator is None else {"estimator": estimator}
+    runs = [*names, REFERENCE] if CONTROLLER in names else names
+    results = evaluate(runs, episodes=episodes, seed=seed, env_config=settings, workers=workers,
+                       progress=progress)
+    summaries = {name: agent_summary(results[name]) for name in names}
+    checks = _checks(summaries)
+    if CONTROLLER in names:
+        timing = paired_times(results[REFERENCE], results[CONTROLLER])
+        summaries[CONTROLLER]["time_ratio"] = timing["time_ratio"]
+        ratio = timing["time_ratio"]
+        checks.append(check(f"{CONTROLLER} / {REFERENCE} time to goal", ratio,
+                            f"<= {1 + CONTROLLER_TIME:.2f}", ratio <= 1 + CONTROLLER_TIME,
+                            "{:.3f}"))
+    command = (f"active-caster bench online --agents {','.join(names)} --episodes {episodes} "
+               f"--seed {seed}" + (f" --estimator {estimator}" if estimator else ""))
+    return {"episodes": episodes, "seed": seed, "estimator": estimator or "default",
+            "agents": summaries, "checks": checks, "command": command}
+
+
+def _checks(summaries: dict[str, dict]) -> list[dict]:
+    checks = []
+    for name, s in summaries.items():
+        if math.isnan(s["nees_per_dof"]):
+            continue  # a fixed estimate (none, oracle) claims no std to be judged on
+        checks.append(check(f"{name}: episodes worse than nominal", s["worse_than_nominal"],
+                            f"<= {WORSE_TARGET:.0%}", s["worse_than_nominal"] <= WORSE_TARGET,
+                            "{:.1%}"))
+        low, high = NEES_BAND
+        checks.append(check(f"{name}: NEES per dof", s["nees_per_dof"], f"in [{low}, {high}]",
+                            low <= s["nees_per_dof"] <= high, "{:.2f}"))
+        checks.append(check(f"{name}: coordinates beyond 3 std", s["beyond_3_std"],
+                            f"<= {BEYOND_TARGET:.0%}", s["beyond_3_std"] <= BEYOND_TARGET,
+                            "{:.1%}"))
+        if s["success_rate"] >= 0.5:
+            ratio = s["median_error"] / s["nominal_median_error"]
+            checks.append(check(f"{name}: median end error / nominal's", ratio,
+                                f"<= {HALF_NOMINAL:g}", ratio <= HALF_NOMINAL, "{:.2f}"))
+    if CONTROLLER in summaries:
+        s = summaries[CONTROLLER]
+        checks.append(check(f"{CONTROLLER}: median end error [mm]", 1e3 * s["median_error"],
+                            f"<= {1e3 * CONTROLLER_MEDIAN:g}",
+                            s["median_error"] <= CONTROLLER_MEDIAN, "{:.1f}"))
+        checks.append(check(f"{CONTROLLER}: 95th percentile [mm]", 1e3 * s["p95_error"],
+                            f"<= {1e3 * CONTROLLER_P95:g}", s["p95_error"] <= CONTROLLER_P95,
+                            "{:.1f}"))
+        checks.append(check(f"{CONTROLLER}: success rate", s["success_rate"],
+                            f">= {CONTROLLER_SUCCESS:.0%}",
+                            s["success_rate"] >= CONTROLLER_SUCCESS, "{:.1%}"))
+    if "ppo" in summaries:
+        s = summaries["ppo"]
+        checks.append(check("ppo: median end error [mm]", 1e3 * s["median_error"],
+                            f"<= {1e3 * PPO_MEDIAN:g}", s["median_error"] <= PPO_MEDIAN,
+                            "{:.1f}"))
+    return checks
+
+
+def format_report(summary: dict) -> str:
+    """The table of every agent's figures, the checks and the command."""
+    lines = [f"bench online: default ActiveCaster-v0, estimator {summary['estimator']}, "
+             f"{summary['episodes']} episodes from seed {summary['seed']}; largest caster error "
+             "at the episode's end", "",
+             f"{'agent':26s} {'median':>7s} {'p95':>7s} {'max':>7s} {'nominal':>8s} "
+             f"{'worse':>6s} {'NEES/dof':>9s} {'95 % band':>13s} {'>3 std':>7s} {'success':>8s}"]
+    for name, s in summary["agents"].items():
+        low, high = s["nees_band"]
+        band = "-" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
+        nees = "-" if math.isnan(s["nees_per_dof"]) else f"{s['nees_per_dof']:.2f}"
+        beyond = "-" if math.isnan(s["beyond_3_std"]) else f"{s['beyond_3_std']:.1%}"
+        lines.append(f"{name:26s} {1e3 * s['median_error']:6.1f}  {1e3 * s['p95_error']:6.1f}  "
+                     f"{1e3 * s['max_error']:6.1f}  {1e3 * s['nominal_median_error']:7.1f}  "
+                     f"{s['worse_than_nominal']:5.0%}  {nees:>9s} {band:>13s} {beyond:>7s} "
+                     f"{s['success_rate']:7.0%}")
+    lines += ["(errors in mm; nominal: the nominal layout's median)", "",
+              *check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
+    return "\n".join(lines)
+
+
+def plot(summary: dict, path: str) -> None:
+    """The error against time of every agent (median, 10-90 % band) and its median std."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, s in summary["agents"].items():
+        c = s["course"]
+        line, = ax.plot(c["t"], 1e3 * np.array(c["median"]), label=name)
+        ax.fill_between(c["t"], 1e3 * np.array(c["p10"]), 1e3 * np.array(c["p90"]),
+                        color=line.get_color(), alpha=0.15)
+        ax.plot(c["t"], 1e3 * np.array(c["std"]), color=line.get_color(), linestyle=":")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("largest caster error [mm] (dotted: median std)")
+    ax.set_title(f"online estimate ({summary['estimator']}), {summary['episodes']} episodes "
+                 f"from seed {summary['seed']}")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
