@@ -369,9 +369,10 @@ class CoupledEstimator(CasterEstimator):
 
     def _agreeing_yaws(self, interval: Interval, candidates: np.ndarray) -> np.ndarray:
         """The candidates whose own yaw increments agree (chi-square, ``m - 1`` dof): the worst
-        is dropped until the rest agree, and the rest must be more than half of the candidates
-        (two against two cannot say which pair slips). No position enters, so a slip cannot
-        pass for a misplacement here."""
+        is dropped until the rest agree, and the rest must be more than half of all the modules
+        (two against two cannot say which pair slips, and two modules agreeing by chance while
+        the others are held out say little). No position enters, so a slip cannot pass for a
+        misplacement here."""
         yaw, variance = interval.D[:, 2], interval.yaw_variance
         agree = candidates.copy()
         while agree.sum() >= 2:
@@ -381,7 +382,7 @@ class CoupledEstimator(CasterEstimator):
             if share.sum() <= self._yaw_gates[int(agree.sum())]:
                 break
             agree[np.argmax(share)] = False
-        if 2 * agree.sum() <= candidates.sum():
+        if 2 * agree.sum() <= self.n_casters:
             agree[:] = False
         return agree
 

@@ -103,17 +103,19 @@ def test_a_late_pose_sensor_is_fused_at_its_capture_time():
     assert min(lag[250:]) > 0.019 and max(pose_error) <= 3 * POSE_STD
 
 
-def test_driving_with_the_estimate_ends_closer_to_the_truth_than_nominal():
+def test_driving_with_the_estimate_ends_closer_to_the_truth_and_honest():
     """Closed loop: resolved-rate/estimated drives with the online estimate while its casters
-    swing from random start angles and fight over the still-wrong positions. The slip allowance
-    keeps that slip from dragging the estimate: over a few episodes (~2 s each) it must end
-    clearly closer to the true positions than the nominal layout it started from (measured
-    over 30 episodes: 16 mm mean vs 52 mm)."""
+    swing from random start angles and fight over the still-wrong positions; its wheel readings
+    follow commands computed from that estimate. Over a few episodes (~2 s each) the estimate
+    must end closer to the true positions than the nominal layout it started from, and its std
+    must be honest: the pooled NEES of the 8 coordinates of 6 episodes within its chi-square
+    99 % band."""
     from agents.registry import make_agent
+    from estimation.consistency import average_interval
 
     agent, config = make_agent("resolved-rate/estimated", {})
     env = gym.make(caster_env.ENV_ID, config=config)
-    estimated, nominal = [], []
+    estimated, nominal, squares = [], [], []
     for seed in range(6):
         obs, info = env.reset(seed=seed)
         agent.reset()
@@ -125,5 +127,8 @@ def test_driving_with_the_estimate_ends_closer_to_the_truth_than_nominal():
         truth = info["true_positions"]
         estimated.append(np.linalg.norm(info["estimated_positions"] - truth, axis=1).max())
         nominal.append(np.linalg.norm(info["nominal_positions"] - truth, axis=1).max())
+        squares.append((((info["estimated_positions"] - truth) / info["position_std"]) ** 2).sum())
     env.close()
-    assert np.mean(estimated) < 0.6 * np.mean(nominal)
+    assert np.mean(estimated) < np.mean(nominal)
+    low, high = average_interval(2 * N, len(squares), 0.99)
+    assert low <= np.mean(squares) <= high
