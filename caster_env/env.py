@@ -12,13 +12,13 @@ from gymnasium import spaces
 
 from caster_env.config import EnvConfig
 from caster_env.physics import CasterWorld, WorldSpec, wheel_loads
-from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, is_success, pose_error, reward_terms, total_reward
 from caster_env.scalar import all_finite
 from caster_env.sensors import Encoders, PoseSensor
 from caster_env.shapes import validate_casters
 from estimation.base import CasterEstimator
 from estimation.factory import make_estimator, with_pose_latency
+from estimation.fixed import FixedPositionFilter
 from estimation.kinematics import FloatArray, stacked_inverse_jacobian
 from estimation.simulate import displaced_positions
 

@@ -12,6 +12,17 @@ Life cycle of an estimator fed from a log or from the simulated world::
     est.positions, est.position_std
 
 The first pose sample initialises the pose when no ``initial_pose`` was given.
+
+The pose update is the same for every filter and lives here (:meth:`CasterEstimator.update`):
+skip on ``None``, check the sample, start the pose from the first one, innovation with the
+heading wrapped, chi-square gate, restart after a run of gated samples. A filter implements only
+the fusion itself (:meth:`~CasterEstimator._fuse_pose`, :meth:`~CasterEstimator._restart_pose`)
+and, where its state is not ``(pose, ...)`` with covariance ``P``, the prediction of the pose.
+
+What an estimator leaves out is recorded with times on its own clock (seconds since its first
+reading, :attr:`CasterEstimator.clock`): pose samples refused by the gate
+(:attr:`~CasterEstimator.rejected_pose_times`) and encoder intervals of a caster it did not use
+(:attr:`~CasterEstimator.rejected_encoders`, through :meth:`~CasterEstimator.reject_encoders`).
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ import functools
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -128,12 +139,40 @@ class NoiseModel:
         )
 
 
+class EncoderRejection(NamedTuple):
+    """Encoder readings of one caster that an estimator left out.
+
+    Attributes:
+        caster: index of the caster (log column order).
+        start, end: the span left out, on the estimator's :attr:`~CasterEstimator.clock` [s].
+        reason: why, in a few words (``"inconsistent with the other casters"``...).
+    """
+
+    caster: int
+    start: float
+    end: float
+    reason: str
+
+
 class CasterEstimator(ABC):
     """Online estimator of the object pose and the caster positions ``(a_i, b_i)``.
 
-    Subclasses set ``x`` and ``P`` (filterpy's names) and implement :meth:`predict`,
-    :meth:`update` and the views below. ``y`` / ``nis`` hold the innovation and normalised
-    innovation squared of the last pose update (``nan`` when the last update had no pose).
+    Attributes:
+        x: the state vector (filterpy's name). For the filters that use the default pose
+            prediction its first three entries are the object pose ``(x, y, Phi)``
+            [m, m, rad]; what follows is the estimator's own (the positions, per-module
+            states...), documented by each subclass.
+        P: the covariance of ``x``.
+        y: innovation of the last pose update (``nan`` when the last update had no pose).
+        nis: its normalised innovation squared (``nan`` likewise).
+        rejected: number of pose samples refused by the gate; their times are
+            :attr:`rejected_pose_times`.
+        restarts: pose restarts after a run of gated samples.
+        rejected_encoders: :class:`EncoderRejection` list, the encoder intervals left out.
+        clock: time of the newest reading since the first one [s].
+
+    Subclasses implement :meth:`predict`, the views below, and the fusion of a pose sample
+    (:meth:`_fuse_pose`, :meth:`_restart_pose`); :meth:`update` is shared.
 
     Args:
         geometry: caster dimensions, shared by all modules.
@@ -171,9 +210,13 @@ class CasterEstimator(ABC):
         self.y: FloatArray = np.full(3, np.nan)
         self.nis: float = math.nan
         self.rejected: int = 0  # pose samples refused by the chi-square gate
+        self.rejected_pose_times: list[float] = []  # [s] on the clock, one per refused sample
+        self.rejected_encoders: list[EncoderRejection] = []
+        self.clock: float = 0.0  # [s] since the first reading
         self._last_encoders: FloatArray | None = None  # reading of the previous predict()
         self._gated_in_a_row = 0
         self.restarts: int = 0  # pose re-initialisations after a run of gated samples
+        self._started = False  # the pose is known (an initial pose or a first sample)
 
     def check_encoders(self, encoders: ArrayLike) -> FloatArray:
         """Encoder reading as a ``(3N,)`` float array, with a clear error when it is not one."""
@@ -196,10 +239,26 @@ class CasterEstimator(ABC):
         previous = self._last_encoders
         if previous is not None:
             dt = self.check_dt(dt)
+            self.clock += dt
         self._last_encoders = current
         if previous is None:
             return None
         return encoder_rates(previous, current, dt, self.noise.steering_offset)
+
+    def reject_encoders(self, caster: int, start: float, end: float, reason: str) -> None:
+        """Record that the readings of ``caster`` from ``start`` to ``end`` (on :attr:`clock`)
+        were left out, for ``reason``. A span that continues the caster's previous one for the
+        same reason extends it."""
+        log = self.rejected_encoders
+        for k in range(len(log) - 1, -1, -1):
+            last = log[k]
+            if last.caster != caster:
+                continue
+            if last.reason == reason and start <= last.end + 1e-9:
+                log[k] = last._replace(end=max(last.end, end))
+                return
+            break
+        log.append(EncoderRejection(int(caster), float(start), float(end), reason))
 
     @staticmethod
     def check_dt(dt: float) -> float:
@@ -230,6 +289,7 @@ class CasterEstimator(ABC):
             self.restarts += 1
             return "restart"
         self.rejected += 1
+        self.rejected_pose_times.append(self.clock)
         return "reject"
 
     def check_pose(self, pose: ArrayLike) -> FloatArray:
@@ -246,13 +306,73 @@ class CasterEstimator(ABC):
                 stores the reading.
         """
 
-    @abstractmethod
     def update(self, pose: ArrayLike | None) -> bool:
         """Fuse one external pose sample ``(x, y, Phi)`` [m, m, rad]; ``None`` is a skip.
+
+        The shared pose step: check the sample; bring the filter up to the sample's time
+        (:meth:`_before_pose_update`); start the pose from the first sample; else the innovation
+        ``y = z - h(x)`` (heading wrapped) and ``S = H P H^T + R`` (:meth:`_pose_innovation`),
+        the chi-square gate on its NIS (:meth:`gate_pose`), and then :meth:`_fuse_pose`, or
+        :meth:`_restart_pose` after :attr:`restart_after` gated samples in a row.
 
         Returns:
             ``True`` when the sample was used, ``False`` when skipped or gated out.
         """
+        if pose is None:
+            self.y, self.nis = _NO_INNOVATION, math.nan
+            return False
+        z = self.check_pose(pose)
+        self._before_pose_update()
+        if not self._started:
+            self._restart_pose(z)
+            self._started = True
+            self.y, self.nis = np.zeros(3), math.nan
+            return True
+        y, S = self._pose_innovation(z)
+        self.y = y
+        self.nis, statistic = self._pose_nis(y, S)
+        decision = self.gate_pose(statistic)
+        if decision == "reject":
+            return False
+        if decision == "restart":
+            self._restart_pose(z)
+            return True
+        self._fuse_pose(z, y, S)
+        return True
+
+    def _before_pose_update(self) -> None:
+        """Called with every pose sample before it is used: a filter that holds encoder data
+        back (an interval not fused yet) fuses it here, so that the sample meets a state of its
+        own time."""
+        return None
+
+    def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(y, S)`` of a pose sample: ``y = z - x[:3]`` (heading wrapped) and
+        ``S = P[:3, :3] + R`` (``H = [I 0]``), for a state that starts with the pose."""
+        S = self._pose_covariance_block() + self.noise.pose_covariance
+        return pose_residual(z, self._predicted_pose()), S
+
+    def _predicted_pose(self) -> FloatArray:
+        """``h(x)``, the pose the state predicts: ``x[:3]``."""
+        return self.x[:3]
+
+    def _pose_covariance_block(self) -> FloatArray:
+        """``H P H^T``, the covariance of :meth:`_predicted_pose`: ``P[:3, :3]``."""
+        return self.P[:3, :3]
+
+    def _pose_nis(self, y: FloatArray, S: FloatArray) -> tuple[float, float]:
+        """``(nis, statistic)``: the NIS to report and the one the gate tests (the same here)."""
+        nis = innovation_nis(y, S)
+        return nis, nis
+
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """Fuse an accepted sample ``z`` with innovation ``y`` and its covariance ``S``."""
+        raise NotImplementedError(f"{type(self).__name__} does not fuse pose samples")
+
+    def _restart_pose(self, z: FloatArray) -> None:
+        """Take the pose from the sample ``z`` (the first one, or after a run of gated ones),
+        keeping what is known about the rest of the state."""
+        raise NotImplementedError(f"{type(self).__name__} does not restart its pose")
 
     def finish(self) -> None:
         """The data have ended (a log's last row has been given). Nothing to do for an estimator
@@ -283,6 +403,10 @@ class CasterEstimator(ABC):
     def position_covariance(self) -> FloatArray:
         """``(2N, 2N)`` covariance of ``positions.ravel()`` [m^2] (block-diagonal if unknown)."""
         return np.diag(self.position_std.ravel() ** 2)
+
+
+_NO_INNOVATION = np.full(3, np.nan)
+_NO_INNOVATION.flags.writeable = False  # y after update(None), shared (read-only)
 
 
 def pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:

@@ -15,7 +15,9 @@ sensor:
 
 The estimator's :attr:`pose` and :attr:`twist` fuse the modules' views (covariance-weighted mean
 for the pose, plain mean for the twist). A pose sample is gated on the median of the modules'
-NIS, so one diverged module cannot veto or admit it alone. Each module is a filterpy EKF.
+NIS, so one diverged module cannot veto or admit it alone; a module whose own NIS fails while the
+others agree does not fuse the sample but restarts its pivot from it (its encoders slipped, jumped
+or froze since the previous sample). Each module is a filterpy EKF.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.paper import OdometryEKF
+
+_DISAGREES = "disagrees with the pose sensor"
 
 
 def reference_pose_jacobian(state: FloatArray) -> FloatArray:
@@ -88,9 +92,10 @@ class DecentralizedEstimator(CasterEstimator):
             self.modules.append(kf)
         self.module_nis = np.full(self.n_casters, np.nan)
         self._module_twist = np.zeros((self.n_casters, 3))
-        self._started = False
+        self._last_sample_time = 0.0  # [s] clock of the previous pose sample
         if self.initial_pose is not None:
             self._restart_pose(self.initial_pose)
+            self._started = True
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
         """Each module dead-reckons its pivot with its own encoders, eq. (4)."""
@@ -120,49 +125,52 @@ class DecentralizedEstimator(CasterEstimator):
             # P = F P F^T + Q
             kf.predict(u=pose_next)
 
-    def update(self, pose: ArrayLike | None) -> bool:
-        """Every module fuses the pose sample, gated on the median module NIS."""
-        if pose is None:
-            self.y, self.nis = np.full(3, np.nan), math.nan
-            self.module_nis[:] = np.nan
-            return False
-        z = self.check_pose(pose)
-        if not self._started:
-            self._restart_pose(z)
-            self.y, self.nis = np.zeros(3), math.nan
-            return True
-        self.y = pose_residual(z, self.pose)
+    def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``y`` against the fused pose; ``S`` per module, ``(N, 3, 3)``: ``H_i P_i H_i^T + R``."""
+        S = np.empty((self.n_casters, 3, 3))
         for i, kf in enumerate(self.modules):
             H = reference_pose_jacobian(kf.x)
-            # S = H P H^T + R
-            S = H @ kf.P @ H.T + self.R_pose
-            self.module_nis[i] = innovation_nis(pose_residual(z, reference_pose(kf.x)), S)
-        self.nis = float(np.mean(self.module_nis))
-        decision = self.gate_pose(float(np.median(self.module_nis)))
-        if decision == "reject":
-            return False
-        if decision == "restart":
-            self._restart_pose(z)
-            return True
-        for kf in self.modules:
-            kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
-        return True
+            S[i] = H @ kf.P @ H.T + self.R_pose
+            self.module_nis[i] = innovation_nis(pose_residual(z, reference_pose(kf.x)), S[i])
+        return pose_residual(z, self.pose), S
+
+    def _pose_nis(self, y: FloatArray, S: FloatArray) -> tuple[float, float]:
+        """The modules' mean NIS, and their median for the gate: one diverged module can
+        neither veto a sample nor admit it alone."""
+        return float(np.mean(self.module_nis)), float(np.median(self.module_nis))
+
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """Every module whose own NIS passes the gate fuses the sample. A module that fails it
+        while the others agree with the sensor has moved in a way the sample denies (its
+        encoders slipped, jumped or froze since the previous sample): its pivot restarts from
+        the sample, keeping its mounting estimate, and the readings since the previous sample
+        are recorded in :attr:`rejected_encoders`."""
+        gate = self.noise.gate
+        for i, kf in enumerate(self.modules):
+            if self.module_nis[i] <= gate:
+                kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
+            else:
+                self.reject_encoders(i, self._last_sample_time, self.clock, _DISAGREES)
+                self._restart_module(kf, z)
+        self._last_sample_time = self.clock
 
     def _restart_pose(self, z: FloatArray) -> None:
-        """Put every module's pivot where the sample and its mounting estimate say.
-
-        ``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting covariance.
-        """
+        """Put every module's pivot where the sample and its mounting estimate say."""
         for kf in self.modules:
-            c, P_cc = kf.x[3:5].copy(), kf.P[3:5, 3:5].copy()
-            rot = rotation(z[2])
-            J = np.zeros((5, 5))  # d(p, Phi, c) / d(z, c)
-            J[:2, :2], J[:2, 2], J[:2, 3:] = np.eye(2), rot @ np.array([-c[1], c[0]]), rot
-            J[2, 2] = 1.0
-            J[3:, 3:] = np.eye(2)
-            kf.x = np.concatenate([z[:2] + rot @ c, [z[2]], c])
-            kf.P = J @ block_diag(self.R_pose, P_cc) @ J.T
-        self._started = True
+            self._restart_module(kf, z)
+        self._last_sample_time = self.clock
+
+    def _restart_module(self, kf: OdometryEKF, z: FloatArray) -> None:
+        """``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting
+        covariance."""
+        c, P_cc = kf.x[3:5].copy(), kf.P[3:5, 3:5].copy()
+        rot = rotation(z[2])
+        J = np.zeros((5, 5))  # d(p, Phi, c) / d(z, c)
+        J[:2, :2], J[:2, 2], J[:2, 3:] = np.eye(2), rot @ np.array([-c[1], c[0]]), rot
+        J[2, 2] = 1.0
+        J[3:, 3:] = np.eye(2)
+        kf.x = np.concatenate([z[:2] + rot @ c, [z[2]], c])
+        kf.P = J @ block_diag(self.R_pose, P_cc) @ J.T
 
     @property
     def x(self) -> FloatArray:

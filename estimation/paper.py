@@ -7,7 +7,8 @@ parameter estimate, integrated with eq. (4); the augmented transition
 ``F_aug = [[F, A], [0, I]]`` with ``A = d pose_{k+1} / d params`` and
 ``Q_aug = [[Q, 0], [0, S]]`` (eqs. (12), (13)); ``Q`` carries the encoder noise through the
 odometry step and ``S`` is the fictitious parameter noise. The pose sensor updates with
-``H = [I 0]`` (eqs. (9)-(11), Joseph form), heading residual wrapped, chi-square gate.
+``H = [I 0]`` (eqs. (9)-(11), Joseph form), through the shared pose step (heading residual
+wrapped, chi-square gate: :meth:`~estimation.base.CasterEstimator.update`).
 
 The encoders serve only as odometry input: the redundancy between the casters (3N joint rates
 for 3 twist components) is thrown away, which is why :mod:`estimation.coupled` does far better.
@@ -21,12 +22,10 @@ Parameterisations (option ``parameterisation``):
 
 In the delta forms the filter's states are ``ln delta`` (``log_delta=True``, the default), the one
 departure from eq. (7). A scale enters the odometry through the least-squares twist, whose yaw rate
-goes roughly as ``1 / delta``; linearised in ``delta`` itself, the update at ``delta ~ 0.9`` that
-should bring it to 0.3 overshoots past 0, where the model is singular, and the filter never comes
-back. Measured on the paper's case (true delta (0.3, 0.4), prior std 1, drift 1 mm/sqrt(s), seeds
-0-39): states ``delta`` converged within 0.01 on 7 of the first 12 seeds (|delta| up to 27 on the
-others); states ``ln delta`` on all 40, worst 0.0055 (``1 / delta`` did as well; the log also keeps
-a scale positive and treats 0.5 and 2 alike). ``log_delta=False`` is eq. (7) to the letter.
+goes roughly as ``1 / delta``; linearised in ``delta`` itself, an update from ``delta ~ 0.9`` that
+should bring it to 0.3 overshoots past 0, where the model is singular, and the filter does not come
+back. Linearised in ``ln delta`` the same update stays positive (the log also keeps a scale
+positive and treats 0.5 and 2 alike). ``log_delta=False`` is eq. (7) to the letter.
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike
 
-from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.base import CasterEstimator, NoiseModel, pose_residual
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -134,9 +133,9 @@ class PaperEstimator(CasterEstimator):
         self.kf.P = np.diag(np.concatenate([np.zeros(3), np.full(params.size, param_std**2)]))
         self.kf.R = self.noise.pose_covariance
         self._H = np.hstack([np.eye(3), np.zeros((3, params.size))])
-        self._started = False
         if self.initial_pose is not None:
             self._restart_pose(self.initial_pose)
+            self._started = True
         self._twist = np.zeros(3)
 
     @property
@@ -199,28 +198,9 @@ class PaperEstimator(CasterEstimator):
         inner[2] += np.einsum("njk,nk->nj", dcol, residual.reshape(n, 3)).ravel()
         return GtG_inv @ inner
 
-    def update(self, pose: ArrayLike | None) -> bool:
-        """Pose update, eqs. (9)-(11), with ``H = [I 0]``; ``None`` is a skip."""
-        if pose is None:
-            self.y, self.nis = np.full(3, np.nan), math.nan
-            return False
-        z = self.check_pose(pose)
-        kf = self.kf
-        if not self._started:
-            self._restart_pose(z)
-            self.y, self.nis = np.zeros(3), math.nan
-            return True
-        # y = z - H x (heading wrapped), S = H P H^T + R: the chi-square gate before eq. (9)
-        self.y = pose_residual(z, kf.x[:3])
-        self.nis = innovation_nis(self.y, kf.P[:3, :3] + kf.R)
-        decision = self.gate_pose(self.nis)
-        if decision == "reject":
-            return False
-        if decision == "restart":
-            self._restart_pose(z)
-            return True
-        kf.update(z, lambda _x: self._H, lambda x: x[:3], residual=pose_residual)
-        return True
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """Pose update, eqs. (9)-(11), with ``H = [I 0]`` (Joseph form, heading wrapped)."""
+        self.kf.update(z, lambda _x: self._H, lambda x: x[:3], residual=pose_residual)
 
     def _restart_pose(self, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the parameters."""
@@ -228,7 +208,6 @@ class PaperEstimator(CasterEstimator):
         kf.x[:3] = z
         kf.P[:3, :] = kf.P[:, :3] = 0.0
         kf.P[:3, :3] = kf.R
-        self._started = True
 
     @property
     def _scales(self) -> FloatArray:

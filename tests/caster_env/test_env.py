@@ -18,10 +18,10 @@ from gymnasium.utils.env_checker import check_env
 import caster_env
 from caster_env.config import EnvConfig
 from caster_env.env import ActiveCasterEnv
-from caster_env.pose_filter import FixedPositionFilter
 from caster_env.rewards import StepOutcome, goal_error, reward_terms, total_reward
 from estimation.base import NoiseModel
 from estimation.factory import ESTIMATORS
+from estimation.fixed import FixedPositionFilter
 from estimation.kinematics import (
     CasterGeometry,
     encoder_rates,

@@ -5,20 +5,18 @@ controller still needs a pose estimate. This is a 3-state EKF on ``(x, y, Phi)``
 dead-reckons with the least-squares odometry twist of eq. (1) inverted (as
 :func:`~estimation.kinematics.twist_from_joint_rates`) and eq. (4)
 (:func:`~estimation.kinematics.integrate_pose_step`); the external pose sensor corrects it,
-through the same chi-square gate as the other filters (``CasterEstimator.gate_pose``). It
-implements :class:`~estimation.base.CasterEstimator`, so the env runs it exactly like the
-learning estimators.
+through the pose step every filter shares (:meth:`~estimation.base.CasterEstimator.update`:
+chi-square gate, restart). It implements :class:`~estimation.base.CasterEstimator`, so the env
+runs it exactly like the learning estimators.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 
-from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.base import CasterEstimator, NoiseModel
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -29,7 +27,8 @@ from estimation.kinematics import (
 
 
 class FixedPositionFilter(CasterEstimator):
-    """EKF over the pose only, odometry through fixed caster positions.
+    """EKF over the pose only, odometry through fixed caster positions: state ``x = (x, y, Phi)``
+    [m, m, rad], covariance ``P``.
 
     Args:
         geometry: caster dimensions.
@@ -53,9 +52,9 @@ class FixedPositionFilter(CasterEstimator):
         self.x: FloatArray = np.zeros(3)
         self.P: FloatArray = self.R.copy()
         self._twist: FloatArray = np.zeros(3)
-        self._started = self.initial_pose is not None
-        if self._started:
-            self.x[:] = self.initial_pose
+        if self.initial_pose is not None:
+            self._restart_pose(self.initial_pose)
+            self._started = True
         self._std = np.zeros_like(self.nominal)
         self._rhs = np.hstack([np.zeros((3, 1)), np.eye(3)])  # [J^T rates, I] of the solve
 
@@ -83,34 +82,18 @@ class FixedPositionFilter(CasterEstimator):
         self.x, F, B = integrate_pose_step(self.x, twist, dt)
         self.P = F @ self.P @ F.T + B @ Qv @ B.T
 
-    def update(self, pose: ArrayLike | None) -> bool:
-        """Fuse one pose sample (``None``: skip), through the shared chi-square gate (a run of
-        gated samples restarts the pose from the sample)."""
-        if pose is None:
-            self.y = np.full(3, np.nan)
-            self.nis = math.nan
-            return False
-        z = self.check_pose(pose)
-        if not self._started:
-            self.x, self.P, self._started = z.copy(), self.R.copy(), True
-            return True
-        # y = z - H x (heading wrapped), S = H P H^T + R with H = I
-        y = pose_residual(z, self.x)
-        S = self.P + self.R
-        self.y, self.nis = y, innovation_nis(y, S)
-        verdict = self.gate_pose(self.nis)
-        if verdict == "reject":
-            return False
-        if verdict == "restart":
-            self.x, self.P = z.copy(), self.R.copy()
-            return True
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """EKF update with ``H = I``: ``K = P S^-1``, Joseph form."""
         # K = P H^T S^-1
         K = np.linalg.solve(S, self.P).T
         # x = x + K y; P = (I - K H) P (I - K H)^T + K R K^T (Joseph form)
         self.x = self.x + K @ y
         IKH = np.eye(3) - K
         self.P = IKH @ self.P @ IKH.T + K @ self.R @ K.T
-        return True
+
+    def _restart_pose(self, z: FloatArray) -> None:
+        """The pose is the sample, with the sensor's uncertainty."""
+        self.x, self.P = z.copy(), self.R.copy()
 
     @property
     def positions(self) -> FloatArray:
