@@ -5,23 +5,25 @@ measurements (:mod:`estimation.intervals`) with the boundary readings shared by 
 intervals modelled exactly, so its optimum is the reference and its covariance the Cramer-Rao
 bound of that model at the estimate.
 
-Solver: variable projection. A Levenberg-Marquardt loop runs over the 2N positions only; for each
-trial ``p`` the nuisance (boundary poses and boundary readings' errors) is solved by Gauss-Newton
-with a sparse banded factorisation (O(L)), and the reduced Jacobian is ``(I - P_n) J_p``
-(Kaufman), the same Schur complement that gives the covariance and the Cramer-Rao bound. Chosen
-for speed: the outer problem has 2N unknowns and converges in a handful of iterations, each costing
-a few banded factorisations (``active-caster bench estimators`` prints the seconds per solve of a
-30 s, 100 Hz, N = 4 log). The outer step solves the 2N x 2N normal equations rather than calling
-``scipy.optimize.least_squares``, whose dense SVD of the tall reduced Jacobian stalled on
-OpenBLAS threads on a loaded machine (0.3 s per call instead of 2 ms). Handing all the unknowns to
-``least_squares`` leaves only its iterative sparse path (``tr_solver="lsmr"``) on a
-chain-conditioned system, which did not converge in 200 evaluations on the per-sample model this
-replaced.
+Solver: variable projection. ``scipy.optimize.least_squares`` (MINPACK's Levenberg-Marquardt)
+runs over the 2N positions only; for each trial ``p`` the nuisance (boundary poses and boundary
+readings' errors) is solved by Gauss-Newton with a sparse banded factorisation (O(L)), and the
+reduced Jacobian is ``(I - P_n) J_p`` (Kaufman), the same Schur complement that gives the
+covariance and the Cramer-Rao bound. The outer problem has 2N unknowns and converges in a handful
+of iterations, each costing a few banded factorisations; handing all the unknowns to
+``least_squares`` would leave only its iterative sparse path on a chain-conditioned system.
 
-Outlier poses: a first pass with every pose sample, then chi-square rejection of the samples whose
-whitened residual exceeds ``NoiseModel.gate`` (3 dof), re-solved until the rejected set is stable
-(a rejected sample comes back if the new solution explains it). Missing pose rows simply have no
-residual.
+What is left out, re-solved until it is stable:
+
+* module-intervals whose yaw increments disagree with the other modules'
+  (:func:`estimation.faults.inconsistent_yaw`: a wheel that slipped, jumped or froze; no
+  position is needed to see it) and intervals holding rows missing from the log, from the start;
+* then module-intervals whose whitened residual exceeds ``NoiseModel.gate`` (3 dof) at the
+  solution, and pose samples likewise (a left-out sample or interval comes back if the new
+  solution explains it). Missing pose rows simply have no residual.
+
+Left-out module-intervals are reported per caster with times
+(:attr:`~estimation.base.CasterEstimator.rejected_encoders`).
 """
 
 from __future__ import annotations
@@ -31,9 +33,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
 
 from estimation.base import CasterEstimator, NoiseModel
 from estimation.batch_model import (
+    LEFT_OUT_WEIGHT,
     BatchProblem,
     Marginal,
     WhitenedSystem,
@@ -44,6 +48,7 @@ from estimation.batch_model import (
     problem_from_log,
     whitened_system,
 )
+from estimation.faults import MISSING_ROWS, inconsistent_yaw, merge_intervals
 from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
 from estimation.logio import CalibrationLog
@@ -51,7 +56,7 @@ from estimation.logio import CalibrationLog
 MAX_PASSES = 6
 """Solve / reject passes before the rejected pose set must have settled."""
 MAX_ITERATIONS = 100
-"""Outer (position) iterations per pass."""
+"""Outer (position) residual evaluations per pass."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,8 @@ class BatchResult:
         pose_rms: RMS whitened residual of the pose samples used (about 1 likewise).
         cost: half the sum of squared whitened residuals.
         rejected_rows: log rows whose pose sample was rejected as an outlier.
+        left_out: ``(L, N)`` bool, the module-intervals left out of the solution.
+        gap: ``(L,)`` bool, the intervals that hold rows missing from the log (left out).
         iterations: outer least-squares iterations (Jacobian evaluations) over all passes.
         passes: solve / reject passes.
     """
@@ -90,6 +97,8 @@ class BatchResult:
     pose_rms: float
     cost: float
     rejected_rows: NDArray[np.int64]
+    left_out: NDArray[np.bool_]
+    gap: NDArray[np.bool_]
     iterations: int
     passes: int
 
@@ -118,53 +127,45 @@ def batch_estimate(
     """
     noise = noise if noise is not None else NoiseModel()
     problem = problem_from_log(log, geometry, nominal, noise, initial_pose, fusion_interval)
-    solver = _Solver(problem, _interpolated_poses(log.t, problem))
+    faulty, _ = inconsistent_yaw(problem.measured[..., 2], problem.yaw_variance,
+                                 noise.gate_probability)
+    faulty |= problem.gap[:, None]
+    used = ~faulty
+    solver = _Solver(problem.leaving_out(used), _interpolated_poses(log.t, problem))
     keep = np.ones(problem.pose_index.size, bool)
     p = problem.nominal.ravel().copy()
     iterations = passes = 0
     while True:
         passes += 1
-        p, used = _levenberg_marquardt(solver, p, keep)
-        iterations += used
+        p, used_now = _least_squares(solver, p, keep)
+        iterations += used_now
         solver.residual(p, keep)
         nis = (solver.pose_residuals(p) ** 2).sum(axis=1)
         new_keep = nis <= noise.gate
-        if np.array_equal(new_keep, keep) or passes == MAX_PASSES:
+        new_used = ~faulty & (solver.interval_nis(p) <= noise.gate)
+        stable = np.array_equal(new_keep, keep) and np.array_equal(new_used, used)
+        if stable or passes == MAX_PASSES:
             break
         if not new_keep.any():
-            raise ValueError("every pose sample was rejected as an outlier; check the log")
-        keep = new_keep
+            raise ValueError("every pose sample disagrees with the encoders (rejected as an "
+                             "outlier): check the log's units and the geometry")
+        keep, used = new_keep, new_used
+        solver.set_problem(problem.leaving_out(used))
     return solver.result(p, keep, iterations, passes)
 
 
-def _levenberg_marquardt(
+def _least_squares(
     solver: _Solver, p: FloatArray, keep: NDArray[np.bool_]
 ) -> tuple[FloatArray, int]:
-    """Minimise the projected cost over the positions from ``p``; returns the optimum and the
-    number of Jacobian evaluations. Stops when a step moves no coordinate by more than 10 nm or
-    lowers the cost by less than 1e-10 of it (a change of ~1e-5 standard deviations)."""
-    damping = 1e-6
-    residual = solver.residual(p, keep)
-    cost = residual @ residual
-    for iteration in range(1, MAX_ITERATIONS + 1):  # noqa: B007 - the count is returned
-        jac = solver.jacobian(p, keep)
-        # (J^T J + lambda diag(J^T J)) step = -J^T e
-        hessian, gradient = jac.T @ jac, jac.T @ residual
-        while True:
-            step = -np.linalg.solve(hessian + damping * np.diag(np.diag(hessian)), gradient)
-            trial = solver.residual(p + step, keep)
-            trial_cost = trial @ trial
-            if trial_cost <= cost or np.abs(step).max() < 1e-8:
-                break
-            damping *= 4.0
-        if trial_cost <= cost:
-            p, residual, damping = p + step, trial, max(damping / 3.0, 1e-9)
-        done = np.abs(step).max() < 1e-8 or cost - trial_cost <= 1e-10 * cost
-        cost = min(cost, trial_cost)
-        if done:
-            break
-    solver.residual(p, keep)  # leave the solver at the optimum
-    return p, iteration
+    """Minimise the projected cost over the positions from ``p`` (MINPACK's Levenberg-Marquardt
+    on the reduced residual and Jacobian); returns the optimum and the number of Jacobian
+    evaluations. Stops when a step moves the positions by less than 1e-10 of their size
+    (sub-nanometre) or lowers the cost by less than 1e-10 of it."""
+    found = least_squares(lambda q: solver.residual(q, keep).copy(), p,
+                          jac=lambda q: solver.jacobian(q, keep), method="lm", xtol=1e-10,
+                          ftol=1e-10, gtol=1e-12, max_nfev=MAX_ITERATIONS)
+    solver.residual(found.x, keep)  # leave the solver at the optimum
+    return found.x, int(found.njev)
 
 
 class _Solver:
@@ -203,9 +204,22 @@ class _Solver:
         self.nuisance, self._system, self._marginal = nuisance, system, marginalise(system)
         self._key = key
 
+    def set_problem(self, problem: BatchProblem) -> None:
+        """Go on from the current nuisance with other module-intervals left out."""
+        self.problem, self._key = problem, None
+
     def residual(self, p: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
         self._solve_poses(p, keep)
         return self._system.residual
+
+    def interval_nis(self, p: FloatArray) -> FloatArray:
+        """``(L, N)`` squared whitened residual of every module-interval at the current
+        nuisance, with the full weight of those left out (so they can come back)."""
+        problem = self.problem
+        scale = np.where(problem.used, 1.0, 1.0 / LEFT_OUT_WEIGHT)
+        system = whitened_system(problem, p, self.nuisance, prior=False)
+        e = system.residual[:problem.duration.size * problem.n_casters * 3]
+        return (e.reshape(-1, problem.n_casters, 3) ** 2).sum(axis=2) * scale**2
 
     def jacobian(self, p: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
         """Kaufman's reduced Jacobian ``Jp - Jn (Jn^T Jn)^-1 Jn^T Jp``."""
@@ -241,7 +255,7 @@ class _Solver:
         poses = self.nuisance[:, :3]
         twists = interval_displacement(poses[:-1], poses[1:]) / problem.duration[:, None]
         rejected = np.unique(problem.rows[problem.pose_index[~keep]])
-        measured = problem.measured.size
+        measured = int(problem.used.sum()) * 3
         return BatchResult(
             positions=p.reshape(-1, 2).copy(),
             position_std=np.sqrt(np.diag(covariance)).reshape(-1, 2),
@@ -255,6 +269,8 @@ class _Solver:
             pose_rms=float(np.sqrt(np.mean(e_pose**2))) if e_pose.size else math.nan,
             cost=float(0.5 * e @ e),
             rejected_rows=rejected,
+            left_out=~problem.used,
+            gap=problem.gap.copy(),
             iterations=iterations,
             passes=passes,
         )
@@ -277,7 +293,8 @@ class BatchEstimator(CasterEstimator):
     :func:`batch_estimate` on first access after new data and cache the solution. Until the log
     holds two rows and a pose sample the views return the prior (nominal positions,
     ``position_prior_std``). There are no innovations: ``y`` and ``nis`` stay NaN, and
-    ``rejected`` counts the pose samples the latest solution rejected. The state is
+    ``rejected`` counts the pose samples the latest solution rejected, and
+    ``rejected_pose_times`` / ``rejected_encoders`` say which, with times. The state is
     ``x = (x, y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1})`` at the last row, ``P`` its covariance.
 
     Args:
@@ -304,9 +321,8 @@ class BatchEstimator(CasterEstimator):
         self._result: BatchResult | None = None
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
-        first = not self._t
         self.encoder_step(encoders, dt)  # checks the reading and dt
-        self._t.append(0.0 if first else self._t[-1] + float(dt))
+        self._t.append(self.clock)
         self._encoders.append(self._last_encoders)
         self._poses.append(np.full(3, np.nan))
         self._result = None
@@ -336,8 +352,21 @@ class BatchEstimator(CasterEstimator):
         if self._result is None and solvable:
             self._result = batch_estimate(self.log, self.geometry, self.nominal, self.noise,
                                           self.initial_pose)
-            self.rejected = int(self._result.rejected_rows.size)
+            self._record_rejections(self._result)
         return self._result
+
+    def _record_rejections(self, result: BatchResult) -> None:
+        """What the latest solution left out, on the clock (the log time since the first row)."""
+        t = np.array(self._t)
+        self.rejected = int(result.rejected_rows.size)
+        self.rejected_pose_times = t[result.rejected_rows].tolist()
+        self.rejected_encoders = []
+        times = t[result.rows]
+        gap = result.left_out & result.gap[:, None]
+        for fault in sorted(merge_intervals(result.left_out & ~gap, times)
+                            + merge_intervals(gap, times, reason=MISSING_ROWS),
+                            key=lambda f: (f.start, f.caster)):
+            self.reject_encoders(fault.caster, fault.start, fault.end, fault.reason)
 
     @property
     def positions(self) -> FloatArray:

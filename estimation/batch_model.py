@@ -9,9 +9,8 @@ module's increments ``z_i = (dx_P, dy_P, dPhi)`` against ``h_i = (Ux - Uw b_i, U
   boundary row ``b``: the object pose ``X_b`` and (``shared_readings``, the default) the
   quantisation errors of that row's readings, ``u_b,i = eps_b,i / sigma_q`` (3 per module). The
   poses re-parameterise "initial pose + one displacement ``U`` per interval" one to one
-  (:func:`interval_displacement`, exact for a twist constant over the interval; over 0.1 s of
-  the push-turning logs the twist's change makes it err by up to ~10 um, which moved the optimum
-  by at most 0.15 of its standard deviation against 0.02 s intervals).
+  (:func:`interval_displacement`, exact for a twist constant over the interval; the change of the
+  twist within an interval makes it err at second order in the interval's length).
 * Interval residuals per module: ``e = W (z - h - sigma_q (G_first u_l + G_last u_l+1))`` with
   ``W^T W = independent^-1`` (:class:`~estimation.intervals.IntervalNoise`), and prior rows
   ``e = u``. Eliminating the ``u`` gives exactly the likelihood of the banded (MA(1)) covariance of
@@ -23,6 +22,9 @@ module's increments ``z_i = (dx_P, dy_P, dPhi)`` against ``h_i = (Ux - Uw b_i, U
   filter fusing one interval at a time assumes (for comparison).
 * Pose residuals at sensor rows (heading wrapped), whitened with ``NoiseModel.pose_covariance``.
 * A weak prior ``N(nominal, position_prior_std^2)`` on every caster coordinate.
+* Module-intervals left out (:meth:`BatchProblem.leaving_out`: an encoder fault, rows missing)
+  keep :data:`LEFT_OUT_WEIGHT` of their whitening: the chain of poses stays connected where no
+  pose sample anchors a boundary, and they tell the positions nothing.
 
 Every residual touches two neighbouring blocks, so the normal matrix of the nuisance is banded
 (half bandwidth ``2 m - 1`` for blocks of ``m`` unknowns) and eliminating it (Schur complement,
@@ -31,7 +33,7 @@ Every residual touches two neighbouring blocks, so the normal matrix of the nuis
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -39,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.linalg import SuperLU, splu
 
 from estimation.base import NoiseModel
+from estimation.faults import gaps
 from estimation.intervals import (
     FUSION_INTERVAL,
     interval_boundaries,
@@ -47,6 +50,9 @@ from estimation.intervals import (
 )
 from estimation.kinematics import CasterGeometry, FloatArray, rotation, wrap_angle
 from estimation.logio import CalibrationLog
+
+LEFT_OUT_WEIGHT = 1e-6
+"""Factor on the whitening of a module-interval left out (its information: the square)."""
 
 INDEPENDENT_FLOOR = 1e-4
 """Least independent interval variance, as a fraction of the boundary readings' part (1 % in
@@ -71,6 +77,11 @@ class BatchProblem:
         pose_weight: ``(3,)`` inverse standard deviations of a pose sample [1/m, 1/m, 1/rad].
         nominal: ``(N, 2)`` prior mean of the positions [m].
         prior_weight: inverse prior standard deviation of a coordinate [1/m].
+        yaw_variance: ``(L, N)`` variance of each module's yaw increment [rad^2] (for the
+            module consistency check, :func:`estimation.faults.inconsistent_yaw`).
+        gap: ``(L,)`` intervals that hold rows missing from the log
+            (:func:`estimation.faults.gaps`).
+        used: ``(L, N)`` module-intervals that count (the others are left out).
     """
 
     rows: NDArray[np.int64]
@@ -85,6 +96,20 @@ class BatchProblem:
     pose_weight: FloatArray
     nominal: FloatArray
     prior_weight: float
+    yaw_variance: FloatArray
+    gap: NDArray[np.bool_]
+    used: NDArray[np.bool_]
+
+    def leaving_out(self, used: NDArray[np.bool_]) -> BatchProblem:
+        """The same data with only the module-intervals ``used`` (``(L, N)`` bool) counting: the
+        others keep :data:`LEFT_OUT_WEIGHT` of their whitening (from this problem's, which must
+        count every module-interval)."""
+        if not self.used.all():
+            raise ValueError("leaving_out() starts from a problem that uses every interval")
+        used = np.asarray(used, bool)
+        scale = np.where(used, 1.0, LEFT_OUT_WEIGHT)[..., None, None]
+        return replace(self, whitening=self.whitening * scale, first=self.first * scale,
+                       last=self.last * scale, used=used.copy())
 
     @property
     def n_boundaries(self) -> int:
@@ -197,6 +222,7 @@ def build_problem(
     else:
         first = last = np.zeros_like(whitening)
     pose = np.zeros((pose_rows.size, 3)) if pose is None else np.asarray(pose, float)
+    long_sample = np.concatenate([[0], np.cumsum(gaps(t))])  # gaps among samples before row k
     return BatchProblem(
         rows=rows, duration=t[rows[1:]] - t[rows[:-1]],
         measured=log_measurements(geometry, encoders, rows, noise.steering_offset),
@@ -204,6 +230,9 @@ def build_problem(
         pose_index=np.searchsorted(rows, pose_rows), pose=pose,
         pose_weight=1.0 / np.sqrt(np.diag(noise.pose_covariance)), nominal=nominal.reshape(n, 2),
         prior_weight=1.0 / noise.position_prior_std,
+        yaw_variance=interval_noise.covariance[..., 2, 2],
+        gap=long_sample[rows[1:]] > long_sample[rows[:-1]],
+        used=np.ones((rows.size - 1, n), bool),
     )
 
 
@@ -390,8 +419,8 @@ def factorise(system: WhitenedSystem) -> SuperLU:
     """Factorisation of the nuisance normal matrix ``Jn^T Jn``.
 
     SuperLU's in the natural order without pivoting: a banded Cholesky in effect (no fill outside
-    the band). LAPACK's banded Cholesky, 5x faster alone, runs its blocked kernels on OpenBLAS
-    threads, which on a loaded machine stalled it 100-fold."""
+    the band), single-threaded. LAPACK's banded Cholesky runs its blocked kernels on OpenBLAS
+    threads, which stall on a loaded machine."""
     hnn = (system.jn.T @ system.jn).tocsc()
     return splu(hnn, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
