@@ -66,6 +66,7 @@ from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.faults import INCONSISTENT
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
@@ -168,6 +169,7 @@ class CoupledEstimator(CasterEstimator):
             self._readings[0], self._last_reading, self._rows = reading, floats, 1
             return
         dt = self.check_dt(dt)
+        self.clock += dt
         if self._rows == self._readings.shape[0]:
             self._readings, self._steps, self._increments, self._phi = (
                 np.concatenate([a, np.empty_like(a)])
@@ -237,6 +239,9 @@ class CoupledEstimator(CasterEstimator):
                 used, fit = self._isolate_slip(D, prior)
         if self._count_failures(used, fit is not None) and n >= 2:
             used, fit = self._replace(D, prior, used, fit)
+        if n >= 2 and (fit is None or used.size < n):  # recorded for the report
+            for i in np.setdiff1d(np.arange(n), used if fit is not None else []):
+                self.reject_encoders(int(i), self.clock - span, self.clock, INCONSISTENT)
         if fit is not None:
             self.x, self.P, W = fit
         positions = self.x[3:].reshape(n, 2)

@@ -14,6 +14,10 @@ Geometry file (TOML)::
     link_angle = 0.7853982    # alpha [rad]
     nominal = [[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]]   # (a_i*, b_i*) [m]
 
+Logs in other units are read with ``angle_unit="deg"`` (every angle in degrees) or
+``counts_per_rev`` (joint columns in raw encoder counts); :func:`unwrap_angles` undoes joint
+angles that wrap within one turn (absolute encoders, counters that overflow).
+
 Everything a user can get wrong in these files raises :class:`LogFormatError`, one line naming the
 file and, where it applies, the line number in the file (1-based) and the column.
 """
@@ -46,6 +50,20 @@ MIN_ENCODER_ROWS = 10
 """A log needs at least this many encoder rows (nine intervals of odometry)."""
 
 POSE_COLUMNS = ("x", "y", "Phi")
+ANGLE_UNITS = ("rad", "deg")
+RESOLVED_COUNTS = 2.0**52
+"""Largest reading a double resolves to one encoder count [counts]: beyond it a joint angle is
+not a measurement (``2^52 * 2 pi / counts_per_rev`` rad)."""
+MAX_COORDINATE = 1e6  # [m]
+"""Largest pose sensor coordinate accepted (1000 km from its origin)."""
+LINK_ANGLE_MARGIN = 1e-4  # [rad]
+"""Closest ``link_angle`` to 0 or pi/2 accepted: at 0 the two wheels coincide (their difference
+tells no yaw), at pi/2 the caster has no offset; either way eq. (2) is singular."""
+DEFAULT_COUNTS_PER_REV = 4096  # [counts/rev], the noise model's default
+UNWRAP_TOLERANCE = 8.0
+"""A jump is a wrap when, less the multiple of the period, it leaves the joint's rate changed by
+at most this many times the typical change of rate between samples (a robust spread of the
+column's second differences, at least a few counts)."""
 GEOMETRY_KEYS = ("wheel_radius", "link_length", "link_angle", "nominal")
 _CASTER_COLUMN = re.compile(r"(theta_L|theta_R|phi)_(\d+)")
 
@@ -97,15 +115,19 @@ def check_log(
     source: str = "log",
     lines: Sequence[int] | None = None,
     columns: Sequence[str] | None = None,
+    counts_per_rev: float = DEFAULT_COUNTS_PER_REV,
 ) -> None:
     """Check that a log can be replayed: shapes, finite encoders, increasing time, whole pose
-    samples, and enough rows (:data:`MIN_ENCODER_ROWS`, :data:`MIN_SENSOR_ROWS`).
+    samples, readings a double can hold to one count, and enough rows (:data:`MIN_ENCODER_ROWS`,
+    :data:`MIN_SENSOR_ROWS`).
 
     Args:
         log: the log to check.
         source: what to name in the error (the file name when read from disk).
         lines: file line number of each row, for the error; rows are named by index otherwise.
         columns: column names, for the error (the standard header by default).
+        counts_per_rev: encoder resolution [counts/rev], for the largest reading accepted
+            (:data:`RESOLVED_COUNTS`).
 
     Raises:
         LogFormatError: naming the first problem found.
@@ -150,6 +172,20 @@ def check_log(
     if rows.size:
         raise LogFormatError(f"{where(rows[0], len(columns) - 3 + cols[0])}: pose must be finite, "
                              f"got {float(pose[rows[0], cols[0]])!r}")
+    largest = RESOLVED_COUNTS * 2.0 * math.pi / counts_per_rev  # [rad]
+    rows, cols = np.nonzero(np.abs(enc) > largest)
+    if rows.size:
+        raise LogFormatError(f"{where(rows[0], cols[0] + 1)}: encoder reading "
+                             f"{float(enc[rows[0], cols[0]]):.6g} rad is beyond {largest:.3g} rad, "
+                             f"where a double no longer resolves one count: not a joint angle")
+    bound = np.array([MAX_COORDINATE, MAX_COORDINATE, largest])
+    rows, cols = np.nonzero(np.abs(pose) > bound)
+    if rows.size:
+        unit = "rad" if cols[0] == 2 else "m"
+        raise LogFormatError(f"{where(rows[0], len(columns) - 3 + cols[0])}: pose "
+                             f"{POSE_COLUMNS[cols[0]]} = {float(pose[rows[0], cols[0]]):.6g} "
+                             f"{unit} is beyond {bound[cols[0]]:.3g} {unit}: not a pose in metres "
+                             "and radians")
     if t.shape[0] < MIN_ENCODER_ROWS:
         raise LogFormatError(f"{source}: too short to estimate: {t.shape[0]} encoder rows, at "
                              f"least {MIN_ENCODER_ROWS} needed")
@@ -162,17 +198,32 @@ def check_log(
                              f"{MIN_SENSOR_ROWS} needed")
 
 
-def read_log(path: str | os.PathLike[str], n_casters: int | None = None) -> CalibrationLog:
+def read_log(
+    path: str | os.PathLike[str],
+    n_casters: int | None = None,
+    *,
+    angle_unit: str = "rad",
+    counts_per_rev: float | None = None,
+) -> CalibrationLog:
     """Read a calibration log (CSV, DESIGN.md section 6) and check it with :func:`check_log`.
 
     Args:
         path: the CSV file.
         n_casters: the caster count the log must have (that of the geometry file); ``None``
             takes it from the header.
+        angle_unit: ``"rad"`` or ``"deg"``: the unit of the angles in the file (joint angles
+            unless given in counts, and ``Phi``); the log returned is in radians.
+        counts_per_rev: the joint columns hold raw encoder counts of this many per revolution
+            (``None``: they are angles in ``angle_unit``).
 
     Raises:
         LogFormatError: a one-line message naming the file, line and column of the problem.
     """
+    if angle_unit not in ANGLE_UNITS:
+        raise ValueError(f"angle_unit must be one of {', '.join(ANGLE_UNITS)}, got {angle_unit!r}")
+    if counts_per_rev is not None and not (
+            math.isfinite(counts_per_rev) and counts_per_rev > 0):
+        raise ValueError(f"counts_per_rev must be a positive number, got {counts_per_rev!r}")
     source = str(path)
     text = _read_text(path)
     reader = csv.reader(text.splitlines(), skipinitialspace=True)
@@ -182,20 +233,90 @@ def read_log(path: str | os.PathLike[str], n_casters: int | None = None) -> Cali
     columns = _check_header(source, header, n_casters)
     values: list[list[float]] = []
     lines: list[int] = []
-    for row in reader:
-        if not any(cell.strip() for cell in row):
-            continue  # blank line
-        if len(row) != len(columns):
-            raise LogFormatError(f"{source}, line {reader.line_num}: {len(row)} cells, expected "
-                                 f"{len(columns)} (one per header column)")
-        values.append(_parse_row(source, reader.line_num, row, columns))
-        lines.append(reader.line_num)
+    try:
+        for row in reader:
+            if not any(cell.strip() for cell in row):
+                continue  # blank line
+            if len(row) != len(columns):
+                raise LogFormatError(f"{source}, line {reader.line_num}: {len(row)} cells, "
+                                     f"expected {len(columns)} (one per header column)")
+            values.append(_parse_row(source, reader.line_num, row, columns))
+            lines.append(reader.line_num)
+    except csv.Error as exc:  # a cell beyond csv.field_size_limit(), a NUL byte...
+        raise LogFormatError(f"{source}, line {reader.line_num}: unreadable CSV ({exc})"
+                             ) from None
     if not values:
         raise LogFormatError(f"{source}: no data rows after the header")
     table = np.array(values, dtype=float)
-    log = CalibrationLog(t=table[:, 0], encoders=table[:, 1:-3], pose=table[:, -3:])
-    check_log(log, source, lines, columns)
+    joints, pose = table[:, 1:-3], table[:, -3:]
+    if counts_per_rev is not None:
+        joints = joints * (2.0 * math.pi / counts_per_rev)
+    elif angle_unit == "deg":
+        joints = np.radians(joints)
+    if angle_unit == "deg":
+        pose[:, 2] = np.radians(pose[:, 2])
+    log = CalibrationLog(t=table[:, 0], encoders=joints, pose=pose)
+    check_log(log, source, lines, columns,
+              DEFAULT_COUNTS_PER_REV if counts_per_rev is None else counts_per_rev)
     return log
+
+
+def unwrap_angles(
+    log: CalibrationLog, wrap_range: float | None = None
+) -> tuple[CalibrationLog, dict[str, int]]:
+    """Undo joint angles that wrap: absolute encoders that report within one turn, counters
+    that overflow.
+
+    In one sample a wheel turns what its rate allows; a reading that jumps by about a multiple
+    of the period (``2 pi``, or ``wrap_range``) does not move: it wrapped. A jump counts as a
+    wrap when, less the nearest non-zero multiple of the period, it leaves the joint's rate
+    (the previous sample's, unwrapped) changed by no more than :data:`UNWRAP_TOLERANCE` times
+    the column's typical change of rate, and at least half a period is taken off. A real jump
+    (an encoder that skips 100 rad) leaves a remainder and is kept, for the fault checks to
+    see. Steering angles may wrap by whole turns as they are (every use of them wraps their
+    differences): only ``wrap_range`` is undone in them.
+
+    Args:
+        log: the log, angles in radians.
+        wrap_range: another period the readings wrap over [rad] (e.g. a 16-bit counter's
+            65536 counts), besides one turn.
+
+    Returns:
+        ``(log, unwrapped)``: the log with continuous joint angles, and the number of wraps
+        undone per column name (columns without wraps left out).
+    """
+    periods = [2.0 * math.pi] + ([] if wrap_range is None else [float(wrap_range)])
+    if wrap_range is not None and not (math.isfinite(wrap_range) and wrap_range > 0):
+        raise ValueError(f"wrap_range must be a positive number of radians, got {wrap_range!r}")
+    encoders = log.encoders.copy()
+    names = log_columns(log.n_casters)[1:-3]
+    unwrapped: dict[str, int] = {}
+    quantum = 2.0 * math.pi / DEFAULT_COUNTS_PER_REV  # [rad] floor of the tolerance: counts
+    for j, name in enumerate(names):
+        steps = np.diff(encoders[:, j])
+        column_periods = periods[1:] if j % 3 == 2 else periods
+        if steps.size < 2 or not column_periods:
+            continue
+        curvature = np.abs(np.diff(steps))
+        tolerance = UNWRAP_TOLERANCE * max(1.4826 * float(np.median(curvature)), 2.0 * quantum)
+        if not np.any(np.abs(steps) > 0.5 * min(column_periods)):
+            continue
+        count, previous = 0, 0.0
+        fixed = steps.copy()
+        for k, step in enumerate(steps.tolist()):
+            for period in column_periods:
+                turns = round((step - previous) / period)
+                if turns and abs(step - previous - turns * period) <= tolerance and \
+                        abs(turns * period) >= 0.5 * period:
+                    step -= turns * period
+                    count += 1
+                    break
+            fixed[k] = step
+            previous = step
+        if count:
+            encoders[:, j] = encoders[0, j] + np.concatenate([[0.0], np.cumsum(fixed)])
+            unwrapped[name] = count
+    return CalibrationLog(t=log.t, encoders=encoders, pose=log.pose), unwrapped
 
 
 def write_log(path: str | os.PathLike[str], log: CalibrationLog) -> None:
@@ -219,7 +340,8 @@ def read_geometry(path: str | os.PathLike[str]) -> tuple[CasterGeometry, FloatAr
 
     Raises:
         LogFormatError: invalid TOML (with its line), a missing or unknown key, a size that is not
-            a positive number, ``link_angle`` outside (0, pi/2), ``nominal`` not ``N x 2`` numbers.
+            a positive number, ``link_angle`` within :data:`LINK_ANGLE_MARGIN` of 0 or pi/2 (or
+            outside), ``nominal`` not ``N x 2`` numbers.
     """
     source = str(path)
     text = _read_text(path)
@@ -241,6 +363,17 @@ def read_geometry(path: str | os.PathLike[str]) -> tuple[CasterGeometry, FloatAr
         nominal = _nominal(data["nominal"])
     except ValueError as exc:
         raise LogFormatError(f"{source}: {exc}") from None
+    alpha = float(geometry.link_angle)
+    if alpha < LINK_ANGLE_MARGIN:
+        raise LogFormatError(f"{source}: link_angle = {alpha!r} rad puts the wheels "
+                             f"{2 * geometry.half_track:.3g} m apart (2 l sin(alpha)): the caster "
+                             f"model (eq. (2)) is singular; link_angle must be at least "
+                             f"{LINK_ANGLE_MARGIN:g} rad")
+    if alpha > math.pi / 2 - LINK_ANGLE_MARGIN:
+        raise LogFormatError(f"{source}: link_angle = {alpha!r} rad leaves the caster an offset of "
+                             f"{geometry.offset:.3g} m (l cos(alpha)): the caster model (eq. (2)) "
+                             f"is singular; link_angle must be at most pi/2 - "
+                             f"{LINK_ANGLE_MARGIN:g} rad")
     return geometry, nominal
 
 
