@@ -39,6 +39,10 @@ from scipy.stats import chi2
 
 from estimation.kinematics import CasterGeometry, FloatArray, encoder_rates, wrap_angle
 
+GAP_FACTOR = 3.0
+"""A sample longer than this many times the typical one is a gap (rows missing from the log): a
+jittery clock stretches a sample by far less, one dropped row doubles it."""
+
 
 @dataclass(frozen=True)
 class NoiseModel:
@@ -170,6 +174,8 @@ class CasterEstimator(ABC):
         restarts: pose restarts after a run of gated samples.
         rejected_encoders: :class:`EncoderRejection` list, the encoder intervals left out.
         clock: time of the newest reading since the first one [s].
+        gap: whether the newest sample was a gap (:data:`GAP_FACTOR` times the typical sample):
+            rows missing, the motion across it not measured.
 
     Subclasses implement :meth:`predict`, the views below, and the fusion of a pose sample
     (:meth:`_fuse_pose`, :meth:`_restart_pose`); :meth:`update` is shared.
@@ -187,6 +193,11 @@ class CasterEstimator(ABC):
     online: ClassVar[bool] = True
     """``False`` for an estimator whose views solve all the data so far when first queried after
     new data (``batch``): each query mid-log then costs a whole solve, so query sparingly."""
+    leaves_out_faults: ClassVar[bool] = False
+    """``True`` for an estimator that finds encoder readings inconsistent with the rest (a wheel
+    that slipped, jumped, froze) and leaves them out on its own, recording them in
+    :attr:`rejected_encoders`. :func:`estimation.calibrate.calibrate` refuses a log with such
+    faults (:func:`estimation.faults.screen_log`) to an estimator that does not."""
 
     def __init__(
         self,
@@ -213,6 +224,8 @@ class CasterEstimator(ABC):
         self.rejected_pose_times: list[float] = []  # [s] on the clock, one per refused sample
         self.rejected_encoders: list[EncoderRejection] = []
         self.clock: float = 0.0  # [s] since the first reading
+        self.gap = False
+        self._typical_dt: float | None = None  # [s] running typical sample interval
         self._last_encoders: FloatArray | None = None  # reading of the previous predict()
         self._gated_in_a_row = 0
         self.restarts: int = 0  # pose re-initialisations after a run of gated samples
@@ -239,11 +252,22 @@ class CasterEstimator(ABC):
         previous = self._last_encoders
         if previous is not None:
             dt = self.check_dt(dt)
-            self.clock += dt
+            self.advance_clock(dt)
         self._last_encoders = current
         if previous is None:
             return None
         return encoder_rates(previous, current, dt, self.noise.steering_offset)
+
+    def advance_clock(self, dt: float) -> None:
+        """Move :attr:`clock` on by a checked sample interval ``dt`` [s] and tell whether the
+        sample was a :attr:`gap` (against a running typical interval that gaps do not move)."""
+        self.clock += dt
+        typical = self._typical_dt
+        self.gap = typical is not None and dt > GAP_FACTOR * typical
+        if typical is None:
+            self._typical_dt = dt
+        elif not self.gap:
+            self._typical_dt = typical + 0.1 * (dt - typical)
 
     def reject_encoders(self, caster: int, start: float, end: float, reason: str) -> None:
         """Record that the readings of ``caster`` from ``start`` to ``end`` (on :attr:`clock`)

@@ -306,6 +306,7 @@ class BatchEstimator(CasterEstimator):
 
     name = "batch"
     online = False
+    leaves_out_faults = True
 
     def __init__(
         self,

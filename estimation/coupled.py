@@ -104,6 +104,7 @@ class CoupledEstimator(CasterEstimator):
     """
 
     name = "coupled"
+    leaves_out_faults = True
 
     def __init__(
         self,
@@ -169,7 +170,7 @@ class CoupledEstimator(CasterEstimator):
             self._readings[0], self._last_reading, self._rows = reading, floats, 1
             return
         dt = self.check_dt(dt)
-        self.clock += dt
+        self.advance_clock(dt)
         if self._rows == self._readings.shape[0]:
             self._readings, self._steps, self._increments, self._phi = (
                 np.concatenate([a, np.empty_like(a)])

@@ -129,6 +129,39 @@ def crlb_for_run(
     return _inverse(info)
 
 
+def information_bound(
+    geometry: CasterGeometry,
+    positions: ArrayLike,
+    poses: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """The bound on each coordinate's standard deviation for a log's motion, with the prior and
+    from the data alone: what :func:`estimation.calibrate.calibrate` turns into excitation
+    advice.
+
+    Args:
+        geometry, positions, poses, encoders, t, pose_rows, noise: as for
+            :func:`position_information` (``positions`` and ``poses``: the best available, an
+            estimate and its dead reckoning).
+
+    Returns:
+        ``(with_prior, data_only)``: ``(2N,)`` standard deviations [m]; ``data_only`` is
+        ``inf`` where the log carries no information (no turning).
+    """
+    info = position_information(geometry, positions, poses, encoders, t, pose_rows, noise,
+                                include_prior=False)
+    noise = noise if noise is not None else NoiseModel()
+    prior = np.eye(info.shape[0]) / noise.position_prior_std**2
+    with_prior = np.sqrt(np.diag(_inverse(info + prior)))
+    eig = np.linalg.eigvalsh(info)
+    if eig[0] <= 1e-12 * max(eig[-1], 0.0) or eig[0] <= 0:
+        return with_prior, np.full(info.shape[0], np.inf)
+    return with_prior, np.sqrt(np.maximum(np.diag(_inverse(info)), 0.0))
+
+
 def _inverse(info: FloatArray) -> FloatArray:
     eig = np.linalg.eigvalsh(info)
     if eig[0] <= 1e-12 * max(eig[-1], 0.0):

@@ -17,7 +17,8 @@ The estimator's :attr:`pose` and :attr:`twist` fuse the modules' views (covarian
 for the pose, plain mean for the twist). A pose sample is gated on the median of the modules'
 NIS, so one diverged module cannot veto or admit it alone; a module whose own NIS fails while the
 others agree does not fuse the sample but restarts its pivot from it (its encoders slipped, jumped
-or froze since the previous sample). Each module is a filterpy EKF.
+or froze since the previous sample); after rows missing from the log (a gap), every pivot restarts
+from the next sample. Each module is a filterpy EKF.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import block_diag
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.faults import MISSING_ROWS
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -73,6 +75,7 @@ class DecentralizedEstimator(CasterEstimator):
     """
 
     name = "decentralized"
+    leaves_out_faults = True
 
     def __init__(
         self,
@@ -104,6 +107,12 @@ class DecentralizedEstimator(CasterEstimator):
             return
         rates, phi = step
         dt = float(dt)
+        if self.gap and self._started:
+            # rows missing: the motion across the gap is not measured; every pivot restarts
+            # from the next pose sample (the shared pose step's first-sample start)
+            for i in range(self.n_casters):
+                self.reject_encoders(i, self.clock - dt, self.clock, MISSING_ROWS)
+            self._started = False
         M = module_motion_matrix(self.geometry, phi)
         # (v_Px, v_Py, w)_i = M(phi_i) rates_i, covariance sigma^2 M M^T
         motion = (M @ rates[:, :, None])[:, :, 0]

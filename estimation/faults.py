@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from estimation.base import NoiseModel
+from estimation.base import GAP_FACTOR, NoiseModel
 from estimation.intervals import (
     FUSION_INTERVAL,
     interval_boundaries,
@@ -37,10 +37,6 @@ from estimation.intervals import (
 )
 from estimation.kinematics import CasterGeometry, FloatArray
 from estimation.logio import CalibrationLog
-
-GAP_FACTOR = 3.0
-"""A sample longer than this many times the log's median sample interval is a gap (missing
-rows): a jittery clock stretches a sample by far less, one dropped row doubles it."""
 
 INCONSISTENT = "inconsistent with the other casters"
 MISSING_ROWS = "missing rows"
@@ -77,7 +73,8 @@ class EncoderFault:
 
 
 def gaps(t: FloatArray) -> NDArray[np.bool_]:
-    """``(T - 1,)`` bool: the samples longer than :data:`GAP_FACTOR` times the median one."""
+    """``(T - 1,)`` bool: the samples longer than :data:`~estimation.base.GAP_FACTOR` times the
+    median one."""
     steps = np.diff(np.asarray(t, float))
     return steps > GAP_FACTOR * np.median(steps)
 

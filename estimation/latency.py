@@ -186,6 +186,7 @@ class LatencyEstimate:
 
 
 LATENCY_STEP = 0.001  # [s] grid step of the search, refined by a parabola
+AUTO_LATENCY_MAX_STD = 0.005  # [s] an estimated latency must be at least this certain to be used
 RATE_WINDOW = 0.05  # [s] half-width of the central difference giving the yaw rate
 
 
@@ -265,3 +266,29 @@ def estimate_latency(
     return LatencyEstimate(latency=latency, std=math.sqrt(max(covariance[2, 2], 0.0)),
                            yaw_scale=float(coef[1]),
                            heading_rms=math.sqrt(cost / used), used=used)
+
+
+def resolve_latency(log: CalibrationLog, geometry: CasterGeometry) -> tuple[float, float]:
+    """The pose latency to compensate, found from the log (:func:`estimate_latency`).
+
+    Returns:
+        ``(latency, std)`` [s]; a latency found below 0 but within 3 std of it is 0.
+
+    Raises:
+        ValueError: the log cannot tell its latency (a std above
+            :data:`AUTO_LATENCY_MAX_STD`: its yaw rate barely changes), or the sensor leads the
+            encoders by more than 3 std (the timestamps are wrong).
+    """
+    try:
+        found = estimate_latency(log, geometry)
+    except ValueError as exc:
+        raise ValueError(f"pose latency auto: {exc}") from None
+    if found.std > AUTO_LATENCY_MAX_STD:
+        raise ValueError(f"pose latency auto: this log cannot tell its pose latency "
+                         f"({1e3 * found.latency:.0f} +- {1e3 * found.std:.0f} ms): its yaw rate "
+                         f"must change while it is recorded; give the latency in seconds")
+    if found.latency < -3 * found.std:
+        raise ValueError(f"pose latency auto: the pose samples lead the encoders by "
+                         f"{-1e3 * found.latency:.1f} +- {1e3 * found.std:.1f} ms: check the "
+                         f"log's timestamps, or give a pose latency of 0")
+    return max(found.latency, 0.0), found.std

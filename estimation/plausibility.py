@@ -39,7 +39,8 @@ from scipy.optimize import linear_sum_assignment
 
 from estimation.base import NoiseModel
 from estimation.batch_model import interval_displacement
-from estimation.intervals import log_measurements
+from estimation.faults import inconsistent_yaw
+from estimation.intervals import log_interval_noise, log_measurements
 from estimation.kinematics import CasterGeometry, FloatArray
 from estimation.logio import CalibrationLog
 
@@ -59,6 +60,9 @@ FAR = 4.0
 coordinate) from a nominal position is not placed there."""
 MIN_WINDOWS = 8
 """Fewer usable windows than this: too little motion to judge, no check."""
+MAX_FAULTY = 0.25
+"""Largest share of a module's windows left out as encoder faults (its yaw disagreeing with the
+other modules'); beyond it the disagreement is the module's wiring or the geometry, and judged."""
 MAX_INFLATION = 25.0
 """Largest variance inflation of a fitted scale by its correlation with the positions (5x in
 standard deviation) at which it is still judged."""
@@ -92,6 +96,8 @@ class ModuleFit:
             reference point's displacement, summed over the windows: a figure that needs no
             angle but the wheels' (1 within the lever arms' effect).
         windows: number of windows.
+        first_misfit: ``(N,)`` log time of each module's first window beyond
+            ``residual_limit`` [s] (``nan``: none).
         residual_limit: the largest ``residual`` of a module that fits [m]
             (:data:`RESIDUAL_FACTOR`).
         yaw_residual_limit: the largest ``yaw_residual`` of a module that fits [rad]
@@ -107,6 +113,7 @@ class ModuleFit:
     residual: FloatArray
     yaw_residual: FloatArray
     path_ratio: FloatArray
+    first_misfit: FloatArray
     windows: int
     residual_limit: float
     yaw_residual_limit: float
@@ -126,8 +133,9 @@ class ModuleFit:
 
     @property
     def unexplained(self) -> NDArray[np.bool_]:
-        """``(N,)`` modules whose displacements the fit does not explain (residual)."""
-        return ~(self.residual <= self.residual_limit) | (
+        """``(N,)`` modules whose displacements the fit does not explain (residual; a module that
+        could not be fitted is not judged)."""
+        return (self.residual > self.residual_limit) | (
             self.yaw_residual > self.yaw_residual_limit)
 
     @property
@@ -242,9 +250,16 @@ def module_fit(
     moving = np.hypot(sensed[:, 0], sensed[:, 1]) > 4 * noise.pose_position_std
     if moving.sum() < MIN_WINDOWS:
         return None
+    # A module whose yaw disagrees with the others' over a few windows has a faulty encoder there
+    # (its readings would be outliers of the regressor, which a residual does not show). One
+    # that disagrees over many is what this check is for (a wiring or geometry mistake): kept.
+    variance = log_interval_noise(geometry, log.encoders, np.diff(log.t), rows,
+                                  noise).covariance[..., 2, 2]
+    faulty, _ = inconsistent_yaw(measured[..., 2], variance, noise.gate_probability)
+    faulty[:, faulty[moving].mean(axis=0) > MAX_FAULTY] = False
     out = {key: np.full(n, np.nan) for key in ("travel", "yaw", "travel_std", "yaw_std",
                                                "position_std", "residual", "yaw_residual",
-                                               "path_ratio")}
+                                               "path_ratio", "first_misfit")}
     positions = np.full((n, 2), np.nan)
     floor, heading_floor = 2 * noise.pose_position_std, math.sqrt(2) * noise.pose_heading_std
     turning = float(np.sum(sensed[:, 2] ** 2)) > 25 * moving.size * heading_floor**2
@@ -255,13 +270,17 @@ def module_fit(
         design = np.zeros((2 * d.shape[0], 3))
         design[0::2, 0], design[0::2, 2] = d[:, 0], sensed[:, 2]
         design[1::2, 0], design[1::2, 1] = d[:, 1], -sensed[:, 2]
-        coef, per_window, cov, keep = _robust_fit(design, sensed[:, :2].ravel(), moving, 2,
+        usable = moving & ~faulty[:, i]
+        coef, per_window, cov, keep = _robust_fit(design, sensed[:, :2].ravel(), usable, 2,
                                                   floor)
         out["residual"][i] = float(np.sqrt(np.mean(per_window[keep] ** 2)))
-        out["path_ratio"][i] = (np.sum(path[moving, i])
-                                / np.sum(np.hypot(sensed[moving, 0], sensed[moving, 1])))
+        misfit = np.flatnonzero(usable & (per_window > RESIDUAL_FACTOR * floor))
+        if misfit.size:
+            out["first_misfit"][i] = float(log.t[rows[misfit[0]]])
+        out["path_ratio"][i] = (np.sum(path[usable, i])
+                                / np.sum(np.hypot(sensed[usable, 0], sensed[usable, 1])))
         if turning:
-            beta, yaw_residual, beta_cov, yaw_keep = _robust_fit(d[:, 2:], sensed[:, 2], moving, 1,
+            beta, yaw_residual, beta_cov, yaw_keep = _robust_fit(d[:, 2:], sensed[:, 2], usable, 1,
                                                                  heading_floor)
             if beta[0] != 0:
                 k_w = 1.0 / beta[0]
@@ -343,9 +362,16 @@ def _window_rows(log: CalibrationLog) -> NDArray[np.int64]:
     return np.array(chosen, dtype=np.int64)
 
 
+def _millimetres(values: FloatArray) -> str:
+    """The median of per-module lengths [m], in mm."""
+    return f"{_figure(1e3 * np.asarray(values, float))} mm"
+
+
 def _figure(values: FloatArray) -> str:
     """The median of per-module figures, to three significant digits."""
-    return f"{float(np.nanmedian(values)):.3g}"
+    values = np.asarray(values, float)
+    finite = values[np.isfinite(values)]
+    return f"{float(np.median(finite)):.3g}" if finite.size else "nan"
 
 
 def _explain(log: CalibrationLog, geometry: CasterGeometry, noise: NoiseModel,
@@ -365,7 +391,7 @@ def _explain(log: CalibrationLog, geometry: CasterGeometry, noise: NoiseModel,
     swapped = _swapped(log, bad)
     other = module_fit(swapped, geometry, noise)
     if other is not None and other.plausible:
-        yaw = f"x{_figure(fit.yaw[bad])}" if np.any(np.isfinite(fit.yaw[bad])) else "wrong"
+        yaw = f"x{_figure(fit.yaw[bad])}"
         if bad.size == log.n_casters:
             return (f"every caster's theta_L and theta_R columns look swapped: as given their "
                     f"encoders turn {yaw} the pose sensor's heading, swapped "
@@ -379,21 +405,35 @@ def _explain(log: CalibrationLog, geometry: CasterGeometry, noise: NoiseModel,
         return (f"Phi turns the other way from the encoders (clockwise): as given they turn "
                 f"x{_figure(fit.yaw)} the pose sensor's heading, with Phi negated "
                 f"x{_figure(mirrored.yaw)}")
-    travel_off, yaw_off = fit.off()
     r = geometry.wheel_radius
-    if travel_off.any():
-        k = float(np.nanmedian(fit.travel[travel_off]))
+    travel, yaw = _median_off(fit.travel), _median_off(fit.yaw)
+    if travel:
+        k = float(np.median(fit.travel[np.isfinite(fit.travel)]))
         return (f"wheel_radius = {r:g} m does not fit the log: the wheels travel {k:.3g}x what "
                 f"the pose sensor shows (about {r / k:.3g} m would fit)")
-    if yaw_off.any():
+    if yaw:
         return (f"the casters' encoders turn {_figure(fit.yaw)}x the pose sensor's heading and "
                 f"travel {_figure(fit.travel)}x: check wheel_radius = {r:g} m and the half track "
                 f"l sin(alpha) = {geometry.half_track:.4g} m (link_length, link_angle)")
-    i = int(bad[0])
-    return (f"caster {i}'s encoders do not follow the pose sensor: their pivot displacements "
-            f"are off by {1e3 * fit.residual[i]:.3g} mm RMS per {WINDOW:g} s (the sensor's noise "
-            f"leaves {1e3 * 2 * noise.pose_position_std:.3g} mm): check its columns and the "
+    if bad.size < log.n_casters:
+        i = int(bad[0])
+        since = fit.first_misfit[i]
+        when = f" from t = {since:.2f} s" if math.isfinite(since) else ""
+        return (f"caster {i}'s encoders do not follow the pose sensor{when} while the others "
+                f"do: its pivot displacements are off by {1e3 * fit.residual[i]:.3g} mm RMS per "
+                f"{WINDOW:g} s (the others {_millimetres(np.delete(fit.residual, bad))}), its "
+                f"yaw x{fit.yaw[i]:.3g}: check its columns and its encoders")
+    return (f"the casters' encoders do not follow the pose sensor: their pivot displacements "
+            f"are off by {_millimetres(fit.residual)} RMS per {WINDOW:g} s (the sensor's noise "
+            f"leaves {1e3 * 2 * noise.pose_position_std:.3g} mm): check the columns and the "
             f"geometry")
+
+
+def _median_off(scales: FloatArray) -> bool:
+    """Whether the modules' median scale is off by more than :data:`SCALE_TOLERANCE` (judged on
+    its inverse, as :meth:`ModuleFit.off`): the geometry, not one module."""
+    finite = scales[np.isfinite(scales)]
+    return bool(finite.size) and abs(1.0 / float(np.median(finite)) - 1.0) > SCALE_TOLERANCE
 
 
 def _swapped(log: CalibrationLog, casters: NDArray[np.int64]) -> CalibrationLog:

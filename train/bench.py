@@ -1,4 +1,5 @@
-"""``active-caster bench {estimators,env,control,policies}``: the benchmarks behind the targets.
+"""``active-caster bench {estimators,faults,env,control,policies}``: the benchmarks behind the
+targets.
 
 Each benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``; this module only
 dispatches, so ``active-caster bench`` with no target runs all of them in turn.
@@ -13,6 +14,7 @@ from train.cli import OneLineParser
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "estimators": ("train.bench_estimators", "accuracy vs CRLB, NEES and cost of every estimator"),
+    "faults": ("train.bench_faults", "every estimator under encoder faults, against clean"),
     "env": ("train.bench_env", "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
     "control": ("train.bench_control", "resolved-rate with true, estimated, nominal kinematics"),
     "policies": ("train.bench_policies", "the shipped RL policies against resolved-rate/true"),

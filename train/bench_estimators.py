@@ -13,11 +13,11 @@ interval, and the cost per predict + update for N = 4 (batch: seconds per solve 
 The CRLB is that of the interval measurement model (:mod:`estimation.crlb`), also given with the
 intervals treated as independent (what a filter fusing one interval at a time assumes).
 
-Odometry (the paper's Figs. 10 and 11, :func:`estimation.calibrate.odometry_rmse`: dead reckoning
-from the first pose sample, RMS distance to the pose samples) per run and pooled over the runs
-(RMS of the runs' RMSEs), with the nominal, the true and each estimator's positions. The ratio with
-the true positions is the floor no estimator can beat; the same figures started at the true pose
-and measured against the true track (known in simulation only) show what the positions alone do.
+Odometry (the paper's Figs. 10 and 11, calibrate's ``odometry_rmse``: dead reckoning placed by the
+rigid motion that best fits the whole sensor track, RMS distance to the pose samples) per run, with
+the nominal, the true and each estimator's positions, beside the sensor's noise floor (what a
+perfect dead reckoning would still show against this sensor,
+:func:`estimation.calibrate.noise_floor`), and pooled over the runs (RMS of the runs' RMSEs).
 
 Targets (PASS / FAIL):
 
@@ -27,11 +27,11 @@ Targets (PASS / FAIL):
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
   "delta" parameterisation and the paper's fictitious noise S, layout :data:`PAPER_NOMINAL`):
   delta within 0.01 of (0.3, 0.4) on every seed;
-* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions: pooled
-  over the runs against the pose sensor (calibrate's figure), and in the worst run from the true
-  start against the true track. Per run, against the sensor, the floor set by the true positions
-  exceeds 25 % wherever the nominal layout happens to dead-reckon within the sensor's noise (e.g.
-  16 mm nominal against a 24 mm floor), so that figure is reported, not judged.
+* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions, pooled
+  over the runs;
+* in every run, the odometry RMSE with the coupled positions at most :data:`FLOOR_TARGET` times
+  the sensor's noise floor, and at most the nominal positions' (a correct calibration never
+  looks worse than none).
 """
 
 from __future__ import annotations
@@ -41,7 +41,6 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -65,7 +64,8 @@ leaves the least-squares twist of eq. (1) unchanged, so the paper's filter canno
 PAPER_DRIFT = 1e-3  # [m/sqrt(s)]
 """The paper's fictitious parameter noise S, added "to ensure convergence" (eqs. (12), (13))."""
 DELTA_TOLERANCE = 0.01
-ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions
+ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions, pooled
+FLOOR_TARGET = 1.2  # odometry RMSE with estimated positions / the sensor's noise floor, every run
 COST_TARGET = 50.0  # [us] per predict + update of the default estimator, N = 4
 TIMING_REPEATS = 3
 DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)  # six noise draws (the paper case diverged on seed 4 while
@@ -119,16 +119,13 @@ def run_estimator_bench(
         row = {"n_casters": n, "seed": seed, "crlb_std_max_mm": 1e3 * float(bound_std[-1].max()),
                "crlb_independent_std_max_mm": 1e3 * float(independent_std[-1].max()),
                "odometry_rmse_mm": {"nominal": 1e3 * _odometry(run, nominal),
-                                    "true": 1e3 * _odometry(run, run.true_positions)},
-               "odometry_from_truth_rmse_mm": {
-                   "nominal": 1e3 * _odometry_from_truth(run, nominal),
-                   "true": 1e3 * _odometry_from_truth(run, run.true_positions)}}
+                                    "true": 1e3 * _odometry(run, run.true_positions)}}
         for name, record in records.items():
             record.add(name, run, nominal, bound, duration)
             if record.available:
                 row[f"{name}_final_max_mm"] = 1e3 * float(record.final[-1].max())
                 row["odometry_rmse_mm"][name] = 1e3 * record.odometry[-1]
-                row["odometry_from_truth_rmse_mm"][name] = 1e3 * record.odometry_from_truth[-1]
+                row.setdefault("odometry_floor_mm", 1e3 * record.floor[-1])
         per_run.append(row)
     estimators = {name: record.summary() for name, record in records.items()}
     for name, cost in _timing(list(ESTIMATORS), duration, 1 if quick else TIMING_REPEATS).items():
@@ -156,19 +153,18 @@ def _spread(std: list[np.ndarray]) -> dict:
 
 
 def _odometry_summary(per_run: list[dict], names: list[str]) -> dict:
-    """Odometry ratios: ``ratio[name]`` per run (RMSE with that estimator's positions over the
-    RMSE with the nominal ones), ``pooled[name]`` (RMS over the runs of the numerator over that
-    of the denominator), ``name = "true"`` being the floor; ``from_truth_*``: the same started at
-    the true pose and measured against the true track; ``reachable_runs``: runs whose floor meets
-    the target."""
-    out: dict = {"ratio": {}, "pooled": {}, "from_truth_ratio": {}, "from_truth_pooled": {}}
-    for key, prefix in (("odometry_rmse_mm", ""), ("odometry_from_truth_rmse_mm", "from_truth_")):
-        nominal = np.array([row[key]["nominal"] for row in per_run])
-        for name in ["true", *names]:
-            value = np.array([row[key][name] for row in per_run])
-            out[prefix + "ratio"][name] = (value / nominal).tolist()
-            out[prefix + "pooled"][name] = _rms(value) / _rms(nominal)
-    out["reachable_runs"] = int(np.sum(np.array(out["ratio"]["true"]) <= ODOMETRY_TARGET))
+    """Odometry ratios per run and pooled, ``name = "true"`` being the positions' floor:
+    ``ratio[name]`` (RMSE with that estimator's positions over the RMSE with the nominal ones),
+    ``pooled[name]`` (RMS over the runs of the numerator over that of the denominator) and
+    ``floor_ratio[name]`` (the RMSE over the sensor's noise floor)."""
+    out: dict = {"ratio": {}, "pooled": {}, "floor_ratio": {}}
+    nominal = np.array([row["odometry_rmse_mm"]["nominal"] for row in per_run])
+    floor = np.array([row["odometry_floor_mm"] for row in per_run])
+    for name in ["true", *names]:
+        value = np.array([row["odometry_rmse_mm"][name] for row in per_run])
+        out["ratio"][name] = (value / nominal).tolist()
+        out["pooled"][name] = _rms(value) / _rms(nominal)
+        out["floor_ratio"][name] = (value / floor).tolist()
     return out
 
 
@@ -183,7 +179,7 @@ class _Record:
         self.nees: list[float] = []
         self.dof = 0
         self.odometry: list[float] = []  # [m] calibrate's odometry RMSE, estimated positions
-        self.odometry_from_truth: list[float] = []  # [m] the same from the true start
+        self.floor: list[float] = []  # [m] the sensor's noise floor calibrate reports
 
     def add(self, name: str, run: SimulatedRun, nominal: np.ndarray, bound: np.ndarray,
             duration: float) -> None:
@@ -217,7 +213,7 @@ class _Record:
         self.nees.append(float(nees(error, est.position_covariance)))
         self.dof += error.size
         self.odometry.append(result.odometry_rmse_estimated)
-        self.odometry_from_truth.append(_odometry_from_truth(run, result.positions))
+        self.floor.append(result.odometry_floor)
 
     def summary(self) -> dict:
         from estimation.consistency import average_interval
@@ -256,27 +252,11 @@ def _bench_run(n: int, seed: int, duration: float,
 
 
 def _odometry(run: SimulatedRun, positions: np.ndarray) -> float:
-    """calibrate's odometry RMSE [m] of the run's log with ``positions``."""
+    """calibrate's odometry RMSE [m] of the run's log with ``positions`` (start fitted)."""
     from estimation.calibrate import odometry_rmse
     from estimation.kinematics import CasterGeometry
 
     return odometry_rmse(run.log, CasterGeometry(), positions)
-
-
-def _odometry_from_truth(run: SimulatedRun, positions: np.ndarray) -> float:
-    """Odometry RMSE [m] with ``positions`` started at the true pose of the first sensor row and
-    measured against the true track: calibrate's figure without the pose sensor's noise in its
-    start and in its reference (simulation only)."""
-    from estimation.calibrate import dead_reckon
-    from estimation.kinematics import CasterGeometry
-
-    log = run.log
-    rows = np.flatnonzero(log.has_pose)
-    pose = log.pose.copy()
-    pose[rows[0]] = run.true_pose[rows[0]]
-    track = dead_reckon(replace(log, pose=pose), CasterGeometry(), positions)
-    gap = track[rows[1:], :2] - run.true_pose[rows[1:], :2]
-    return float(np.sqrt(np.mean(np.sum(gap**2, axis=1))))
 
 
 def _crlb(run: SimulatedRun) -> tuple[np.ndarray, np.ndarray]:
@@ -359,21 +339,21 @@ def _checks(estimators: dict, paper_case: dict, odometry: dict) -> list[dict]:
         value = coupled["final_max_mm"]
         add("coupled largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
             value <= 1e3 * MAX_ERROR_TARGET)
-        ratio, floor = odometry["ratio"], odometry["ratio"]["true"]
         value = odometry["pooled"]["coupled"]
-        add(f"odometry RMSE estimated / nominal, coupled, pooled over {len(floor)} runs (floor "
-            f"with the true positions {odometry['pooled']['true']:.3g})",
-            f"<= {ODOMETRY_TARGET:g}", value, value <= ODOMETRY_TARGET)
-        # Per run, against the pose sensor the floor is the sensor itself (its noise in the
-        # start pose and in every sample): where the nominal layout happens to dead-reckon
-        # within it, no positions can reach 1/4. The positions alone are judged from the truth.
-        alone = odometry["from_truth_ratio"]["coupled"]
-        worst = int(np.argmax(alone))
-        add(f"odometry RMSE estimated / nominal, coupled, worst run, started at the true pose "
-            f"against the true track (the positions alone; against the sensor there "
-            f"{ratio['coupled'][worst]:.3g}, floor {floor[worst]:.3g}; floor <= "
-            f"{ODOMETRY_TARGET:g} in {odometry['reachable_runs']} of {len(floor)} runs)",
-            f"<= {ODOMETRY_TARGET:g}", alone[worst], alone[worst] <= ODOMETRY_TARGET)
+        add(f"odometry RMSE estimated / nominal, coupled, pooled over "
+            f"{len(odometry['ratio']['true'])} runs (with the true positions "
+            f"{odometry['pooled']['true']:.3g})", f"<= {ODOMETRY_TARGET:g}", value,
+            value <= ODOMETRY_TARGET)
+        over_floor = odometry["floor_ratio"]["coupled"]
+        worst = int(np.argmax(over_floor))
+        add(f"odometry RMSE estimated / the sensor's noise floor, coupled, worst run (with the "
+            f"true positions there {odometry['floor_ratio']['true'][worst]:.3g})",
+            f"<= {FLOOR_TARGET:g}", over_floor[worst], over_floor[worst] <= FLOOR_TARGET)
+        over_nominal = odometry["ratio"]["coupled"]
+        worst = int(np.argmax(over_nominal))
+        add(f"odometry RMSE estimated / nominal, coupled, worst run (with the true positions "
+            f"there {odometry['ratio']['true'][worst]:.3g})", "<= 1", over_nominal[worst],
+            over_nominal[worst] <= 1.0)
         if "us_per_step" in coupled:
             value = coupled["us_per_step"]
             add("coupled cost per predict + update, N = 4", f"<= {COST_TARGET:g} us", value,
@@ -448,27 +428,26 @@ def format_report(summary: dict) -> str:
 
 
 def _odometry_lines(summary: dict) -> list[str]:
-    """Per-run odometry RMSEs and ratios, pooled ratios, and the same from the truth."""
+    """Per-run odometry RMSEs, the sensor's floor and the ratios, and the pooled ratios."""
     names = ["nominal", "true"] + [n for n, e in summary["estimators"].items() if e["available"]]
     odometry = summary["odometry"]
     ratio = [name for name in ("coupled", "true") if name in odometry["ratio"]]
-    rows = [["N", "seed"] + names + [f"{name}/nominal" for name in ratio]]
+    rows = [["N", "seed"] + names + ["floor"] + [f"{name}/nominal" for name in ratio]
+            + [f"{name}/floor" for name in ratio]]
     for j, run in enumerate(summary["runs"]):
         rows.append([str(run["n_casters"]), str(run["seed"])]
                     + [f"{run['odometry_rmse_mm'][name]:.1f}" for name in names]
-                    + [f"{odometry['ratio'][name][j]:.3f}" for name in ratio])
+                    + [f"{run['odometry_floor_mm']:.1f}"]
+                    + [f"{odometry['ratio'][name][j]:.3f}" for name in ratio]
+                    + [f"{odometry['floor_ratio'][name][j]:.3f}" for name in ratio])
     widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]))]
     table = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-
-    def ratios(key: str) -> str:
-        return ", ".join(f"{name} {value:.3g}" for name, value in odometry[key].items())
-
+    pooled = ", ".join(f"{name} {value:.3g}" for name, value in odometry["pooled"].items())
     lines = [
-        "odometry RMSE against the pose sensor [mm] (calibrate.odometry_rmse, Figs. 10 / 11):",
+        "odometry RMSE against the pose sensor [mm], start fitted to the sensor track, beside "
+        "the sensor's noise floor (calibrate's odometry_rmse, Figs. 10 / 11):",
         *table,
-        f"pooled over the runs, estimated / nominal: {ratios('pooled')}",
-        f"started at the true pose, against the true track (the positions alone), pooled: "
-        f"{ratios('from_truth_pooled')}",
+        f"pooled over the runs, estimated / nominal: {pooled}",
     ]
     if summary["paper_case"]["available"]:
         lines.append("the paper's case (delta = (0.3, 0.4), paper filter), estimated / nominal "

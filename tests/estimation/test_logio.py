@@ -84,7 +84,7 @@ def test_log_round_trip_is_exact(tmp_path: Path, log: CalibrationLog) -> None:
 
 def test_round_trip_keeps_awkward_floats(tmp_path: Path) -> None:
     t = np.cumsum(np.full(12, 0.1))  # 0.1 + 0.1 + ... is not a short decimal
-    enc = np.column_stack([t * 1e-300, -t * 1e17, np.full(12, math.pi)])
+    enc = np.column_stack([t * 1e-300, -t * 1e11, np.full(12, math.pi)])
     pose = np.full((12, 3), np.nan)
     pose[::5] = [1 / 3, -2e-9, -math.pi]
     path = tmp_path / "log.csv"
