@@ -227,7 +227,7 @@ class CalibrationResult:
                  for line in [header, *rows]]
         bound = np.nanmax(self.position_bound) if np.any(np.isfinite(self.position_bound)) \
             else math.nan
-        verdict = "well excited" if self.well_excited else POORLY_EXCITED
+        verdict = "well excited" if self.well_excited else "poorly excited"
         lines = [
             f"calibration of {source} with the {self.estimator} estimator "
             f"({self.nominal.shape[0]} casters, {self.duration:.1f} s, {self.pose_samples} pose "
@@ -748,17 +748,19 @@ def _warnings(result: CalibrationResult) -> tuple[str, ...]:
     out = []
     bound = (float(np.nanmax(result.position_bound)) if np.any(np.isfinite(result.position_bound))
              else math.nan)
-    if not result.well_excited:
-        if result.excitation < MIN_EXCITATION and not math.isfinite(result.turning_needed):
-            advice = "the object must turn"
-        elif math.isfinite(result.turning_needed):
-            advice = (f"about {result.turning_needed:.3g} rad of turning like this log's would "
-                      f"pin them to {_millimetres(result.accuracy, 2)}")
-        else:
-            advice = "the object must turn more"
+    if result.excitation < MIN_EXCITATION or not math.isfinite(result.turning_needed):
+        advice = (f"; about {result.turning_needed:.3g} rad of turning like this log's would pin "
+                  f"them to {_millimetres(result.accuracy, 2)}"
+                  if math.isfinite(result.turning_needed) else "")
         out.append(f"{POORLY_EXCITED} ({result.excitation:.2f} rad of turning, at least "
                    f"{MIN_EXCITATION} rad needed; the log pins the positions to "
-                   f"{_millimetres(bound, 2)} at best: {advice})")
+                   f"{_millimetres(bound, 2)} at best{advice})")
+    elif not result.well_excited:
+        out.append(f"poorly excited for {_millimetres(result.accuracy, 2)}: the log's "
+                   f"{result.excitation:.2f} rad of turning pins the positions to "
+                   f"{_millimetres(bound, 2)} at best (Cramer-Rao); about "
+                   f"{result.turning_needed:.3g} rad of turning like this log's would pin them to "
+                   f"{_millimetres(result.accuracy, 2)}")
     if result.rejected_poses > REJECTED_POSE_WARNING * result.pose_samples:
         out.append(f"{result.rejected_poses} of {result.pose_samples} pose samples rejected as "
                    "outliers: check the sensor and the noise model")
@@ -871,7 +873,7 @@ def _excitation_advice(
     except (ValueError, np.linalg.LinAlgError):
         return nan, math.nan
     worst = float(np.max(data_only))
-    needed = turning * (worst / accuracy) ** 2 if math.isfinite(worst) else math.inf
+    needed = turning * (worst / accuracy) ** 2 if math.isfinite(worst) and turning > 0 else math.inf
     return with_prior.reshape(positions.shape), needed
 
 

@@ -63,7 +63,7 @@ DEFAULT_COUNTS_PER_REV = 4096  # [counts/rev], the noise model's default
 UNWRAP_TOLERANCE = 8.0
 """A jump is a wrap when, less the multiple of the period, it leaves the joint's rate changed by
 at most this many times the typical change of rate between samples (a robust spread of the
-column's second differences, at least a few counts)."""
+column's second differences), twice the largest change away from the jumps, or 16 counts."""
 GEOMETRY_KEYS = ("wheel_radius", "link_length", "link_angle", "nominal")
 _CASTER_COLUMN = re.compile(r"(theta_L|theta_R|phi)_(\d+)")
 
@@ -271,7 +271,9 @@ def unwrap_angles(
     of the period (``2 pi``, or ``wrap_range``) does not move: it wrapped. A jump counts as a
     wrap when, less the nearest non-zero multiple of the period, it leaves the joint's rate
     (the previous sample's, unwrapped) changed by no more than :data:`UNWRAP_TOLERANCE` times
-    the column's typical change of rate, and at least half a period is taken off. A real jump
+    the column's typical change of rate, and at least half a period is taken off (a column whose
+    ordinary samples move an eighth of a period, or change rate by a quarter, is left as it is:
+    there a wrap cannot be told from motion). A real jump
     (an encoder that skips 100 rad) leaves a remainder and is kept, for the fault checks to
     see. Steering angles may wrap by whole turns as they are (every use of them wraps their
     differences): only ``wrap_range`` is undone in them.
@@ -297,10 +299,16 @@ def unwrap_angles(
         column_periods = periods[1:] if j % 3 == 2 else periods
         if steps.size < 2 or not column_periods:
             continue
+        period = min(column_periods)
         curvature = np.abs(np.diff(steps))
-        tolerance = UNWRAP_TOLERANCE * max(1.4826 * float(np.median(curvature)), 2.0 * quantum)
-        if not np.any(np.abs(steps) > 0.5 * min(column_periods)):
-            continue
+        # the typical change of rate, and the largest away from the jumps
+        calm = np.abs(steps[1:]) + np.abs(steps[:-1]) < 0.5 * period
+        largest = float(curvature[calm].max()) if calm.any() else 0.0
+        tolerance = max(UNWRAP_TOLERANCE * 1.4826 * float(np.median(curvature)), 2.0 * largest,
+                        2.0 * UNWRAP_TOLERANCE * quantum)
+        if not np.any(np.abs(steps) > 0.5 * period) or (
+                np.median(np.abs(steps)) > period / 8 or tolerance > period / 4):
+            continue  # no jump; or a joint that moves a turn a sample: a wrap cannot be told
         count, previous = 0, 0.0
         fixed = steps.copy()
         for k, step in enumerate(steps.tolist()):

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from numpy.typing import ArrayLike
 
-from estimation.base import CasterEstimator
+from estimation.base import CasterEstimator, NoiseModel
 from estimation.calibrate import (
+    ACCURACY,
     EXCITATION_WINDOW,
     HISTORY_SAMPLES,
     MIN_EXCITATION,
@@ -21,6 +22,7 @@ from estimation.calibrate import (
     calibrate,
     dead_reckon,
     excitation,
+    noise_floor,
     odometry_rmse,
     plot,
 )
@@ -193,10 +195,15 @@ def test_result_json_has_the_documented_shape() -> None:
     assert np.array_equal(doc["positions"], answer)
     assert np.array_equal(doc["position_std"], result.position_std)
     assert doc["delta"] == [[0.52 / 0.5, None], [-0.49 / -0.5, 0.33 / 0.3], [None, -0.27 / -0.3]]
-    assert set(doc["odometry_rmse"]) == {"nominal", "estimated"}
+    assert set(doc["odometry_rmse"]) == {"nominal", "estimated", "noise_floor"}
     assert doc["odometry_rmse"]["estimated"] == odometry_rmse(sim.log, GEOMETRY, answer)
     assert doc["odometry_rmse"]["nominal"] == odometry_rmse(sim.log, GEOMETRY, nominal)
+    assert doc["odometry_rmse"]["noise_floor"] == result.odometry_floor
     assert doc["excitation"] == excitation(sim.log, GEOMETRY)
+    assert doc["rejected"] == {"encoders": [], "poses": []} and doc["rejected_poses"] == 0
+    assert doc["missing_rows"] == [] and doc["unwrapped"] == {}
+    assert np.array_equal(doc["position_bound"], result.position_bound)
+    assert doc["accuracy"] == ACCURACY and doc["well_excited"] == result.well_excited
 
 
 def test_dead_reckoning_with_true_positions_follows_the_truth(run: SimulatedRun) -> None:
@@ -210,15 +217,77 @@ def test_dead_reckoning_with_true_positions_follows_the_truth(run: SimulatedRun)
     assert odometry_rmse(run.log, GEOMETRY, NOMINAL) > odometry_rmse(run.log, GEOMETRY, TRUE)
 
 
-def test_dead_reckoning_starts_at_the_first_sensor_row() -> None:
+def test_dead_reckoning_given_a_start_passes_through_it() -> None:
     sim = simulate_log(GEOMETRY, TRUE, duration=3.0, sensors=EXACT_POSE, seed=2)
     pose = sim.log.pose.copy()
     pose[:7] = np.nan  # the sensor comes up late
     log = CalibrationLog(t=sim.log.t, encoders=sim.log.encoders, pose=pose)
-    track = dead_reckon(log, GEOMETRY, TRUE)
     first = np.flatnonzero(log.has_pose)[0]
-    assert np.all(np.isnan(track[:first])) and np.array_equal(track[first], pose[first])
-    assert np.all(np.isfinite(track[first:]))
+    start = np.array([1.0, -2.0, 0.5])
+    track = dead_reckon(log, GEOMETRY, TRUE, start=start)
+    np.testing.assert_allclose(track[first], start, atol=1e-12)
+    # dead-reckoned before the first sample too, and the same motion as the fitted track
+    fitted = dead_reckon(log, GEOMETRY, TRUE)
+    assert np.all(np.isfinite(track)) and np.all(np.isfinite(fitted))
+    np.testing.assert_allclose(np.diff(track[:, 2]), np.diff(fitted[:, 2]), atol=1e-12)
+    steps = np.hypot(*np.diff(track[:, :2], axis=0).T)
+    np.testing.assert_allclose(steps, np.hypot(*np.diff(fitted[:, :2], axis=0).T), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_odometry_with_better_positions_is_never_judged_worse(seed: int) -> None:
+    # Three casters, one nominal coordinate 0, random turning: the positions that are closer to
+    # the truth (here the truth itself) must dead-reckon no worse against the sensor than the
+    # nominal ones, whatever the sensor's noise did to its first sample; placement errors of
+    # 3-7 cm move the nominal track by centimetres, beyond the sensor's 5 mm.
+    nominal = np.array([[0.6, 0.0], [-0.6, 0.4], [-0.6, -0.4]])
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(0, 2 * np.pi, 3)
+    true = nominal + rng.uniform(0.03, 0.07, 3)[:, None] * np.column_stack([np.cos(angle),
+                                                                              np.sin(angle)])
+    sim = simulate_log(GEOMETRY, true, duration=30.0, trajectory="swerving", seed=seed)
+    result = calibrate(sim.log, GEOMETRY, nominal, estimator=FixedAnswer(GEOMETRY, nominal, true))
+    assert result.odometry_rmse_estimated <= result.odometry_rmse_nominal
+    # what is left is the sensor: within 20 % of its floor (4 standard errors of the floor's
+    # robust estimate from ~300 samples; the true positions' dead reckoning drifts by encoder
+    # quantisation only, well under a millimetre here)
+    assert result.odometry_rmse_estimated <= 1.2 * result.odometry_floor
+
+
+def test_noise_floor_is_the_sensors_noise() -> None:
+    sigma = 0.004  # [m] per axis
+    sim = simulate_log(GEOMETRY, TRUE, duration=30.0, seed=6,
+                       sensors=SensorSpec(pose_position_std=sigma, outlier_probability=0.03))
+    rows = np.setdiff1d(np.flatnonzero(sim.log.has_pose), sim.outliers)
+    track = dead_reckon(sim.log, GEOMETRY, TRUE, rows=rows)
+    m = rows.size
+    expected = sigma * math.sqrt((2 * m - 3) / m)
+    # the robust (MAD) spread of ~600 differences has a relative standard error of ~5 %; the
+    # outliers (3 %) must not move it
+    assert noise_floor(sim.log, track, rows) == pytest.approx(expected, rel=0.2)
+    assert noise_floor(sim.log, track) == pytest.approx(expected, rel=0.2)
+
+
+def test_a_log_with_gaps_is_placed_segment_by_segment(run: SimulatedRun) -> None:
+    log = run.log
+    keep = (log.t < 8.0) | (log.t >= 9.0)  # one second of rows missing
+    gapped = CalibrationLog(t=log.t[keep], encoders=log.encoders[keep], pose=log.pose[keep])
+    track = dead_reckon(gapped, GEOMETRY, TRUE)
+    truth = run.true_pose[keep]
+    bound = QUANTUM * path_length(run) + 1e-3  # as for the whole log
+    assert np.max(np.hypot(*(track[:, :2] - truth[:, :2]).T)) < bound
+    result = calibrate(gapped, GEOMETRY, NOMINAL, estimator=LeavingOut(GEOMETRY, NOMINAL, TRUE))
+    assert result.missing_rows == ((pytest.approx(7.98), pytest.approx(9.0)),)
+    assert "rows missing from t = 7.98 s to 9.00 s" in result.report("log.csv")
+    # an estimator that would dead-reckon across the gap is refused the log, naming it
+    with pytest.raises(ValueError, match=r"no rows from t = 7\.98 s to 9\.00 s: the fixed "):
+        calibrate(gapped, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+
+
+class LeavingOut(FixedAnswer):
+    """The double, declaring that it leaves faulty encoder readings out on its own."""
+
+    leaves_out_faults = True
 
 
 def test_excitation_measures_turning_and_flags_translation() -> None:
@@ -244,6 +313,31 @@ def test_excitation_measures_turning_and_flags_translation() -> None:
     assert result.excitation < MIN_EXCITATION and not result.well_excited
     assert any(POORLY_EXCITED in warning for warning in result.warnings)
     assert result.to_json()["warnings"] == list(result.warnings)
+    # no turning, no information: the bound is the prior and no amount of this motion helps
+    assert result.turning_needed == math.inf
+    np.testing.assert_allclose(result.position_bound, NoiseModel().position_prior_std, rtol=0.02)
+
+
+def test_excitation_advice_asks_for_enough_turning() -> None:
+    def swerve(t: float) -> FloatArray:  # forward with a turn that comes and goes
+        return np.array([0.2, 0.0, 0.05 + 0.15 * math.sin(0.7 * t)])
+
+    short = simulate_log(GEOMETRY, TRUE, duration=6.0, trajectory=swerve, seed=3)
+    first = calibrate(short.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE))
+    accuracy = 0.4 * float(np.max(first.position_bound))
+    result = calibrate(short.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE),
+                       accuracy=accuracy)
+    assert not result.well_excited and result.turning_needed > result.excitation
+    assert any(w.startswith(f"poorly excited for {1e3 * accuracy:.2f} mm") and
+               f"about {result.turning_needed:.3g} rad of turning" in w for w in result.warnings)
+    # the information about the positions grows at least as fast as the turning (the heading
+    # spread that pins their common offset grows too): the advised turning is enough
+    longer = 1.3 * short.log.duration * result.turning_needed / result.excitation  # ramps
+    more = simulate_log(GEOMETRY, TRUE, duration=longer, trajectory=swerve, seed=3)
+    advised = calibrate(more.log, GEOMETRY, NOMINAL, estimator=FixedAnswer(GEOMETRY, NOMINAL, TRUE),
+                        accuracy=accuracy)
+    assert advised.excitation >= 0.95 * result.turning_needed
+    assert np.max(advised.position_bound) <= accuracy and advised.well_excited
 
 
 def test_bad_arguments(run: SimulatedRun) -> None:

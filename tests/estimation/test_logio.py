@@ -18,6 +18,7 @@ from estimation.logio import (
     log_columns,
     read_geometry,
     read_log,
+    unwrap_angles,
     write_geometry,
     write_log,
 )
@@ -319,3 +320,98 @@ def test_a_truncated_header_names_its_first_missing_column(tmp_path: Path) -> No
     path.write_text("t,theta_L_0\n0,1\n")
     message = log_error(path, 4)
     assert "line 1" in message and "missing column 'theta_R_0'" in message
+
+
+def test_angles_in_degrees_and_counts_read_as_radians(tmp_path: Path, log: CalibrationLog) -> None:
+    pose = log.pose.copy()
+    pose[:, 2] = np.degrees(pose[:, 2])
+    write_log(tmp_path / "deg.csv", CalibrationLog(t=log.t, encoders=np.degrees(log.encoders),
+                                                   pose=pose))
+    back = read_log(tmp_path / "deg.csv", angle_unit="deg")
+    np.testing.assert_allclose(back.encoders, log.encoders, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(back.pose, log.pose, rtol=1e-15, atol=1e-15)
+    counts = 1000.0
+    write_log(tmp_path / "counts.csv", CalibrationLog(t=log.t, encoders=log.encoders * counts / (
+        2 * math.pi), pose=log.pose))
+    back = read_log(tmp_path / "counts.csv", counts_per_rev=counts)
+    np.testing.assert_allclose(back.encoders, log.encoders, rtol=1e-15, atol=1e-15)
+    assert np.array_equal(back.pose, log.pose, equal_nan=True)  # Phi stays in its angle unit
+    with pytest.raises(ValueError, match="angle_unit"):
+        read_log(tmp_path / "deg.csv", angle_unit="grad")
+    with pytest.raises(ValueError, match="counts_per_rev"):
+        read_log(tmp_path / "counts.csv", counts_per_rev=0)
+
+
+def wrapped(encoders: np.ndarray, low: float, columns: slice) -> np.ndarray:
+    out = encoders.copy()
+    out[:, columns] = np.mod(out[:, columns] - low, 2 * np.pi) + low
+    return out
+
+
+@pytest.mark.parametrize("low", [-math.pi, 0.0], ids=["[-pi, pi)", "[0, 2 pi)"])
+def test_wrapped_wheel_angles_are_unwrapped_and_counted(low: float) -> None:
+    run = simulate_log(CasterGeometry(), NOMINAL + 0.01, duration=20.0, seed=4)
+    log = run.log
+    wheels = np.r_[0:log.encoders.shape[1]]
+    wheels = wheels[wheels % 3 != 2]
+    enc = log.encoders.copy()
+    enc[:, wheels] = wrapped(log.encoders, low, slice(None))[:, wheels]
+    back, unwrapped = unwrap_angles(CalibrationLog(t=log.t, encoders=enc, pose=log.pose))
+    # the same increments: the wheels' readings less their first ones
+    np.testing.assert_allclose(back.encoders[:, wheels] - back.encoders[0, wheels],
+                               log.encoders[:, wheels] - log.encoders[0, wheels], atol=1e-9)
+    names = log_columns(4)[1:-3]
+    for j in wheels:
+        turns = np.floor((log.encoders[:, j] - low) / (2 * np.pi))
+        assert unwrapped.get(names[j], 0) == int(np.abs(np.diff(turns)).sum())
+    assert unwrapped and all(not name.startswith("phi") for name in unwrapped)
+
+
+def test_a_real_jump_is_not_taken_for_a_wrap() -> None:
+    log = simulate_log(CasterGeometry(), NOMINAL + 0.01, duration=5.0, seed=2).log  # 100 Hz
+    enc = log.encoders.copy()
+    enc[200:, 4] += 100.0  # 100 rad is 15.9 turns: 0.53 rad short of 16, no wrap
+    enc[250, 7] += 2 * math.pi  # a spike of exactly one turn is a wrap there and back
+    back, unwrapped = unwrap_angles(CalibrationLog(t=log.t, encoders=enc, pose=log.pose))
+    np.testing.assert_array_equal(back.encoders[:, 4], enc[:, 4])
+    np.testing.assert_allclose(back.encoders[:, 7], log.encoders[:, 7], atol=1e-12)
+    assert unwrapped == {"theta_R_2": 2}
+
+
+def test_a_declared_wrap_range_is_undone_in_steering_angles_too(log: CalibrationLog) -> None:
+    span = 2 * math.pi * 1.37  # a counter that overflows every 1.37 turns
+    enc = log.encoders.copy()
+    spin = np.linspace(0, 2.5 * span, log.t.size)  # a link spinning round, 0.3 rad a row
+    enc[:, 2] = np.mod(spin, span)
+    back, unwrapped = unwrap_angles(CalibrationLog(t=log.t, encoders=enc, pose=log.pose),
+                                    wrap_range=span)
+    np.testing.assert_allclose(back.encoders[:, 2], spin, atol=1e-9)
+    assert unwrapped["phi_0"] == 2
+    with pytest.raises(ValueError, match="wrap_range"):
+        unwrap_angles(log, wrap_range=-1.0)
+
+
+def test_numbers_beyond_what_a_double_resolves_are_refused(tmp_path: Path,
+                                                             log_lines: list[str]) -> None:
+    message = log_error(write_lines(tmp_path, set_cell(log_lines, 7, "theta_R_1", "1e300")))
+    assert "line 7, column 'theta_R_1'" in message and "not a joint angle" in message
+    message = log_error(write_lines(tmp_path, set_cell(log_lines, 4, "y", "2e6")))
+    assert "line 4, column 'y'" in message and "not a pose in metres" in message
+
+
+def test_a_cell_beyond_the_csv_field_limit_is_one_line(tmp_path: Path,
+                                                       log_lines: list[str]) -> None:
+    message = log_error(write_lines(tmp_path, set_cell(log_lines, 5, "x", "7" * 200_000)))
+    assert "line 5" in message and "unreadable CSV" in message
+
+
+@pytest.mark.parametrize(("angle", "expected"), [
+    ("1e-9", ["link_angle = 1e-09 rad", "wheels", "apart", "singular"]),
+    ("1.57075", ["link_angle = 1.57075 rad", "offset", "singular"]),
+])
+def test_a_link_angle_that_makes_the_model_singular_is_named(
+    tmp_path: Path, angle: str, expected: list[str]
+) -> None:
+    message = geometry_error(tmp_path, toml(link_angle=angle))
+    for part in expected:
+        assert part in message

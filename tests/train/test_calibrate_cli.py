@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from estimation.data import example_paths, example_truth
+from estimation.logio import CalibrationLog, read_log, write_log
 from train.cli import main
 
 EXAMPLE_LOG, EXAMPLE_GEOMETRY = example_paths()
@@ -37,9 +38,11 @@ def test_example_report(capsys: pytest.CaptureFixture[str]) -> None:
     # Aligned: every row of the table has the same width, one row per caster.
     assert len({len(line) for line in table}) == 1
     assert [line.split()[0] for line in table[1:]] == ["0", "1", "2", "3"]
-    assert "odometry RMSE against the pose sensor: nominal" in out
+    assert "odometry RMSE against the pose sensor (start fitted to its track): nominal" in out
+    assert "the sensor's noise floor" in out
     assert "well excited" in out and "poorly excited" not in out
     assert "coupled" in lines[0]
+    assert "unwrapped" not in out and "left out" not in out
 
 
 def test_json_is_one_object_matching_the_truth(capsys: pytest.CaptureFixture[str]) -> None:
@@ -55,6 +58,9 @@ def test_json_is_one_object_matching_the_truth(capsys: pytest.CaptureFixture[str
     # 1 mm covers the encoders' floor quantisation bias the filter does not model).
     assert np.all(np.abs(positions - truth) < 5 * std + 1e-3)
     assert doc["odometry_rmse"]["estimated"] < doc["odometry_rmse"]["nominal"]
+    # judged fairly: the example's positions are right, so its odometry is the sensor's floor
+    assert doc["odometry_rmse"]["estimated"] <= 1.2 * doc["odometry_rmse"]["noise_floor"]
+    assert doc["rejected"] == {"encoders": [], "poses": []} and doc["unwrapped"] == {}
 
 
 def late_example(tmp_path: Path, rows: int = 3) -> Path:
@@ -214,6 +220,56 @@ def swap_first_two(table: list[list[str]]) -> None:
         row[1], row[2] = row[2], row[1]
 
 
+def log_from(tmp: Path, change: Callable[[CalibrationLog], CalibrationLog],
+             geometry: Path = EXAMPLE_GEOMETRY) -> list[str]:
+    """The example log changed as numbers (its angles in radians), written back."""
+    path = tmp / "run.csv"
+    write_log(path, change(read_log(EXAMPLE_LOG)))
+    return [str(path), "--geometry", str(geometry)]
+
+
+def scaled(joints: float = 1.0, heading: float = 1.0, position: float = 1.0, time: float = 1.0
+           ) -> Callable[[CalibrationLog], CalibrationLog]:
+    def change(log: CalibrationLog) -> CalibrationLog:
+        pose = log.pose.copy()
+        pose[:, :2] *= position
+        pose[:, 2] *= heading
+        return CalibrationLog(t=log.t * time, encoders=log.encoders * joints, pose=pose)
+
+    return change
+
+
+def swapped(*casters: int) -> Callable[[CalibrationLog], CalibrationLog]:
+    def change(log: CalibrationLog) -> CalibrationLog:
+        enc = log.encoders.copy()
+        for i in casters:
+            enc[:, [3 * i, 3 * i + 1]] = log.encoders[:, [3 * i + 1, 3 * i]]
+        return CalibrationLog(t=log.t, encoders=enc, pose=log.pose)
+
+    return change
+
+
+def reordered(i: int, j: int) -> Callable[[CalibrationLog], CalibrationLog]:
+    def change(log: CalibrationLog) -> CalibrationLog:
+        enc = log.encoders.copy()
+        enc[:, 3 * i:3 * i + 3], enc[:, 3 * j:3 * j + 3] = (log.encoders[:, 3 * j:3 * j + 3],
+                                                            log.encoders[:, 3 * i:3 * i + 3])
+        return CalibrationLog(t=log.t, encoders=enc, pose=log.pose)
+
+    return change
+
+
+def in_counts(log: CalibrationLog) -> CalibrationLog:
+    return CalibrationLog(t=log.t, encoders=np.round(log.encoders * 4096 / (2 * np.pi)),
+                          pose=log.pose)
+
+
+def faulty(kind: str) -> Callable[[CalibrationLog], CalibrationLog]:
+    from estimation.faults import inject_fault
+
+    return lambda log: inject_fault(log, kind, caster=2, start=12.0)
+
+
 def geometry_text(**changes: str) -> str:
     lines = []
     for line in GEOMETRY_TEXT.splitlines():
@@ -283,6 +339,52 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path], list[str]], list[str]]] = {
                              ["--pose-latency must be", "or 'auto'", "'60ms'"]),
     "plot format": (lambda d: ["--example", "--plot", str(d / "c.xyz")],
                     ["--plot", "unknown image format '.xyz'"]),
+    "cell over the CSV field limit": (lambda d: log_with(d, set_cell(9, "x", "1" * 140_000)),
+                                      ["run.csv", "line 9", "unreadable CSV", "field limit"]),
+    "huge encoder value": (lambda d: log_with(d, set_cell(20, "theta_R_1", "1e300")),
+                           ["run.csv", "line 20", "'theta_R_1'", "1e+300 rad",
+                            "not a joint angle"]),
+    "huge position": (lambda d: log_with(d, set_cell(12, "x", "-1e300")),
+                      ["run.csv", "line 12", "'x'", "not a pose in metres"]),
+    "tiny link angle": (lambda d: geometry_with(d, geometry_text(link_angle="1e-9")),
+                        ["geom.toml", "link_angle = 1e-09 rad", "singular"]),
+    "link angle near pi/2": (lambda d: geometry_with(d, geometry_text(link_angle="1.5707963")),
+                             ["geom.toml", "link_angle", "offset", "singular"]),
+    "angles in degrees": (lambda d: log_from(d, scaled(joints=180 / np.pi, heading=180 / np.pi)),
+                          ["angles look like degrees", "--angle-unit deg", "travel 59.3x"]),
+    "Phi in degrees": (lambda d: log_from(d, scaled(heading=180 / np.pi)),
+                       ["Phi looks like degrees"]),
+    "radians read as degrees": (lambda d: [*log_from(d, scaled()), "--angle-unit", "deg"],
+                                ["look like radians, not degrees"]),
+    "raw counts": (lambda d: log_from(d, in_counts),
+                   ["raw encoder counts", "about 41", "--counts-per-rev"]),
+    "x, y in millimetres": (lambda d: log_from(d, scaled(position=1000.0)),
+                            ["x and y look like millimetres", "0.00122x"]),
+    "wheel radius in millimetres": (lambda d: geometry_with(d, geometry_text(wheel_radius="25")),
+                                    ["wheel_radius = 25 m does not fit", "1e+03x",
+                                     "about 0.0249 m"]),
+    "wheel radius twice": (lambda d: geometry_with(d, geometry_text(wheel_radius="0.05")),
+                           ["wheel_radius = 0.05 m", "2x", "about 0.0249 m"]),
+    "swapped wheel columns": (lambda d: log_from(d, swapped(1)),
+                              ["theta_L and theta_R columns of caster 1 look swapped"]),
+    "every caster's wheel columns swapped": (lambda d: log_from(d, swapped(0, 1, 2, 3)),
+                                             ["every caster's theta_L and theta_R"]),
+    "caster columns out of order": (lambda d: log_from(d, reordered(0, 2)),
+                                    ["do not follow the geometry's nominal order", "caster 0",
+                                     "caster 2's nominal (-0.5, -0.3) m"]),
+    "nominal in millimetres": (lambda d: geometry_with(d, geometry_text(
+        nominal="[[500, 300], [-500, 300], [-500, -300], [500, -300]]")),
+                               ["nominal positions look like millimetres", "1166 m"]),
+    "t in milliseconds": (lambda d: log_from(d, scaled(time=1000.0)),
+                          ["t looks like milliseconds", "20 apart"]),
+    "pose latency beyond the log": (lambda d: ["--example", "--pose-latency", "1000"],
+                                    ["pose latency of 1000 s", "every pose sample", "30 s"]),
+    "encoder fault given to paper": (lambda d: [*log_from(d, faulty("step")), "--estimator",
+                                                "paper"],
+                                     ["caster 2's encoders disagree", "t = 11.9", "paper",
+                                      "cannot leave"]),
+    "counts per rev not positive": (lambda d: ["--example", "--counts-per-rev", "0"],
+                                    ["--counts-per-rev must be a positive number"]),
 }
 
 
@@ -305,3 +407,94 @@ def test_bad_input_is_one_line_and_exit_2(
     for part in expected:
         assert part in err, (part, err)
     assert list(out_dir.iterdir()) == [], "no output file may be left behind"
+
+
+def test_an_unknown_angle_unit_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["calibrate", "--example", "--angle-unit", "grad"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1 and "--angle-unit" in err
+
+
+def calibrated(args: list[str], capsys: pytest.CaptureFixture[str]) -> dict:
+    status, out, err = run_cli([*args, "--json"], capsys)
+    assert status == 0 and err == "", err
+    return json.loads(out)
+
+
+def largest_error(doc: dict) -> float:
+    truth = np.array(example_truth()["true_positions"])
+    return float(np.linalg.norm(np.array(doc["positions"]) - truth, axis=1).max())
+
+
+@pytest.mark.parametrize("low", [-np.pi, 0.0], ids=["[-pi, pi)", "[0, 2 pi)"])
+def test_wrapped_angles_calibrate_as_the_unwrapped_log(
+    low: float, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    clean = calibrated(["--example"], capsys)
+
+    def wrap(log: CalibrationLog) -> CalibrationLog:
+        return CalibrationLog(t=log.t, encoders=np.mod(log.encoders - low, 2 * np.pi) + low,
+                              pose=log.pose)
+
+    args = log_from(tmp_path, wrap)
+    doc = calibrated(args, capsys)
+    assert largest_error(doc) <= 1.1 * largest_error(clean)
+    assert doc["odometry_rmse"]["estimated"] <= 1.1 * clean["odometry_rmse"]["estimated"]
+    # every wheel column wrapped; the steering angles are used through wrapped differences
+    enc = read_log(EXAMPLE_LOG).encoders
+    for i in range(4):
+        for side, j in (("L", 3 * i), ("R", 3 * i + 1)):
+            turns = np.floor((enc[:, j] - low) / (2 * np.pi))
+            assert doc["unwrapped"][f"theta_{side}_{i}"] == int(np.abs(np.diff(turns)).sum())
+    assert not any(name.startswith("phi") for name in doc["unwrapped"])
+    status, out, _ = run_cli(args, capsys)
+    assert status == 0 and "wrapped angles unwrapped: theta_L_0 (" in out
+
+
+def test_a_log_in_degrees_or_counts_reads_as_the_log_in_radians(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    clean = np.array(calibrated(["--example"], capsys)["positions"])
+    degrees = log_from(tmp_path, scaled(joints=180 / np.pi, heading=180 / np.pi))
+    positions = np.array(calibrated([*degrees, "--angle-unit", "deg"], capsys)["positions"])
+    np.testing.assert_allclose(positions, clean, atol=1e-9)
+    counts = log_from(tmp_path, in_counts)
+    positions = np.array(calibrated([*counts, "--counts-per-rev", "4096"], capsys)["positions"])
+    np.testing.assert_allclose(positions, clean, atol=1e-9)
+
+
+def test_a_counter_that_wraps_at_a_declared_range_is_unwrapped(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    clean = calibrated(["--example"], capsys)
+    span = 50_000  # [counts] not a whole number of turns of a 4096-count encoder
+
+    def wrapped_counts(log: CalibrationLog) -> CalibrationLog:
+        counts = in_counts(log).encoders
+        counts[:, 0::3] = np.mod(counts[:, 0::3], span)
+        counts[:, 1::3] = np.mod(counts[:, 1::3], span)
+        return CalibrationLog(t=log.t, encoders=counts, pose=log.pose)
+
+    args = [*log_from(tmp_path, wrapped_counts), "--counts-per-rev", "4096"]
+    doc = calibrated([*args, "--wrap-range", str(span)], capsys)
+    np.testing.assert_allclose(doc["positions"], clean["positions"], atol=1e-9)
+    assert sum(doc["unwrapped"].values()) > 0
+    status, _, err = run_cli(args, capsys)  # undeclared, the wraps are faults to every caster
+    assert status == 2 and err.count("\n") == 1
+
+
+def test_what_the_estimator_left_out_is_reported(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = log_from(tmp_path, faulty("slip"))
+    clean = calibrated(["--example"], capsys)
+    doc = calibrated(args, capsys)
+    assert largest_error(doc) <= 3 * largest_error(clean)
+    spans = doc["rejected"]["encoders"]
+    assert spans and {span["caster"] for span in spans} == {2}
+    # the wheel read half its rolling from 12 s for 3 s (example rows at 50 Hz)
+    assert min(span["start"] for span in spans) <= 12.0 <= max(span["end"] for span in spans)
+    status, out, _ = run_cli(args, capsys)
+    assert status == 0 and "left out: caster 2's encoders from t = " in out
+    assert "warning: encoders left out on caster 2" in out
