@@ -208,3 +208,35 @@ def test_bad_input_is_a_clear_value_error(clean_run):
         est.predict(log.encoders[1], 0.0)
     with pytest.raises(ValueError, match="encoders must have shape"):
         est.predict(log.encoders[1][:-1], 0.01)
+
+
+def test_the_solution_is_a_stationary_point_of_the_projected_cost(clean_run, clean_result):
+    from estimation.batch import _interpolated_poses, _Solver
+
+    problem = problem_from_log(clean_run.log, GEOMETRY, NOMINAL)
+    solver = _Solver(problem.leaving_out(problem.used), _interpolated_poses(clean_run.log.t,
+                                                                            problem))
+    keep = np.ones(problem.pose_index.size, bool)
+    p = clean_result.positions.ravel()
+    residual, jac = solver.residual(p, keep), solver.jacobian(p, keep)
+    # the gradient J^T e, in units of the positions' information: a step of 1e-6 std at most
+    step = np.linalg.solve(jac.T @ jac, jac.T @ residual)
+    assert np.all(np.abs(step) <= 1e-6 * clean_result.position_std.ravel())
+
+
+def test_a_faulty_wheel_is_left_out_and_reported():
+    from estimation.faults import inject_fault
+
+    run = _run(5, duration=10.0)
+    log = inject_fault(run.log, "frozen", caster=3, start=4.0, duration=2.0)
+    result = batch_estimate(log, GEOMETRY, NOMINAL)
+    assert result.left_out[:, :3].sum() == 0 and result.left_out[:, 3].sum() >= 19
+    assert np.all(np.abs(result.positions - run.true_positions) <= _tolerance(result))
+    assert result.rejected_rows.size == 0  # the pose samples are not blamed
+    est = BatchEstimator(GEOMETRY, NOMINAL)
+    for k in range(log.t.size):
+        est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else 0.0)
+        est.update(log.pose[k] if log.has_pose[k] else None)
+    assert est.positions.tolist() == result.positions.tolist()
+    spans = est.rejected_encoders
+    assert {r.caster for r in spans} == {3} and spans[0].start <= 4.0 <= spans[0].end

@@ -45,3 +45,35 @@ def test_fused_pose_and_twist_follow_the_truth(make, sim, replay_log):
     # twist of the last encoder interval: the object is at rest at the end of the log;
     # per-interval quantisation noise ~1.2 mm/s on pivot velocities, ~0.07 rad/s on w per module
     np.testing.assert_allclose(est.twist, run.true_twist[-1], atol=0.1)
+
+
+def test_a_module_the_pose_sensor_denies_restarts_without_fusing(make, sim, replay_log):
+    from estimation.faults import inject_fault
+
+    run = sim(0, duration=10.0)
+    log = inject_fault(run.log, "step", caster=2, start=4.0)  # caster 2's wheel jumps 100 rad
+    est = make("decentralized")
+    replay_log(est, type(run)(log=log, true_positions=run.true_positions,
+                              true_pose=run.true_pose, true_twist=run.true_twist))
+    # its interval up to the next sample is left out, its mounting estimate kept honest
+    assert [(r.caster, r.reason) for r in est.rejected_encoders] == [
+        (2, "disagrees with the pose sensor")]
+    span = est.rejected_encoders[0]
+    assert span.start <= 4.0 <= span.end and span.end - span.start <= 0.1 + 1e-9
+    error = np.abs(est.positions - run.true_positions)
+    assert np.all(error <= 4.5 * est.position_std)
+
+
+def test_rows_missing_restart_every_pivot_from_the_next_sample(make, sim, replay_log):
+    from estimation.faults import inject_fault
+
+    run = sim(1, duration=10.0)
+    log = inject_fault(run.log, "missing-rows", start=4.0, duration=1.0)
+    keep = np.isin(run.log.t, log.t)
+    est = make("decentralized")
+    replay_log(est, type(run)(log=log, true_positions=run.true_positions,
+                              true_pose=run.true_pose[keep], true_twist=run.true_twist[keep]))
+    assert sorted(r.caster for r in est.rejected_encoders) == [0, 1, 2, 3]
+    assert {r.reason for r in est.rejected_encoders} == {"missing rows"}
+    assert est.rejected == 0  # nothing the sensor said was refused
+    assert np.all(np.abs(est.positions - run.true_positions) <= 4.5 * est.position_std)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from estimation.base import NoiseModel
+from estimation.base import CasterEstimator, NoiseModel
 from estimation.simulate import SensorSpec
 
 PRIOR = NoiseModel().position_prior_std  # [m]
@@ -155,3 +155,93 @@ def test_covariance_stays_symmetric_positive_definite_over_a_long_rough_log(
     result = replay_log(make(online_name), run, check_every=25)
     assert result.min_eigenvalue > 0.0
     assert result.max_asymmetry <= 1e-12
+
+
+class PoseOnly(CasterEstimator):
+    """The smallest estimator on the shared pose step: the state is the pose, each sample is
+    taken as it is, and the hooks are recorded."""
+
+    name = "pose-only"
+
+    def __init__(self, geometry, nominal) -> None:
+        super().__init__(geometry, nominal)
+        self.x, self.P = np.zeros(3), np.eye(3) * 1e-6
+        self.hooks: list[str] = []
+
+    def predict(self, encoders, dt) -> None:
+        self.encoder_step(encoders, dt)
+
+    def _before_pose_update(self) -> None:
+        self.hooks.append("before")
+
+    def _fuse_pose(self, z, y, S) -> None:
+        self.hooks.append("fuse")
+        self.x = z.copy()
+
+    def _restart_pose(self, z) -> None:
+        self.hooks.append("restart")
+        self.x = z.copy()
+
+    positions = property(lambda self: self.nominal.copy())
+    position_std = property(lambda self: np.zeros_like(self.nominal))
+    pose = property(lambda self: self.x.copy())
+    twist = property(lambda self: np.zeros(3))
+
+
+def test_the_shared_pose_step_starts_gates_and_restarts():
+    from estimation.kinematics import CasterGeometry
+
+    est = PoseOnly(CasterGeometry(), NOMINAL4)
+    assert est.update(None) is False and est.hooks == []
+    assert est.update([1.0, 2.0, np.pi - 0.001]) is True and est.hooks == ["before", "restart"]
+    np.testing.assert_array_equal(est.y, np.zeros(3))
+    est.predict(np.zeros(12), 0.0)
+    est.predict(np.zeros(12), 0.1)
+    est.hooks.clear()
+    # innovation with the heading wrapped: pi - 0.001 to -pi + 0.001 is a small turn
+    assert est.update([1.001, 2.0, -np.pi + 0.001]) is True and est.hooks == ["before", "fuse"]
+    assert est.y[2] == pytest.approx(0.002)
+    # a sample 1 m off is an outlier: rejected, with the time on the estimator's clock
+    est.hooks.clear()
+    assert est.update([2.0, 2.0, -3.0]) is False and est.hooks == ["before"]
+    assert est.rejected == 1 and est.rejected_pose_times == [pytest.approx(0.1)]
+    # restart_after of them in a row: the filter, not the sensor, is wrong
+    for _ in range(est.restart_after - 2):
+        est.update([2.0, 2.0, -3.0])
+    est.hooks.clear()
+    assert est.update([2.0, 2.0, -3.0]) is True and est.hooks == ["before", "restart"]
+    assert est.restarts == 1 and est.rejected == est.restart_after - 1
+
+
+def test_rejected_encoder_spans_are_merged_per_caster_and_reason():
+    from estimation.kinematics import CasterGeometry
+
+    est = PoseOnly(CasterGeometry(), NOMINAL4)
+    est.reject_encoders(1, 0.0, 0.1, "slip")
+    est.reject_encoders(2, 0.0, 0.1, "slip")
+    est.reject_encoders(1, 0.1, 0.2, "slip")  # continues caster 1's span
+    est.reject_encoders(1, 0.5, 0.6, "slip")  # a new span
+    est.reject_encoders(1, 0.6, 0.7, "other")  # another reason
+    assert [tuple(r) for r in est.rejected_encoders] == [
+        (1, 0.0, 0.2, "slip"), (2, 0.0, 0.1, "slip"), (1, 0.5, 0.6, "slip"),
+        (1, 0.6, 0.7, "other")]
+
+
+def test_the_clock_tells_a_gap():
+    from estimation.kinematics import CasterGeometry
+
+    est = PoseOnly(CasterGeometry(), NOMINAL4)
+    for dt in [0.0] + [0.01] * 20 + [0.015, 0.02]:  # jitter and one dropped row: no gap
+        est.predict(np.zeros(12), dt)
+        assert not est.gap
+    est.predict(np.zeros(12), 0.5)
+    assert est.gap and est.clock == pytest.approx(0.735)
+    est.predict(np.zeros(12), 0.01)
+    assert not est.gap
+
+
+def test_every_estimator_uses_the_shared_pose_step_or_its_own(make, online_name):
+    est = make(online_name)
+    uses_it = type(est).update is CasterEstimator.update
+    # coupled keeps its own until it adopts the shared one; the others use it
+    assert uses_it or online_name == "coupled"

@@ -10,6 +10,7 @@ import pytest
 from train import cli
 from train.bench_estimators import (
     COST_TARGET,
+    FLOOR_TARGET,
     MAX_ERROR_TARGET,
     ODOMETRY_TARGET,
     format_report,
@@ -48,21 +49,25 @@ def test_checks_judge_the_reported_values_against_the_targets(summary):
     odometry = summary["odometry"]
     pooled = [c for c in summary["checks"] if "pooled" in c["name"]][0]
     assert pooled["value"] == odometry["pooled"]["coupled"]
-    worst = [c for c in summary["checks"] if "worst run" in c["name"]][0]
-    assert worst["value"] == max(odometry["from_truth_ratio"]["coupled"])
-    for check in (pooled, worst):
-        assert check["passed"] == (check["value"] <= ODOMETRY_TARGET)
+    assert pooled["passed"] == (pooled["value"] <= ODOMETRY_TARGET)
+    floor = [c for c in summary["checks"] if "noise floor" in c["name"]][0]
+    assert floor["value"] == max(odometry["floor_ratio"]["coupled"])
+    assert floor["passed"] == (floor["value"] <= FLOOR_TARGET)
+    nominal = [c for c in summary["checks"] if "nominal, coupled, worst run" in c["name"]][0]
+    assert nominal["value"] == max(odometry["ratio"]["coupled"])
+    assert nominal["passed"] == (nominal["value"] <= 1.0)
     paper = [c for c in summary["checks"] if c["name"].startswith("paper case")][0]
     assert paper["value"] == summary["paper_case"]["max_deviation"]
 
 
-def test_the_true_positions_set_the_odometry_floor(summary):
-    # dead reckoning with the true positions from the true start follows the true track to
-    # encoder quantisation; the nominal layout, 7 cm off, drifts by centimetres
+def test_the_true_positions_dead_reckon_to_the_sensors_floor(summary):
+    # with the start fitted to the sensor track, what the true positions leave is the sensor's
+    # own noise (within the floor estimate's ~5 % standard error and the encoders'
+    # quantisation drift); the nominal layout, 7 cm off, drifts beyond it
     run = summary["runs"][0]
-    alone = run["odometry_from_truth_rmse_mm"]
-    assert alone["true"] < 0.05 * alone["nominal"]
-    assert alone["true"] <= alone["coupled"] < alone["nominal"]
+    rmse, floor = run["odometry_rmse_mm"], run["odometry_floor_mm"]
+    assert 0.8 * floor <= rmse["true"] <= 1.2 * floor
+    assert rmse["true"] < rmse["nominal"] and rmse["coupled"] <= rmse["nominal"]
 
 
 def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
