@@ -1,7 +1,7 @@
 """The interface shared by every caster-position estimator, and the noise model they assume.
 
 Vocabulary is filterpy's (``x, P, F, Q, H, R, z, y, K, S``); arrays are 1-D in and out and shapes
-are checked at the boundary (DESIGN.md section 4).
+are checked at the boundary (docs/design.md section 4).
 
 Life cycle of an estimator fed from a log or from the simulated world::
 
@@ -46,7 +46,7 @@ jittery clock stretches a sample by far less, one dropped row doubles it."""
 
 @dataclass(frozen=True)
 class NoiseModel:
-    """What the estimators assume about their sensors (defaults: DESIGN.md section 5).
+    """What the estimators assume about their sensors (defaults: docs/design.md section 5).
 
     Args:
         counts_per_rev: encoder resolution of every joint [counts/rev].

@@ -3,7 +3,7 @@
 The one home of log-level odometry (:func:`dead_reckon`, :func:`odometry_rmse`,
 :func:`noise_floor`) and of the excitation verdict (:func:`excitation` and the Cramer-Rao bound
 turned into advice): the paper's check of Figs. 10 and 11 (odometry with un-estimated vs
-estimated parameters against the external sensor), and DESIGN.md section 3's warning that
+estimated parameters against the external sensor), and docs/design.md section 3's warning that
 positions are only identifiable when the object turns.
 
 The odometry check is judged fairly: the dead reckoning starts from the pose that best aligns it
@@ -52,7 +52,7 @@ from estimation.plausibility import check_plausible
 MIN_EXCITATION = 0.5  # [rad]
 """Accumulated turning below which the positions are flagged as not identifiable.
 
-The joint rates depend on ``(a_i, b_i)`` only through ``w (a_i, b_i)`` (DESIGN.md section 3), so
+The joint rates depend on ``(a_i, b_i)`` only through ``w (a_i, b_i)`` (docs/design.md sec. 3), so
 a position error ``e`` displaces the dead-reckoned track by about ``e * integral |w| dt``. At
 0.5 rad, a 2 cm placement error moves the track by 1 cm, twice the default 5 mm pose-sensor noise:
 below that the external sensor cannot tell the positions from the prior.
@@ -617,7 +617,7 @@ def excitation(log: CalibrationLog, geometry: CasterGeometry) -> float:
     """Accumulated turning ``integral |w| dt`` [rad] told by the encoders alone.
 
     ``w`` of each interval is the median over the modules of their own yaw rates
-    (:func:`estimation.kinematics.module_headings`, DESIGN.md section 3), so one slipping module
+    (:func:`estimation.kinematics.module_headings`, docs/design.md sec. 3), so one slipping module
     does not fake or hide a turn; yaw increments are summed over :data:`EXCITATION_WINDOW` before
     ``|.|`` so that encoder quantisation does not accumulate.
     """
@@ -862,7 +862,7 @@ def _excitation_advice(
     """The Cramer-Rao bound of the log's motion (along the dead-reckoned ``track``, at the
     estimated positions) on each coordinate's std, and the turning that would bring it to
     ``accuracy``: the information about the positions grows with the turning (their
-    sensitivity is ``w (a_i, b_i)``, DESIGN.md section 3), so more of the same motion scales
+    sensitivity is ``w (a_i, b_i)``, docs/design.md section 3), so more of the same motion scales
     it, and ``turning * max (bound without prior / accuracy)^2`` is needed."""
     nan = np.full(positions.shape, np.nan)
     if not np.all(np.isfinite(track)):

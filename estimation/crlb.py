@@ -9,7 +9,7 @@ unbiased estimator under that noise model has a position covariance at least thi
 of an estimator's error to ``sqrt(crlb)`` states how close to the limit it gets.
 ``shared_readings=False`` gives the bound of the model a filter fusing each interval on its own
 assumes (intervals independent), which is larger. The information about ``(a_i, b_i)`` is
-proportional to the yaw: a log without turning carries none (DESIGN.md section 3), and the bound
+proportional to the yaw: a log without turning carries none (docs/design.md sec. 3), and the bound
 then falls back to the prior.
 """
 

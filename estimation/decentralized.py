@@ -3,7 +3,7 @@
 Ohara, Lee, Okamoto, "Parameter Estimation Experiment and Development of Decentralized Caster
 Modules". Module i knows only its own three encoders and the shared external pose sensor. Its
 encoders give its pivot velocity in the object frame and the object's yaw rate
-(:func:`~estimation.kinematics.module_motion`, DESIGN.md section 3), independent of where it is
+(:func:`~estimation.kinematics.module_motion`, docs/design.md section 3), independent of where it is
 mounted; so module i dead-reckons its own pivot and learns its mounting position from the pose
 sensor:
 

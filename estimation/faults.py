@@ -1,7 +1,7 @@
 """Encoder faults: the position-free check that finds them in a log, and the faults themselves.
 
 Whatever the casters' positions, every module's own encoders tell the same yaw increment of the
-object over an interval (:func:`~estimation.kinematics.module_increments`, DESIGN.md section 3):
+object over an interval (:func:`~estimation.kinematics.module_increments`, docs/design.md sec. 3):
 ``dPhi_i = r (dtheta_L - dtheta_R) / (2 d) - dphi`` is the object's turn for every ``i``, with
 the quantisation of the interval's two end readings as its only error
 (:func:`~estimation.intervals.log_interval_noise`). A wheel that slips, jumps, spikes or freezes,

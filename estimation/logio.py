@@ -1,4 +1,4 @@
-"""Calibration logs and geometry files: the on-disk formats of DESIGN.md section 6.
+"""Calibration logs and geometry files: the on-disk formats of docs/design.md section 6.
 
 Calibration log (CSV, one header row, one row per encoder sample)::
 
@@ -205,7 +205,7 @@ def read_log(
     angle_unit: str = "rad",
     counts_per_rev: float | None = None,
 ) -> CalibrationLog:
-    """Read a calibration log (CSV, DESIGN.md section 6) and check it with :func:`check_log`.
+    """Read a calibration log (CSV, docs/design.md section 6) and check it with :func:`check_log`.
 
     Args:
         path: the CSV file.
@@ -341,7 +341,7 @@ def write_log(path: str | os.PathLike[str], log: CalibrationLog) -> None:
 
 
 def read_geometry(path: str | os.PathLike[str]) -> tuple[CasterGeometry, FloatArray]:
-    """Read a geometry file (TOML, DESIGN.md section 6).
+    """Read a geometry file (TOML, docs/design.md section 6).
 
     Returns:
         ``(geometry, nominal)``: the caster dimensions and the ``(N, 2)`` nominal positions [m].

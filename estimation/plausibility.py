@@ -3,7 +3,7 @@ survive, told apart before any estimator runs.
 
 Every module's own encoders tell, with no knowledge of where it sits, its pivot's displacement in
 the object frame and the object's turn (:func:`~estimation.kinematics.module_increments`,
-DESIGN.md section 3); the pose sensor tells the reference point's displacement ``U`` and the
+docs/design.md section 3); the pose sensor tells the reference point's displacement ``U`` and the
 turn ``U_w`` over the same window (:func:`~estimation.batch_model.interval_displacement`). For a
 rigid object and the right geometry, per module ``i`` and window::
 
@@ -225,9 +225,12 @@ def module_fit(
     windows of at least :data:`WINDOW` between pose samples.
 
     The sensor is regressed on the encoders (``U_w = yaw_i / k_w``, ``(U_x, U_y) = (dx_P, dy_P)_i
-    / k_t - U_w J p_i`` with ``U_w`` from the module's yaw): the encoders are precise, so an
-    outlier or the noise of the sensor is in the residual, where it is seen, rather than in the
-    regressor, where it would shrink the scales. Windows whose residual is beyond 4 robust
+    / k_t - U_w J p_i`` with the sensor's own ``U_w``, which a wrong geometry does not scale): the
+    encoders are precise, so an outlier or the noise of the sensor is in the residual, where it is
+    seen, rather than in the regressor, where it would shrink the scales. Windows where a module's
+    turn disagrees with the other modules' (an encoder fault,
+    :func:`estimation.faults.inconsistent_yaw`) are left out of its fit, unless they are more
+    than :data:`MAX_FAULTY` of them. Windows whose residual is beyond 4 robust
     standard deviations (and twice the sensor's noise) are left out, twice. A scale the motion
     cannot separate from a position (a steady arc) gets an infinite standard deviation.
 
@@ -271,6 +274,8 @@ def module_fit(
         design[0::2, 0], design[0::2, 2] = d[:, 0], sensed[:, 2]
         design[1::2, 0], design[1::2, 1] = d[:, 1], -sensed[:, 2]
         usable = moving & ~faulty[:, i]
+        if usable.sum() < MIN_WINDOWS // 2:
+            continue
         coef, per_window, cov, keep = _robust_fit(design, sensed[:, :2].ravel(), usable, 2,
                                                   floor)
         out["residual"][i] = float(np.sqrt(np.mean(per_window[keep] ** 2)))

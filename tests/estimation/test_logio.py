@@ -1,4 +1,4 @@
-"""The on-disk formats (DESIGN.md section 6): exact round trips, tolerance of what spreadsheets
+"""The on-disk formats (docs/design.md section 6): exact round trips, tolerance of what spreadsheets
 write, and one clear line naming file, line and column for everything a user can get wrong."""
 
 from __future__ import annotations
