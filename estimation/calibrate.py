@@ -47,7 +47,7 @@ from estimation.logio import (
     read_log,
     unwrap_angles,
 )
-from estimation.plausibility import check_plausible
+from estimation.plausibility import check_plausible, far_from_nominal
 
 MIN_EXCITATION = 0.5  # [rad]
 """Accumulated turning below which the positions are flagged as not identifiable.
@@ -294,7 +294,8 @@ def calibrate(
             times for an offline estimator.
         accuracy: the accuracy the excitation verdict asks for [m] (:data:`ACCURACY`).
         check: refuse a log that cannot be what the geometry says
-            (:func:`estimation.plausibility.check_plausible`).
+            (:func:`estimation.plausibility.check_plausible`), and warn of casters far from
+            their nominal positions (:func:`estimation.plausibility.far_from_nominal`).
 
     Returns:
         The positions, their uncertainty, the odometry check and the excitation verdict.
@@ -321,8 +322,8 @@ def calibrate(
     noise = est.noise
     if est.n_casters != log.n_casters:
         raise ValueError(f"the estimator has {est.n_casters} casters, the log {log.n_casters}")
-    if check:
-        check_plausible(log, geometry, nominal, noise)
+    layout = far_from_nominal(check_plausible(log, geometry, nominal, noise), nominal,
+                              noise) if check else []
     if not est.leaves_out_faults:
         _refuse_faults(log, geometry, noise, est.name)
     history = _replay(est, log, _snapshot_rows(log, est.online, history_every))
@@ -365,7 +366,7 @@ def calibrate(
         pose_samples=int(log.has_pose.sum()),
         warnings=(),
     )
-    return replace(result, warnings=_warnings(result))
+    return replace(result, warnings=(*layout, *_warnings(result)))
 
 
 def calibrate_file(

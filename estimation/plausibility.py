@@ -502,6 +502,26 @@ def _check_layout(fit: ModuleFit, nominal: FloatArray, noise: NoiseModel) -> Non
                              f"from its own ({nominal[i, 0]:g}, {nominal[i, 1]:g}) m")
 
 
+def far_from_nominal(fit: ModuleFit | None, nominal: ArrayLike,
+                     noise: NoiseModel | None = None) -> list[str]:
+    """One warning per caster that the log places farther than :data:`FAR` prior standard
+    deviations from its nominal position (not an error: the paper's own case puts casters at
+    30-40 % of nominal, and an estimator with a wide enough prior finds them; but it is how a
+    typo in the nominal list shows)."""
+    noise = noise if noise is not None else NoiseModel()
+    if fit is None:
+        return []
+    nominal = np.asarray(nominal, float)
+    far = FAR * noise.position_prior_std
+    distance = np.linalg.norm(fit.positions - nominal, axis=1)
+    sure = fit.position_std < far / 4
+    return [f"caster {i} sits {distance[i]:.3f} m from its nominal ({nominal[i, 0]:g}, "
+            f"{nominal[i, 1]:g}) m, at ({fit.positions[i, 0]:.3f}, {fit.positions[i, 1]:.3f}) m "
+            f"by its own encoders and the pose sensor: beyond the prior "
+            f"({noise.position_prior_std:g} m per coordinate); check the nominal positions"
+            for i in np.flatnonzero(sure & (distance > far))]
+
+
 def _extent(points: FloatArray) -> float:
     """Largest distance between two points, or from the origin for one [m]."""
     if points.shape[0] == 1:

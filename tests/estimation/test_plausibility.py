@@ -12,7 +12,13 @@ import pytest
 from estimation.base import NoiseModel
 from estimation.kinematics import CasterGeometry
 from estimation.logio import CalibrationLog
-from estimation.plausibility import SCALE_TOLERANCE, ImplausibleLog, check_plausible, module_fit
+from estimation.plausibility import (
+    SCALE_TOLERANCE,
+    ImplausibleLog,
+    check_plausible,
+    far_from_nominal,
+    module_fit,
+)
 from estimation.simulate import SensorSpec, displaced_positions, simulate_log
 
 GEOMETRY = CasterGeometry()
@@ -132,3 +138,16 @@ def test_t_in_milliseconds() -> None:
     log = run()[0].log
     message = refusal(CalibrationLog(t=1000 * log.t, encoders=log.encoders, pose=log.pose))
     assert message.startswith("t looks like milliseconds") and "median 10 apart" in message
+
+
+def test_a_caster_far_from_its_nominal_is_a_warning_not_an_error() -> None:
+    sim, nominal = run(trajectory="paper", scale=0.2)  # casters 30-50 cm off nominal
+    fit = check_plausible(sim.log, GEOMETRY, nominal)
+    named = {int(w.split()[1]) for w in far_from_nominal(fit, nominal)}
+    distance = np.linalg.norm(sim.true_positions - nominal, axis=1)
+    far = 4 * NoiseModel().position_prior_std
+    # the log places each caster to millimetres: those clearly beyond are named, not the others
+    assert set(np.flatnonzero(distance > far + 0.01)) <= named
+    assert named <= set(np.flatnonzero(distance > far - 0.01)) and named
+    near, nominal = run()
+    assert far_from_nominal(check_plausible(near.log, GEOMETRY, nominal), nominal) == []
