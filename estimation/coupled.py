@@ -45,7 +45,9 @@ Per fusion, four named steps (:meth:`CoupledEstimator._fuse`):
    intervals in a row, the positions are wrong beyond their variance (a prior that does not
    cover the real placement, or an undetected slip that moved them): they are placed again
    from those intervals alone (:meth:`~CoupledEstimator._restart_positions`, counted in
-   :attr:`~CoupledEstimator.position_restarts`).
+   :attr:`~CoupledEstimator.position_restarts`). An interval with missing rows (a gap, see
+   ``CasterEstimator.gap``) uses no module: the motion across the gap was not measured. What
+   is left out is recorded in ``rejected_encoders``.
 3. **update positions**: the iterated EKF update with eq. (2) over the consistent modules
    (Gauss-Newton on the bilinear model; no update when fewer than two agree, or when a driven
    interval turns slower than :attr:`DrivenWheels.min_turn_rate`).
@@ -82,7 +84,8 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
-from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.base import CasterEstimator, NoiseModel
+from estimation.faults import INCONSISTENT, MISSING_ROWS
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
@@ -151,6 +154,7 @@ class CoupledEstimator(CasterEstimator):
     """
 
     name = "coupled"
+    leaves_out_faults = True
 
     def __init__(
         self,
@@ -180,9 +184,6 @@ class CoupledEstimator(CasterEstimator):
         self.x: FloatArray = np.concatenate([np.zeros(3), self.nominal.ravel()])
         self.P: FloatArray = np.diag([0.0] * 3 + [self.noise.position_prior_std**2] * 2 * n)
         self.R_pose = self.noise.pose_covariance
-        self._started = False
-        if self.initial_pose is not None:
-            self._restart_pose(self.initial_pose)
         self._I = np.eye(self.dim_x)
         self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
         # readings since the last fusion (row 0: the one fused last), the time between them, the
@@ -193,13 +194,15 @@ class CoupledEstimator(CasterEstimator):
         self._moved = [0.0] * (3 * n)  # module_increments of the readings since the last fusion
         self._rows, self._span = 0, 0.0  # [s]
         self._due = False  # the interval spans fusion_interval: fused at the next update
-        self._time = 0.0  # [s] since the first reading, at the last fusion
+        self._gap = False  # rows are missing inside the interval (base class: gap)
         self._held_until = np.zeros(n)  # [s] modules found slipping are left out until then
         # (D, R) of the intervals in a row whose yaws agreed and positions did not
         self._misplaced_intervals: list[tuple[FloatArray, FloatArray]] = []
         # the pose sensor's recent headings (time [s], unwrapped heading [rad]): the object's
         # turn rate without the wheels (see _turn_rate)
         self._headings: deque[tuple[float, float]] = deque(maxlen=_TURN_SAMPLES)
+        if self.initial_pose is not None:
+            self._restart_pose(self.initial_pose)
         # the last fusion's U, its duration [s] and its map G_i (for dead reckoning after it)
         self._increment, self._increment_span = np.zeros(3), 0.0
         # U = sum G_i D_i; before the first fusion, the rigid fit of the pivots (the yaw of a
@@ -208,8 +211,6 @@ class CoupledEstimator(CasterEstimator):
                             if n >= 2 else _reference_maps(self.nominal))
         self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
         self._difference_maps: dict[tuple[int, ...], FloatArray] = {}  # see _difference_map
-        self._no_innovation = np.full(3, np.nan)  # y after update(None), shared (read-only)
-        self._no_innovation.flags.writeable = False
         p = self.driven.check_probability if self.driven else self.noise.gate_probability
         self._gates = {m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1)))
                        for m in range(2, n + 1)}
@@ -229,6 +230,8 @@ class CoupledEstimator(CasterEstimator):
             self._readings[0], self._last_reading, self._rows = reading, floats, 1
             return
         dt = self.check_dt(dt)
+        self.advance_clock(dt)
+        self._gap = self._gap or self.gap
         if self._rows == self._readings.shape[0]:
             self._readings, self._steps, self._increments, self._phi = (
                 np.concatenate([a, np.empty_like(a)])
@@ -244,36 +247,15 @@ class CoupledEstimator(CasterEstimator):
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
         self._due = self._span >= self._reach
 
-    def update(self, pose: ArrayLike | None) -> bool:
-        """Fuse the encoders up to now, then one external pose sample (``H = [I 0]``);
-        ``None`` is a skip."""
-        if pose is None:
-            if self._due:
-                self._fuse()
-            self.y, self.nis = self._no_innovation, math.nan
-            return False
-        z = self.check_pose(pose)
-        if self._rows > 1:
+    def _before_pose_update(self, z: FloatArray | None) -> None:
+        """Fuse the encoders up to now: the interval a sample ends, or one that is due."""
+        if self._rows > 1 and (z is not None or self._due):
             self._fuse(z)
         self._current = None
-        if not self._started:
-            self._restart_pose(z)
-            self._record_heading(z[2])
-            self.y, self.nis = np.zeros(3), math.nan
-            return True
+
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """One accepted pose sample, ``H = [I 0]``."""
         x, P, R = self.x, self.P, self.R_pose
-        # y = z - H x  (heading wrapped)
-        y = pose_residual(z, x[_POSE])
-        # S = H P H^T + R
-        S = P[_POSE, _POSE] + R
-        self.y, self.nis = y, innovation_nis(y, S)
-        decision = self.gate_pose(self.nis)
-        if decision == "reject":
-            return False
-        self._record_heading(z[2])
-        if decision == "restart":
-            self._restart_pose(z)
-            return True
         # K = P H^T S^-1
         K = np.linalg.solve(S, P[_POSE, :]).T
         # x = x + K y
@@ -282,7 +264,7 @@ class CoupledEstimator(CasterEstimator):
         I_KH[:, _POSE] -= K
         # P = (I - K H) P (I - K H)^T + K R K^T
         self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
-        return True
+        self._record_heading(z[2])
 
     def finish(self) -> None:
         """The data have ended: fuse an interval still waiting for its :meth:`update`."""
@@ -340,7 +322,12 @@ class CoupledEstimator(CasterEstimator):
             return np.arange(n), None
         if not self.slip_check:
             return np.arange(n), self._fit(np.arange(n), interval, math.inf)[1]
-        now = self._time + interval.span
+        now = self.clock
+        if self._gap:  # the motion across missing rows was not measured: no module is used
+            for i in range(n):
+                self.reject_encoders(i, now - interval.span, now, MISSING_ROWS)
+            self.inconsistent += 1
+            return np.arange(0), None
         candidates = self._held_until <= now + 1e-12
         agree = self._agreeing_yaws(interval, candidates)
         verified = self.driven is None or self._yaw_matches_pose(interval, agree, pose)
@@ -363,6 +350,8 @@ class CoupledEstimator(CasterEstimator):
         if self.driven is not None:
             self._held_until[slipping] = now + self.driven.slip_hold
         self.slipped += int(slipping.sum())
+        for i in np.flatnonzero(~candidates | slipping):  # recorded for calibrate's report
+            self.reject_encoders(int(i), now - interval.span, now, INCONSISTENT)
         if fit is None and used.size < 2:
             self.inconsistent += 1
         return used, fit
@@ -407,7 +396,7 @@ class CoupledEstimator(CasterEstimator):
         if self._headings:
             heading = self._headings[-1][1] + math.remainder(heading - self._headings[-1][1],
                                                              2.0 * math.pi)
-        self._headings.append((self._time, float(heading)))
+        self._headings.append((self.clock, float(heading)))
 
     def _turn_rate(self) -> float:
         """The object's turn rate from the pose sensor's last headings alone [rad/s]: the
@@ -572,9 +561,8 @@ class CoupledEstimator(CasterEstimator):
         """The last reading starts the next interval."""
         n = self.n_casters
         self._readings[0] = self._readings[self._rows - 1]
-        self._time += span
         self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
-        self._due = False
+        self._due = self._gap = False
         self.fusions += 1
 
     def _restart_pose(self, z: FloatArray) -> None:
@@ -583,6 +571,7 @@ class CoupledEstimator(CasterEstimator):
         self.P[_POSE, :] = self.P[:, _POSE] = 0.0
         self.P[_POSE, _POSE] = self.R_pose
         self._started = True
+        self._record_heading(z[2])
 
     def _dead_reckoned(self) -> tuple[FloatArray, FloatArray]:
         """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through

@@ -97,6 +97,7 @@ LAZY = {
     "agents/registry.py": {"stable_baselines3"},  # torch only when a policy is loaded
     "caster_env/env.py": {"caster_env"},  # caster_env.rendering (pygame) only when rendering
     "estimation/calibrate.py": {"matplotlib"},  # only when a plot is asked for
+    "train/bench/online.py": {"matplotlib"},  # only when a plot is asked for
 }
 
 

@@ -1,5 +1,5 @@
-"""``active-caster bench {estimators,env,control,policies,online}``: the benchmarks behind the
-targets.
+"""``active-caster bench {estimators,faults,env,control,policies,online}``: the benchmarks
+behind the targets.
 
 Each target's options are registered here and its run is one call into :mod:`train.bench`; an
 option not given takes the benchmark's own default (the library's, shown in ``--help``).
@@ -52,6 +52,33 @@ def _estimators(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace
         if args.json:
             write_json(args.json, summary)
         print(estimators.format_report(summary))
+        return common.status(summary)
+
+    return run
+
+
+def _faults(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--seeds", type=integer(0), nargs="+", metavar="SEED",
+                        help="log seeds (default: 0 1 2 3 4 5)")
+    parser.add_argument("--casters", type=integer(1, defaults.MAX_CASTERS), dest="n_casters",
+                        metavar="N", help="caster count (default: 4)")
+    parser.add_argument("--duration", type=number(20.0, defaults.MAX_LOG_DURATION, "s"),
+                        metavar="S", help="log length [s], at least 20 (default: 30)")
+    parser.add_argument("--quick", action="store_true", help="one seed: a smoke run")
+    parser.add_argument("--json", type=Path, metavar="OUT.json",
+                        help="also write the figures as JSON")
+
+    def run(args: argparse.Namespace) -> int:
+        if args.json and not args.json.resolve().parent.is_dir():
+            raise UsageError(f"--json {args.json}: folder {args.json.parent} does not exist")
+        from train.bench import common, faults  # see _estimators
+        from train.outputs import write_json
+
+        summary = faults.run_fault_bench(quick=args.quick,
+                                         **given(args, "seeds", "n_casters", "duration"))
+        if args.json:
+            write_json(args.json, summary)
+        print(faults.format_report(summary))
         return common.status(summary)
 
     return run
@@ -140,6 +167,7 @@ def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], i
 
 TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
     "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
+    "faults": (_faults, "every estimator under encoder faults, against clean"),
     "env": (_env, "ActiveCaster-v0 steps/s for N = 1, 4, 8 next to LunarLander-v3"),
     "control": (_agents("control", "0"), "resolved-rate with true, estimated, nominal kinematics"),
     "policies": (_agents("policies", "1: not the training evaluations' 0"),
