@@ -19,6 +19,15 @@ NIS, so one diverged module cannot veto or admit it alone; a module whose own NI
 others agree does not fuse the sample but restarts its pivot from it (its encoders slipped, jumped
 or froze since the previous sample); after rows missing from the log (a gap), every pivot restarts
 from the next sample. Each module is a filterpy EKF.
+
+Driven wheels (``NoiseModel.driven``, :class:`~estimation.base.DrivenWheels`) report their
+commands, not the ground, and a module alone cannot compare its wheels with the others'. What it
+can check without knowing where it sits is its own account of the object's turn since the last
+pose sample against the sensor's: a module whose yaw disagrees is sliding, and one module
+sliding or the object turning slower than ``min_turn_rate`` is no evidence about a mounting
+position. Such a module does not fuse the sample but restarts its pivot from it, keeping its
+mounting estimate and its variance (a sliding module stays out for ``slip_hold``), and a caster
+is reported at its prior until its std falls below ``report_after`` of the prior.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import block_diag
+from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
 from estimation.faults import MISSING_ROWS
@@ -42,6 +52,7 @@ from estimation.kinematics import (
 from estimation.paper import OdometryEKF
 
 _DISAGREES = "disagrees with the pose sensor"
+_SLIDING = "its turn disagrees with the pose sensor's"
 
 
 def reference_pose_jacobian(state: FloatArray) -> FloatArray:
@@ -94,8 +105,16 @@ class DecentralizedEstimator(CasterEstimator):
             kf.R = self.R_pose
             self.modules.append(kf)
         self.module_nis = np.full(self.n_casters, np.nan)
+        self._yaw_gate = float(chi2.ppf(
+            self.noise.driven.check_probability, 1)) if self.noise.driven else math.inf
         self._module_twist = np.zeros((self.n_casters, 3))
         self._last_sample_time = 0.0  # [s] clock of the previous pose sample
+        # driven wheels: each module's yaw since the previous sample [rad] and its variance
+        # when rolling [rad^2], the previous sample's heading, the end of each module's hold
+        self._yaw_since = np.zeros(self.n_casters)
+        self._yaw_variance = 0.0
+        self._last_heading: float | None = None
+        self._held_until = np.zeros(self.n_casters)
         if self.initial_pose is not None:
             self._restart_pose(self.initial_pose)
             self._started = True
@@ -118,6 +137,13 @@ class DecentralizedEstimator(CasterEstimator):
         motion = (M @ rates[:, :, None])[:, :, 0]
         cov = self.noise.joint_rate_std(dt) ** 2 * M @ M.transpose(0, 2, 1)
         drift = self.noise.position_drift_std**2 * dt
+        driven = self.noise.driven
+        if driven is not None:
+            self._yaw_since += motion[:, 2] * dt
+            g = self.geometry
+            # quantisation of the yaw increment, and rolling wheels' creep on the two wheels
+            self._yaw_variance += 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * (
+                driven.rolling_wheel_std * dt) ** 2
         for i, kf in enumerate(self.modules):
             a, b = kf.x[3:5]
             vx, vy, w = motion[i]
@@ -155,19 +181,52 @@ class DecentralizedEstimator(CasterEstimator):
         the sample, keeping its mounting estimate, and the readings since the previous sample
         are recorded in :attr:`rejected_encoders`."""
         gate = self.noise.gate
+        learning = self._learning(z)
         for i, kf in enumerate(self.modules):
-            if self.module_nis[i] <= gate:
-                kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
-            else:
+            if self.module_nis[i] > gate:
                 self.reject_encoders(i, self._last_sample_time, self.clock, _DISAGREES)
                 self._restart_module(kf, z)
+            elif not learning[i]:
+                self._restart_module(kf, z)
+            else:
+                kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
         self._last_sample_time = self.clock
+        self._start_turn(z)
+
+    def _learning(self, z: FloatArray) -> np.ndarray:
+        """``(N,)`` the modules whose wheels may teach their mounting position with the sample
+        ``z``: all of them for wheels that are pushed; for driven wheels those whose own turn
+        since the previous sample matches the sensor's (chi-square, 1 dof), out of a hold, while
+        the object turns at least ``min_turn_rate`` (module docstring)."""
+        driven = self.noise.driven
+        n = self.n_casters
+        if driven is None:
+            return np.ones(n, bool)
+        if self._last_heading is None:
+            return np.zeros(n, bool)
+        span = self.clock - self._last_sample_time
+        turned = math.remainder(float(z[2]) - self._last_heading, 2.0 * math.pi)
+        variance = self._yaw_variance + 2.0 * self.R_pose[2, 2] + (
+            driven.motion_lag_yaw_std * span) ** 2
+        sliding = (self._yaw_since - turned) ** 2 > self._yaw_gate * variance
+        for i in np.flatnonzero(sliding):
+            self.reject_encoders(int(i), self._last_sample_time, self.clock, _SLIDING)
+        self._held_until[sliding] = self.clock + driven.slip_hold
+        free = self._held_until <= self.clock + 1e-12
+        return free & (abs(turned) >= driven.min_turn_rate * span)
+
+    def _start_turn(self, z: FloatArray) -> None:
+        """The sample ``z`` starts the next span of each module's turn."""
+        self._last_heading = float(z[2])
+        self._yaw_since[:] = 0.0
+        self._yaw_variance = 0.0
 
     def _restart_pose(self, z: FloatArray) -> None:
         """Put every module's pivot where the sample and its mounting estimate say."""
         for kf in self.modules:
             self._restart_module(kf, z)
         self._last_sample_time = self.clock
+        self._start_turn(z)
 
     def _restart_module(self, kf: OdometryEKF, z: FloatArray) -> None:
         """``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting
@@ -191,13 +250,26 @@ class DecentralizedEstimator(CasterEstimator):
         """``(5N, 5N)`` block-diagonal: the modules never exchange information."""
         return block_diag(*[kf.P for kf in self.modules])
 
+    def _held_at_prior(self) -> np.ndarray:
+        """``(N,)`` the casters reported at their prior (:attr:`DrivenWheels.report_after`)."""
+        driven = self.noise.driven
+        std = np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        if driven is None:
+            return np.zeros(self.n_casters, bool)
+        return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
+
     @property
     def positions(self) -> FloatArray:
-        return np.array([kf.x[3:5] for kf in self.modules])
+        out = np.array([kf.x[3:5] for kf in self.modules])
+        held = self._held_at_prior()
+        out[held] = self.nominal[held]
+        return out
 
     @property
     def position_std(self) -> FloatArray:
-        return np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        std = np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        std[self._held_at_prior()] = self.noise.position_prior_std
+        return std
 
     @property
     def position_covariance(self) -> FloatArray:
