@@ -11,8 +11,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_page_is_written_from_the_json_files() -> None:
-    sources = {name: json.loads((ROOT / "docs" / "bench" / f"{name}.json").read_text())
-               for name in docs.SOURCES}
+    files = {name: ROOT / "docs" / "bench" / f"{name}.json" for name in docs.SOURCES}
+    sources = {name: json.loads(path.read_text()) if path.is_file() else None
+               for name, path in files.items()}
     assert (ROOT / "docs" / "benchmarks.md").read_text() == docs.render(sources), \
         "docs/benchmarks.md is stale: run python -m train.bench.docs"
 

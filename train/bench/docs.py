@@ -34,6 +34,11 @@ SOURCES: dict[str, tuple[str, str]] = {
     "policies": ("Shipped policies",
                  "active-caster bench policies --episodes 100 --seed 1 --workers 2 --json "
                  "> docs/bench/policies.json"),
+    "online": ("The online estimate under every agent",
+               "active-caster bench online --episodes 100 --seed 7 --workers 2 --json "
+               "> docs/bench/online.json"),
+    "faults": ("Encoder faults",
+               "active-caster bench faults --json docs/bench/faults.json"),
 }
 """Benchmark -> (section title, the command that writes its JSON file)."""
 HEADER = """# Benchmarks
@@ -80,6 +85,14 @@ def _estimators(doc: dict) -> list[str]:
                     f"{est['nees_per_dof']:.2f} [{low:.2f}, {high:.2f}] | {cost} |")
     odometry = doc["odometry"]
     runs = len(config["seeds"]) * len(config["n_casters"])
+    if "floor_ratio" in odometry:
+        worst = {k: max(v) for k, v in odometry["floor_ratio"].items()}
+        second = ("; worst run over the sensor's own noise floor: "
+                  + ", ".join(f"`{k}` {v:.3g}" for k, v in worst.items()) + ".")
+    else:
+        second = ("; from the true start against the true track: "
+                  + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["from_truth_pooled"].items())
+                  + ".")
     return [
         f"{runs} simulated {config['trajectory']} logs of {config['duration']:g} s "
         f"(N = {', '.join(map(str, config['n_casters']))} casters, seeds "
@@ -89,9 +102,7 @@ def _estimators(doc: dict) -> list[str]:
         *rows,
         "",
         "Odometry RMSE against the pose sensor, estimated over nominal positions, pooled over the "
-        "runs: " + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["pooled"].items())
-        + "; from the true start against the true track: "
-        + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["from_truth_pooled"].items()) + ".",
+        "runs: " + ", ".join(f"`{k}` {v:.3g}" for k, v in odometry["pooled"].items()) + second,
     ]
 
 
@@ -137,8 +148,49 @@ def _policies(doc: dict) -> list[str]:
     return lines
 
 
+def _online(doc: dict) -> list[str]:
+    rows = ["| agent | median / p95 / max error [mm] | nominal median [mm] | worse than nominal "
+            "| NEES per dof [95 % band] | beyond 3 std | success |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for name, a in doc["agents"].items():
+        band = a["nees_band"]
+        nees = "-" if a["nees_per_dof"] is None else (
+            f"{a['nees_per_dof']:.2f} [{band[0]:.2f}, {band[1]:.2f}]")
+        beyond = _number(a["beyond_3_std"], "{:.1%}")
+        rows.append(f"| `{name}` | {1e3 * a['median_error']:.1f} / {1e3 * a['p95_error']:.1f} / "
+                    f"{1e3 * a['max_error']:.1f} | {1e3 * a['nominal_median_error']:.1f} | "
+                    f"{a['worse_than_nominal']:.0%} | {nees} | {beyond} | "
+                    f"{a['success_rate']:.0%} |")
+    return [f"{doc['episodes']} episodes per agent of the default `ActiveCaster-v0` from seed "
+            f"{doc['seed']}, estimator {doc['estimator']}; the largest caster error at the "
+            "episode's end.", "", *rows]
+
+
+def _faults(doc: dict) -> list[str]:
+    names = list(doc["clean"])
+    rows = ["| fault | " + " | ".join(f"`{n}`" for n in names) + " |",
+            "| --- |" + " ---: |" * len(names),
+            "| clean | " + " | ".join(
+                f"{max(doc['clean'][n]['error_mm']):.2f} mm / "
+                f"{_number(doc['clean'][n]['nees_per_dof'], '{:.2f}')}" for n in names) + " |"]
+    for kind, row in doc["faults"].items():
+        cells = []
+        for n in names:
+            cell = row[n]
+            cells.append(f"refused {len(cell['refused'])}/{len(cell['ratio'])}"
+                         if cell["worst_ratio"] is None else
+                         f"{cell['worst_ratio']:.2f}x / {_number(cell['nees_per_dof'], '{:.2f}')}")
+        rows.append(f"| {kind} | " + " | ".join(cells) + " |")
+    config = doc["config"]
+    return [f"{len(config['seeds'])} push-turning logs of {config['duration']:g} s, N = "
+            f"{config['n_casters']}; clean: largest error (worst seed) / NEES per dof; under a "
+            "fault: largest error over the clean one (worst seed) / pooled NEES per dof, or the "
+            "logs refused.", "", *rows]
+
+
 RENDER: dict[str, Callable[[dict], list[str]]] = {
-    "estimators": _estimators, "env": _env, "control": _control, "policies": _policies}
+    "estimators": _estimators, "env": _env, "control": _control, "policies": _policies,
+    "online": _online, "faults": _faults}
 
 
 def _checks(doc: dict) -> list[str]:
