@@ -180,7 +180,7 @@ class CoupledEstimator(CasterEstimator):
         self.slipped: int = 0  # module-intervals left out by the consistency checks
         self.inconsistent: int = 0  # intervals in which fewer than two modules agreed
         self.fusions: int = 0  # intervals fused
-        self.position_restarts: int = 0  # times the positions' variance was widened
+        self.position_restarts: int = 0  # times the positions were placed again (step 2)
         self.x: FloatArray = np.concatenate([np.zeros(3), self.nominal.ravel()])
         self.P: FloatArray = np.diag([0.0] * 3 + [self.noise.position_prior_std**2] * 2 * n)
         self.R_pose = self.noise.pose_covariance
