@@ -40,21 +40,8 @@ def _estimators(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace
     parser.add_argument("--json", type=Path, metavar="OUT.json",
                         help="also write the figures as JSON")
 
-    def run(args: argparse.Namespace) -> int:
-        if args.json and not args.json.resolve().parent.is_dir():
-            raise UsageError(f"--json {args.json}: folder {args.json.parent} does not exist")
-        # the benchmarks' libraries (numpy, gymnasium, torch) load only when they run
-        from train.bench import common, estimators
-        from train.outputs import write_json
-
-        summary = estimators.run_estimator_bench(
-            quick=args.quick, **given(args, "seeds", "n_casters", "duration", "trajectory"))
-        if args.json:
-            write_json(args.json, summary)
-        print(estimators.format_report(summary))
-        return common.status(summary)
-
-    return run
+    return _log_bench("estimators", "run_estimator_bench",
+                      ("seeds", "n_casters", "duration", "trajectory"))
 
 
 def _faults(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
@@ -68,17 +55,27 @@ def _faults(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], i
     parser.add_argument("--json", type=Path, metavar="OUT.json",
                         help="also write the figures as JSON")
 
+    return _log_bench("faults", "run_fault_bench", ("seeds", "n_casters", "duration"))
+
+
+def _log_bench(module: str, function: str,
+               options: tuple[str, ...]) -> Callable[[argparse.Namespace], int]:
+    """The run of a benchmark over simulated logs (``bench estimators``, ``bench faults``):
+    ``train.bench.MODULE.FUNCTION`` with the options given, its report printed, its JSON
+    written to ``--json``."""
+
     def run(args: argparse.Namespace) -> int:
         if args.json and not args.json.resolve().parent.is_dir():
             raise UsageError(f"--json {args.json}: folder {args.json.parent} does not exist")
-        from train.bench import common, faults  # see _estimators
+        # the benchmarks' libraries (numpy, gymnasium, torch) load only when they run
+        from train.bench import common
         from train.outputs import write_json
 
-        summary = faults.run_fault_bench(quick=args.quick,
-                                         **given(args, "seeds", "n_casters", "duration"))
+        bench = importlib.import_module(f"train.bench.{module}")
+        summary = getattr(bench, function)(quick=args.quick, **given(args, *options))
         if args.json:
             write_json(args.json, summary)
-        print(faults.format_report(summary))
+        print(bench.format_report(summary))
         return common.status(summary)
 
     return run
@@ -95,7 +92,7 @@ def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
     def run(args: argparse.Namespace) -> int:
-        from train.bench import common, env  # see _estimators
+        from train.bench import common, env  # see _log_bench
 
         summary = env.run_env_bench(
             **given(args, "steps", "casters", "estimator", "seed", "profile"))
@@ -123,7 +120,7 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
         _episode_options(parser, seed_note)
 
         def run(args: argparse.Namespace) -> int:
-            bench = importlib.import_module(f"train.bench.{module}")  # see _estimators
+            bench = importlib.import_module(f"train.bench.{module}")  # see _log_bench
             summary = getattr(bench, f"run_{module}_bench")(
                 workers=args.workers, progress=progress_wanted(args.json),
                 **given(args, "episodes", "seed"))
@@ -149,7 +146,7 @@ def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], i
     def run(args: argparse.Namespace) -> int:
         if args.plot and not args.plot.resolve().parent.is_dir():
             raise UsageError(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
-        from train.bench import common, online  # see _estimators
+        from train.bench import common, online  # see _log_bench
 
         options = given(args, "episodes", "seed", "estimator")
         if args.agents is not None:
