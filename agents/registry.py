@@ -64,6 +64,8 @@ class AgentSpec:
             registered); empty means any (and the caller's config decides).
         fixed: env settings the agent needs (a trained policy's ``action_mode``): set when the
             caller gives none, an error when the caller gives another value.
+        controller: whether the agent tries to reach the goal (``False`` for a reference
+            driver such as ``random``, left out of the controller comparisons).
     """
 
     name: str
@@ -71,6 +73,7 @@ class AgentSpec:
     build: Callable[[EnvConfig], Agent]
     estimators: tuple[str, ...] | Callable[[], tuple[str, ...]] = ()
     fixed: Mapping[str, Any] = field(default_factory=dict)
+    controller: bool = True
 
     def allowed_estimators(self) -> tuple[str, ...]:
         """The env estimators this agent may run with, its default first (empty: any)."""
@@ -115,9 +118,10 @@ def register(spec: AgentSpec) -> None:
     _AGENTS[spec.name] = spec
 
 
-def agent_names() -> tuple[str, ...]:
-    """The registered names, in registration order."""
-    return tuple(_AGENTS)
+def agent_names(controllers: bool = False) -> tuple[str, ...]:
+    """The registered names, in registration order; ``controllers``: only the agents that try
+    to reach the goal (:attr:`AgentSpec.controller`)."""
+    return tuple(name for name, spec in _AGENTS.items() if spec.controller or not controllers)
 
 
 def resolve(name: str) -> AgentSpec:
@@ -293,7 +297,7 @@ register(AgentSpec("resolved-rate/nominal", "resolved-rate control with the nomi
                    ResolvedRateAgent.from_config, ("none",)))
 register(AgentSpec("random", "uniformly random actions, the env's online estimate beside them "
                    "(the harshest driver of an estimator)", RandomAgent.from_config,
-                   online_estimators))
+                   online_estimators, controller=False))
 for _name, (_, _description) in SHIPPED_POLICIES.items():
     _path = shipped_policy_path(_name)
     if _path.is_file():

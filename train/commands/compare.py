@@ -5,7 +5,8 @@
     active-caster compare [--agents a,b,...] [--episodes N] [--seed S] [--out DIR] [--json]
                           [--workers K] [--env-config key=value ...]
 
-Default agents: every registered one (:func:`agents.registry.agent_names`). The table (and
+Default agents: every registered controller (:func:`agents.registry.agent_names`; not the
+``random`` reference driver, which ``--agents`` can name). The table (and
 ``--json``) is that of ``active-caster evaluate``; ``--out DIR`` also writes the files of
 :mod:`train.comparison`, only once the whole comparison has succeeded.
 """
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     from train.evaluation import evaluate_agents, report
     from train.outputs import write_files
 
-    names = [n.strip() for n in args.agents.split(",")] if args.agents else list(agent_names())
+    names = ([n.strip() for n in args.agents.split(",")] if args.agents
+             else list(agent_names(controllers=True)))
     if not all(names):
         raise UsageError(f"--agents: empty name in {args.agents!r}")
     if len(set(names)) != len(names):

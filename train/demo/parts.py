@@ -257,9 +257,10 @@ def prefix(run: SimulatedRun, rows: int) -> SimulatedRun:
 
 
 def compare_controllers(settings: DemoSettings) -> ControllerComparison:
-    """Part 4: every name of :func:`agents.registry.agent_names` on the same seeded episodes of
-    ``ActiveCaster-v0`` with its default config (as ``active-caster compare`` runs them)."""
-    results = evaluate(list(agent_names()), episodes=settings.episodes,
+    """Part 4: every controller of :func:`agents.registry.agent_names` on the same seeded
+    episodes of ``ActiveCaster-v0`` with its default config (as ``active-caster compare`` runs
+    them)."""
+    results = evaluate(list(agent_names(controllers=True)), episodes=settings.episodes,
                        seed=settings.episode_seed)
     return ControllerComparison(results=results,
                                 summaries={n: summarize(r) for n, r in results.items()})
