@@ -53,7 +53,8 @@ def ship(run: Path, name: str, policies: Path = POLICIES) -> Path:
     for file in COPIED:
         shutil.copyfile(run / file, target / file)
     hyperparams = Path(config.hyperparameters_file)
-    if hyperparams.is_file():
+    # a run retrained from the shipped file itself reads it where it already is
+    if hyperparams.is_file() and hyperparams.resolve() != (target / HYPERPARAMS_FILE).resolve():
         shutil.copyfile(hyperparams, target / HYPERPARAMS_FILE)
     doc = yaml.safe_load((run / CONFIG_FILE).read_text())
     doc["hyperparameters_file"] = HYPERPARAMS_FILE
