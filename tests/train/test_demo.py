@@ -113,7 +113,7 @@ def test_estimators_side_by_side(quick):
 def test_every_registered_controller_is_compared(quick):
     _, report, summary, _, _ = quick
     agents = summary["controllers"]["agents"]
-    assert list(agents) == list(agent_names())
+    assert list(agents) == list(agent_names(controllers=True))
     for name, metrics in agents.items():
         assert f"| {name} |" in report
         assert 0.0 <= metrics["success_rate"] <= 1.0
