@@ -15,7 +15,19 @@ sensor:
 
 The estimator's :attr:`pose` and :attr:`twist` fuse the modules' views (covariance-weighted mean
 for the pose, plain mean for the twist). A pose sample is gated on the median of the modules'
-NIS, so one diverged module cannot veto or admit it alone. Each module is a filterpy EKF.
+NIS, so one diverged module cannot veto or admit it alone; a module whose own NIS fails while the
+others agree does not fuse the sample but restarts its pivot from it (its encoders slipped, jumped
+or froze since the previous sample); after rows missing from the log (a gap), every pivot restarts
+from the next sample. Each module is a filterpy EKF.
+
+Driven wheels (``NoiseModel.driven``, :class:`~estimation.base.DrivenWheels`) report their
+commands, not the ground, and a module alone cannot compare its wheels with the others'. What it
+can check without knowing where it sits is its own account of the object's turn since the last
+pose sample against the sensor's: a module whose yaw disagrees is sliding, and one module
+sliding or the object turning slower than ``min_turn_rate`` is no evidence about a mounting
+position. Such a module does not fuse the sample but restarts its pivot from it, keeping its
+mounting estimate and its variance (a sliding module stays out for ``slip_hold``), and a caster
+is reported at its prior until its std falls below ``report_after`` of the prior.
 """
 
 from __future__ import annotations
@@ -25,8 +37,10 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import block_diag
+from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.faults import MISSING_ROWS
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -36,6 +50,9 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.paper import OdometryEKF
+
+_DISAGREES = "disagrees with the pose sensor"
+_SLIDING = "its turn disagrees with the pose sensor's"
 
 
 def reference_pose_jacobian(state: FloatArray) -> FloatArray:
@@ -69,6 +86,7 @@ class DecentralizedEstimator(CasterEstimator):
     """
 
     name = "decentralized"
+    leaves_out_faults = True
 
     def __init__(
         self,
@@ -87,10 +105,19 @@ class DecentralizedEstimator(CasterEstimator):
             kf.R = self.R_pose
             self.modules.append(kf)
         self.module_nis = np.full(self.n_casters, np.nan)
+        self._yaw_gate = float(chi2.ppf(
+            self.noise.driven.check_probability, 1)) if self.noise.driven else math.inf
         self._module_twist = np.zeros((self.n_casters, 3))
-        self._started = False
+        self._last_sample_time = 0.0  # [s] clock of the previous pose sample
+        # driven wheels: each module's yaw since the previous sample [rad] and its variance
+        # when rolling [rad^2], the previous sample's heading, the end of each module's hold
+        self._yaw_since = np.zeros(self.n_casters)
+        self._yaw_variance = 0.0
+        self._last_heading: float | None = None
+        self._held_until = np.zeros(self.n_casters)
         if self.initial_pose is not None:
             self._restart_pose(self.initial_pose)
+            self._started = True
 
     def predict(self, encoders: ArrayLike, dt: float) -> None:
         """Each module dead-reckons its pivot with its own encoders, eq. (4)."""
@@ -99,11 +126,24 @@ class DecentralizedEstimator(CasterEstimator):
             return
         rates, phi = step
         dt = float(dt)
+        if self.gap and self._started:
+            # rows missing: the motion across the gap is not measured; every pivot restarts
+            # from the next pose sample (the shared pose step's first-sample start)
+            for i in range(self.n_casters):
+                self.reject_encoders(i, self.clock - dt, self.clock, MISSING_ROWS)
+            self._started = False
         M = module_motion_matrix(self.geometry, phi)
         # (v_Px, v_Py, w)_i = M(phi_i) rates_i, covariance sigma^2 M M^T
         motion = (M @ rates[:, :, None])[:, :, 0]
         cov = self.noise.joint_rate_std(dt) ** 2 * M @ M.transpose(0, 2, 1)
         drift = self.noise.position_drift_std**2 * dt
+        driven = self.noise.driven
+        if driven is not None:
+            self._yaw_since += motion[:, 2] * dt
+            g = self.geometry
+            # quantisation of the yaw increment, and rolling wheels' creep on the two wheels
+            self._yaw_variance += 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * (
+                driven.rolling_wheel_std * dt) ** 2
         for i, kf in enumerate(self.modules):
             a, b = kf.x[3:5]
             vx, vy, w = motion[i]
@@ -120,49 +160,85 @@ class DecentralizedEstimator(CasterEstimator):
             # P = F P F^T + Q
             kf.predict(u=pose_next)
 
-    def update(self, pose: ArrayLike | None) -> bool:
-        """Every module fuses the pose sample, gated on the median module NIS."""
-        if pose is None:
-            self.y, self.nis = np.full(3, np.nan), math.nan
-            self.module_nis[:] = np.nan
-            return False
-        z = self.check_pose(pose)
-        if not self._started:
-            self._restart_pose(z)
-            self.y, self.nis = np.zeros(3), math.nan
-            return True
-        self.y = pose_residual(z, self.pose)
+    def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``y`` against the fused pose; ``S`` per module, ``(N, 3, 3)``: ``H_i P_i H_i^T + R``."""
+        S = np.empty((self.n_casters, 3, 3))
         for i, kf in enumerate(self.modules):
             H = reference_pose_jacobian(kf.x)
-            # S = H P H^T + R
-            S = H @ kf.P @ H.T + self.R_pose
-            self.module_nis[i] = innovation_nis(pose_residual(z, reference_pose(kf.x)), S)
-        self.nis = float(np.mean(self.module_nis))
-        decision = self.gate_pose(float(np.median(self.module_nis)))
-        if decision == "reject":
-            return False
-        if decision == "restart":
-            self._restart_pose(z)
-            return True
-        for kf in self.modules:
-            kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
-        return True
+            S[i] = H @ kf.P @ H.T + self.R_pose
+            self.module_nis[i] = innovation_nis(pose_residual(z, reference_pose(kf.x)), S[i])
+        return pose_residual(z, self.pose), S
+
+    def _pose_nis(self, y: FloatArray, S: FloatArray) -> tuple[float, float]:
+        """The modules' mean NIS, and their median for the gate: one diverged module can
+        neither veto a sample nor admit it alone."""
+        return float(np.mean(self.module_nis)), float(np.median(self.module_nis))
+
+    def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
+        """Every module whose own NIS passes the gate fuses the sample. A module that fails it
+        while the others agree with the sensor has moved in a way the sample denies (its
+        encoders slipped, jumped or froze since the previous sample): its pivot restarts from
+        the sample, keeping its mounting estimate, and the readings since the previous sample
+        are recorded in :attr:`rejected_encoders`."""
+        gate = self.noise.gate
+        learning = self._learning(z)
+        for i, kf in enumerate(self.modules):
+            if self.module_nis[i] > gate:
+                self.reject_encoders(i, self._last_sample_time, self.clock, _DISAGREES)
+                self._restart_module(kf, z)
+            elif not learning[i]:
+                self._restart_module(kf, z)
+            else:
+                kf.update(z, reference_pose_jacobian, reference_pose, residual=pose_residual)
+        self._last_sample_time = self.clock
+        self._start_turn(z)
+
+    def _learning(self, z: FloatArray) -> np.ndarray:
+        """``(N,)`` the modules whose wheels may teach their mounting position with the sample
+        ``z``: all of them for wheels that are pushed; for driven wheels those whose own turn
+        since the previous sample matches the sensor's (chi-square, 1 dof), out of a hold, while
+        the object turns at least ``min_turn_rate`` (module docstring)."""
+        driven = self.noise.driven
+        n = self.n_casters
+        if driven is None:
+            return np.ones(n, bool)
+        if self._last_heading is None:
+            return np.zeros(n, bool)
+        span = self.clock - self._last_sample_time
+        turned = math.remainder(float(z[2]) - self._last_heading, 2.0 * math.pi)
+        variance = self._yaw_variance + 2.0 * self.R_pose[2, 2] + (
+            driven.motion_lag_yaw_std * span) ** 2
+        sliding = (self._yaw_since - turned) ** 2 > self._yaw_gate * variance
+        for i in np.flatnonzero(sliding):
+            self.reject_encoders(int(i), self._last_sample_time, self.clock, _SLIDING)
+        self._held_until[sliding] = self.clock + driven.slip_hold
+        free = self._held_until <= self.clock + 1e-12
+        return free & (abs(turned) >= driven.min_turn_rate * span)
+
+    def _start_turn(self, z: FloatArray) -> None:
+        """The sample ``z`` starts the next span of each module's turn."""
+        self._last_heading = float(z[2])
+        self._yaw_since[:] = 0.0
+        self._yaw_variance = 0.0
 
     def _restart_pose(self, z: FloatArray) -> None:
-        """Put every module's pivot where the sample and its mounting estimate say.
-
-        ``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting covariance.
-        """
+        """Put every module's pivot where the sample and its mounting estimate say."""
         for kf in self.modules:
-            c, P_cc = kf.x[3:5].copy(), kf.P[3:5, 3:5].copy()
-            rot = rotation(z[2])
-            J = np.zeros((5, 5))  # d(p, Phi, c) / d(z, c)
-            J[:2, :2], J[:2, 2], J[:2, 3:] = np.eye(2), rot @ np.array([-c[1], c[0]]), rot
-            J[2, 2] = 1.0
-            J[3:, 3:] = np.eye(2)
-            kf.x = np.concatenate([z[:2] + rot @ c, [z[2]], c])
-            kf.P = J @ block_diag(self.R_pose, P_cc) @ J.T
-        self._started = True
+            self._restart_module(kf, z)
+        self._last_sample_time = self.clock
+        self._start_turn(z)
+
+    def _restart_module(self, kf: OdometryEKF, z: FloatArray) -> None:
+        """``p = z_xy + R(z_Phi) c``: the covariance follows from ``R`` and the mounting
+        covariance."""
+        c, P_cc = kf.x[3:5].copy(), kf.P[3:5, 3:5].copy()
+        rot = rotation(z[2])
+        J = np.zeros((5, 5))  # d(p, Phi, c) / d(z, c)
+        J[:2, :2], J[:2, 2], J[:2, 3:] = np.eye(2), rot @ np.array([-c[1], c[0]]), rot
+        J[2, 2] = 1.0
+        J[3:, 3:] = np.eye(2)
+        kf.x = np.concatenate([z[:2] + rot @ c, [z[2]], c])
+        kf.P = J @ block_diag(self.R_pose, P_cc) @ J.T
 
     @property
     def x(self) -> FloatArray:
@@ -174,13 +250,26 @@ class DecentralizedEstimator(CasterEstimator):
         """``(5N, 5N)`` block-diagonal: the modules never exchange information."""
         return block_diag(*[kf.P for kf in self.modules])
 
+    def _held_at_prior(self) -> np.ndarray:
+        """``(N,)`` the casters reported at their prior (:attr:`DrivenWheels.report_after`)."""
+        driven = self.noise.driven
+        std = np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        if driven is None:
+            return np.zeros(self.n_casters, bool)
+        return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
+
     @property
     def positions(self) -> FloatArray:
-        return np.array([kf.x[3:5] for kf in self.modules])
+        out = np.array([kf.x[3:5] for kf in self.modules])
+        held = self._held_at_prior()
+        out[held] = self.nominal[held]
+        return out
 
     @property
     def position_std(self) -> FloatArray:
-        return np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        std = np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
+        std[self._held_at_prior()] = self.noise.position_prior_std
+        return std
 
     @property
     def position_covariance(self) -> FloatArray:

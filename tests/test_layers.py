@@ -98,6 +98,7 @@ LAZY = {
     "caster_env/env.py": {"caster_env"},  # caster_env.rendering (pygame) only when rendering
     "caster_env/vector.py": {"caster_env"},  # the same
     "estimation/calibrate.py": {"matplotlib"},  # only when a plot is asked for
+    "train/bench/online.py": {"matplotlib"},  # only when a plot is asked for
 }
 
 

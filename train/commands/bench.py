@@ -1,4 +1,5 @@
-"""``active-caster bench {estimators,env,control,policies}``: the benchmarks behind the targets.
+"""``active-caster bench {estimators,faults,env,control,policies,online}``: the benchmarks
+behind the targets.
 
 Each target's options are registered here and its run is one call into :mod:`train.bench`; an
 option not given takes the benchmark's own default (the library's, shown in ``--help``).
@@ -39,18 +40,42 @@ def _estimators(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace
     parser.add_argument("--json", type=Path, metavar="OUT.json",
                         help="also write the figures as JSON")
 
+    return _log_bench("estimators", "run_estimator_bench",
+                      ("seeds", "n_casters", "duration", "trajectory"))
+
+
+def _faults(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--seeds", type=integer(0), nargs="+", metavar="SEED",
+                        help="log seeds (default: 0 1 2 3 4 5)")
+    parser.add_argument("--casters", type=integer(1, defaults.MAX_CASTERS), dest="n_casters",
+                        metavar="N", help="caster count (default: 4)")
+    parser.add_argument("--duration", type=number(20.0, defaults.MAX_LOG_DURATION, "s"),
+                        metavar="S", help="log length [s], at least 20 (default: 30)")
+    parser.add_argument("--quick", action="store_true", help="one seed: a smoke run")
+    parser.add_argument("--json", type=Path, metavar="OUT.json",
+                        help="also write the figures as JSON")
+
+    return _log_bench("faults", "run_fault_bench", ("seeds", "n_casters", "duration"))
+
+
+def _log_bench(module: str, function: str,
+               options: tuple[str, ...]) -> Callable[[argparse.Namespace], int]:
+    """The run of a benchmark over simulated logs (``bench estimators``, ``bench faults``):
+    ``train.bench.MODULE.FUNCTION`` with the options given, its report printed, its JSON
+    written to ``--json``."""
+
     def run(args: argparse.Namespace) -> int:
         if args.json and not args.json.resolve().parent.is_dir():
             raise UsageError(f"--json {args.json}: folder {args.json.parent} does not exist")
         # the benchmarks' libraries (numpy, gymnasium, torch) load only when they run
-        from train.bench import common, estimators
+        from train.bench import common
         from train.outputs import write_json
 
-        summary = estimators.run_estimator_bench(
-            quick=args.quick, **given(args, "seeds", "n_casters", "duration", "trajectory"))
+        bench = importlib.import_module(f"train.bench.{module}")
+        summary = getattr(bench, function)(quick=args.quick, **given(args, *options))
         if args.json:
             write_json(args.json, summary)
-        print(estimators.format_report(summary))
+        print(bench.format_report(summary))
         return common.status(summary)
 
     return run
@@ -78,7 +103,7 @@ def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
     def run(args: argparse.Namespace) -> int:
-        from train.bench import common, env  # see _estimators
+        from train.bench import common, env  # see _log_bench
 
         summary = env.run_env_bench(
             quick=args.quick, **given(args, "steps", "casters", "estimator", "seed", "profile",
@@ -107,7 +132,7 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
         _episode_options(parser, seed_note)
 
         def run(args: argparse.Namespace) -> int:
-            bench = importlib.import_module(f"train.bench.{module}")  # see _estimators
+            bench = importlib.import_module(f"train.bench.{module}")  # see _log_bench
             summary = getattr(bench, f"run_{module}_bench")(
                 workers=args.workers, progress=progress_wanted(args.json),
                 **given(args, "episodes", "seed"))
@@ -120,13 +145,45 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
     return register
 
 
+def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
+    parser.add_argument("--agents", metavar="A,B,...",
+                        help="agents, comma-separated (default: resolved-rate/estimated, ppo, "
+                        "ppo/residual-twist, ppo/twist, ppo/wheels, random)")
+    parser.add_argument("--estimator", help="the env's online estimator (default: the default "
+                        "one)")
+    parser.add_argument("--plot", type=Path, metavar="OUT.png",
+                        help="also draw the error against time")
+    _episode_options(parser, "7: no test or tuning used it")
+
+    def run(args: argparse.Namespace) -> int:
+        if args.plot and not args.plot.resolve().parent.is_dir():
+            raise UsageError(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
+        from train.bench import common, online  # see _log_bench
+
+        options = given(args, "episodes", "seed", "estimator")
+        if args.agents is not None:
+            options["agents"] = [a.strip() for a in args.agents.split(",") if a.strip()]
+            if not options["agents"]:
+                raise UsageError("--agents: no agent named")
+        summary = online.run_online_bench(workers=args.workers,
+                                          progress=progress_wanted(args.json), **options)
+        if args.plot:
+            online.plot(summary, str(args.plot))
+        return common.print_bench(summary, args.json, online.format_report)
+
+    return run
+
+
 TARGETS: dict[str, tuple[Callable[[argparse.ArgumentParser], Callable], str]] = {
     "estimators": (_estimators, "accuracy vs CRLB, NEES and cost of every estimator"),
+    "faults": (_faults, "every estimator under encoder faults, against clean"),
     "env": (_env, "ActiveCaster-v0 steps/s, native vector and single, PPO and process "
             "scaling, next to LunarLander-v3"),
     "control": (_agents("control", "0"), "resolved-rate with true, estimated, nominal kinematics"),
     "policies": (_agents("policies", "1: not the training evaluations' 0"),
                  "the shipped RL policies against resolved-rate/true"),
+    "online": (_online, "the online estimate under every agent: error, NEES, worse than "
+               "nominal"),
 }
 
 
