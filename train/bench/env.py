@@ -45,7 +45,7 @@ from caster_env import env as env_module
 from caster_env import physics, sensors
 from caster_env import vector as vector_module
 from estimation.factory import DEFAULT_ESTIMATOR
-from train.bench.common import check
+from train.bench.common import check, check_lines
 
 DEFAULT_CASTERS = (1, 4, 8)
 DEFAULT_ENVS = (1, 16, 64, 256)
@@ -455,8 +455,6 @@ def _row(result: Throughput) -> dict:
 
 def format_report(summary: dict) -> str:
     """The throughput tables, the ratios, the checks, the breakdowns and the command."""
-    from train.bench.common import check_lines
-
     ref = summary["reference"]
     ref_rate = ref["steps_per_second"] if ref else math.nan
     lines = [f"{'native vector env (N=' + str(VECTOR_CASTERS) + ')':<28} {'env-steps/s':>12} "
