@@ -34,7 +34,7 @@ import os
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from typing import Any
 
@@ -45,6 +45,7 @@ from tqdm import tqdm
 import caster_env  # noqa: F401  (registers ActiveCaster-v0)
 from agents.base import Agent
 from agents.registry import make_agent
+from estimation.crlb import episode_bound
 from estimation.kinematics import FloatArray, wrap_angle_float
 
 METRICS: dict[str, str] = {
@@ -89,6 +90,10 @@ class EpisodeResult:
             the end (NaN for a fixed estimate).
         nominal_error: largest ``|nominal - true|`` caster position [m], what the estimate
             started from.
+        bound: ``(2,)`` the Cramer-Rao bound on the largest caster error at the end [m]
+            (``sqrt`` of the largest caster's covariance trace): under the estimator's own noise
+            model (driven wheels within the slip allowance), then as if the wheels had rolled
+            (:func:`estimation.crlb.episode_bound`); NaN unless ``bound`` was asked for.
     """
 
     agent: str
@@ -110,6 +115,7 @@ class EpisodeResult:
     estimate: FloatArray
     final_estimator_z: FloatArray
     nominal_error: float
+    bound: FloatArray = field(default_factory=lambda: np.full(2, math.nan))
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -118,7 +124,7 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episode: int = 0,
-                options: Mapping[str, Any] | None = None) -> EpisodeResult:
+                options: Mapping[str, Any] | None = None, bound: bool = False) -> EpisodeResult:
     """Run one episode of ``agent`` in ``env`` (made by ``gym.make``, with its time limit).
 
     Args:
@@ -128,12 +134,15 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         name: the agent's name, recorded in the result.
         episode: index recorded in the result.
         options: per-episode overrides passed to ``env.reset`` (``goal``, ``initial_phi``, ...).
+        bound: also the Cramer-Rao bound of the episode's motion and sensing
+            (:attr:`EpisodeResult.bound`).
     """
     agent.reset()
     obs, info = env.reset(seed=seed, options=None if options is None else dict(options))
     world = env.unwrapped.world
     dt = env.unwrapped.config.control_dt  # [s]
     poses, estimate = [info["pose"]], [_estimate_course(info)]
+    encoders, times, sampled = [info["encoders"]], [info["time"]], [True]  # the initial pose
     state, start = None, np.ones(1, dtype=bool)
     slip = force = energy = 0.0
     steps, done = 0, False
@@ -145,10 +154,21 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         steps += 1
         poses.append(info["pose"])
         estimate.append(_estimate_course(info))
+        if bound:
+            encoders.append(info["encoders"])
+            times.append(info["time"])
+            sampled.append(info["pose_sample"])
         slip += float(info["slip"].mean())
         force += info["internal_force"]
         energy += world.motor_power * dt  # [J], power of the step's last substep
     pose, goal = info["pose"], info["goal"]
+    trajectory = np.array(poses)
+    bounds = np.full(2, math.nan)
+    if bound:
+        config = env.unwrapped.config
+        bounds = episode_bound(config.geometry, info["true_positions"], trajectory,
+                               np.array(encoders), np.array(times), np.flatnonzero(sampled),
+                               config.noise_model)
     success = bool(info["is_success"])
     estimator_error = np.linalg.norm(info["estimated_positions"] - info["true_positions"], axis=1)
     return EpisodeResult(
@@ -159,11 +179,12 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         mean_slip=slip / steps, mean_internal_force=force / steps, energy=energy,
         final_estimator_error=float(estimator_error.max()),
         final_estimator_nees=_nees_per_dof(info),
-        trajectory=np.array(poses),
+        trajectory=trajectory,
         goal=goal, vertices=np.array(world.spec.vertices, dtype=float),
         estimate=np.array(estimate), final_estimator_z=_z_scores(info),
         nominal_error=float(np.linalg.norm(info["nominal_positions"] - info["true_positions"],
                                            axis=1).max()),
+        bound=bounds,
     )
 
 
@@ -220,6 +241,7 @@ def evaluate(
     env_config: Mapping[str, Any] | None = None,
     workers: int = 1,
     progress: bool = False,
+    bound: bool = False,
 ) -> dict[str, list[EpisodeResult]]:
     """Run every named agent on the same ``episodes`` episodes.
 
@@ -230,6 +252,7 @@ def evaluate(
         env_config: env settings shared by all agents (each agent adds its estimator).
         workers: processes to run episodes in (1: this process).
         progress: show a progress bar on stderr.
+        bound: also each episode's Cramer-Rao bound (:attr:`EpisodeResult.bound`).
 
     Returns:
         name -> its results, in episode order.
@@ -247,14 +270,14 @@ def evaluate(
     for name in names:  # fail on a bad name or setting before running anything
         make_agent(name, settings)
     seeds = episode_seeds(seed, episodes)
-    tasks = [(name, settings, k, s) for name in names for k, s in enumerate(seeds)]
+    tasks = [(name, settings, k, s, bound) for name in names for k, s in enumerate(seeds)]
     results: dict[str, list[EpisodeResult]] = {name: [] for name in names}
     for result in _progress(_run_tasks(tasks, workers), len(tasks), progress):
         results[result.agent].append(result)
     return results
 
 
-def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int]],
+def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int, bool]],
                workers: int) -> Iterator[EpisodeResult]:
     """Results of the tasks, in task order, from this process or a pool of ``workers``."""
     if workers == 1 or len(tasks) == 1:
@@ -277,18 +300,18 @@ def _one_thread_per_worker() -> None:
         os.environ[name] = "1"
 
 
-def _run_task(task: tuple[str, dict[str, Any], int, int],
+def _run_task(task: tuple[str, dict[str, Any], int, int, bool],
               cache: dict[str, tuple[Agent, gym.Env]] | None = None) -> EpisodeResult:
     """One episode of one agent; ``cache`` keeps each agent and its env for the next episodes
     (a pool's worker, which lives for one :func:`evaluate` call, keeps them in a global)."""
-    name, settings, episode, seed = task
+    name, settings, episode, seed, bound = task
     cache = _WORKER_CACHE if cache is None else cache
     key = f"{name}|{sorted(settings.items())!r}"
     if key not in cache:
         agent, config = make_agent(name, settings)
         cache[key] = (agent, gym.make("ActiveCaster-v0", config=config))
     agent, env = cache[key]
-    return run_episode(agent, env, seed, name=name, episode=episode)
+    return run_episode(agent, env, seed, name=name, episode=episode, bound=bound)
 
 
 def _progress(results: Iterator[EpisodeResult], total: int,

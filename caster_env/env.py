@@ -117,7 +117,8 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
     ``true_positions``, ``nominal_positions``, ``estimated_positions``, ``position_std`` (N x 2
     [m]), ``pose`` (true), ``estimated_pose``, ``estimated_twist``, ``goal``,
     ``is_success``, ``slip`` (N x 2 [m/s]), ``internal_force`` [N], ``reward_terms``,
-    ``wheel_commands`` (N x 2 [rad/s]), ``pose_sample`` (whether one arrived this step),
+    ``wheel_commands`` (N x 2 [rad/s]), ``encoders`` (the 3N readings the estimator got, in
+    log column order [rad]), ``pose_sample`` (whether one arrived this step),
     ``time`` [s]. Everything else the world knows (true twist, wheel forces, motor power) is on
     :attr:`world`, read only when asked for, so the step stays lean. The arrays a step computes
     anew are handed out as they are, read-only (the env never changes them afterwards), and the
@@ -331,6 +332,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             "internal_force": world.internal_force,
             "reward_terms": terms,
             "wheel_commands": self._commands,
+            "encoders": self._reading,
             "pose_sample": self._pose_arrived,
             "time": world.time,
         }
@@ -406,7 +408,7 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
             self.render_mode = mode
 
 
-_ENV_ARRAYS = ("pose", "slip", "wheel_commands")  # new every step
+_ENV_ARRAYS = ("pose", "slip", "wheel_commands", "encoders")  # new every step
 _ESTIMATES = ("estimated_positions", "position_std", "estimated_pose", "estimated_twist")
 _EPISODE_ARRAYS = ("true_positions", "nominal_positions", "goal")  # fixed for an episode
 

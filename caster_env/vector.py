@@ -345,6 +345,7 @@ class ActiveCasterVectorEnv(VectorEnv):
             "internal_force": worlds.internal_force,
             "reward_terms": {name: np.asarray(value, float) for name, value in terms.items()},
             "wheel_commands": self._commands.copy(),
+            "encoders": self._reading.copy(),
             "pose_sample": self._arrived.copy(),
             "time": worlds.time.copy(),
         }

@@ -15,6 +15,8 @@ then falls back to the prior.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -160,6 +162,42 @@ def information_bound(
     if eig[0] <= 1e-12 * max(eig[-1], 0.0) or eig[0] <= 0:
         return with_prior, np.full(info.shape[0], np.inf)
     return with_prior, np.sqrt(np.maximum(np.diag(_inverse(info)), 0.0))
+
+
+def episode_bound(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    true_poses: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel,
+) -> FloatArray:
+    """The bound on the largest caster error of an episode driven by motors, two ways.
+
+    A driven wheel's encoder reads its command; how much it says of the ground depends on how
+    well the wheel rolls, which the data cannot settle. The first bound takes ``noise`` as it
+    is (an online estimator's model: each wheel rate within the slip allowance
+    ``wheel_rate_std``); the second lets the wheels roll as pushed ones do
+    (``NoiseModel().wheel_rate_std``), the most the encoders could say.
+
+    Args:
+        geometry, true_positions, encoders, t, pose_rows: as for :func:`position_information`.
+        true_poses: ``(T, 3)`` the true pose at every row (the heading is unwrapped here).
+        noise: the estimator's noise model, its prior included.
+
+    Returns:
+        ``(2,)`` ``sqrt`` of the largest caster's covariance trace [m]: ``(model, rolling)``.
+    """
+    poses = np.array(true_poses, float)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    rolling = replace(noise, wheel_rate_std=NoiseModel.wheel_rate_std, driven=None)
+    bounds = []
+    for model in (noise, rolling):
+        info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, model)
+        per_caster = np.diag(_inverse(info)).reshape(-1, 2).sum(axis=1)
+        bounds.append(float(np.sqrt(per_caster.max())))
+    return np.array(bounds)
 
 
 def _inverse(info: FloatArray) -> FloatArray:

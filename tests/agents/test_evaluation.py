@@ -105,6 +105,19 @@ def test_summary_of_episodes_without_success() -> None:
     assert summary["final_position_error"] > 0.9
 
 
+def test_an_episode_bound_is_sharper_the_more_the_episode_turns() -> None:
+    """The Cramer-Rao bound of an episode's own data: below the prior after a few steps, sharper
+    after a whole episode, sharper still were the driven wheels rolling; NaN unless asked."""
+    agent, config = make_agent("resolved-rate/estimated", {})
+    prior = math.sqrt(2.0) * config.prior_std  # [m] a caster's two coordinates
+    whole = run_episode(agent, gym.make(ENV_ID, config=config), 3, bound=True)
+    brief = run_episode(agent, gym.make(ENV_ID, config=config, max_episode_steps=5), 3,
+                        bound=True)
+    assert whole.bound[1] < whole.bound[0] < brief.bound[0] <= prior
+    assert np.isnan(run_episode(agent, gym.make(ENV_ID, config=config, max_episode_steps=5),
+                                3).bound).all()
+
+
 def test_bad_arguments_raise_before_any_episode() -> None:
     with pytest.raises(ValueError, match="unknown agent 'nope'"):
         evaluate(["resolved-rate/true", "nope"], episodes=2)

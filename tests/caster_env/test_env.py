@@ -113,7 +113,8 @@ def test_info_arrays_are_read_only_unless_copies_are_asked_for():
     env = make()
     env.reset(seed=0)
     info = env.step(np.zeros(8, np.float32))[4]
-    for key in ("pose", "slip", "wheel_commands", "estimated_positions", "estimated_pose"):
+    for key in ("pose", "slip", "wheel_commands", "encoders", "estimated_positions",
+                "estimated_pose"):
         with pytest.raises(ValueError, match="read-only"):
             info[key][0] = 1.0
     info["true_positions"][0] = 9.0  # the episode's constants come as copies

@@ -25,7 +25,7 @@ ENV_ID = caster_env.ENV_ID
 TOLERANCE = 1e-6
 ESTIMATORS = [*estimator_names(online=True), *FIXED_ESTIMATORS]
 TRUTH = ("true_positions", "nominal_positions", "pose", "goal", "slip", "internal_force", "time",
-         "wheel_commands")
+         "wheel_commands", "encoders")
 ESTIMATES = ("estimated_positions", "position_std", "estimated_pose", "estimated_twist")
 
 

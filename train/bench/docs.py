@@ -178,8 +178,9 @@ def _policies(doc: dict) -> list[str]:
 
 def _online(doc: dict) -> list[str]:
     rows = ["| agent | median / p95 / max error [mm] | nominal median [mm] | worse than nominal "
-            "| NEES per dof [95 % band] | beyond 3 std | success |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+            "| NEES per dof [95 % band] | beyond 3 std | success | bound: model / rolling [mm] "
+            "| error / rolling bound |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, a in doc["agents"].items():
         band = a["nees_band"]
         nees = "-" if a["nees_per_dof"] is None else (
@@ -188,10 +189,15 @@ def _online(doc: dict) -> list[str]:
         rows.append(f"| `{name}` | {1e3 * a['median_error']:.1f} / {1e3 * a['p95_error']:.1f} / "
                     f"{1e3 * a['max_error']:.1f} | {1e3 * a['nominal_median_error']:.1f} | "
                     f"{a['worse_than_nominal']:.0%} | {nees} | {beyond} | "
-                    f"{a['success_rate']:.0%} |")
+                    f"{a['success_rate']:.0%} | {1e3 * a['bound_median']:.1f} / "
+                    f"{1e3 * a['rolling_bound_median']:.1f} | {a['rolling_bound_ratio']:.2f} |")
     return [f"{doc['episodes']} episodes per agent of the default `ActiveCaster-v0` from seed "
             f"{doc['seed']}, estimator {doc['estimator']}; the largest caster error at the "
-            "episode's end.", "", *rows]
+            "episode's end. The bound is the median over the episodes of the Cramer-Rao bound of "
+            "each episode's own motion and sensing on that error, under the estimator's noise "
+            "model (driven wheels within the slip allowance) and as if the wheels had rolled "
+            "(`estimation.crlb.episode_bound`); the last column is the median of the error over "
+            "the rolling bound.", "", *rows]
 
 
 def _faults(doc: dict) -> list[str]:

@@ -11,14 +11,20 @@ truth the estimator never sees (:class:`agents.evaluation.EpisodeResult`):
   coordinate of every episode, with its chi-square 95 % band for that many coordinates
   (:func:`estimation.consistency.average_interval`);
 * the share of coordinates more than 3 std off (0.27 % for an honest Gaussian estimate);
-* the error against time, median and 10-90 % band over the episodes, as a figure (``--plot``).
+* the error against time, median and 10-90 % band over the episodes, as a figure (``--plot``);
+* the Cramer-Rao bound of each episode's own motion and sensing on the largest caster error
+  (:func:`estimation.crlb.episode_bound`), under the estimator's noise model and as if the
+  driven wheels had rolled, and the median ratio of the error to the latter: how far from the
+  most the data could give an estimator ends.
 
 Targets (PASS / FAIL): for every agent at most 2 % of episodes worse than nominal, NEES per dof
 within [0.5, 2.0], at most 2 % of coordinates beyond 3 std; for every agent that reaches the
 goal in at least half of its episodes a median end error at most half the nominal layout's;
 under ``resolved-rate/estimated`` a median of at most 8 mm and a 95th percentile of at most
 25 mm, success at least 99 % and time to goal within 5 % of ``resolved-rate/true`` (paired);
-under ``ppo`` a median of at most 20 mm. The default episode seed is one no test or tuning used.
+under ``ppo`` a median of at most 20 mm. Where the bound shows 8 mm beyond the episodes'
+information, the controller's median error / bound (wheels rolling) must be at most 1.2 instead.
+The default episode seed is one no test or tuning used.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ HALF_NOMINAL = 0.5
 CONTROLLER_MEDIAN, CONTROLLER_P95 = 0.008, 0.025  # [m]
 CONTROLLER_SUCCESS, CONTROLLER_TIME = 0.99, 0.05
 PPO_MEDIAN = 0.020  # [m]
+BOUND_RATIO = 1.2
 
 
 def agent_summary(results: Sequence[EpisodeResult]) -> dict:
@@ -58,6 +65,7 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
     fixed = bool(np.isnan(z).any())
     low, high = (math.nan, math.nan) if fixed else average_interval(dof, len(results))
     times = [r.time_to_goal for r in results if r.success]
+    bounds = np.array([r.bound for r in results])  # (episodes, 2): model, wheels rolling
     return {
         "episodes": len(results),
         "median_error": float(np.median(error)),
@@ -71,6 +79,11 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
         "success_rate": float(np.mean([r.success for r in results])),
         "mean_time_to_goal": float(np.mean(times)) if times else math.nan,
         "course": course(results),
+        "bound_median": float(np.median(bounds[:, 0])),
+        "rolling_bound_median": float(np.median(bounds[:, 1])),
+        "rolling_bound_ratio": float(np.median(error / bounds[:, 1])),
+        "episode_errors": error.tolist(),
+        "episode_bounds": bounds.tolist(),
     }
 
 
@@ -108,7 +121,7 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
     settings = {} if estimator is None else {"estimator": estimator}
     runs = [*names, REFERENCE] if CONTROLLER in names else names
     results = evaluate(runs, episodes=episodes, seed=seed, env_config=settings, workers=workers,
-                       progress=progress)
+                       progress=progress, bound=True)
     summaries = {name: agent_summary(results[name]) for name in names}
     checks = _checks(summaries)
     if CONTROLLER in names:
@@ -150,6 +163,10 @@ def _checks(summaries: dict[str, dict]) -> list[dict]:
         checks.append(check(f"{CONTROLLER}: 95th percentile [mm]", 1e3 * s["p95_error"],
                             f"<= {1e3 * CONTROLLER_P95:g}", s["p95_error"] <= CONTROLLER_P95,
                             "{:.1f}"))
+        ratio = s["rolling_bound_ratio"]
+        checks.append(check(f"{CONTROLLER}: median end error / Cramer-Rao bound (wheels "
+                            "rolling)", ratio, f"<= {BOUND_RATIO:g}", ratio <= BOUND_RATIO,
+                            "{:.2f}"))
         checks.append(check(f"{CONTROLLER}: success rate", s["success_rate"],
                             f">= {CONTROLLER_SUCCESS:.0%}",
                             s["success_rate"] >= CONTROLLER_SUCCESS, "{:.1%}"))
@@ -167,7 +184,8 @@ def format_report(summary: dict) -> str:
              f"{summary['episodes']} episodes from seed {summary['seed']}; largest caster error "
              "at the episode's end", "",
              f"{'agent':26s} {'median':>7s} {'p95':>7s} {'max':>7s} {'nominal':>8s} "
-             f"{'worse':>6s} {'NEES/dof':>9s} {'95 % band':>13s} {'>3 std':>7s} {'success':>8s}"]
+             f"{'worse':>6s} {'NEES/dof':>9s} {'95 % band':>13s} {'>3 std':>7s} {'success':>8s} "
+             f"{'CRLB':>6s} {'rolled':>6s} {'e/rolled':>8s}"]
     for name, s in summary["agents"].items():
         low, high = s["nees_band"]
         band = "-" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
@@ -176,8 +194,11 @@ def format_report(summary: dict) -> str:
         lines.append(f"{name:26s} {1e3 * s['median_error']:6.1f}  {1e3 * s['p95_error']:6.1f}  "
                      f"{1e3 * s['max_error']:6.1f}  {1e3 * s['nominal_median_error']:7.1f}  "
                      f"{s['worse_than_nominal']:5.0%}  {nees:>9s} {band:>13s} {beyond:>7s} "
-                     f"{s['success_rate']:7.0%}")
-    lines += ["(errors in mm; nominal: the nominal layout's median)", "",
+                     f"{s['success_rate']:7.0%}  {1e3 * s['bound_median']:5.1f}  "
+                     f"{1e3 * s['rolling_bound_median']:5.1f}  {s['rolling_bound_ratio']:7.2f}")
+    lines += ["(errors in mm; nominal: the nominal layout's median; CRLB: the median Cramer-Rao "
+              "bound of the episodes under the estimator's model, rolled: as if the driven "
+              "wheels had rolled, e/rolled: the median of error / rolled)", "",
               *check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
 
