@@ -37,8 +37,8 @@ env_config:
   pose_outlier: 0.0
   pose_outlier_scale: 0.3
   estimator: coupled
-  position_prior_std: 0.1
-  slip_allowance: 1.0
+  position_prior_std: null
+  slip_allowance: 2.0
   action_mode: twist
   max_speed: 0.5
   max_yaw_rate: 1.0
@@ -63,6 +63,7 @@ hyperparameters:
   eval_freq: 100000
   n_eval_episodes: 20
   checkpoint_freq: 100000
+  residual: 0.0
   n_steps: 512
   batch_size: 256
   n_epochs: 10
