@@ -80,6 +80,24 @@ class ResidualAgent(Agent):
         self.policy.reset()
 
 
+def _base_controller(env: gym.Env | gym.vector.VectorEnv, base: Agent | None) -> Agent:
+    """``base``, or the resolved-rate controller of the env's config."""
+    return base if base is not None else ResolvedRateAgent.from_config(env.unwrapped.config)
+
+
+def _checked_correction(action: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
+    """``action`` as floats of ``shape``, all finite (the clip in :func:`residual_action` would
+    hide an inf); one clear error naming the entry otherwise."""
+    correction = np.asarray(action, dtype=np.float64)
+    if correction.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {correction.shape}")
+    if not np.isfinite(correction).all():
+        where = tuple(int(v) for v in np.argwhere(~np.isfinite(correction))[0])
+        place = f"index {where[0]}" if len(where) == 1 else f"env {where[0]}, index {where[1]}"
+        raise ValueError(f"{what} has a non-finite value {correction[where]} at {place}")
+    return correction
+
+
 class ResidualWrapper(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
     """An ``ActiveCaster-v0`` env whose action is the correction of a residual policy.
 
@@ -96,8 +114,7 @@ class ResidualWrapper(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     def __init__(self, env: gym.Env, scale: float, base: Agent | None = None) -> None:
         super().__init__(env)
         self.scale = check_residual_scale(scale, "scale")
-        self.base = base if base is not None else ResolvedRateAgent.from_config(
-            env.unwrapped.config)
+        self.base = _base_controller(env, base)
         self._observation: np.ndarray | None = None
 
     def reset(
@@ -114,13 +131,7 @@ class ResidualWrapper(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         """Step the env with the controller's action corrected by ``action``."""
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
-        correction = np.asarray(action, dtype=np.float64)
-        if correction.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, "
-                             f"got {correction.shape}")
-        if not np.isfinite(correction).all():  # the clip in residual_action would hide an inf
-            bad = int(np.flatnonzero(~np.isfinite(correction))[0])
-            raise ValueError(f"action has a non-finite value {correction[bad]} at index {bad}")
+        correction = _checked_correction(action, self.action_space.shape, "action")
         base, _ = self.base.predict(self._observation)
         self._observation, reward, terminated, truncated, info = self.env.step(
             residual_action(base, correction, self.scale))
@@ -141,8 +152,7 @@ class ResidualVectorWrapper(gym.vector.VectorWrapper):
     def __init__(self, env: gym.vector.VectorEnv, scale: float, base: Agent | None = None) -> None:
         super().__init__(env)
         self.scale = check_residual_scale(scale, "scale")
-        self.base = base if base is not None else ResolvedRateAgent.from_config(
-            env.unwrapped.config)
+        self.base = _base_controller(env, base)
         self._observation: np.ndarray | None = None
 
     def reset(
@@ -159,14 +169,7 @@ class ResidualVectorWrapper(gym.vector.VectorWrapper):
         """Step the envs with the controller's actions corrected by ``actions``."""
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
-        correction = np.asarray(actions, dtype=np.float64)
-        if correction.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape}, "
-                             f"got {correction.shape}")
-        if not np.isfinite(correction).all():  # the clip in residual_action would hide an inf
-            env, index = (int(v[0]) for v in np.nonzero(~np.isfinite(correction)))
-            raise ValueError(f"actions has a non-finite value {correction[env, index]} at env "
-                             f"{env}, index {index}")
+        correction = _checked_correction(actions, self.action_space.shape, "actions")
         base, _ = self.base.predict(self._observation)
         self._observation, rewards, terminated, truncated, info = self.env.step(
             residual_action(base, correction, self.scale))

@@ -19,9 +19,15 @@ def check(name: str, value: float, target: str, passed: bool, fmt: str) -> dict:
             "target": target, "passed": bool(passed)}
 
 
-def check_lines(checks: Sequence[dict]) -> list[str]:
-    """``PASS  name: value (target ...)`` per check."""
-    return [f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: {c['value_text']} "
+def check_lines(checks: Sequence[dict], fmt: str = "{:.4g}") -> list[str]:
+    """``PASS  name: value (target ...)`` per check: its ``value_text``, or its ``value`` in
+    ``fmt`` (``-`` for None)."""
+    def text(c: dict) -> str:
+        if "value_text" in c:
+            return c["value_text"]
+        return "-" if c["value"] is None else fmt.format(c["value"])
+
+    return [f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: {text(c)} "
             f"(target {c['target']})" for c in checks]
 
 

@@ -51,6 +51,7 @@ from estimation.crlb import crlb_for_run
 from estimation.factory import estimator_names, make_estimator
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import SimulatedRun, displaced_positions, simulate_log
+from train.bench.common import check_lines
 from train.experiments import CHECK_TIMES, DELTA_TRUE, paper_case_run, paper_filter
 
 PLACEMENT_ERROR = 0.07  # [m]
@@ -380,11 +381,7 @@ def format_report(summary: dict) -> str:
         *_odometry_lines(summary),
         "",
     ]
-    for check in summary["checks"]:
-        value = "-" if check["value"] is None else f"{check['value']:.4g}"
-        lines.append(f"{'PASS' if check['passed'] else 'FAIL'}  {check['name']}: {value} "
-                     f"(target {check['target']})")
-    lines += ["", f"reproduce: {summary['command']}"]
+    lines += [*check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
 
 

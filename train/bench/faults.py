@@ -39,6 +39,7 @@ from estimation.factory import estimator_names, make_estimator
 from estimation.faults import FAULTS, inject_fault
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import displaced_positions, simulate_log
+from train.bench.common import check_lines
 
 DEFAULT_SEEDS = (0, 1, 2, 3, 4, 5)
 DEFAULT_CASTERS = 4
@@ -215,11 +216,7 @@ def format_report(summary: dict) -> str:
         lines.append(f"{kind}, {name} refused: {message}")
     if refusals:
         lines.append("")
-    for check in summary["checks"]:
-        value = "-" if check["value"] is None else f"{check['value']:.3g}"
-        lines.append(f"{'PASS' if check['passed'] else 'FAIL'}  {check['name']}: {value} "
-                     f"(target {check['target']})")
-    lines += ["", f"reproduce: {summary['command']}"]
+    lines += [*check_lines(summary["checks"], "{:.3g}"), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
 
 
