@@ -37,8 +37,8 @@ env_config:
   pose_outlier: 0.0
   pose_outlier_scale: 0.3
   estimator: coupled
-  position_prior_std: 0.1
-  slip_allowance: 1.0
+  position_prior_std: null
+  slip_allowance: 2.0
   action_mode: wheels
   max_speed: 0.5
   max_yaw_rate: 1.0
