@@ -119,13 +119,15 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
     if unknown:
         raise ValueError(f"unknown agent {unknown[0]!r}; known: {', '.join(agent_names())}")
     settings = {} if estimator is None else {"estimator": estimator}
-    runs = [*names, REFERENCE] if CONTROLLER in names else names
-    results = evaluate(runs, episodes=episodes, seed=seed, env_config=settings, workers=workers,
+    results = evaluate(names, episodes=episodes, seed=seed, env_config=settings, workers=workers,
                        progress=progress, bound=True)
     summaries = {name: agent_summary(results[name]) for name in names}
     checks = _checks(summaries)
     if CONTROLLER in names:
-        timing = paired_times(results[REFERENCE], results[CONTROLLER])
+        # the reference reads the true positions, whatever the estimator under test
+        reference = evaluate([REFERENCE], episodes=episodes, seed=seed, workers=workers,
+                             progress=progress)[REFERENCE]
+        timing = paired_times(reference, results[CONTROLLER])
         summaries[CONTROLLER]["time_ratio"] = timing["time_ratio"]
         ratio = timing["time_ratio"]
         checks.append(check(f"{CONTROLLER} / {REFERENCE} time to goal", ratio,

@@ -1,0 +1,73 @@
+"""``active-caster bench online``: what it reports of the online estimate and how it judges it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from caster_env.config import EnvConfig
+from train import cli
+from train.bench.online import CONTROLLER, format_report, run_online_bench
+
+AGENTS = [CONTROLLER, "random"]
+
+
+@pytest.fixture(scope="module")
+def summary():
+    return run_online_bench(agents=AGENTS, episodes=3, seed=11)
+
+
+def test_every_agent_is_summed_up_from_its_episodes(summary):
+    assert list(summary["agents"]) == AGENTS
+    prior = math.sqrt(2.0) * EnvConfig().prior_std  # [m] a caster's two coordinates
+    for s in summary["agents"].values():
+        errors, bounds = np.array(s["episode_errors"]), np.array(s["episode_bounds"])
+        assert errors.shape == (3,) and bounds.shape == (3, 2)
+        assert s["median_error"] == pytest.approx(np.median(errors))
+        assert s["max_error"] == pytest.approx(errors.max())
+        assert 0.0 <= s["worse_than_nominal"] <= 1.0 and 0.0 <= s["beyond_3_std"] <= 1.0
+        low, high = s["nees_band"]
+        assert 0.0 < low < 1.0 < high
+        # rolling wheels would tell more than driven ones; neither tells more than nothing
+        assert np.all(bounds[:, 1] < bounds[:, 0]) and np.all(bounds <= prior * (1 + 1e-9))
+        assert s["rolling_bound_ratio"] == pytest.approx(np.median(errors / bounds[:, 1]))
+        course = s["course"]
+        assert len(course["t"]) == len(course["median"]) and course["t"][0] == 0.0
+
+
+def test_the_targets_are_judged_and_printed_with_the_command(summary):
+    names = [c["name"] for c in summary["checks"]]
+    for agent in AGENTS:
+        assert f"{agent}: NEES per dof" in names
+        assert f"{agent}: episodes worse than nominal" in names
+    assert f"{CONTROLLER}: median end error [mm]" in names
+    assert any("Cramer-Rao bound" in name for name in names)
+    assert any("time to goal" in name for name in names)
+    text = format_report(summary)
+    for agent in AGENTS:
+        assert f"\n{agent} " in text
+    assert text.rstrip().endswith(summary["command"])
+    assert "--seed 11" in summary["command"] and "--episodes 3" in summary["command"]
+
+
+def test_another_estimator_is_judged_against_the_same_reference():
+    summary = run_online_bench(agents=[CONTROLLER], episodes=1, seed=11,
+                               estimator="decentralized")
+    assert summary["estimator"] == "decentralized"
+    assert "--estimator decentralized" in summary["command"]
+
+
+def test_the_command_line_prints_json_and_refuses_bad_input(capsys):
+    # exit 0 when every check passes, 1 when one fails: either way the figures are printed
+    status = cli.main(["bench", "online", "--agents", "random", "--episodes", "1", "--json"])
+    assert status in (0, 1)
+    doc = json.loads(capsys.readouterr().out)
+    assert list(doc["agents"]) == ["random"]
+    assert cli.main(["bench", "online", "--agents", "nope", "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown agent 'nope'" in err[0]
+    assert cli.main(["bench", "online", "--agents", ",", "--episodes", "1"]) == 2
+    assert "no agent named" in capsys.readouterr().err
