@@ -37,6 +37,13 @@ SOURCES: dict[str, tuple[str, str]] = {
     "online": ("The online estimate under every agent",
                "active-caster bench online --episodes 100 --seed 7 --workers 2 --json "
                "> docs/bench/online.json"),
+    "online-decentralized": ("The online estimate of `decentralized`",
+                             "active-caster bench online --episodes 100 --seed 7 --workers 2 "
+                             "--estimator decentralized --json "
+                             "> docs/bench/online-decentralized.json"),
+    "online-paper": ("The online estimate of the paper's filter",
+                     "active-caster bench online --episodes 100 --seed 7 --workers 2 "
+                     "--estimator paper --json > docs/bench/online-paper.json"),
     "faults": ("Encoder faults",
                "active-caster bench faults --json docs/bench/faults.json"),
 }
@@ -224,7 +231,8 @@ def _faults(doc: dict) -> list[str]:
 
 RENDER: dict[str, Callable[[dict], list[str]]] = {
     "estimators": _estimators, "env": _env, "control": _control, "policies": _policies,
-    "online": _online, "faults": _faults}
+    "online": _online, "online-decentralized": _online, "online-paper": _online,
+    "faults": _faults}
 
 
 def _checks(doc: dict) -> list[str]:
