@@ -77,6 +77,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -512,12 +513,7 @@ class CoupledEstimator(CasterEstimator):
         key = tuple(used.tolist())
         E = self._difference_maps.get(key)
         if E is None:
-            ref, others = used[-1], used[:-1]
-            rows = 3 * np.arange(others.size)
-            E = np.zeros((3 * others.size, 2 * self.n_casters))
-            E[rows, 1 + 2 * others], E[rows + 1, 2 * others] = -1.0, 1.0
-            E[rows, 1 + 2 * ref], E[rows + 1, 2 * ref] = 1.0, -1.0
-            self._difference_maps[key] = E
+            E = self._difference_maps[key] = difference_map(key, self.n_casters)
         return E
 
     # ---- 4. propagate the pose ------------------------------------------------------------
@@ -628,6 +624,17 @@ class CoupledEstimator(CasterEstimator):
         """Mean object-frame twist since the last fusion (of the last fused interval just after
         one) [m/s, m/s, rad/s]."""
         return self._dead_reckoned()[1].copy()
+
+
+def difference_map(used: Sequence[int], n_casters: int) -> FloatArray:
+    """``E`` with ``H = Uw E``: the position derivative of the differences ``u_i - u_ref`` of
+    the modules ``used`` (the last is the reference), ``(3 (m - 1), 2N)``, entries +-1."""
+    ref, others = used[-1], np.array(used[:-1], dtype=np.int64)
+    rows = 3 * np.arange(others.size)
+    E = np.zeros((3 * others.size, 2 * n_casters))
+    E[rows, 1 + 2 * others], E[rows + 1, 2 * others] = -1.0, 1.0
+    E[rows, 1 + 2 * ref], E[rows + 1, 2 * ref] = 1.0, -1.0
+    return E
 
 
 def _linearisation(

@@ -44,6 +44,7 @@ from estimation.coupled import (
     CoupledEstimator,
     _place,
     _reference_maps,
+    difference_map,
 )
 from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import (
@@ -595,12 +596,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """:meth:`CoupledEstimator._difference_map` of the modules ``used``."""
         E = self._difference_maps.get(used)
         if E is None:
-            ref, others = used[-1], np.array(used[:-1], dtype=np.int64)
-            rows = 3 * np.arange(others.size)
-            E = np.zeros((3 * others.size, 2 * self.n_casters))
-            E[rows, 1 + 2 * others], E[rows + 1, 2 * others] = -1.0, 1.0
-            E[rows, 1 + 2 * ref], E[rows + 1, 2 * ref] = 1.0, -1.0
-            self._difference_maps[used] = E
+            E = self._difference_maps[used] = difference_map(used, self.n_casters)
         return E
 
     # ---- 4. propagate the pose -----------------------------------------------------------
