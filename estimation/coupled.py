@@ -174,6 +174,7 @@ class CoupledEstimator(CasterEstimator):
                              f"{fusion_interval!r}")
         n = self.n_casters
         self.dim_x = 3 + 2 * n
+        self._positions = slice(3, 3 + 2 * n)  # the caster positions in x
         self.fusion_interval = float(fusion_interval)
         self._reach = self.fusion_interval * (1 - 1e-9)  # rounding in summed sample times
         self.slip_check = bool(slip_check)
@@ -591,19 +592,19 @@ class CoupledEstimator(CasterEstimator):
         driven = self.driven
         if driven is None:
             return np.zeros(self.n_casters, bool)
-        std = np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
+        std = np.sqrt(np.diag(self.P)[self._positions]).reshape(self.n_casters, 2)
         return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
 
     @property
     def positions(self) -> FloatArray:
-        p = self.x[3:].reshape(self.n_casters, 2).copy()
+        p = self.x[self._positions].reshape(self.n_casters, 2).copy()
         h = self._held_at_prior()
         p[h] = self.nominal[h]
         return p
 
     @property
     def position_std(self) -> FloatArray:
-        std = np.sqrt(np.diag(self.P)[3:]).reshape(self.n_casters, 2)
+        std = np.sqrt(np.diag(self.P)[self._positions]).reshape(self.n_casters, 2)
         h = self._held_at_prior()
         std[h] = self.noise.position_prior_std
         return std
@@ -611,7 +612,7 @@ class CoupledEstimator(CasterEstimator):
     @property
     def position_covariance(self) -> FloatArray:
         """``(2N, 2N)`` full covariance of ``positions.ravel()`` [m^2]."""
-        return self.P[3:, 3:].copy()
+        return self.P[self._positions, self._positions].copy()
 
     @property
     def pose(self) -> FloatArray:

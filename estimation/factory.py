@@ -137,4 +137,5 @@ register_estimator(DEFAULT_ESTIMATOR, "estimation.coupled:CoupledEstimator", onl
 register_estimator("paper", "estimation.paper:PaperEstimator", online=True)
 register_estimator("decentralized", "estimation.decentralized:DecentralizedEstimator",
                    online=True)
+register_estimator("steering", "estimation.steering:SteeringEstimator", online=True)
 register_estimator("batch", "estimation.batch:BatchEstimator", online=False)

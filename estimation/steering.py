@@ -1,0 +1,335 @@
+"""Online estimator for casters driven by motors: the positions from the steering encoders.
+
+A velocity-servoed wheel turns at its command whether it rolls or slides
+(:class:`~estimation.base.DrivenWheels`), so while motors drive the casters the wheel encoders
+mostly report what the agent asked for, computed from positions it believed: fused as rolling
+(:mod:`estimation.coupled`), they confirm that belief. Two things in an interval do not echo
+the command:
+
+* **the object's motion.** The object moves as the compromise of its modules: the rigid motion
+  closest, in least squares, to the pivot displacements the modules report, **at the true
+  positions**. The pose sensor sees that motion, so it sees the positions through the fit.
+* **the steering rows of eq. (2).** The link is passive: it swivels wherever the axle's lateral
+  no-slip takes it. Row 3 of the inverse Jacobian (:func:`~estimation.kinematics.
+  inverse_jacobian`) involves no wheel:
+
+      (1)  dphi_i = -Uw - nbar_i . (Uxy + Uw J p_i) / s + beta_i T / s + noise
+
+  over an interval of length ``T`` with object motion ``U`` (the twist held constant),
+  ``nbar_i`` the mean link normal ``(-sin phi, cos phi)`` over the interval (object frame),
+  ``s`` the caster offset and ``J`` the rotation by +90 deg. ``beta_i`` is the axle's side slip
+  along ``nbar_i`` [m/s]: a sliding wheel holds less sideways, so it persists while the module
+  slides. It is a state, a first-order Gauss-Markov process (:class:`SteeringModel`); the white
+  rest grows with how fast the module slides (its residual in the compromise fit) and carries
+  the steering encoder's quantisation.
+
+State ``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1}, beta_0, ..., beta_{N-1})``. Per
+interval (:meth:`SteeringEstimator._fuse`), four named steps:
+
+1. **measure**: the module increments ``D`` with their noise (eq. (1) of
+   :mod:`estimation.coupled`), each module's steering turn ``dphi_i`` and mean link normal.
+2. **the compromise** (:func:`compromise_motion`): ``U`` as the rigid least-squares fit of the
+   pivot displacements ``D_i[:2] = Uxy + Uw J p_i`` at the estimated positions, its Jacobian
+   ``dU/dp`` and its covariance; ``U`` joins the state for this interval, correlated with the
+   positions through ``dU/dp``.
+3. **steering rows**: the iterated EKF update of ``(x, U)`` with (1) over the modules whose
+   row passes a chi-square gate (1 dof at :attr:`DrivenWheels.check_probability`; the worst is
+   left out until the rest pass).
+4. **propagate the pose** with ``U`` (eq. (4) of the paper), ``U`` marginalised; the side slips
+   decay toward 0, the positions drift by ``position_drift_std``.
+
+The wheel rows enter only through the compromise: how well they roll cannot be told from them.
+A caster is reported at its nominal position with the prior std until its own std falls below
+:attr:`DrivenWheels.report_after` of the prior (the motion and the steering see some casters
+little; a mean moved by weak data must not be reported).
+
+Wheels that are pushed (``noise.driven`` is ``None``), fewer than three casters (the fit needs
+three to have a residual) and intervals with missing rows are fused by
+:class:`~estimation.coupled.CoupledEstimator`'s steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.stats import chi2
+
+from estimation.base import NoiseModel
+from estimation.coupled import CoupledEstimator
+from estimation.faults import INCONSISTENT, MISSING_ROWS
+from estimation.intervals import FUSION_INTERVAL, interval_from_samples
+from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose_step
+
+_TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
+_ITERATIONS = 3  # Gauss-Newton steps of the steering update: (1) is bilinear in U and p
+
+
+@dataclass(frozen=True)
+class SteeringModel:
+    """How the steering rows and the compromise err (eq. (1) of the module docstring).
+
+    Args:
+        side_slip_std: white side slip of a rolling axle [m/s].
+        side_slip_ratio: white side slip per unit of the module's slip speed, its residual in
+            the compromise fit [1] (a wheel sliding along its path grips less across it).
+        bias_std: stationary std of the persistent side slip ``beta`` [m/s].
+        bias_time: its correlation time [s].
+        motion_scale: variance of the compromise motion in units of its fit's own
+            (residual scatter plus the encoders' noise, the slips taken independent): the
+            modules' slips share causes (the agent's commands, the loads) and persist, which an
+            independent error would average away.
+    """
+
+    side_slip_std: float = 1e-3  # [m/s]
+    side_slip_ratio: float = 0.2
+    bias_std: float = 1e-2  # [m/s]
+    bias_time: float = 3.0  # [s]
+    motion_scale: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("side_slip_std", "side_slip_ratio", "bias_std"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        for name in ("bias_time", "motion_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+
+
+def compromise_motion(
+    D: FloatArray, positions: FloatArray, R: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The object's motion over an interval as the compromise of its modules (step 2).
+
+    ``U`` minimises ``sum_i |D_i[:2] - M_i U|^2`` with ``M_i = [I, J p_i]``: the rigid motion
+    closest to the reported pivot displacements at ``positions``. By implicit differentiation
+    of the normal equations ``sum M_i^T r_i = 0`` (``r_i``: the residuals),
+    ``dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]``.
+
+    Args:
+        D: ``(N, 3)`` module increments [m, m, rad], N >= 3.
+        positions: ``(N, 2)`` caster positions [m].
+        R: ``(N, 3, 3)`` the increments' encoder noise.
+
+    Returns:
+        ``(U, dU/dp (3, 2N), cov_fit (3, 3), G (N, 3, 3), r (N, 2))`` with ``U = sum G_i D_i``;
+        ``cov_fit = (s^2 + e^2) (sum M^T M)^-1``, ``s^2`` the residual variance per coordinate
+        and ``e^2`` the encoders' mean variance of a pivot coordinate; ``r`` the residuals [m].
+    """
+    n = positions.shape[0]
+    M = np.zeros((n, 2, 3))
+    M[:, 0, 0] = M[:, 1, 1] = 1.0
+    M[:, :, 2] = positions @ _TURN.T
+    normal = np.linalg.inv(np.einsum("nki,nkj->ij", M, M))  # (sum M^T M)^-1
+    G = np.zeros((n, 3, 3))
+    G[:, :, :2] = np.einsum("ij,nkj->nik", normal, M)
+    U = np.einsum("nij,nj->i", G, D)
+    r = D[:, :2] - np.einsum("nki,i->nk", M, U)
+    dg = np.empty((n, 3, 2))
+    dg[:, :2, :] = -U[2] * _TURN
+    dg[:, 2, :] = r @ _TURN - U[2] * positions
+    dU = np.einsum("ij,njk->ink", normal, dg).reshape(3, 2 * n)
+    scatter = float(np.sum(r**2)) / (2 * n - 3)
+    encoders = float(np.mean(R[:, 0, 0] + R[:, 1, 1])) / 2.0
+    return U, dU, (scatter + encoders) * normal, G, r
+
+
+class SteeringEstimator(CoupledEstimator):
+    """EKF over the pose, the caster positions and each axle's side slip, fusing the steering
+    encoders and the object's compromise motion (module docstring).
+
+    Args:
+        geometry, nominal, noise, initial_pose, fusion_interval, slip_check: as
+            :class:`~estimation.coupled.CoupledEstimator` (whose steps fuse pushed wheels).
+        model: how the steering rows and the compromise err.
+    """
+
+    name = "steering"
+
+    def __init__(
+        self,
+        geometry: CasterGeometry,
+        nominal: ArrayLike,
+        noise: NoiseModel | None = None,
+        initial_pose: ArrayLike | None = None,
+        *,
+        fusion_interval: float = FUSION_INTERVAL,
+        slip_check: bool = True,
+        model: SteeringModel | None = None,
+    ) -> None:
+        super().__init__(geometry, nominal, noise, initial_pose,
+                         fusion_interval=fusion_interval, slip_check=slip_check)
+        if model is not None and not isinstance(model, SteeringModel):
+            raise ValueError(f"model must be a SteeringModel, got {type(model).__name__}")
+        self.model = model or SteeringModel()
+        n = self.n_casters
+        self.steers = self.driven is not None and n >= 3
+        if self.steers:  # append the side slips beta to the state
+            inner = self.dim_x
+            self.dim_x = inner + n
+            self._slips = slice(inner, inner + n)
+            self.x = np.concatenate([self.x, np.zeros(n)])
+            P = np.zeros((self.dim_x, self.dim_x))
+            P[:inner, :inner] = self.P
+            P[self._slips, self._slips] = np.eye(n) * self.model.bias_std**2
+            self.P = P
+            self._I = np.eye(self.dim_x)
+            self._drift_index = np.arange(3, inner) * (self.dim_x + 1)
+            p = self.driven.check_probability
+            self._row_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 1))
+
+    def _fuse(self, pose: FloatArray | None = None) -> None:
+        if not self.steers or self._gap:
+            if self.steers:
+                self._fuse_gap()
+            else:
+                super()._fuse(pose)
+            return
+        D, R, turn, normal = self._measure_steering()
+        z, Pz, G, residual = self._with_compromise(D, R)
+        z, Pz = self._steering_rows(z, Pz, turn, normal, residual)
+        self._propagate_with(z, Pz, G)
+
+    # ---- 1. measure -----------------------------------------------------------------------
+
+    def _measure_steering(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(D, R, dphi, nbar)``: the module increments and their noise, each module's
+        steering turn [rad] and its mean link normal ``(N, 2)`` over the interval."""
+        k, span = self._rows - 1, self._span
+        phi, dt = self._phi[:k], self._steps[:k]
+        D, noise = interval_from_samples(self.geometry, self._increments[:k], phi, dt,
+                                         self._readings[: k + 1, 2::3], self.noise)
+        normal = np.stack([-(dt @ np.sin(phi)), dt @ np.cos(phi)], axis=1) / span
+        return D, noise.covariance, self._increments[:k, 2::3].sum(axis=0), normal
+
+    # ---- 2. the compromise ----------------------------------------------------------------
+
+    def _decayed(self) -> tuple[FloatArray, FloatArray]:
+        """``(x, P)`` with the side slips carried over the interval."""
+        decay = math.exp(-self._span / self.model.bias_time)
+        x, P = self.x.copy(), self.P.copy()
+        # beta_k+1 = a beta_k + w,  var(w) = bias_std^2 (1 - a^2)
+        x[self._slips] *= decay
+        P[self._slips, :] *= decay
+        P[:, self._slips] *= decay
+        P[self._slips, self._slips] += (np.eye(self.n_casters) * self.model.bias_std**2
+                                        * (1.0 - decay**2))
+        return x, P
+
+    def _with_compromise(
+        self, D: FloatArray, R: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The state carried over the interval with ``U`` appended: ``(z, Pz, G, r)``
+        (:func:`compromise_motion`)."""
+        n, dim = self.n_casters, self.dim_x
+        x, P = self._decayed()
+        U, dU, cov_fit, G, residual = compromise_motion(D, x[self._positions].reshape(n, 2), R)
+        # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
+        Gx = np.zeros((3, dim))
+        Gx[:, self._positions] = dU
+        GP = Gx @ P
+        Pz = np.empty((dim + 3, dim + 3))
+        Pz[:dim, :dim], Pz[dim:, :dim], Pz[:dim, dim:] = P, GP, GP.T
+        Pz[dim:, dim:] = GP @ Gx.T + self.model.motion_scale * cov_fit
+        return np.concatenate([x, U]), Pz, G, residual
+
+    # ---- 3. steering rows -----------------------------------------------------------------
+
+    def _steering_rows(self, z_hat: FloatArray, Pz: FloatArray, turn: FloatArray,
+                       normal: FloatArray, residual: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The iterated EKF update of ``(x, U)`` with eq. (1) over the modules whose row passes
+        the gate; ``residual``: each module's residual in the compromise fit [m]."""
+        n, span, dim = self.n_casters, self._span, self.dim_x
+        s = self.geometry.offset
+        u_at = slice(dim, dim + 3)
+        # white noise of (1): the two readings' quantisation, the side slip over the interval
+        # (growing with the module's slip speed: its residual in the compromise fit)
+        q = 2.0 * math.pi / self.noise.counts_per_rev
+        slip_speed = np.linalg.norm(residual, axis=1) / span
+        side = self.model.side_slip_std**2 + (self.model.side_slip_ratio * slip_speed) ** 2
+        variance = q * q / 6.0 + side * (span / s) ** 2
+        nJ = normal @ _TURN  # nbar_i^T J
+        used = np.arange(n)
+        rows_a, rows_b = 3 + 2 * np.arange(n), 4 + 2 * np.arange(n)
+        slips = np.arange(n) + self._slips.start
+        while True:
+            z = z_hat
+            for iteration in range(_ITERATIONS):
+                p = z[self._positions].reshape(n, 2)
+                U = z[u_at]
+                # h(z) = -Uw - nbar . (Uxy + Uw J p) / s + beta T / s
+                lever = np.sum(normal * (p @ _TURN.T), axis=1)  # nbar . J p
+                h = (-U[2] - (normal @ U[:2] + U[2] * lever) / s
+                     + z[self._slips] * span / s)
+                H = np.zeros((n, dim + 3))
+                H[:, dim], H[:, dim + 1] = -normal[:, 0] / s, -normal[:, 1] / s
+                H[:, dim + 2] = -1.0 - lever / s
+                H[np.arange(n), rows_a] = -U[2] * nJ[:, 0] / s
+                H[np.arange(n), rows_b] = -U[2] * nJ[:, 1] / s
+                H[np.arange(n), slips] = span / s
+                Hu = H[used]
+                # y = z - h(x_hat) to first order about the linearisation point
+                y = turn[used] - h[used] - Hu @ (z_hat - z)
+                S = Hu @ Pz @ Hu.T + np.diag(variance[used])
+                # K = Pz H^T S^-1
+                K = np.linalg.solve(S, Hu @ Pz).T
+                if not iteration:
+                    nis = y * y / np.diag(S)
+                z = z_hat + K @ y
+            worst = int(np.argmax(nis))
+            if nis[worst] <= self._row_gate or used.size == 1:
+                break
+            self.reject_encoders(int(used[worst]), self.clock - span, self.clock, INCONSISTENT)
+            self.slipped += 1
+            used = np.delete(used, worst)
+        if nis[worst] > self._row_gate:  # not even one row agrees: no update
+            self.inconsistent += 1
+            return z_hat, Pz
+        # Pz = Pz - K S K^T
+        Pz = Pz - K @ S @ K.T
+        return z, 0.5 * (Pz + Pz.T)
+
+    # ---- 4. propagate the pose ------------------------------------------------------------
+
+    def _propagate_with(self, z: FloatArray, Pz: FloatArray, G: FloatArray) -> None:
+        """Eq. (4) with the interval's ``U`` (the last three entries of ``z``), then ``U``
+        marginalised out."""
+        dim, span = self.dim_x, self._span
+        x, U = z[:dim].copy(), z[dim:]
+        if self._started:
+            pose, F, B = integrate_pose_step(x[:3], U, 1.0)
+            T = np.zeros((dim, dim + 3))
+            T[:3, :3], T[:3, dim:] = F, B
+            T[3:, 3:dim] = np.eye(dim - 3)
+            # x = f(x, U);  P = T Pz T^T
+            x[:3] = pose
+            P = T @ Pz @ T.T
+        else:
+            P = Pz[:dim, :dim].copy()
+        P.flat[self._drift_index] += self.noise.position_drift_std**2 * span
+        self.x, self.P = x, P
+        self._increment, self._increment_span, self._motion_map = U.copy(), span, G
+        self._next_interval(span)
+
+    def _fuse_gap(self) -> None:
+        """Rows are missing inside the interval: its motion was not measured. The pose moves
+        by the compromise of what was read, uncoupled from the positions, with the noise of its
+        scatter as if the modules' errors were one (N times the independent figure)."""
+        n, span, dim = self.n_casters, self._span, self.dim_x
+        D, R, _, _ = self._measure_steering()
+        x, P = self._decayed()
+        U, _, cov_fit, G, _ = compromise_motion(D, x[self._positions].reshape(n, 2), R)
+        for i in range(n):
+            self.reject_encoders(i, self.clock - span, self.clock, MISSING_ROWS)
+        self.inconsistent += 1
+        z = np.concatenate([x, U])
+        Pz = np.zeros((dim + 3, dim + 3))
+        Pz[:dim, :dim] = P
+        Pz[dim:, dim:] = n * self.model.motion_scale * cov_fit
+        self._propagate_with(z, Pz, G)
