@@ -140,6 +140,21 @@ def compromise_motion(
     return U, dU, (scatter + encoders) * normal, G, r
 
 
+def steering_turn(U: FloatArray, positions: FloatArray, normal: FloatArray,
+                  offset: float) -> FloatArray:
+    """Eq. (1) without the side slip: each module's steering turn over an interval of object
+    motion ``U`` (the twist held constant), ``-Uw - nbar_i . (Uxy + Uw J p_i) / s`` [rad].
+
+    Args:
+        U: ``(3,)`` object motion over the interval (object frame) [m, m, rad].
+        positions: ``(N, 2)`` caster positions [m].
+        normal: ``(N, 2)`` mean link normals ``nbar_i`` over the interval (object frame).
+        offset: caster offset ``s`` [m].
+    """
+    pivots = U[:2] + U[2] * (positions @ _TURN.T)  # Uxy + Uw J p_i
+    return -U[2] - np.sum(normal * pivots, axis=1) / offset
+
+
 class SteeringEstimator(CoupledEstimator):
     """EKF over the pose, the caster positions and each axle's side slip, fusing the steering
     encoders and the object's compromise motion (module docstring).
@@ -264,9 +279,8 @@ class SteeringEstimator(CoupledEstimator):
                 p = z[self._positions].reshape(n, 2)
                 U = z[u_at]
                 # h(z) = -Uw - nbar . (Uxy + Uw J p) / s + beta T / s
+                h = steering_turn(U, p, normal, s) + z[self._slips] * span / s
                 lever = np.sum(normal * (p @ _TURN.T), axis=1)  # nbar . J p
-                h = (-U[2] - (normal @ U[:2] + U[2] * lever) / s
-                     + z[self._slips] * span / s)
                 H = np.zeros((n, dim + 3))
                 H[:, dim], H[:, dim + 1] = -normal[:, 0] / s, -normal[:, 1] / s
                 H[:, dim + 2] = -1.0 - lever / s
