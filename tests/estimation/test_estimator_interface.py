@@ -19,7 +19,7 @@ PRIOR = NoiseModel().position_prior_std  # [m]
 # paper: only the pose trajectory informs it (its odometry throws the caster redundancy
 # away), measured 4-8 cm on these logs; it must at least not end worse than the 7 cm
 # placement error plus its own 2 sigma.
-BOUND = {"coupled": 0.004, "decentralized": 0.004, "paper": None}
+BOUND = {"coupled": 0.004, "decentralized": 0.004, "steering": 0.004, "paper": None}
 
 
 NOMINAL4 = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])  # conftest's layout
