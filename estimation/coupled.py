@@ -310,7 +310,7 @@ class CoupledEstimator(CasterEstimator):
             per_rate = 2.0 * (g.wheel_radius / (2.0 * g.half_track)) ** 2 * float(
                 np.sum(self._steps[:k] ** 2))  # [rad^2 per (rad/s)^2]
             yaw_variance += (driven.rolling_wheel_std**2 - self.noise.wheel_rate_std**2) * per_rate
-        prior = _linearisation(self.x[3:].reshape(n, 2), D, R)
+        prior = _linearisation(self.x[self._positions].reshape(n, 2), D, R)
         return Interval(D, R, prior, yaw_variance, span, turn)
 
     # ---- 2. check consistency -------------------------------------------------------------
@@ -444,12 +444,12 @@ class CoupledEstimator(CasterEstimator):
         under a prior ``RESTART_SCALE`` times as wide as the one that failed (:func:`_place`),
         and forget their correlation with the pose (the pose sensor places their common offset
         again). Counted in :attr:`position_restarts`."""
-        positions, covariance = _place(self._misplaced_intervals, self.x[3:],
+        positions, covariance = _place(self._misplaced_intervals, self.x[self._positions],
                                        self.nominal.ravel(),
                                        RESTART_SCALE * self.noise.position_prior_std)
-        self.x[3:] = positions
-        self.P[3:, :] = self.P[:, 3:] = 0.0
-        self.P[3:, 3:] = covariance
+        self.x[self._positions] = positions
+        self.P[self._positions, :] = self.P[:, self._positions] = 0.0
+        self.P[self._positions, self._positions] = covariance
         self.position_restarts += 1
         self._misplaced_intervals.clear()
 
@@ -471,16 +471,17 @@ class CoupledEstimator(CasterEstimator):
         m = others.size
         # H = Uw E: d(u_i - u_ref)/d(a, b) = Uw [[0, -1], [1, 0], [0, 0]] (+ for i, - for ref)
         E = self._difference_map(used)
-        PE = P[:, 3:] @ E.T
-        EPE = E @ PE[3:]
+        PE = P[:, self._positions] @ E.T
+        EPE = E @ PE[self._positions]
         x_lin, (u, Q, W, _) = x_hat, prior
         for iteration in range(_MAX_ITERATIONS):
             if iteration:
-                u, Q, W, _ = _linearisation(x_lin[3:].reshape(-1, 2), D, R)
+                u, Q, W, _ = _linearisation(x_lin[self._positions].reshape(-1, 2), D, R)
             # linearisation point of Uw: the weighted mean of these modules
             w = dposv(W[used].sum(axis=0), np.einsum("nij,nj->i", W[used], u[used]))[1][2]
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
-            y = (u[others] - u[ref]).ravel() - w * (E @ (x_hat[3:] - x_lin[3:]))
+            moved = x_hat[self._positions] - x_lin[self._positions]
+            y = (u[others] - u[ref]).ravel() - w * (E @ moved)
             # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
             Rd = np.empty((m, 3, m, 3))
             Rd[...] = Q[ref][:, None, :]  # np.tile(Q[ref], (m, m)), cheaper
@@ -500,9 +501,9 @@ class CoupledEstimator(CasterEstimator):
                     return nis, None
             # x = x_hat + K y
             x_next = x_hat + PHT @ solution[:, -1]
-            moved = np.abs(x_next[3:] - x_lin[3:]).max()
+            step = np.abs(x_next[self._positions] - x_lin[self._positions]).max()
             x_lin = x_next
-            if moved < _CONVERGED:
+            if step < _CONVERGED:
                 break
         # P = P - K S K^T = P - P H^T S^-1 H P, symmetrised
         P = P - PHT @ solution[:, :-1]
@@ -523,10 +524,10 @@ class CoupledEstimator(CasterEstimator):
                         updated: bool) -> None:
         """Eqs. (3), (4): the interval's motion from the modules used, the pose moved by it."""
         n, D = self.n_casters, interval.D
-        positions = self.x[3:].reshape(n, 2)
+        positions = self.x[self._positions].reshape(n, 2)
         if n >= 2 and used.size < 2 and not updated:
             # no two modules agree: U from the pivots alone, noise from their scatter
-            G, U, cov_u = _slipping_motion(D, positions, self.P[3:, 3:])
+            G, U, cov_u = _slipping_motion(D, positions, self.P[self._positions, self._positions])
             gamma = np.zeros((3, 2 * n))
         else:
             # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
