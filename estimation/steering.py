@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -61,7 +62,12 @@ from estimation.base import NoiseModel
 from estimation.coupled import CoupledEstimator
 from estimation.faults import INCONSISTENT, MISSING_ROWS
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
-from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose_step
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    integrate_pose_step,
+    module_motion_matrix,
+)
 
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _ITERATIONS = 3  # Gauss-Newton steps of the steering update: (1) is bilinear in U and p
@@ -155,6 +161,34 @@ def steering_turn(U: FloatArray, positions: FloatArray, normal: FloatArray,
     return -U[2] - np.sum(normal * pivots, axis=1) / offset
 
 
+def _turns(moves: FloatArray, positions: FloatArray, normals: FloatArray,
+           offset: float) -> FloatArray:
+    """:func:`steering_turn` of every sample, ``(K, N)``: motions ``(K, 3)``, link normals
+    ``(K, N, 2)``."""
+    pivots = moves[:, None, :2] + moves[:, None, 2:] * (positions @ _TURN.T)[None]
+    return -moves[:, 2:] - np.sum(normals * pivots, axis=2) / offset
+
+
+class SteeringInterval(NamedTuple):
+    """One fusion interval of :class:`SteeringEstimator` (step 1).
+
+    Attributes:
+        D: ``(N, 3)`` module increments [m, m, rad] (eq. (1) of :mod:`estimation.coupled`).
+        R: ``(N, 3, 3)`` their encoder noise.
+        samples: ``(K, N, 3)`` the same per sample.
+        normals: ``(K, N, 2)`` each sample's link normals ``(-sin phi, cos phi)`` at mid-sample.
+        normal: ``(N, 2)`` their time-weighted mean ``nbar_i``.
+        turn: ``(N,)`` each module's steering turn [rad].
+    """
+
+    D: FloatArray
+    R: FloatArray
+    samples: FloatArray
+    normals: FloatArray
+    normal: FloatArray
+    turn: FloatArray
+
+
 class SteeringEstimator(CoupledEstimator):
     """EKF over the pose, the caster positions and each axle's side slip, fusing the steering
     encoders and the object's compromise motion (module docstring).
@@ -206,22 +240,25 @@ class SteeringEstimator(CoupledEstimator):
             else:
                 super()._fuse(pose)
             return
-        D, R, turn, normal = self._measure_steering()
-        z, Pz, G, residual = self._with_compromise(D, R)
-        z, Pz = self._steering_rows(z, Pz, turn, normal, residual)
+        steering = self._measure_steering()
+        z, Pz, G, residual = self._with_compromise(steering.D, steering.R)
+        z, Pz = self._steering_rows(z, Pz, steering, G, residual)
         self._propagate_with(z, Pz, G)
 
     # ---- 1. measure -----------------------------------------------------------------------
 
-    def _measure_steering(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """``(D, R, dphi, nbar)``: the module increments and their noise, each module's
-        steering turn [rad] and its mean link normal ``(N, 2)`` over the interval."""
-        k, span = self._rows - 1, self._span
-        phi, dt = self._phi[:k], self._steps[:k]
-        D, noise = interval_from_samples(self.geometry, self._increments[:k], phi, dt,
+    def _measure_steering(self) -> SteeringInterval:
+        """The interval's module increments, in total and per sample, and its steering."""
+        k, n, span = self._rows - 1, self.n_casters, self._span
+        phi, dt, increments = self._phi[:k], self._steps[:k], self._increments[:k]
+        D, noise = interval_from_samples(self.geometry, increments, phi, dt,
                                          self._readings[: k + 1, 2::3], self.noise)
-        normal = np.stack([-(dt @ np.sin(phi)), dt @ np.cos(phi)], axis=1) / span
-        return D, noise.covariance, self._increments[:k, 2::3].sum(axis=0), normal
+        samples = np.einsum("knij,knj->kni", module_motion_matrix(self.geometry, phi),
+                            increments.reshape(k, n, 3))
+        normals = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)  # (K, N, 2)
+        return SteeringInterval(D, noise.covariance, samples, normals,
+                                np.einsum("k,kni->ni", dt, normals) / span,
+                                increments[:, 2::3].sum(axis=0))
 
     # ---- 2. the compromise ----------------------------------------------------------------
 
@@ -246,20 +283,24 @@ class SteeringEstimator(CoupledEstimator):
         x, P = self._decayed()
         U, dU, cov_fit, G, residual = compromise_motion(D, x[self._positions].reshape(n, 2), R)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
+        cov_u = self.model.motion_scale * cov_fit
         Gx = np.zeros((3, dim))
         Gx[:, self._positions] = dU
         GP = Gx @ P
         Pz = np.empty((dim + 3, dim + 3))
         Pz[:dim, :dim], Pz[dim:, :dim], Pz[:dim, dim:] = P, GP, GP.T
-        Pz[dim:, dim:] = GP @ Gx.T + self.model.motion_scale * cov_fit
+        Pz[dim:, dim:] = GP @ Gx.T + cov_u
         return np.concatenate([x, U]), Pz, G, residual
 
     # ---- 3. steering rows -----------------------------------------------------------------
 
-    def _steering_rows(self, z_hat: FloatArray, Pz: FloatArray, turn: FloatArray,
-                       normal: FloatArray, residual: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _steering_rows(self, z_hat: FloatArray, Pz: FloatArray, interval: SteeringInterval,
+                       G: FloatArray, residual: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The iterated EKF update of ``(x, U)`` with eq. (1) over the modules whose row passes
-        the gate; ``residual``: each module's residual in the compromise fit [m]."""
+        the gate. The twist changes inside an interval, so (1) is summed over its samples: each
+        sample's motion is its own compromise (``G`` applied to its module increments) plus an
+        equal share of the correction to the interval's ``U``. ``residual``: each module's
+        residual in the compromise fit [m]."""
         n, span, dim = self.n_casters, self._span, self.dim_x
         s = self.geometry.offset
         u_at = slice(dim, dim + 3)
@@ -269,6 +310,11 @@ class SteeringEstimator(CoupledEstimator):
         slip_speed = np.linalg.norm(residual, axis=1) / span
         side = self.model.side_slip_std**2 + (self.model.side_slip_ratio * slip_speed) ** 2
         variance = q * q / 6.0 + side * (span / s) ** 2
+        normal = interval.normal
+        moves = np.einsum("nij,knj->ki", G, interval.samples)  # (K, 3) the samples' compromise
+        fitted = moves.sum(axis=0)
+        # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
+        turned = np.einsum("k,kni->ni", moves[:, 2], interval.normals) @ _TURN
         nJ = normal @ _TURN  # nbar_i^T J
         used = np.arange(n)
         rows_a, rows_b = 3 + 2 * np.arange(n), 4 + 2 * np.arange(n)
@@ -277,19 +323,20 @@ class SteeringEstimator(CoupledEstimator):
             z = z_hat
             for iteration in range(_ITERATIONS):
                 p = z[self._positions].reshape(n, 2)
-                U = z[u_at]
-                # h(z) = -Uw - nbar . (Uxy + Uw J p) / s + beta T / s
-                h = steering_turn(U, p, normal, s) + z[self._slips] * span / s
+                correction = z[u_at] - fitted  # shared equally by the samples
+                # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
+                h = (_turns(moves, p, interval.normals, s).sum(axis=0)
+                     + steering_turn(correction, p, normal, s) + z[self._slips] * span / s)
                 lever = np.sum(normal * (p @ _TURN.T), axis=1)  # nbar . J p
                 H = np.zeros((n, dim + 3))
                 H[:, dim], H[:, dim + 1] = -normal[:, 0] / s, -normal[:, 1] / s
                 H[:, dim + 2] = -1.0 - lever / s
-                H[np.arange(n), rows_a] = -U[2] * nJ[:, 0] / s
-                H[np.arange(n), rows_b] = -U[2] * nJ[:, 1] / s
+                jac = -(turned + correction[2] * nJ) / s  # dh / dp_i
+                H[np.arange(n), rows_a], H[np.arange(n), rows_b] = jac[:, 0], jac[:, 1]
                 H[np.arange(n), slips] = span / s
                 Hu = H[used]
                 # y = z - h(x_hat) to first order about the linearisation point
-                y = turn[used] - h[used] - Hu @ (z_hat - z)
+                y = interval.turn[used] - h[used] - Hu @ (z_hat - z)
                 S = Hu @ Pz @ Hu.T + np.diag(variance[used])
                 # K = Pz H^T S^-1
                 K = np.linalg.solve(S, Hu @ Pz).T
@@ -336,9 +383,10 @@ class SteeringEstimator(CoupledEstimator):
         by the compromise of what was read, uncoupled from the positions, with the noise of its
         scatter as if the modules' errors were one (N times the independent figure)."""
         n, span, dim = self.n_casters, self._span, self.dim_x
-        D, R, _, _ = self._measure_steering()
+        interval = self._measure_steering()
         x, P = self._decayed()
-        U, _, cov_fit, G, _ = compromise_motion(D, x[self._positions].reshape(n, 2), R)
+        U, _, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
+                                                interval.R)
         for i in range(n):
             self.reject_encoders(i, self.clock - span, self.clock, MISSING_ROWS)
         self.inconsistent += 1
