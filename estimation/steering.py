@@ -19,9 +19,9 @@ the command:
   ``nbar_i`` the mean link normal ``(-sin phi, cos phi)`` over the interval (object frame),
   ``s`` the caster offset and ``J`` the rotation by +90 deg. ``beta_i`` is the axle's side slip
   along ``nbar_i`` [m/s]: a sliding wheel holds less sideways, so it persists while the module
-  slides. It is a state, a first-order Gauss-Markov process (:class:`SteeringModel`); the white
-  rest grows with how fast the module slides (its residual in the compromise fit) and carries
-  the steering encoder's quantisation.
+  slides. It is a state, a first-order Gauss-Markov process (:class:`SteeringModel`) driven
+  harder the faster the module slides (its residual in the compromise fit); the white rest grows
+  with that speed too and carries the steering encoder's quantisation.
 
 State ``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1}, beta_0, ..., beta_{N-1})``. Per
 interval (:meth:`SteeringEstimator._fuse`), four named steps:
@@ -34,7 +34,10 @@ interval (:meth:`SteeringEstimator._fuse`), four named steps:
    positions through ``dU/dp``.
 3. **steering rows**: the iterated EKF update of ``(x, U)`` with (1) over the modules whose
    row passes a chi-square gate (1 dof at :attr:`DrivenWheels.check_probability`; the worst is
-   left out until the rest pass).
+   left out until the rest pass). The rest must be more than half of the modules: where most
+   axles slide sideways (the commands ask for more acceleration than the grip gives, and the
+   object lags behind every module), no row is used. A module left out slid, which lasts: it
+   stays out for :attr:`DrivenWheels.slip_hold`.
 4. **propagate the pose** with ``U`` (eq. (4) of the paper), ``U`` marginalised; the side slips
    decay toward 0, the positions drift by ``position_drift_std``.
 
@@ -82,6 +85,8 @@ class SteeringModel:
         side_slip_ratio: white side slip per unit of the module's slip speed, its residual in
             the compromise fit [1] (a wheel sliding along its path grips less across it).
         bias_std: stationary std of the persistent side slip ``beta`` [m/s].
+        bias_ratio: its stationary std grows by this much per unit of the module's slip speed
+            over the interval [1].
         bias_time: its correlation time [s].
         motion_scale: variance of the compromise motion in units of its fit's own
             (residual scatter plus the encoders' noise, the slips taken independent): the
@@ -92,11 +97,12 @@ class SteeringModel:
     side_slip_std: float = 1e-3  # [m/s]
     side_slip_ratio: float = 0.2
     bias_std: float = 1e-2  # [m/s]
+    bias_ratio: float = 0.5
     bias_time: float = 3.0  # [s]
     motion_scale: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("side_slip_std", "side_slip_ratio", "bias_std"):
+        for name in ("side_slip_std", "side_slip_ratio", "bias_std", "bias_ratio"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
                     math.isfinite(value) and value >= 0):
@@ -282,6 +288,11 @@ class SteeringEstimator(CoupledEstimator):
         n, dim = self.n_casters, self.dim_x
         x, P = self._decayed()
         U, dU, cov_fit, G, residual = compromise_motion(D, x[self._positions].reshape(n, 2), R)
+        # a module sliding hard drives its persistent side slip too
+        decay = math.exp(-self._span / self.model.bias_time)
+        speed = np.linalg.norm(residual, axis=1) / self._span
+        P[self._slips, self._slips] += np.diag((self.model.bias_ratio * speed) ** 2
+                                               * (1.0 - decay**2))
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         cov_u = self.model.motion_scale * cov_fit
         Gx = np.zeros((3, dim))
@@ -316,7 +327,10 @@ class SteeringEstimator(CoupledEstimator):
         # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
         turned = np.einsum("k,kni->ni", moves[:, 2], interval.normals) @ _TURN
         nJ = normal @ _TURN  # nbar_i^T J
-        used = np.arange(n)
+        now = self.clock
+        used = np.flatnonzero(self._held_until <= now + 1e-12)  # not held out after a slide
+        if 2 * used.size <= n:
+            return z_hat, Pz
         rows_a, rows_b = 3 + 2 * np.arange(n), 4 + 2 * np.arange(n)
         slips = np.arange(n) + self._slips.start
         while True:
@@ -344,17 +358,25 @@ class SteeringEstimator(CoupledEstimator):
                     nis = y * y / np.diag(S)
                 z = z_hat + K @ y
             worst = int(np.argmax(nis))
-            if nis[worst] <= self._row_gate or used.size == 1:
+            if nis[worst] <= self._row_gate or 2 * (used.size - 1) <= n:
                 break
-            self.reject_encoders(int(used[worst]), self.clock - span, self.clock, INCONSISTENT)
-            self.slipped += 1
+            self._slid(int(used[worst]))
             used = np.delete(used, worst)
-        if nis[worst] > self._row_gate:  # not even one row agrees: no update
+        if nis[worst] > self._row_gate:  # no majority of the modules agrees: no update
+            for i in used:
+                self._slid(int(i))
             self.inconsistent += 1
             return z_hat, Pz
         # Pz = Pz - K S K^T
         Pz = Pz - K @ S @ K.T
         return z, 0.5 * (Pz + Pz.T)
+
+    def _slid(self, module: int) -> None:
+        """A module whose steering row failed the gate: its axle slid sideways, which lasts;
+        it is left out for :attr:`DrivenWheels.slip_hold`."""
+        self.reject_encoders(module, self.clock - self._span, self.clock, INCONSISTENT)
+        self._held_until[module] = self.clock + self.driven.slip_hold
+        self.slipped += 1
 
     # ---- 4. propagate the pose ------------------------------------------------------------
 
