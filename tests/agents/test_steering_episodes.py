@@ -16,16 +16,20 @@ from agents.evaluation import evaluate
 
 @pytest.fixture(scope="module")
 def episodes():
-    """The controller (whose commands follow the reported estimate) over 12 episodes and random
-    wheel rates (the harshest driving, 10 s each) over the first 6 of them."""
+    """The controller (whose commands follow the reported estimate) over 12 episodes, random
+    wheel rates (the harshest driving, 10 s each) over the first 6 of them and random twists
+    over the first 4."""
     runs = {}
     for agent, count in (("resolved-rate/estimated", 12), ("random", 6)):
         runs.update(evaluate([agent], episodes=count, seed=11,
                              env_config={"estimator": "steering"}))
+    # random twists: more acceleration than the grip gives, the object lags every module
+    runs["random/twist"] = evaluate(["random"], episodes=4, seed=11, env_config={
+        "estimator": "steering", "action_mode": "twist"})["random"]
     return runs
 
 
-@pytest.mark.parametrize("agent", ["resolved-rate/estimated", "random"])
+@pytest.mark.parametrize("agent", ["resolved-rate/estimated", "random", "random/twist"])
 def test_driven_episodes_with_misplaced_casters_stay_honest(episodes, agent):
     results = episodes[agent]
     z = np.concatenate([r.final_estimator_z for r in results])
