@@ -50,6 +50,7 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.paper import OdometryEKF
+from estimation.steering import compromise_motion
 
 _DISAGREES = "disagrees with the pose sensor"
 _SLIDING = "its turn disagrees with the pose sensor's"
@@ -108,6 +109,8 @@ class DecentralizedEstimator(CasterEstimator):
         self._yaw_gate = float(chi2.ppf(
             self.noise.driven.check_probability, 1)) if self.noise.driven else math.inf
         self._module_twist = np.zeros((self.n_casters, 3))
+        self._module_motion = np.zeros((self.n_casters, 3))  # (v_Px, v_Py, w) per module
+        self._no_noise = np.zeros((self.n_casters, 3, 3))
         self._last_sample_time = 0.0  # [s] clock of the previous pose sample
         # driven wheels: each module's yaw since the previous sample [rad] and its variance
         # when rolling [rad^2], the previous sample's heading, the end of each module's hold
@@ -135,6 +138,7 @@ class DecentralizedEstimator(CasterEstimator):
         M = module_motion_matrix(self.geometry, phi)
         # (v_Px, v_Py, w)_i = M(phi_i) rates_i, covariance sigma^2 M M^T
         motion = (M @ rates[:, :, None])[:, :, 0]
+        self._module_motion = motion
         cov = self.noise.joint_rate_std(dt) ** 2 * M @ M.transpose(0, 2, 1)
         drift = self.noise.position_drift_std**2 * dt
         driven = self.noise.driven
@@ -299,5 +303,11 @@ class DecentralizedEstimator(CasterEstimator):
 
     @property
     def twist(self) -> FloatArray:
-        """Mean of the modules' object twists ``(v_Px + w b_i, v_Py - w a_i, w)``."""
-        return self._module_twist.mean(axis=0)
+        """Mean of the modules' object twists ``(v_Px + w b_i, v_Py - w a_i, w)``; for driven
+        wheels and three modules or more, the compromise of their pivot velocities at their
+        estimated positions (:func:`~estimation.steering.compromise_motion`): a sliding
+        module's own yaw rate, which its lever arm multiplies, is what slides most."""
+        if self.noise.driven is None or self.n_casters < 3:
+            return self._module_twist.mean(axis=0)
+        positions = np.array([kf.x[3:5] for kf in self.modules])
+        return compromise_motion(self._module_motion, positions, self._no_noise)[0]

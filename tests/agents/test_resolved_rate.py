@@ -141,3 +141,13 @@ def test_no_stall_when_links_point_the_wrong_way(adverse: str) -> None:
 
     results = solve({"estimator": "oracle"}, episode_seeds(3, 3), options)
     assert all(r.success for r in results)
+
+
+@pytest.mark.parametrize("estimator", ["coupled", "decentralized", "steering"])
+def test_every_online_estimate_drives_to_the_goal(estimator: str) -> None:
+    # The controller's feedback is the estimator's pose and twist while the casters are driven:
+    # each estimator's twist must be the object's (a sliding module's own yaw rate, times its
+    # lever arm, is not), so the controller reaches its goals with any of them, allowing one
+    # hard draw in six as above.
+    results = solve({"estimator": estimator}, episode_seeds(11, 6))
+    assert sum(r.success for r in results) >= 5
