@@ -41,7 +41,8 @@ def test_bad_names_and_conflicting_settings_raise_one_line() -> None:
     assert "\n" not in str(err.value)
     with pytest.raises(ValueError, match="runs with estimator oracle, not 'coupled'"):
         make_agent("resolved-rate/true", {"estimator": "coupled"})
-    with pytest.raises(ValueError, match="coupled or paper or decentralized, not 'none'"):
+    with pytest.raises(ValueError,
+                       match="coupled or paper or decentralized or steering, not 'none'"):
         make_agent("resolved-rate/estimated", {"estimator": "none"})
     with pytest.raises(ValueError, match="no such file"):
         resolve("missing/policy.zip")
