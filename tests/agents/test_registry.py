@@ -19,6 +19,7 @@ from agents.registry import (
     resolve,
 )
 from agents.resolved_rate import ResolvedRateAgent
+from estimation.factory import estimator_names
 
 ENV_ID = caster_env.ENV_ID
 
@@ -41,8 +42,8 @@ def test_bad_names_and_conflicting_settings_raise_one_line() -> None:
     assert "\n" not in str(err.value)
     with pytest.raises(ValueError, match="runs with estimator oracle, not 'coupled'"):
         make_agent("resolved-rate/true", {"estimator": "coupled"})
-    with pytest.raises(ValueError,
-                       match="coupled or paper or decentralized or steering, not 'none'"):
+    with pytest.raises(ValueError, match=" or ".join(estimator_names(online=True))
+                       + ", not 'none'"):
         make_agent("resolved-rate/estimated", {"estimator": "none"})
     with pytest.raises(ValueError, match="no such file"):
         resolve("missing/policy.zip")

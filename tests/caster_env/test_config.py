@@ -76,8 +76,8 @@ def test_out_of_range_values_name_the_field_and_range(name, bad, allowed):
         ({"shape_seed": -1}, r"shape_seed must be an integer"),
         ({"shape": "circle"}, r"shape must be one of rectangle, l-shape, triangle, table, random"),
         ({"placement": "paperish"}, r"placement must be one of uniform, paper, exact"),
-        ({"estimator": "batch"},
-         r"estimator must be one of coupled, paper, decentralized, steering, none"),
+        ({"estimator": "batch"},  # offline: not among the env's
+         "estimator must be one of " + ", ".join(env_estimators()) + ", got 'batch'"),
         ({"action_mode": "torque"}, r"action_mode must be one of wheels, twist"),
         ({"shape_size": (1.0,)}, r"shape_size must be a pair"),
         ({"shape_size": (1.0, 0.0)}, r"shape_size values must lie in \(0, 100\] m"),

@@ -19,7 +19,9 @@ PRIOR = NoiseModel().position_prior_std  # [m]
 # paper: only the pose trajectory informs it (its odometry throws the caster redundancy
 # away), measured 4-8 cm on these logs; it must at least not end worse than the 7 cm
 # placement error plus its own 2 sigma.
-BOUND = {"coupled": 0.004, "decentralized": 0.004, "steering": 0.004, "paper": None}
+BOUND = {"coupled": 0.004, "decentralized": 0.004, "steering": 0.004}
+"""Largest final error [m] on the turning logs of the estimators that reach the CRLB's
+millimetres; any other must end within its prior and twice its std."""
 
 
 NOMINAL4 = np.array([[0.5, 0.3], [-0.5, 0.3], [-0.5, -0.3], [0.5, -0.3]])  # conftest's layout
@@ -97,7 +99,7 @@ def test_converges_on_a_turning_log(make, sim, replay_log, online_name, seed):
     initial = np.abs(np.array(NOMINAL4) - run.true_positions).max()
     # honest uncertainty: every coordinate within 4.5 of its reported standard deviations
     assert np.all(error <= 4.5 * est.position_std)
-    if BOUND[online_name] is not None:
+    if online_name in BOUND:
         assert error.max() <= BOUND[online_name]
     else:
         assert error.max() < initial + 2 * est.position_std.max()
