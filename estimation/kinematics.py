@@ -106,6 +106,23 @@ def inverse_jacobian(
     return out
 
 
+def steering_rate_floats(
+    geometry: CasterGeometry, a: Sequence[float], b: Sequence[float], phi: Sequence[float],
+    twist: FloatArray,
+) -> list[float]:
+    """Steering rates ``phi_dot`` [rad/s] of casters at ``(a_i, b_i)`` [m] with link angles
+    ``phi_i`` [rad] (Python floats) under one object twist ``(3,)``: the third row of
+    :func:`inverse_jacobian` times the twist, by the same operations (the same bits), for the
+    per-step paths where building the whole Jacobian costs more than the arithmetic."""
+    r = geometry.wheel_radius
+    lrca = geometry.link_length * r * math.cos(geometry.link_angle)
+    jinv = np.zeros((len(phi), 3, 3))  # the reference's product, whose rounding depends on it
+    for i, (a_i, b_i, phi_i) in enumerate(zip(a, b, phi, strict=True)):
+        c, s = math.cos(phi_i), math.sin(phi_i)
+        jinv[i, 2] = r * s / lrca, -r * c / lrca, (-lrca - b_i * r * s - a_i * r * c) / lrca
+    return (jinv @ twist)[:, 2].tolist()
+
+
 def stacked_inverse_jacobian(
     geometry: CasterGeometry, positions: ArrayLike, phi: ArrayLike
 ) -> FloatArray:

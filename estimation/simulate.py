@@ -21,6 +21,7 @@ from estimation.kinematics import (
     integrate_pose,
     inverse_jacobian,
     pivot_velocities,
+    steering_rate_floats,
     wrap_angle,
 )
 from estimation.logio import CalibrationLog
@@ -63,14 +64,15 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
     * ``paper``: the paper's simulation (Fig. 2): forward with sideways drift and an S-shaped turn.
     * ``translation``: straight sideways-and-forward motion, no turning (positions unobservable).
 
-    All start and end at rest with a smooth 1 s ramp.
+    All start and end at rest with a smooth 1 s ramp. The profile takes one time [s] and returns
+    ``(3,)``, or an array of ``M`` times and returns ``(M, 3)``, the same numbers either way.
     """
     ramp_time = min(1.0, duration / 4)
 
-    def ramp(t: float) -> float:
-        up = min(1.0, t / ramp_time)
-        down = min(1.0, max(0.0, (duration - t) / ramp_time))
-        return (0.5 - 0.5 * math.cos(math.pi * up)) * (0.5 - 0.5 * math.cos(math.pi * down))
+    def ramp(t: FloatArray) -> FloatArray:
+        up = np.minimum(1.0, t / ramp_time)
+        down = np.minimum(1.0, np.maximum(0.0, (duration - t) / ramp_time))
+        return (0.5 - 0.5 * np.cos(math.pi * up)) * (0.5 - 0.5 * np.cos(math.pi * down))
 
     if name in ("push-turning", "swerving"):
         freq = rng.uniform(0.05, 0.25, size=(3, 3))  # [Hz]
@@ -81,34 +83,42 @@ def twist_profile(name: str, duration: float, rng: np.random.Generator) -> Twist
             turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.08, 0.16)  # [rad/s]
         mean = np.array([0.2, 0.0, turn])
 
-        def profile(t: float) -> FloatArray:
-            wave = (amp * np.sin(2 * math.pi * freq * t + phase)).sum(axis=1)
-            return (mean + wave) * ramp(t)
+        def shape(t: FloatArray) -> FloatArray:
+            wave = (amp * np.sin(2 * math.pi * freq * t[..., None, None] + phase)).sum(axis=-1)
+            return mean + wave
 
     elif name == "semicircle":
         speed = 0.2  # [m/s]
         # half a turn (pi rad) over the duration, the ramps included (mean ramp factor ~ 1 - ramp/T)
         rate = math.pi / (duration - ramp_time)
 
-        def profile(t: float) -> FloatArray:
-            return np.array([speed, 0.0, rate]) * ramp(t)
+        def shape(t: FloatArray) -> FloatArray:
+            return np.broadcast_to(np.array([speed, 0.0, rate]), t.shape + (3,))
 
     elif name == "paper":
 
-        def profile(t: float) -> FloatArray:
+        def shape(t: FloatArray) -> FloatArray:
             u = t / duration
-            return np.array(
-                [0.25, 0.08 * math.sin(2 * math.pi * u), 0.5 * math.sin(2 * math.pi * u)]
-            ) * ramp(t)
+            return np.stack([np.full_like(u, 0.25), 0.08 * np.sin(2 * math.pi * u),
+                             0.5 * np.sin(2 * math.pi * u)], axis=-1)
 
     elif name == "translation":
 
-        def profile(t: float) -> FloatArray:
-            return np.array([0.2, 0.1, 0.0]) * ramp(t)
+        def shape(t: FloatArray) -> FloatArray:
+            return np.broadcast_to(np.array([0.2, 0.1, 0.0]), t.shape + (3,))
 
     else:
         raise ValueError(f"trajectory must be one of {', '.join(TRAJECTORIES)}, got {name!r}")
+
+    def profile(t: float | FloatArray) -> FloatArray:
+        t = np.asarray(t, float)
+        return shape(t) * ramp(t)[..., None]
+
     return profile
+
+
+BLOCK_ROWS = 500
+"""Log rows integrated at a time by :func:`simulate_log` (bounds its memory on long logs)."""
 
 
 def simulate_log(
@@ -124,9 +134,11 @@ def simulate_log(
 ) -> SimulatedRun:
     """Integrate the true kinematics and sample the sensors.
 
-    Each encoder interval is split into ``substeps`` Euler steps of the twist profile; wheel and
-    steering angles integrate eq. (2) with the TRUE positions; the pose integrates eq. (4).
-    Casters start trailing their initial direction of motion, as free casters do.
+    Each encoder interval is split into ``substeps`` steps of the twist profile, each at the
+    twist of its midpoint time: the steering angles integrate the third row of eq. (2) with the
+    TRUE positions by the midpoint rule, the wheel angles the first two rows at the midpoint
+    steering angles, and the pose integrates eq. (4). Casters start trailing their initial
+    direction of motion, as free casters do.
 
     Args:
         geometry: caster dimensions.
@@ -148,7 +160,13 @@ def simulate_log(
     rng = np.random.default_rng(seed)
     positions = np.asarray(true_positions, float)
     n = positions.shape[0]
-    profile = trajectory if callable(trajectory) else twist_profile(trajectory, duration, rng)
+    if callable(trajectory):
+        profile = trajectory
+
+        def twists(times: FloatArray) -> FloatArray:
+            return np.array([profile(t) for t in times], float).reshape(-1, 3)
+    else:
+        profile = twists = twist_profile(trajectory, duration, rng)
     rows = int(round(duration * sensors.encoder_rate)) + 1
     dt = 1.0 / sensors.encoder_rate
     h = dt / substeps
@@ -156,25 +174,39 @@ def simulate_log(
     # Casters trail the pivot velocity at the start of motion (link points against it).
     v_start = pivot_velocities(positions, profile(min(0.5, duration / 4)))
     phi = np.arctan2(-v_start[:, 1], -v_start[:, 0])
-    wheels = np.zeros((n, 2))
-    pose = np.asarray(initial_pose, float).copy()
+    wheels = np.zeros((1, n, 2))
+    pose = np.asarray(initial_pose, float).reshape(1, 3)
     t_all = np.arange(rows) * dt
     true_pose = np.empty((rows, 3))
-    true_twist = np.empty((rows, 3))
+    true_twist = twists(t_all)
     joints = np.empty((rows, n, 3))
-    for k in range(rows):
-        true_pose[k], true_twist[k] = pose, profile(t_all[k])
-        joints[k, :, :2], joints[k, :, 2] = wheels, phi
-        for j in range(substeps):
-            tm = t_all[k] + (j + 0.5) * h
-            twist = profile(tm)
-            # midpoint in phi: evaluate the rates at phi advanced half a step
-            rates = inverse_jacobian(geometry, positions[:, 0], positions[:, 1], phi) @ twist
-            phi_mid = phi + 0.5 * h * rates[:, 2]
-            rates = inverse_jacobian(geometry, positions[:, 0], positions[:, 1], phi_mid) @ twist
-            wheels = wheels + h * rates[:, :2]
-            phi = phi + h * rates[:, 2]
-            pose = integrate_pose(pose, twist, h)
+    a, b = positions[:, 0], positions[:, 1]
+    a_floats, b_floats, phi_floats, half = a.tolist(), b.tolist(), phi.tolist(), 0.5 * h
+    for start in range(0, rows, BLOCK_ROWS):
+        block = slice(start, min(rows, start + BLOCK_ROWS))
+        t_mid = (t_all[block, None] + (np.arange(substeps) + 0.5) * h).ravel()
+        twist = twists(t_mid)  # (M, 3), one per substep
+        phi_mid = []
+        for m, step_twist in enumerate(twist):
+            if m % substeps == 0:
+                joints[start + m // substeps, :, 2] = phi_floats
+            # midpoint in phi: the rates evaluated at phi advanced half a step
+            rates = steering_rate_floats(geometry, a_floats, b_floats, phi_floats, step_twist)
+            mid = [p + half * q for p, q in zip(phi_floats, rates, strict=True)]
+            rates = steering_rate_floats(geometry, a_floats, b_floats, mid, step_twist)
+            phi_floats = [p + h * q for p, q in zip(phi_floats, rates, strict=True)]
+            phi_mid.append(mid)
+        rates = (inverse_jacobian(geometry, a, b, np.array(phi_mid).reshape(len(phi_mid), n))
+                 @ twist[:, None, :, None])[..., 0]
+        wheels = np.add.accumulate(np.concatenate([wheels[-1:], h * rates[..., :2]]))
+        joints[block, :, :2] = wheels[:-1:substeps]
+        # eq. (4) substep by substep: the headings first, then the positions at the midpoint ones
+        headings = np.add.accumulate(np.append(pose[-1, 2], twist[:, 2] * h))
+        moves = integrate_pose(np.column_stack([np.zeros((t_mid.size, 2)), headings[:-1]]),
+                               twist, h)
+        pose = np.column_stack([np.add.accumulate(np.concatenate([pose[-1:, :2], moves[:, :2]])),
+                                headings])
+        true_pose[block] = pose[:-1:substeps]
 
     encoders = read_encoders(joints.reshape(rows, 3 * n), sensors.counts_per_rev)
 

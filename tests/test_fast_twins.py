@@ -1,7 +1,7 @@
 """Every per-step fast path gives its readable reference's numbers: the angle wrap, the sensor
-model and the contacts' slip here (bit for bit where the twin does the same operations on Python
-floats); the pose step and the module increments in ``estimation/test_paper.py`` and
-``estimation/test_kinematics.py``."""
+model, the steering rates of eq. (2) and the contacts' slip here (bit for bit where the twin does
+the same operations on Python floats); the pose step and the module increments in
+``estimation/test_paper.py`` and ``estimation/test_kinematics.py``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,13 @@ import pytest
 
 from caster_env import contacts
 from caster_env.sensors import Encoders
-from estimation.kinematics import wrap_angle, wrap_angle_float
+from estimation.kinematics import (
+    CasterGeometry,
+    inverse_jacobian,
+    steering_rate_floats,
+    wrap_angle,
+    wrap_angle_float,
+)
 from estimation.sensor_model import encoder_quantum, read_encoder_floats, read_encoders
 
 RNG = np.random.default_rng(2024)
@@ -39,6 +45,17 @@ def test_the_encoder_reading_in_floats_is_the_array_reading_bit_for_bit(counts):
     for row in angles:
         assert world.read(row.reshape(-1, 3)).tolist() == read_encoders(row, counts).tolist()
         assert world.read_floats(row.tolist()).tolist() == read_encoders(row, counts).tolist()
+
+
+@pytest.mark.parametrize("n", [1, 4, 8])
+def test_the_steering_rates_in_floats_are_the_jacobians_third_row_bit_for_bit(n):
+    geometry = CasterGeometry(wheel_radius=0.03, link_length=0.05, link_angle=0.6)
+    for _ in range(200):
+        a, b = RNG.uniform(-1.0, 1.0, size=(2, n))
+        phi, twist = RNG.uniform(-10.0, 10.0, n), RNG.normal(size=3)
+        reference = (inverse_jacobian(geometry, a, b, phi) @ twist)[:, 2]
+        fast = steering_rate_floats(geometry, a.tolist(), b.tolist(), phi.tolist(), twist)
+        assert fast == reference.tolist()
 
 
 def test_the_slip_shortcut_is_the_contact_velocities_minus_the_rolling():

@@ -41,6 +41,13 @@ def test_push_turning_turns_both_ways_over_seeds():
     assert signs == {-1.0, 1.0}
 
 
+@pytest.mark.parametrize("name", TRAJECTORIES)
+def test_a_profile_takes_an_array_of_times_and_gives_the_same_numbers(name):
+    profile = twist_profile(name, DURATION, np.random.default_rng(4))
+    assert profile(T).shape == (T.size, 3)
+    assert profile(T).tolist() == sampled(name, 4).tolist()
+
+
 def test_unknown_profile_names_the_choices():
     with pytest.raises(ValueError, match="push-turning, swerving"):
         twist_profile("zigzag", DURATION, np.random.default_rng(0))
