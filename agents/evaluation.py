@@ -267,21 +267,24 @@ def evaluate(
     if not names:
         raise ValueError("no agents to evaluate")
     settings = dict(env_config or {})
-    for name in names:  # fail on a bad name or setting before running anything
-        make_agent(name, settings)
+    # every agent is built before anything runs (a bad name or setting fails first); a serial
+    # run goes on with them
+    built = {_cache_key(name, settings): make_agent(name, settings) for name in names}
     seeds = episode_seeds(seed, episodes)
     tasks = [(name, settings, k, s, bound) for name in names for k, s in enumerate(seeds)]
     results: dict[str, list[EpisodeResult]] = {name: [] for name in names}
-    for result in _progress(_run_tasks(tasks, workers), len(tasks), progress):
+    for result in _progress(_run_tasks(tasks, workers, built), len(tasks), progress):
         results[result.agent].append(result)
     return results
 
 
-def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int, bool]],
-               workers: int) -> Iterator[EpisodeResult]:
-    """Results of the tasks, in task order, from this process or a pool of ``workers``."""
+def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int, bool]], workers: int,
+               built: Mapping[str, tuple[Agent, Any]]) -> Iterator[EpisodeResult]:
+    """Results of the tasks, in task order, from this process (with the agents ``built``, by
+    :func:`_cache_key`: ``(agent, env config)``) or a pool of ``workers``."""
     if workers == 1 or len(tasks) == 1:
-        cache: dict[str, tuple[Agent, gym.Env]] = {}
+        cache = {key: (agent, gym.make("ActiveCaster-v0", config=config))
+                 for key, (agent, config) in built.items()}
         for task in tasks:
             yield _run_task(task, cache)
         return
@@ -306,12 +309,16 @@ def _run_task(task: tuple[str, dict[str, Any], int, int, bool],
     (a pool's worker, which lives for one :func:`evaluate` call, keeps them in a global)."""
     name, settings, episode, seed, bound = task
     cache = _WORKER_CACHE if cache is None else cache
-    key = f"{name}|{sorted(settings.items())!r}"
+    key = _cache_key(name, settings)
     if key not in cache:
         agent, config = make_agent(name, settings)
         cache[key] = (agent, gym.make("ActiveCaster-v0", config=config))
     agent, env = cache[key]
     return run_episode(agent, env, seed, name=name, episode=episode, bound=bound)
+
+
+def _cache_key(name: str, settings: Mapping[str, Any]) -> str:
+    return f"{name}|{sorted(settings.items())!r}"
 
 
 def _progress(results: Iterator[EpisodeResult], total: int,

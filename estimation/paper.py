@@ -42,7 +42,6 @@ from estimation.kinematics import (
     FloatArray,
     integrate_pose_step,
     stacked_inverse_jacobian,
-    twist_from_joint_rates,
     wrap_angle,
 )
 
@@ -156,13 +155,12 @@ class PaperEstimator(CasterEstimator):
             return
         rates, phi = step
         dt = float(dt)
-        positions = self.positions
-        # V = argmin |J^-1(p, phi) V - rates|  (eq. (1) inverted)
-        twist = twist_from_joint_rates(self.geometry, positions, phi, rates)
+        G = stacked_inverse_jacobian(self.geometry, self.positions, phi)
+        # V = argmin |J^-1(p, phi) V - rates|  (eq. (1) inverted, twist_from_joint_rates on G)
+        twist = np.linalg.lstsq(G, rates.ravel(), rcond=None)[0]
         self._twist = twist
         if not self._started:
             return
-        G = stacked_inverse_jacobian(self.geometry, positions, phi)
         GtG_inv = np.linalg.inv(G.T @ G)
         dtwist = self._twist_sensitivity(G, GtG_inv, rates.ravel() - G @ twist, twist[2])
         pose_next, F, B = integrate_pose_step(self.kf.x[:3], twist, dt)

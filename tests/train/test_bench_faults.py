@@ -2,23 +2,35 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import pytest
 
 from train import cli
-from train.bench.faults import NEES_TARGET, RATIO_TARGET, format_report, run_fault_bench
+from train.bench import faults
+from train.bench.faults import NEES_TARGET, RATIO_TARGET, format_report
 
 
 @pytest.fixture(scope="module")
-def summary():
-    return run_fault_bench(seeds=[1], n_casters=3, duration=20.0)
+def bench(tmp_path_factory):
+    """One ``bench faults`` run from the command line (``--quick`` keeps the first seed; 3
+    casters, 20 s logs): its exit status, what it printed and the JSON it wrote."""
+    out = tmp_path_factory.mktemp("faults") / "faults.json"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = cli.main(["bench", "faults", "--seeds", "1", "2", "--quick", "--casters", "3",
+                           "--duration", "20", "--json", str(out)])
+    return status, printed.getvalue(), json.loads(out.read_text())
 
 
-def test_every_fault_and_estimator_is_judged(summary):
+def test_every_fault_and_estimator_is_judged(bench):
     from estimation.factory import estimator_names
     from estimation.faults import FAULTS
 
+    _, _, summary = bench
+    assert summary["config"]["seeds"] == [1]
     names = estimator_names()
     assert list(summary["faults"]) == list(FAULTS)
     for row in summary["faults"].values():
@@ -35,23 +47,32 @@ def test_every_fault_and_estimator_is_judged(summary):
     assert len(summary["checks"]) == len(FAULTS) * len(names)
 
 
-def test_the_report_prints_the_table_the_checks_and_the_command(summary):
+def test_the_report_prints_the_table_the_checks_and_the_command(bench):
+    _, printed, summary = bench
     text = format_report(summary)
+    assert printed == text + "\n"  # the report of the JSON it wrote
     assert "fault" in text.splitlines()[2] and "clean" in text
     assert sum(line.startswith(("PASS", "FAIL")) for line in text.splitlines()) == len(
         summary["checks"])
     assert text.rstrip().endswith(summary["command"])
     assert summary["command"] == ("active-caster bench faults --seeds 1 --casters 3 "
-                                  "--duration 20")
+                                  "--duration 20 --quick")
+    assert "reproduce: active-caster bench faults" in printed
 
 
-def test_the_command_line_writes_its_json(tmp_path, capsys):
-    out = tmp_path / "faults.json"
-    status = cli.main(["bench", "faults", "--seeds", "2", "--casters", "3", "--duration", "20",
-                       "--quick", "--json", str(out)])
-    data = json.loads(out.read_text())
-    assert status == (0 if all(c["passed"] for c in data["checks"]) else 1)
-    assert "reproduce: active-caster bench faults" in capsys.readouterr().out
+def test_every_estimator_meets_its_target_under_every_fault(bench):
+    status, _, summary = bench
+    assert [c["name"] for c in summary["checks"] if not c["passed"]] == []
+    assert status == 0
+
+
+def test_a_failed_check_makes_the_exit_status_1(monkeypatch, bench, capsys):
+    _, _, summary = bench
+    failed = {**summary, "checks": [{**summary["checks"][0], "passed": False},
+                                    *summary["checks"][1:]]}
+    monkeypatch.setattr(faults, "run_fault_bench", lambda **_: failed)
+    assert cli.main(["bench", "faults"]) == 1
+    assert "FAIL" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("argv, message", [
