@@ -62,7 +62,6 @@ def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, PPO, VecNor
     return folder / "model.zip", model, venv
 
 
-@pytest.mark.slow
 def test_a_saved_ppo_policy_acts_as_it_did_in_training(ppo_run) -> None:
     path, model, venv = ppo_run
     agent, config = make_agent(str(path))
@@ -78,7 +77,6 @@ def test_a_saved_ppo_policy_acts_as_it_did_in_training(ppo_run) -> None:
     assert runs[str(path)][0].steps >= 1
 
 
-@pytest.mark.slow
 def test_an_off_policy_zip_without_statistics_loads_too(tmp_path: Path) -> None:
     model = TD3("MlpPolicy", gym.make(ENV_ID), learning_starts=0, buffer_size=64, seed=0,
                 device="cpu")
@@ -88,7 +86,6 @@ def test_an_off_policy_zip_without_statistics_loads_too(tmp_path: Path) -> None:
     np.testing.assert_array_equal(agent.predict(obs)[0], model.predict(obs, deterministic=True)[0])
 
 
-@pytest.mark.slow
 def test_a_policy_for_another_env_or_a_non_model_is_refused(ppo_run, tmp_path: Path) -> None:
     path, _, _ = ppo_run
     with pytest.raises(ValueError, match=r"policy for observations \(39,\) and actions \(8,\), "

@@ -95,7 +95,6 @@ def residual_run(tmp_path_factory: pytest.TempPathFactory, tiny_hyperparameters)
     return folder / "run"
 
 
-@pytest.mark.slow
 def test_a_residual_run_reloads_as_the_policy_on_the_controller(residual_run: Path) -> None:
     run = RunConfig.read(residual_run)
     assert run.hyperparameters["residual"] == 0.2
@@ -114,7 +113,6 @@ def test_a_residual_run_reloads_as_the_policy_on_the_controller(residual_run: Pa
     assert float(last["mean_reward"]) == pytest.approx(np.mean(returns), rel=FLOAT32_SUM)
 
 
-@pytest.mark.slow
 def test_a_saved_policy_runs_in_its_own_action_mode(residual_run: Path) -> None:
     name = str(residual_run / "model.zip")
     assert resolve(name).fixed == {"action_mode": "wheels"}
@@ -124,7 +122,6 @@ def test_a_saved_policy_runs_in_its_own_action_mode(residual_run: Path) -> None:
         make_agent(name, {"action_mode": "twist"})
 
 
-@pytest.mark.slow
 def test_a_resume_with_another_scale_is_refused(residual_run: Path) -> None:
     with pytest.raises(ValueError, match=r"--residual 0\.5 \(the run's is 0\.2\)"):
         train(resume=residual_run, timesteps=1024, residual=0.5, log=lambda _: None)

@@ -58,7 +58,6 @@ def twist_run(tmp_path_factory: pytest.TempPathFactory, run_tiny) -> Path:
     return run_tiny(folder, "run", episodes=2, env_config={"action_mode": "twist"})
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("n_envs", [1, 2])
 def test_the_same_seed_gives_the_same_run(tmp_path: Path, n_envs: int, run_tiny) -> None:
     first = run_tiny(tmp_path, "a", n_envs=n_envs, timesteps=256)
@@ -87,7 +86,6 @@ def test_training_and_evaluation_seeds_never_meet() -> None:
         assert max(episode_seeds(seed, 1000)) < 2**32
 
 
-@pytest.mark.slow
 def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path) -> None:
     names = {p.name for p in twist_run.iterdir()}
     assert names == {"config.yml", "command.txt", "model.zip", "vecnormalize.pkl", "eval.csv",
@@ -118,7 +116,6 @@ def test_the_run_folder_is_whole_and_its_model_acts_as_evaluated(twist_run: Path
     assert float(rows[-1]["mean_episode_length"]) == np.mean(lengths)
 
 
-@pytest.mark.slow
 def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: Path) -> None:
     killed = tmp_path / "killed"
     shutil.copytree(twist_run, killed)
@@ -142,11 +139,12 @@ def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: 
     assert load_policy(killed / "model.zip", EnvConfig(action_mode="twist")) is not None
 
 
-@pytest.mark.slow
 def test_a_sac_run_keeps_the_replay_buffer_of_its_newest_checkpoint(tmp_path: Path) -> None:
     hyper = tmp_path / "sac.yaml"
+    # one gradient step per 16 env steps: the buffer, not the learning, is under test
     hyper.write_text("default: {learning_starts: 64, buffer_size: 2000, batch_size: 64, "
-                     "eval_freq: 256, n_eval_episodes: 1, checkpoint_freq: 128}")
+                     "train_freq: 16, eval_freq: 256, n_eval_episodes: 1, "
+                     "checkpoint_freq: 128}")
     out = tmp_path / "run"
     train(algo="sac", timesteps=256, hyperparameters=hyper, out=out, log=quiet)
     buffers = sorted(p.parent.name for p in (out / CHECKPOINTS).glob("*/replay_buffer.pkl"))
@@ -159,7 +157,6 @@ def test_a_sac_run_keeps_the_replay_buffer_of_its_newest_checkpoint(tmp_path: Pa
         assert pickle.load(file).size() == 384  # the resume went on filling the saved buffer
 
 
-@pytest.mark.slow
 def test_a_resume_keeps_the_run_config(twist_run: Path) -> None:
     cases = [({"algo": "sac"}, "--algo sac"), ({"seed": 3}, "--seed 3"),
              ({"n_envs": 2}, "--n-envs 2"),
@@ -190,7 +187,6 @@ def test_bad_options_leave_no_folder(tmp_path: Path, tiny_hyperparameters) -> No
         assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.slow
 def test_a_failure_before_the_first_checkpoint_leaves_no_folder(tmp_path: Path,
                                                                tiny_hyperparameters) -> None:
     def fail_at_the_first_evaluation(line: str) -> None:

@@ -133,7 +133,6 @@ def _with_slip(run, std, seed):
     return replace(run, log=replace(log, encoders=encoders))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("slip", [0.0, NoiseModel().wheel_rate_std])
 def test_batch_error_spread_matches_the_bound_over_seeds(slip):
     """Logs whose noise is the model's (quantised encoders, plus slip when the model allows it):

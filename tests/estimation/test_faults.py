@@ -101,6 +101,12 @@ def final(name: str, log, true: np.ndarray):
     return result, est, result.positions - true
 
 
+@functools.cache
+def clean_final(name: str):
+    """:func:`final` of the clean log, made once for every fault (read, never changed)."""
+    return final(name, clean().log, clean().true_positions)
+
+
 @pytest.mark.parametrize("kind", FAULTS)
 @pytest.mark.parametrize("name", ["coupled", "decentralized", "batch"])
 def test_an_estimator_that_leaves_faults_out_stays_right_and_says_what_it_left_out(
@@ -109,7 +115,7 @@ def test_an_estimator_that_leaves_faults_out_stays_right_and_says_what_it_left_o
     true = clean().true_positions
     log = faulty(kind)
     result, est, error = final(name, log, true)
-    _, clean_est, clean_error = final(name, clean().log, true)
+    _, clean_est, clean_error = clean_final(name)
     # what a fault costs is a few seconds of one caster's data out of 20: the estimate stays
     # within its own stated uncertainty (4.5 sigma per coordinate, one coordinate in 10^5 of a
     # consistent estimator beyond it) and near the clean log's (within 3 times its error, or 3

@@ -106,7 +106,6 @@ def test_position_covariance_is_the_state_covariance_carried_through_the_map(log
     np.testing.assert_allclose(est.position_covariance, D @ L @ L.T @ D.T, rtol=1e-5, atol=1e-12)
 
 
-@pytest.mark.slow
 def test_the_papers_case_converges_to_its_delta_on_every_noise_draw(sim, replay_log):
     # Fig. 3 of the paper: true casters at (0.3 a*, 0.4 b*), filter started at delta = 1, with
     # the fictitious noise S (drift 1 mm/sqrt(s)) the paper adds "to ensure convergence". Bound

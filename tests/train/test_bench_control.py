@@ -61,7 +61,6 @@ def test_a_failed_check_makes_the_exit_status_1(monkeypatch: pytest.MonkeyPatch,
     assert [c["passed"] for c in doc["checks"]] == [False, True, True, True]
 
 
-@pytest.mark.slow
 def test_report_names_every_target_and_the_command(capsys: pytest.CaptureFixture[str]) -> None:
     main(["bench", "control", "--episodes", "2", "--workers", "1", "--seed", "4"])
     out = capsys.readouterr().out
@@ -74,7 +73,6 @@ def test_report_names_every_target_and_the_command(capsys: pytest.CaptureFixture
     assert "reproduce: active-caster bench control --episodes 2 --seed 4 --workers 1" in out
 
 
-@pytest.mark.slow
 def test_json_is_strict(capsys: pytest.CaptureFixture[str]) -> None:
     main(["bench", "control", "--episodes", "1", "--workers", "1", "--json"])
     doc = json.loads(capsys.readouterr().out)

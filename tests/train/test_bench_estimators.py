@@ -26,7 +26,6 @@ def summary():
     return run_estimator_bench(seeds=[0], n_casters=[4], duration=10.0, quick=True)
 
 
-@pytest.mark.slow
 def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(summary):
     for name in estimator_names():
         est = summary["estimators"][name]
@@ -38,7 +37,6 @@ def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(su
     assert set(summary["estimators"]["coupled"]["error_vs_time_mm"]) == {"5", "10"}
 
 
-@pytest.mark.slow
 def test_checks_judge_the_reported_values_against_the_targets(summary):
     checks = {c["name"].split(" (")[0].split(":")[0]: c for c in summary["checks"]}
     coupled = summary["estimators"]["coupled"]
@@ -73,7 +71,6 @@ def test_the_true_positions_dead_reckon_to_the_sensors_floor(summary):
     assert rmse["true"] < rmse["nominal"] and rmse["coupled"] <= rmse["nominal"]
 
 
-@pytest.mark.slow
 def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     text = format_report(summary)
     for check in summary["checks"]:
@@ -84,7 +81,6 @@ def test_report_prints_every_check_and_the_command_that_reproduces_it(summary):
     assert "--quick" in summary["command"]
 
 
-@pytest.mark.slow
 def test_command_line_writes_the_json_it_reports_for_another_trajectory(tmp_path, capsys):
     out = tmp_path / "bench.json"
     status = cli.main(["bench", "estimators", "--seeds", "1", "--casters", "3", "--duration", "5",

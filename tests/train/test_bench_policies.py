@@ -11,7 +11,6 @@ from train.bench import policies as bench_policies
 from train.cli import main
 
 
-@pytest.mark.slow
 def test_report_lists_every_policy_and_target(capsys: pytest.CaptureFixture[str]) -> None:
     main(["bench", "policies", "--episodes", "2", "--workers", "1", "--seed", "4"])
     out = capsys.readouterr().out
@@ -26,7 +25,6 @@ def test_report_lists_every_policy_and_target(capsys: pytest.CaptureFixture[str]
     assert "reproduce: active-caster bench policies --episodes 2 --seed 4 --workers 1" in out
 
 
-@pytest.mark.slow
 def test_json_is_strict_and_the_training_time_is_the_runs_own(
         capsys: pytest.CaptureFixture[str]) -> None:
     main(["bench", "policies", "--episodes", "1", "--workers", "1", "--json"])

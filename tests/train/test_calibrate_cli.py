@@ -137,6 +137,7 @@ def test_plot_is_written_atomically(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.png"]  # no temp left
 
 
+@pytest.mark.slow  # two fresh interpreters
 def test_installed_script_runs(tmp_path: Path) -> None:
     script = Path(sys.executable).with_name("active-caster")
     assert script.exists(), "the project must be installed (pip install -e .)"

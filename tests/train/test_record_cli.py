@@ -17,7 +17,6 @@ def _record(out, *extra: str) -> int:
     return main(["record", "--out", str(out), *extra])
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "seed"), [("push-semicircle", "3"), ("push-random", "11")])
 def test_calibrate_finds_the_true_positions_of_a_recorded_push(tmp_path, capsys, scenario, seed):
     out = tmp_path / "run"
@@ -33,7 +32,6 @@ def test_calibrate_finds_the_true_positions_of_a_recorded_push(tmp_path, capsys,
     assert np.abs(truth - NOMINAL).max() > 0.005  # there was something to find
 
 
-@pytest.mark.slow
 def test_a_late_sensor_in_the_physics_world_is_calibrated_with_its_latency(tmp_path, capsys):
     # 80 ms late samples trail the object by ~2 cm; fused as current they bias the positions
     # (measured 6.6 mm on this push), at their capture times they meet the 5 mm target again,
