@@ -124,7 +124,7 @@ class Interval(NamedTuple):
             [rad^2].
         span: duration [s].
         turn: the object's turn over an interval this long at the last rate the pose sensor
-            confirmed [rad].
+            confirmed [rad] (the driven wheels' gate; 0 for pushed ones).
     """
 
     D: FloatArray
@@ -295,7 +295,7 @@ class CoupledEstimator(CasterEstimator):
                                          self._steps[:k], self._readings[: k + 1, 2::3],
                                          self.noise)
         R = noise.covariance
-        turn = self._turn_rate() * span
+        turn = self._turn_rate() * span if self.driven is not None else 0.0  # driven: a gate
         yaw_variance = R[:, 2, 2].copy()
         driven = self.driven
         if driven is not None:
