@@ -17,11 +17,13 @@ the command:
 
   over an interval of length ``T`` with object motion ``U`` (the twist held constant),
   ``nbar_i`` the mean link normal ``(-sin phi, cos phi)`` over the interval (object frame),
-  ``s`` the caster offset and ``J`` the rotation by +90 deg. ``beta_i`` is the axle's side slip
-  along ``nbar_i`` [m/s]: a sliding wheel holds less sideways, so it persists while the module
-  slides. It is a state, a first-order Gauss-Markov process (:class:`SteeringModel`) driven
-  harder the faster the module slides (its residual in the compromise fit); the white rest grows
-  with that speed too and carries the steering encoder's quantisation.
+  ``s`` the caster offset and ``J`` the rotation by +90 deg. The twist changes inside an
+  interval, so the filter sums (1) over its samples, each sample's motion its own compromise.
+  ``beta_i`` is the axle's side slip along ``nbar_i`` [m/s]: a sliding wheel holds less
+  sideways, so it persists while the module slides. It is a state, a first-order Gauss-Markov
+  process (:class:`SteeringModel`) driven harder the faster the module slides (its residual in
+  the compromise fit); the white rest grows with that speed too and carries the steering
+  encoder's quantisation.
 
 State ``x = (X, Y, Phi, a_0, b_0, ..., a_{N-1}, b_{N-1}, beta_0, ..., beta_{N-1})``. Per
 interval (:meth:`SteeringEstimator._fuse`), four named steps:
@@ -46,9 +48,10 @@ A caster is reported at its nominal position with the prior std until its own st
 :attr:`DrivenWheels.report_after` of the prior (the motion and the steering see some casters
 little; a mean moved by weak data must not be reported).
 
-Wheels that are pushed (``noise.driven`` is ``None``), fewer than three casters (the fit needs
-three to have a residual) and intervals with missing rows are fused by
-:class:`~estimation.coupled.CoupledEstimator`'s steps.
+Wheels that are pushed (``noise.driven`` is ``None``) and fewer than three casters (the fit needs
+three to have a residual) are fused by :class:`~estimation.coupled.CoupledEstimator`'s steps. An
+interval with missing rows moves the pose by the compromise of what was read, uncoupled from the
+positions (its motion was not measured).
 """
 
 from __future__ import annotations
