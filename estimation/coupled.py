@@ -692,23 +692,16 @@ def _place(
     return positions, 0.5 * (covariance + covariance.T)
 
 
-def _slipping_motion(
-    D: FloatArray, positions: FloatArray, P_positions: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """``U`` of an interval whose modules disagree, from the pivot displacements alone.
+def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The rigid motion closest in least squares to the modules' pivot displacements.
 
-    A slipping module's own yaw increment is what slips most (its wheels' difference over the
-    half track), and ``u_i`` carries it times the lever arm, so here ``D_i = (Ux, Uy) +
-    Uw J p_i`` is fitted by least squares over the pivots: ``Uw = sum (J q_i) . D_i / sum |q_i|^2``
-    with ``q_i = p_i - mean p``, ``(Ux, Uy) = mean D - Uw J mean p``. Its noise: the residual
-    scatter, as if the modules' slips were fully correlated (N times the independent figure;
-    modules fighting each other err together), plus the scatter of the modules' own yaw
-    increments about ``Uw`` (slipping wheels can move the pivots consistently with a wrong
-    turn, which the fit cannot see), plus the mean position's uncertainty through ``Uw``. The
-    positions are not coupled to the pose through this interval.
+    ``D_i[:2] = (Ux, Uy) + Uw J p_i`` over the pivots, the modules' own yaw increments left
+    out: ``Uw = sum (J q_i) . D_i / sum |q_i|^2`` with ``q_i = p_i - mean p``, ``(Ux, Uy) =
+    mean D - Uw J mean p``.
 
-    Returns ``(G, U, cov_U)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) for ``(N, 3)``
-    increments ``D`` (N >= 2), ``(N, 2)`` positions [m] and their ``(2N, 2N)`` covariance.
+    Returns ``(G, U, r)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) and the residuals
+    ``r_i = D_i[:2] - (Ux, Uy) - Uw J p_i`` ``(N, 2)`` [m], for ``(N, 3)`` increments ``D``
+    and ``(N, 2)`` positions [m], N >= 2.
     """
     n = positions.shape[0]
     centre = positions.mean(axis=0)
@@ -718,7 +711,28 @@ def _slipping_motion(
     G[:, 2, :2] = turned / spread
     G[:, :2, :2] = np.eye(2) / n - (_TURN @ centre)[None, :, None] * G[:, None, 2, :2]
     U = np.einsum("nij,nj->i", G, D)
-    residual = D[:, :2] - U[:2] - U[2] * (positions @ _TURN.T)
+    return G, U, D[:, :2] - U[:2] - U[2] * (positions @ _TURN.T)
+
+
+def _slipping_motion(
+    D: FloatArray, positions: FloatArray, P_positions: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``U`` of an interval whose modules disagree, from the pivot displacements alone.
+
+    A slipping module's own yaw increment is what slips most (its wheels' difference over the
+    half track), and ``u_i`` carries it times the lever arm, so here ``U`` is the
+    :func:`pivot_fit`. Its noise: the residual scatter, as if the modules' slips were fully
+    correlated (N times the independent figure; modules fighting each other err together),
+    plus the scatter of the modules' own yaw increments about ``Uw`` (slipping wheels can move
+    the pivots consistently with a wrong turn, which the fit cannot see), plus the mean
+    position's uncertainty through ``Uw``. The positions are not coupled to the pose through
+    this interval.
+
+    Returns ``(G, U, cov_U)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) for ``(N, 3)``
+    increments ``D`` (N >= 2), ``(N, 2)`` positions [m] and their ``(2N, 2N)`` covariance.
+    """
+    n = positions.shape[0]
+    G, U, residual = pivot_fit(D, positions)
     var = float(np.sum(residual**2)) / max(2 * n - 3, 1)
     cov_u = n * var * np.einsum("nij,nkj->ik", G[:, :, :2], G[:, :, :2])
     # the modules' own yaw increments bound how wrong a rigid fit of slipping pivots may turn

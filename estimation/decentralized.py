@@ -40,6 +40,7 @@ from scipy.linalg import block_diag
 from scipy.stats import chi2
 
 from estimation.base import CasterEstimator, NoiseModel, innovation_nis, pose_residual
+from estimation.coupled import pivot_fit
 from estimation.faults import MISSING_ROWS
 from estimation.kinematics import (
     CasterGeometry,
@@ -50,7 +51,6 @@ from estimation.kinematics import (
     wrap_angle,
 )
 from estimation.paper import OdometryEKF
-from estimation.steering import compromise_motion
 
 _DISAGREES = "disagrees with the pose sensor"
 _SLIDING = "its turn disagrees with the pose sensor's"
@@ -110,7 +110,6 @@ class DecentralizedEstimator(CasterEstimator):
             self.noise.driven.check_probability, 1)) if self.noise.driven else math.inf
         self._module_twist = np.zeros((self.n_casters, 3))
         self._module_motion = np.zeros((self.n_casters, 3))  # (v_Px, v_Py, w) per module
-        self._no_noise = np.zeros((self.n_casters, 3, 3))
         self._last_sample_time = 0.0  # [s] clock of the previous pose sample
         # driven wheels: each module's yaw since the previous sample [rad] and its variance
         # when rolling [rad^2], the previous sample's heading, the end of each module's hold
@@ -305,9 +304,9 @@ class DecentralizedEstimator(CasterEstimator):
     def twist(self) -> FloatArray:
         """Mean of the modules' object twists ``(v_Px + w b_i, v_Py - w a_i, w)``; for driven
         wheels and three modules or more, the compromise of their pivot velocities at their
-        estimated positions (:func:`~estimation.steering.compromise_motion`): a sliding
-        module's own yaw rate, which its lever arm multiplies, is what slides most."""
+        estimated positions (:func:`~estimation.coupled.pivot_fit`): a sliding module's own
+        yaw rate, which its lever arm multiplies, is what slides most."""
         if self.noise.driven is None or self.n_casters < 3:
             return self._module_twist.mean(axis=0)
         positions = np.array([kf.x[3:5] for kf in self.modules])
-        return compromise_motion(self._module_motion, positions, self._no_noise)[0]
+        return pivot_fit(self._module_motion, positions)[1]

@@ -65,7 +65,7 @@ from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
 from estimation.base import NoiseModel
-from estimation.coupled import CoupledEstimator
+from estimation.coupled import CoupledEstimator, pivot_fit
 from estimation.faults import INCONSISTENT, MISSING_ROWS
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
@@ -123,7 +123,8 @@ def compromise_motion(
     """The object's motion over an interval as the compromise of its modules (step 2).
 
     ``U`` minimises ``sum_i |D_i[:2] - M_i U|^2`` with ``M_i = [I, J p_i]``: the rigid motion
-    closest to the reported pivot displacements at ``positions``. By implicit differentiation
+    closest to the reported pivot displacements at ``positions``
+    (:func:`~estimation.coupled.pivot_fit`). By implicit differentiation
     of the normal equations ``sum M_i^T r_i = 0`` (``r_i``: the residuals),
     ``dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]``.
 
@@ -138,14 +139,11 @@ def compromise_motion(
         and ``e^2`` the encoders' mean variance of a pivot coordinate; ``r`` the residuals [m].
     """
     n = positions.shape[0]
+    G, U, r = pivot_fit(D, positions)
     M = np.zeros((n, 2, 3))
     M[:, 0, 0] = M[:, 1, 1] = 1.0
     M[:, :, 2] = positions @ _TURN.T
     normal = np.linalg.inv(np.einsum("nki,nkj->ij", M, M))  # (sum M^T M)^-1
-    G = np.zeros((n, 3, 3))
-    G[:, :, :2] = np.einsum("ij,nkj->nik", normal, M)
-    U = np.einsum("nij,nj->i", G, D)
-    r = D[:, :2] - np.einsum("nki,i->nk", M, U)
     dg = np.empty((n, 3, 2))
     dg[:, :2, :] = -U[2] * _TURN
     dg[:, 2, :] = r @ _TURN - U[2] * positions
