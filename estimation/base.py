@@ -44,6 +44,17 @@ GAP_FACTOR = 3.0
 jittery clock stretches a sample by far less, one dropped row doubles it."""
 
 
+def check_finite_fields(settings: object, names: tuple[str, ...], *, positive: bool) -> None:
+    """Raise ``ValueError`` naming the first field of ``names`` on ``settings`` that is not a
+    finite number (a bool is not one) above 0 (``positive``) or at least 0."""
+    for name in names:
+        value = getattr(settings, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and (value > 0 if positive else value >= 0)):
+            kind = "positive" if positive else "non-negative"
+            raise ValueError(f"{name} must be {kind} and finite, got {value!r}")
+
+
 @dataclass(frozen=True)
 class DrivenWheels:
     """What the encoders of motor-driven wheels cannot tell, for filters that run while driving.
@@ -90,12 +101,9 @@ class DrivenWheels:
     report_after: float = 0.7
 
     def __post_init__(self) -> None:
-        for name in ("rolling_wheel_std", "lateral_slip_std", "motion_lag_std",
-                     "motion_lag_yaw_std", "slip_hold", "min_turn_rate"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        check_finite_fields(self, ("rolling_wheel_std", "lateral_slip_std", "motion_lag_std",
+                                   "motion_lag_yaw_std", "slip_hold", "min_turn_rate"),
+                            positive=False)
         for name, top, closed in (("check_probability", 1.0, False),
                                   ("report_after", 1.0, True)):
             value = getattr(self, name)

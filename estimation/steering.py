@@ -64,7 +64,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.base import NoiseModel
+from estimation.base import NoiseModel, check_finite_fields
 from estimation.coupled import CoupledEstimator, pivot_fit
 from estimation.faults import INCONSISTENT, MISSING_ROWS
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
@@ -105,16 +105,9 @@ class SteeringModel:
     motion_scale: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("side_slip_std", "side_slip_ratio", "bias_std", "bias_ratio"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
-        for name in ("bias_time", "motion_scale"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        check_finite_fields(self, ("side_slip_std", "side_slip_ratio", "bias_std", "bias_ratio"),
+                            positive=False)
+        check_finite_fields(self, ("bias_time", "motion_scale"), positive=True)
 
 
 def compromise_motion(
