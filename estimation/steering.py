@@ -234,11 +234,11 @@ class SteeringEstimator(CoupledEstimator):
             self._row_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 1))
 
     def _fuse(self, pose: FloatArray | None = None) -> None:
-        if not self.steers or self._gap:
-            if self.steers:
-                self._fuse_gap()
-            else:
-                super()._fuse(pose)
+        if not self.steers:
+            super()._fuse(pose)
+            return
+        if self._gap:
+            self._fuse_gap()
             return
         steering = self._measure_steering()
         z, Pz, G, residual = self._with_compromise(steering.D, steering.R)
@@ -262,16 +262,18 @@ class SteeringEstimator(CoupledEstimator):
 
     # ---- 2. the compromise ----------------------------------------------------------------
 
-    def _decayed(self) -> tuple[FloatArray, FloatArray]:
-        """``(x, P)`` with the side slips carried over the interval."""
+    def _decayed(self, slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """``(x, P)`` with the side slips carried over the interval, driven harder the faster
+        each module slides (``slip_speed`` [m/s], its residual in the compromise fit)."""
         decay = math.exp(-self._span / self.model.bias_time)
         x, P = self.x.copy(), self.P.copy()
-        # beta_k+1 = a beta_k + w,  var(w) = bias_std^2 (1 - a^2)
+        # beta_k+1 = a beta_k + w,  var(w) = (bias_std^2 + (bias_ratio v)^2) (1 - a^2)
         x[self._slips] *= decay
         P[self._slips, :] *= decay
         P[:, self._slips] *= decay
-        P[self._slips, self._slips] += (np.eye(self.n_casters) * self.model.bias_std**2
-                                        * (1.0 - decay**2))
+        drive = self.model.bias_std**2 + (self.model.bias_ratio * np.asarray(slip_speed)) ** 2
+        P[self._slips, self._slips] += np.diag(np.broadcast_to(drive, (self.n_casters,))
+                                               * (1.0 - decay**2))
         return x, P
 
     def _with_compromise(
@@ -280,13 +282,9 @@ class SteeringEstimator(CoupledEstimator):
         """The state carried over the interval with ``U`` appended: ``(z, Pz, G, r)``
         (:func:`compromise_motion`)."""
         n, dim = self.n_casters, self.dim_x
-        x, P = self._decayed()
-        U, dU, cov_fit, G, residual = compromise_motion(D, x[self._positions].reshape(n, 2), R)
-        # a module sliding hard drives its persistent side slip too
-        decay = math.exp(-self._span / self.model.bias_time)
-        speed = np.linalg.norm(residual, axis=1) / self._span
-        P[self._slips, self._slips] += np.diag((self.model.bias_ratio * speed) ** 2
-                                               * (1.0 - decay**2))
+        U, dU, cov_fit, G, residual = compromise_motion(D, self.x[self._positions].reshape(n, 2),
+                                                        R)
+        x, P = self._decayed(np.linalg.norm(residual, axis=1) / self._span)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         cov_u = self.model.motion_scale * cov_fit
         Gx = np.zeros((3, dim))
