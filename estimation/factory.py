@@ -30,7 +30,7 @@ from estimation.latency import DelayedPose
 
 EstimatorFactory = Callable[..., CasterEstimator]
 
-DEFAULT_ESTIMATOR = "coupled"
+DEFAULT_ESTIMATOR = "steering"
 
 
 @dataclass(frozen=True)
@@ -133,9 +133,9 @@ def with_pose_latency(estimator: CasterEstimator, pose_latency: float) -> Caster
     return DelayedPose(estimator, pose_latency)  # type: ignore[return-value]
 
 
-register_estimator(DEFAULT_ESTIMATOR, "estimation.coupled:CoupledEstimator", online=True)
+register_estimator("steering", "estimation.steering:SteeringEstimator", online=True)
+register_estimator("coupled", "estimation.coupled:CoupledEstimator", online=True)
 register_estimator("paper", "estimation.paper:PaperEstimator", online=True)
 register_estimator("decentralized", "estimation.decentralized:DecentralizedEstimator",
                    online=True)
-register_estimator("steering", "estimation.steering:SteeringEstimator", online=True)
 register_estimator("batch", "estimation.batch:BatchEstimator", online=False)

@@ -88,7 +88,7 @@ def test_bad_registrations_say_what_is_wrong(registry) -> None:
         register_estimator("x", "no colon", online=True)
     with pytest.raises(ValueError, match="online must be True or False"):
         register_estimator("x", ThirdParty, online="yes")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="estimator must be one of coupled, paper"):
+    with pytest.raises(ValueError, match="estimator must be one of steering, coupled, paper"):
         make_estimator("nosuch", EnvConfig().geometry, [[0.5, 0.3]])
 
 

@@ -19,7 +19,7 @@ from agents.registry import (
     resolve,
 )
 from agents.resolved_rate import ResolvedRateAgent
-from estimation.factory import estimator_names
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 
 ENV_ID = caster_env.ENV_ID
 
@@ -28,7 +28,7 @@ def test_resolved_rate_names_pick_the_estimator() -> None:
     assert agent_names()[:3] == ("resolved-rate/true", "resolved-rate/estimated",
                                  "resolved-rate/nominal")
     for name, estimator in (("resolved-rate/true", "oracle"), ("resolved-rate/nominal", "none"),
-                            ("resolved-rate/estimated", "coupled")):
+                            ("resolved-rate/estimated", DEFAULT_ESTIMATOR)):
         agent, config = make_agent(name, {"n_casters": 3})
         assert isinstance(agent, ResolvedRateAgent)
         assert config.estimator == estimator and config.n_casters == 3

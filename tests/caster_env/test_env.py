@@ -155,12 +155,14 @@ def test_no_observation_element_is_constant_over_a_rollout():
     # A rollout whose motion carries information: a turning twist realised through eq. (2) with
     # the TRUE positions at the world's link angles (as a perfect controller would). Random
     # full-scale wheel actions every 20 ms ask for accelerations far beyond mu g; the wheels
-    # then slip, and a slip-robust estimator rightly learns nothing from them.
+    # then slip, and a slip-robust estimator rightly learns nothing from them. A caster is
+    # reported once the data pin it (DrivenWheels.report_after), which this motion does for
+    # every caster within 2 s.
     env = make()
     obs, info = env.reset(seed=1)
     world, config, true = env.unwrapped.world, env.unwrapped.config, info["true_positions"]
     observations = [obs]
-    for k in range(60):
+    for k in range(100):
         t = k / config.control_rate
         twist = np.array([0.15 * math.cos(0.5 * t), 0.1 * math.sin(0.7 * t),
                           0.6 * math.sin(0.9 * t + 0.5)]) * min(1.0, t / 0.5)

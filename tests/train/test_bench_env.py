@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from estimation.factory import DEFAULT_ESTIMATOR
 from train.bench import env as bench_env
 from train.cli import main
 
@@ -41,8 +42,8 @@ def test_bench_env_json_holds_the_printed_figures(capsys):
     assert all(r["steps"] % r["k"] == 0 and r["physics_steps_per_second"] > 0
                for r in doc["vector"])
     assert doc["ppo"] is None and doc["workers"] is None
-    assert doc["command"] == "active-caster bench env --quick --casters 1 --estimator coupled " \
-        "--seed 0"
+    assert doc["command"] == ("active-caster bench env --quick --casters 1 "
+                              f"--estimator {DEFAULT_ESTIMATOR} --seed 0")
     assert len(doc["checks"]) == 5
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from estimation.data import example_paths, example_truth
+from estimation.factory import DEFAULT_ESTIMATOR
 from estimation.logio import CalibrationLog, read_log, write_log
 from train.cli import main
 
@@ -41,7 +42,7 @@ def test_example_report(capsys: pytest.CaptureFixture[str]) -> None:
     assert "odometry RMSE against the pose sensor (start fitted to its track): nominal" in out
     assert "the sensor's noise floor" in out
     assert "well excited" in out and "poorly excited" not in out
-    assert "coupled" in lines[0]
+    assert DEFAULT_ESTIMATOR in lines[0]
     assert "unwrapped" not in out and "left out" not in out
 
 
