@@ -27,7 +27,10 @@ pose sample against the sensor's: a module whose yaw disagrees is sliding, and o
 sliding or the object turning slower than ``min_turn_rate`` is no evidence about a mounting
 position. Such a module does not fuse the sample but restarts its pivot from it, keeping its
 mounting estimate and its variance (a sliding module stays out for ``slip_hold``), and a caster
-is reported at its prior until its std falls below ``report_after`` of the prior.
+is reported at its prior until its std falls below ``report_after`` of the prior. A driven
+wheel's slip follows its command, so it persists between pose samples: the slip allowance on
+the wheel rates is taken constant over that span (its dead-reckoning variance grows with the
+square of the time since the last sample), not white.
 """
 
 from __future__ import annotations
@@ -142,6 +145,11 @@ class DecentralizedEstimator(CasterEstimator):
         drift = self.noise.position_drift_std**2 * dt
         driven = self.noise.driven
         if driven is not None:
+            # a driven wheel's slip persists (it follows the command): its error since the last
+            # pose sample grows as (sigma t)^2, not sigma^2 t, so each step adds
+            # sigma^2 (t_k+1^2 - t_k^2) = sigma^2 dt (2 t_k + dt)
+            since = self.clock - dt - self._last_sample_time
+            cov = cov * (2.0 * since / dt + 1.0)
             self._yaw_since += motion[:, 2] * dt
             g = self.geometry
             # quantisation of the yaw increment, and rolling wheels' creep on the two wheels

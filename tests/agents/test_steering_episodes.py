@@ -1,4 +1,5 @@
-"""The steering estimator in the physics world, while agents drive the casters.
+"""The steering estimator (and the decentralized one) in the physics world, while agents drive
+the casters.
 
 Each episode places the casters up to 6 cm off their nominal layout. A consistent estimate ends no
 worse than the nominal layout but in a rare episode, and its errors are of the size of its std:
@@ -26,10 +27,15 @@ def episodes():
     # random twists: more acceleration than the grip gives, the object lags every module
     runs["random/twist"] = evaluate(["random"], episodes=4, seed=11, env_config={
         "estimator": "steering", "action_mode": "twist"})["random"]
+    # one filter per module, the controller following its estimate
+    runs["decentralized"] = evaluate(["resolved-rate/estimated"], episodes=12, seed=11,
+                                     env_config={"estimator": "decentralized"})[
+        "resolved-rate/estimated"]
     return runs
 
 
-@pytest.mark.parametrize("agent", ["resolved-rate/estimated", "random", "random/twist"])
+@pytest.mark.parametrize("agent", ["resolved-rate/estimated", "random", "random/twist",
+                                   "decentralized"])
 def test_driven_episodes_with_misplaced_casters_stay_honest(episodes, agent):
     results = episodes[agent]
     z = np.concatenate([r.final_estimator_z for r in results])
