@@ -701,17 +701,19 @@ def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatAr
 
     Returns ``(G, U, r)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) and the residuals
     ``r_i = D_i[:2] - (Ux, Uy) - Uw J p_i`` ``(N, 2)`` [m], for ``(N, 3)`` increments ``D``
-    and ``(N, 2)`` positions [m], N >= 2.
+    and ``(N, 2)`` positions [m], N >= 2. Leading axes (many envs' intervals) carry through:
+    ``(..., N, 3)`` and ``(..., N, 2)`` give ``(..., N, 3, 3)``, ``(..., 3)``, ``(..., N, 2)``.
     """
-    n = positions.shape[0]
-    centre = positions.mean(axis=0)
-    turned = (positions - centre) @ _TURN.T  # J q_i
-    spread = float(np.sum(turned**2))
-    G = np.zeros((n, 3, 3))
-    G[:, 2, :2] = turned / spread
-    G[:, :2, :2] = np.eye(2) / n - (_TURN @ centre)[None, :, None] * G[:, None, 2, :2]
-    U = np.einsum("nij,nj->i", G, D)
-    return G, U, D[:, :2] - U[:2] - U[2] * (positions @ _TURN.T)
+    n = positions.shape[-2]
+    centre = positions.mean(axis=-2)
+    turned = (positions - centre[..., None, :]) @ _TURN.T  # J q_i
+    spread = np.sum(turned**2, axis=(-2, -1))[..., None, None]
+    G = np.zeros(positions.shape[:-1] + (3, 3))
+    G[..., 2, :2] = turned / spread
+    G[..., :2, :2] = (np.eye(2) / n
+                      - (centre @ _TURN.T)[..., None, :, None] * G[..., None, 2, :2])
+    U = np.einsum("...nij,...nj->...i", G, D)
+    return G, U, D[..., :2] - U[..., None, :2] - U[..., None, 2:] * (positions @ _TURN.T)
 
 
 def _slipping_motion(

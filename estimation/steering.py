@@ -112,7 +112,7 @@ class SteeringModel:
 
 def compromise_motion(
     D: FloatArray, positions: FloatArray, R: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """The object's motion over an interval as the compromise of its modules (step 2).
 
     ``U`` minimises ``sum_i |D_i[:2] - M_i U|^2`` with ``M_i = [I, J p_i]``: the rigid motion
@@ -130,20 +130,21 @@ def compromise_motion(
         ``(U, dU/dp (3, 2N), cov_fit (3, 3), G (N, 3, 3), r (N, 2))`` with ``U = sum G_i D_i``;
         ``cov_fit = (s^2 + e^2) (sum M^T M)^-1``, ``s^2`` the residual variance per coordinate
         and ``e^2`` the encoders' mean variance of a pivot coordinate; ``r`` the residuals [m].
+        Leading axes of the arguments (many envs' intervals) lead every result.
     """
-    n = positions.shape[0]
+    n = positions.shape[-2]
     G, U, r = pivot_fit(D, positions)
-    M = np.zeros((n, 2, 3))
-    M[:, 0, 0] = M[:, 1, 1] = 1.0
-    M[:, :, 2] = positions @ _TURN.T
-    normal = np.linalg.inv(np.einsum("nki,nkj->ij", M, M))  # (sum M^T M)^-1
-    dg = np.empty((n, 3, 2))
-    dg[:, :2, :] = -U[2] * _TURN
-    dg[:, 2, :] = r @ _TURN - U[2] * positions
-    dU = np.einsum("ij,njk->ink", normal, dg).reshape(3, 2 * n)
-    scatter = float(np.sum(r**2)) / (2 * n - 3)
-    encoders = float(np.mean(R[:, 0, 0] + R[:, 1, 1])) / 2.0
-    return U, dU, (scatter + encoders) * normal, G, r
+    M = np.zeros(positions.shape[:-1] + (2, 3))
+    M[..., 0, 0] = M[..., 1, 1] = 1.0
+    M[..., :, 2] = positions @ _TURN.T
+    normal = np.linalg.inv(np.einsum("...nki,...nkj->...ij", M, M))  # (sum M^T M)^-1
+    dg = np.empty(positions.shape[:-1] + (3, 2))
+    dg[..., :2, :] = -U[..., None, None, 2:] * _TURN
+    dg[..., 2, :] = r @ _TURN - U[..., None, 2:] * positions
+    dU = np.einsum("...ij,...njk->...ink", normal, dg).reshape(U.shape + (2 * n,))
+    scatter = np.sum(r**2, axis=(-2, -1)) / (2 * n - 3)
+    encoders = np.mean(R[..., 0, 0] + R[..., 1, 1], axis=-1) / 2.0
+    return U, dU, (scatter + encoders)[..., None, None] * normal, G, r
 
 
 def steering_turn(U: FloatArray, positions: FloatArray, normal: FloatArray,
@@ -156,17 +157,126 @@ def steering_turn(U: FloatArray, positions: FloatArray, normal: FloatArray,
         positions: ``(N, 2)`` caster positions [m].
         normal: ``(N, 2)`` mean link normals ``nbar_i`` over the interval (object frame).
         offset: caster offset ``s`` [m].
+
+    Returns:
+        ``(N,)``; leading axes broadcast (``U`` ``(K, ..., 3)`` and ``normal``
+        ``(K, ..., N, 2)``: every sample's turn, ``(K, ..., N)``).
     """
-    pivots = U[:2] + U[2] * (positions @ _TURN.T)  # Uxy + Uw J p_i
-    return -U[2] - np.sum(normal * pivots, axis=1) / offset
+    pivots = U[..., None, :2] + U[..., None, 2:] * (positions @ _TURN.T)  # Uxy + Uw J p_i
+    return -U[..., 2:] - np.sum(normal * pivots, axis=-1) / offset
 
 
-def _turns(moves: FloatArray, positions: FloatArray, normals: FloatArray,
-           offset: float) -> FloatArray:
-    """:func:`steering_turn` of every sample, ``(K, N)``: motions ``(K, 3)``, link normals
-    ``(K, N, 2)``."""
-    pivots = moves[:, None, :2] + moves[:, None, 2:] * (positions @ _TURN.T)[None]
-    return -moves[:, 2:] - np.sum(normals * pivots, axis=2) / offset
+def carry_slips(x: FloatArray, P: FloatArray, slips: slice, decay: FloatArray | float,
+                model: SteeringModel,
+                slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
+    """``(x, P)`` with the side slips ``x[slips]`` carried over an interval: the first-order
+    Gauss-Markov step ``beta_k+1 = a beta_k + w`` of :class:`SteeringModel`, driven harder the
+    faster each module slides (``slip_speed`` [m/s], its residual in the compromise fit).
+
+    Args:
+        x, P: ``(..., d)`` states and ``(..., d, d)`` covariances.
+        slips: where the side slips sit in ``x``.
+        decay: ``a = exp(-T / bias_time)``, a float or ``(..., 1)``.
+        model: the side slips' process.
+        slip_speed: ``(..., N)`` or a float.
+    """
+    x, P = x.copy(), P.copy()
+    a = np.asarray(decay)[..., None]
+    # beta_k+1 = a beta_k + w,  var(w) = (bias_std^2 + (bias_ratio v)^2) (1 - a^2)
+    x[..., slips] *= decay
+    P[..., slips, :] *= a
+    P[..., :, slips] *= a
+    drive = model.bias_std**2 + (model.bias_ratio * np.asarray(slip_speed)) ** 2
+    diagonal = np.arange(slips.start, slips.stop)
+    P[..., diagonal, diagonal] += drive * (1.0 - decay**2)
+    return x, P
+
+
+def with_motion(x: FloatArray, P: FloatArray, U: FloatArray, dU: FloatArray,
+                cov_u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``(z, Pz)``: the state with the interval's motion ``U`` appended (step 2),
+    ``U = U(p_hat) + dU/dp (p - p_hat) + w``, ``cov(w) = cov_u``, the positions at
+    ``x[3:3 + 2N]``. Leading axes carry through."""
+    dim = x.shape[-1]
+    Gx = np.zeros(x.shape[:-1] + (3, dim))
+    Gx[..., 3:3 + dU.shape[-1]] = dU
+    GP = Gx @ P
+    Pz = np.empty(x.shape[:-1] + (dim + 3, dim + 3))
+    Pz[..., :dim, :dim], Pz[..., dim:, :dim] = P, GP
+    Pz[..., :dim, dim:] = np.swapaxes(GP, -1, -2)
+    Pz[..., dim:, dim:] = GP @ np.swapaxes(Gx, -1, -2) + cov_u
+    return np.concatenate([x, U], axis=-1), Pz
+
+
+class SteeringRows(NamedTuple):
+    """Eq. (1) over an interval's samples, prepared for its iterated update (step 3): what
+    does not change with the linearisation point. Leading axes (many envs) carry through.
+
+    Attributes:
+        moves: ``(K, ..., 3)`` each sample's compromise motion (``G`` applied to its module
+            increments).
+        fitted: ``(..., 3)`` their sum, the interval's compromise.
+        normals: ``(K, ..., N, 2)`` each sample's link normals.
+        normal: ``(..., N, 2)`` their time-weighted mean ``nbar_i``.
+        turned: ``(..., N, 2)`` ``sum_k Uw_k nbar_k^T J``: the turn-weighted normals of the
+            position Jacobian.
+        variance: ``(..., N)`` the white noise of (1) [rad^2].
+        span: the interval ``T`` [s], a float or ``(..., 1)``.
+        offset: the caster offset ``s`` [m].
+    """
+
+    moves: FloatArray
+    fitted: FloatArray
+    normals: FloatArray
+    normal: FloatArray
+    turned: FloatArray
+    variance: FloatArray
+    span: FloatArray | float
+    offset: float
+
+    def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(h(z), H = dh/dz)`` of (1) summed over the samples, ``(..., N)`` and
+        ``(..., N, dim + 3)``, at ``z = (x, U)`` (the layout of :class:`SteeringEstimator`:
+        the positions at ``3:3 + 2N``, the side slips after them, ``U`` last). Each sample's
+        motion is its own compromise plus an equal share of the correction to ``U``."""
+        n, s, span = self.normal.shape[-2], self.offset, self.span
+        dim = z.shape[-1] - 3
+        normal, slips = self.normal, slice(dim - n, dim)
+        p = z[..., 3:3 + 2 * n].reshape(z.shape[:-1] + (n, 2))
+        correction = z[..., dim:] - self.fitted  # shared equally by the samples
+        # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
+        h = (steering_turn(self.moves, p, self.normals, s).sum(axis=0)
+             + steering_turn(correction, p, normal, s) + z[..., slips] * span / s)
+        lever = np.sum(normal * (p @ _TURN.T), axis=-1)  # nbar . J p
+        H = np.zeros(h.shape + (dim + 3,))
+        H[..., dim], H[..., dim + 1] = -normal[..., 0] / s, -normal[..., 1] / s
+        H[..., dim + 2] = -1.0 - lever / s
+        jac = -(self.turned + correction[..., None, 2:] * (normal @ _TURN)) / s  # dh / dp_i
+        i = np.arange(n)
+        H[..., i, 3 + 2 * i], H[..., i, 4 + 2 * i] = jac[..., 0], jac[..., 1]
+        H[..., i, dim - n + i] = span / s
+        return h, H
+
+
+def steering_rows(G: FloatArray, samples: FloatArray, normals: FloatArray, normal: FloatArray,
+                  residual: FloatArray, span: FloatArray | float, offset: float,
+                  counts_per_rev: int, model: SteeringModel) -> SteeringRows:
+    """:class:`SteeringRows` of an interval: its compromise map ``G`` ``(..., N, 3, 3)``, the
+    samples' module increments ``(K, ..., N, 3)`` and link normals ``(K, ..., N, 2)``, their
+    mean ``(..., N, 2)``, each module's residual in the compromise fit ``(..., N, 2)`` [m], the
+    span ``T`` [s] (a float or ``(..., 1)``), the caster offset [m], the steering encoder's
+    resolution [counts/rev] and the model."""
+    # white noise of (1): the two readings' quantisation, the side slip over the interval
+    # (growing with the module's slip speed: its residual in the compromise fit)
+    q = 2.0 * math.pi / counts_per_rev
+    slip_speed = np.linalg.norm(residual, axis=-1) / span
+    side = model.side_slip_std**2 + (model.side_slip_ratio * slip_speed) ** 2
+    variance = q * q / 6.0 + side * (span / offset) ** 2
+    moves = np.einsum("...nij,k...nj->k...i", G, samples)  # the samples' compromise
+    # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
+    turned = np.einsum("k...,k...ni->...ni", moves[..., 2], normals) @ _TURN
+    return SteeringRows(moves, moves.sum(axis=0), normals, normal, turned, variance, span,
+                        offset)
 
 
 class SteeringInterval(NamedTuple):
@@ -263,37 +373,22 @@ class SteeringEstimator(CoupledEstimator):
     # ---- 2. the compromise ----------------------------------------------------------------
 
     def _decayed(self, slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """``(x, P)`` with the side slips carried over the interval, driven harder the faster
-        each module slides (``slip_speed`` [m/s], its residual in the compromise fit)."""
-        decay = math.exp(-self._span / self.model.bias_time)
-        x, P = self.x.copy(), self.P.copy()
-        # beta_k+1 = a beta_k + w,  var(w) = (bias_std^2 + (bias_ratio v)^2) (1 - a^2)
-        x[self._slips] *= decay
-        P[self._slips, :] *= decay
-        P[:, self._slips] *= decay
-        drive = self.model.bias_std**2 + (self.model.bias_ratio * np.asarray(slip_speed)) ** 2
-        P[self._slips, self._slips] += np.diag(np.broadcast_to(drive, (self.n_casters,))
-                                               * (1.0 - decay**2))
-        return x, P
+        """``(x, P)`` with the side slips carried over the interval (:func:`carry_slips`)."""
+        return carry_slips(self.x, self.P, self._slips,
+                           math.exp(-self._span / self.model.bias_time), self.model, slip_speed)
 
     def _with_compromise(
         self, D: FloatArray, R: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """The state carried over the interval with ``U`` appended: ``(z, Pz, G, r)``
         (:func:`compromise_motion`)."""
-        n, dim = self.n_casters, self.dim_x
+        n = self.n_casters
         U, dU, cov_fit, G, residual = compromise_motion(D, self.x[self._positions].reshape(n, 2),
                                                         R)
         x, P = self._decayed(np.linalg.norm(residual, axis=1) / self._span)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
-        cov_u = self.model.motion_scale * cov_fit
-        Gx = np.zeros((3, dim))
-        Gx[:, self._positions] = dU
-        GP = Gx @ P
-        Pz = np.empty((dim + 3, dim + 3))
-        Pz[:dim, :dim], Pz[dim:, :dim], Pz[:dim, dim:] = P, GP, GP.T
-        Pz[dim:, dim:] = GP @ Gx.T + cov_u
-        return np.concatenate([x, U]), Pz, G, residual
+        z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
+        return z, Pz, G, residual
 
     # ---- 3. steering rows -----------------------------------------------------------------
 
@@ -304,46 +399,22 @@ class SteeringEstimator(CoupledEstimator):
         sample's motion is its own compromise (``G`` applied to its module increments) plus an
         equal share of the correction to the interval's ``U``. ``residual``: each module's
         residual in the compromise fit [m]."""
-        n, span, dim = self.n_casters, self._span, self.dim_x
-        s = self.geometry.offset
-        u_at = slice(dim, dim + 3)
-        # white noise of (1): the two readings' quantisation, the side slip over the interval
-        # (growing with the module's slip speed: its residual in the compromise fit)
-        q = 2.0 * math.pi / self.noise.counts_per_rev
-        slip_speed = np.linalg.norm(residual, axis=1) / span
-        side = self.model.side_slip_std**2 + (self.model.side_slip_ratio * slip_speed) ** 2
-        variance = q * q / 6.0 + side * (span / s) ** 2
-        normal = interval.normal
-        moves = np.einsum("nij,knj->ki", G, interval.samples)  # (K, 3) the samples' compromise
-        fitted = moves.sum(axis=0)
-        # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
-        turned = np.einsum("k,kni->ni", moves[:, 2], interval.normals) @ _TURN
-        nJ = normal @ _TURN  # nbar_i^T J
+        n = self.n_casters
+        rows = steering_rows(G, interval.samples, interval.normals, interval.normal, residual,
+                             self._span, self.geometry.offset, self.noise.counts_per_rev,
+                             self.model)
         now = self.clock
         used = np.flatnonzero(self._held_until <= now + 1e-12)  # not held out after a slide
         if 2 * used.size <= n:
             return z_hat, Pz
-        rows_a, rows_b = 3 + 2 * np.arange(n), 4 + 2 * np.arange(n)
-        slips = np.arange(n) + self._slips.start
         while True:
             z = z_hat
             for iteration in range(_ITERATIONS):
-                p = z[self._positions].reshape(n, 2)
-                correction = z[u_at] - fitted  # shared equally by the samples
-                # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
-                h = (_turns(moves, p, interval.normals, s).sum(axis=0)
-                     + steering_turn(correction, p, normal, s) + z[self._slips] * span / s)
-                lever = np.sum(normal * (p @ _TURN.T), axis=1)  # nbar . J p
-                H = np.zeros((n, dim + 3))
-                H[:, dim], H[:, dim + 1] = -normal[:, 0] / s, -normal[:, 1] / s
-                H[:, dim + 2] = -1.0 - lever / s
-                jac = -(turned + correction[2] * nJ) / s  # dh / dp_i
-                H[np.arange(n), rows_a], H[np.arange(n), rows_b] = jac[:, 0], jac[:, 1]
-                H[np.arange(n), slips] = span / s
+                h, H = rows.linearised(z)
                 Hu = H[used]
                 # y = z - h(x_hat) to first order about the linearisation point
                 y = interval.turn[used] - h[used] - Hu @ (z_hat - z)
-                S = Hu @ Pz @ Hu.T + np.diag(variance[used])
+                S = Hu @ Pz @ Hu.T + np.diag(rows.variance[used])
                 # K = Pz H^T S^-1
                 K = np.linalg.solve(S, Hu @ Pz).T
                 if not iteration:
