@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy.stats import chi2
@@ -84,6 +85,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.noise = noise = noise if noise is not None else NoiseModel()
         self.driven = noise.driven
         self.dim_x = d = 3 + 2 * n
+        self._positions = slice(3, 3 + 2 * n)  # the caster positions in x
         self.fusion_interval = float(fusion_interval)
         self._reach = self.fusion_interval * (1 - 1e-9)
         self.slip_check = bool(slip_check)
@@ -101,6 +103,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         # per env
         self.nominal = np.zeros((k, n, 2))
         self.x, self.P = np.zeros((k, d)), np.zeros((k, d, d))
+        self._prior = np.diag([0.0] * 3 + [noise.position_prior_std**2] * 2 * n)  # P at start
         self._started = np.zeros(k, bool)
         self._capacity = 16
         # the readings since the last fusion (row 0: the one fused last) and per sample the joint
@@ -140,12 +143,12 @@ class BatchedCoupledEstimator(BatchedEstimator):
         ids = np.asarray(envs, dtype=np.int64)
         if ids.size == 0:
             return
-        n, prior = self.n_casters, self.noise.position_prior_std
+        n = self.n_casters
         nominal = np.asarray(nominal, float).reshape(ids.size, n, 2)
         self.nominal[ids] = nominal
         self.x[ids] = 0.0
-        self.x[ids, 3:] = nominal.reshape(ids.size, -1)
-        self.P[ids] = np.diag([0.0] * 3 + [prior**2] * 2 * n)
+        self.x[ids, self._positions] = nominal.reshape(ids.size, -1)
+        self.P[ids] = self._prior
         self._started[ids] = False
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
         self._due[ids], self._held_until[ids] = False, 0.0
@@ -298,8 +301,31 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """:meth:`CoupledEstimator._measure` of the envs ``ids``, whose intervals hold ``k``
         samples, written out entry by entry over the envs (numpy's small-matrix products and
         inverses cost a call per matrix)."""
-        e, n, g, noise = ids.size, self.n_casters, self.geometry, self.noise
-        envs = slice(None) if e == self.n_envs and (ids == self._all).all() else ids
+        e, n, noise = ids.size, self.n_casters, self.noise
+        samples = self._samples(ids, k)
+        r00, r01, r02, r11, r12, r22 = self._encoder_noise(samples)
+        # D: the samples' M(phi_mid) increments summed, which the per-sample sums already are
+        D = self._moved[ids].reshape(e, n, 3)
+        yaw_variance = r22.copy()
+        driven = self.driven
+        if driven is not None:
+            steps, c, sn, kw = samples.steps, samples.c, samples.sn, samples.kw
+            # the axle's side slip moves the pivot along the link normal n = (-sin, cos)
+            dt2 = ((driven.lateral_slip_std * steps) ** 2)[..., None]
+            r00 = r00 + (dt2 * sn * sn).sum(axis=0)
+            r01 = r01 - (dt2 * sn * c).sum(axis=0)
+            r11 = r11 + (dt2 * c * c).sum(axis=0)
+            # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std
+            per_rate = 2.0 * kw**2 * np.sum(steps**2, axis=0)  # [rad^2 per (rad/s)^2]
+            yaw_variance += ((driven.rolling_wheel_std**2 - noise.wheel_rate_std**2)
+                             * per_rate)[:, None]
+        R = _symmetric(r00, r01, r02, r11, r12, r22)
+        return _Interval(D, R, self.x[ids, 3:].reshape(e, n, 2), yaw_variance, self._span[ids])
+
+    def _samples(self, ids: np.ndarray, k: int) -> _Samples:
+        """The samples of the envs ``ids``, whose intervals hold ``k`` samples."""
+        g = self.geometry
+        envs = slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
         phi, steps = self._phi[:k, envs], self._steps[:k, envs]  # (k, E, N), (k, E)
         inc = self._increments[:k, envs]
         left, right = inc[..., 0::3], inc[..., 1::3]
@@ -308,8 +334,17 @@ class BatchedCoupledEstimator(BatchedEstimator):
         ka, kn, kw = 0.5 * r, -g.offset * r / (2.0 * g.half_track), r / (2.0 * g.half_track)
         c, sn = np.cos(phi), np.sin(phi)
         ma, mb, mc, md = c * ka - sn * kn, c * ka + sn * kn, sn * ka + c * kn, sn * ka - c * kn
-        # D: the samples' M(phi_mid) increments summed, which the per-sample sums already are
-        D = self._moved[ids].reshape(e, n, 3)
+        return _Samples(envs, steps, inc, c, sn, ma, mb, mc, md, kw, ma * left + mb * right,
+                        mc * left + md * right)
+
+    def _encoder_noise(self, samples: _Samples) -> tuple[FloatArray, ...]:
+        """The entries ``(r00, r01, r02, r11, r12, r22)`` ``(E, N)`` of the intervals' encoder
+        noise :attr:`~estimation.intervals.IntervalNoise.covariance`: the slip allowance, the
+        steering readings turning the pivot displacements, the first and last readings'
+        quantisation."""
+        noise, steps, kw = self.noise, samples.steps, samples.kw
+        ma, mb, mc, md = samples.ma, samples.mb, samples.mc, samples.md
+        k = steps.shape[0]
         # the slip allowance: sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T
         w2 = ((noise.wheel_rate_std * steps) ** 2)[..., None]
         r00 = (w2 * (ma * ma + mb * mb)).sum(axis=0)
@@ -320,8 +355,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         r22 = w2.sum(axis=0) * (2.0 * kw * kw)
         # the runs of equal steering readings turning the pivot displacements
         variance = noise.encoder_angle_std**2
-        txx, txy, tyy = _turning(ma * left + mb * right, mc * left + md * right,
-                                 self._readings[:k + 1, envs, 2::3])
+        txx, txy, tyy = _turning(samples.shift_x, samples.shift_y,
+                                 self._readings[:k + 1, samples.envs, 2::3])
         r00, r01, r11 = r00 + variance * txx, r01 + variance * txy, r11 + variance * tyy
         # the first and last readings' quantisation: sigma_q^2 (M_first M_first^T + M_last ...)
         for sample in (0, k - 1):
@@ -332,24 +367,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             r11 = r11 + variance * (cc * cc + dd * dd)
             r12 = r12 + variance * (cc * kw - dd * kw)
             r22 = r22 + variance * (2.0 * kw * kw + 1.0)
-        yaw_variance = r22.copy()
-        driven = self.driven
-        if driven is not None:
-            # the axle's side slip moves the pivot along the link normal n = (-sin, cos)
-            dt2 = ((driven.lateral_slip_std * steps) ** 2)[..., None]
-            r00 = r00 + (dt2 * sn * sn).sum(axis=0)
-            r01 = r01 - (dt2 * sn * c).sum(axis=0)
-            r11 = r11 + (dt2 * c * c).sum(axis=0)
-            # rolling wheels: the yaw row (r / 2d, -r / 2d) at rolling_wheel_std
-            per_rate = 2.0 * kw**2 * np.sum(steps**2, axis=0)  # [rad^2 per (rad/s)^2]
-            yaw_variance += ((driven.rolling_wheel_std**2 - noise.wheel_rate_std**2)
-                             * per_rate)[:, None]
-        R = np.empty((e, n, 3, 3))
-        R[..., 0, 0], R[..., 1, 1], R[..., 2, 2] = r00, r11, r22
-        R[..., 0, 1] = R[..., 1, 0] = r01
-        R[..., 0, 2] = R[..., 2, 0] = r02
-        R[..., 1, 2] = R[..., 2, 1] = r12
-        return _Interval(D, R, self.x[ids, 3:].reshape(e, n, 2), yaw_variance, self._span[ids])
+        return r00, r01, r02, r11, r12, r22
 
     # ---- 2. check consistency ------------------------------------------------------------
 
@@ -651,10 +669,15 @@ class BatchedCoupledEstimator(BatchedEstimator):
             P = T @ self.P[s] @ T.transpose(0, 2, 1)
             P[:, :3, :3] += B @ cov_u[started] @ B.transpose(0, 2, 1)
             self.P[s] = P
-        drift = self.noise.position_drift_std**2 * interval.span
-        self.P[ids, np.arange(3, d)[:, None], np.arange(3, d)[:, None]] += drift
+        self._drift(ids, interval.span)
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
+
+    def _drift(self, ids: np.ndarray, span: FloatArray) -> None:
+        """The positions of the envs ``ids`` drift by ``position_drift_std`` over ``span``."""
+        drift = self.noise.position_drift_std**2 * span
+        index = np.arange(self._positions.start, self._positions.stop)[:, None]
+        self.P[ids, index, index] += drift
 
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
         """The last reading starts the next interval."""
@@ -703,8 +726,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
         per change of the state."""
         if self._placed is None:
             k, n = self.n_envs, self.n_casters
-            std = np.sqrt(np.diagonal(self.P, axis1=1, axis2=2)[:, 3:]).reshape(k, n, 2)
-            positions = self.x[:, 3:].reshape(k, n, 2).copy()
+            std = np.sqrt(np.diagonal(self.P, axis1=1, axis2=2)[:, self._positions]).reshape(
+                k, n, 2)
+            positions = self.x[:, self._positions].reshape(k, n, 2).copy()
             if self.driven is not None:
                 prior = self.noise.position_prior_std
                 held = (std.max(axis=2) > self.driven.report_after * prior)[..., None]
@@ -730,6 +754,34 @@ class BatchedCoupledEstimator(BatchedEstimator):
     @property
     def position_std(self) -> FloatArray:
         return self._computed_views()[3].copy()
+
+
+class _Samples(NamedTuple):
+    """The samples of E envs' intervals of ``k`` samples each, sample-major (step 1).
+
+    Attributes:
+        envs: where the envs sit on the env axis of the stored samples.
+        steps: ``(k, E)`` time between the readings [s].
+        increments: ``(k, E, 3N)`` joint increments, steering wrapped [rad].
+        c, sn: ``(k, E, N)`` cosine and sine of the mid-sample link angles.
+        ma, mb, mc, md: ``(k, E, N)`` the pivot rows of
+            :func:`~estimation.kinematics.module_motion_matrix` ``[[ma, mb], [mc, md]]``.
+        kw: its yaw row's wheel entry ``r / 2d`` (``[kw, -kw, -1]``).
+        shift_x, shift_y: ``(k, E, N)`` the samples' pivot displacements [m].
+    """
+
+    envs: slice | np.ndarray
+    steps: FloatArray
+    increments: FloatArray
+    c: FloatArray
+    sn: FloatArray
+    ma: FloatArray
+    mb: FloatArray
+    mc: FloatArray
+    md: FloatArray
+    kw: float
+    shift_x: FloatArray
+    shift_y: FloatArray
 
 
 class _Interval:
@@ -779,6 +831,17 @@ def _linearisations(positions: FloatArray, D: FloatArray,
     Q[..., 1, 2] = Q[..., 2, 1] = q12
     Q[..., 2, 2] = r22
     return u, Q, _inverse3(Q), R
+
+
+def _symmetric(r00: FloatArray, r01: FloatArray, r02: FloatArray, r11: FloatArray,
+               r12: FloatArray, r22: FloatArray) -> FloatArray:
+    """Symmetric ``3 x 3`` matrices ``(..., 3, 3)`` from their upper entries ``(...)``."""
+    R = np.empty(r00.shape + (3, 3))
+    R[..., 0, 0], R[..., 1, 1], R[..., 2, 2] = r00, r11, r22
+    R[..., 0, 1] = R[..., 1, 0] = r01
+    R[..., 0, 2] = R[..., 2, 0] = r02
+    R[..., 1, 2] = R[..., 2, 1] = r12
+    return R
 
 
 def _inverse3(S: FloatArray) -> FloatArray:
