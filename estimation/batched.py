@@ -2,8 +2,9 @@
 loop over single estimators that serves every other estimator.
 
 A vector env (:class:`caster_env.vector.ActiveCasterVectorEnv`) runs one estimator per env. An
-estimator with a batched form (:data:`BATCHED_FORMS`; ``coupled``,
-:class:`~estimation.coupled_batch.BatchedCoupledEstimator`) runs all K in numpy arrays with an
+estimator with a batched form (:data:`BATCHED_FORMS`: ``coupled``,
+:class:`~estimation.coupled_batch.BatchedCoupledEstimator`; ``steering``,
+:class:`~estimation.steering_batch.BatchedSteeringEstimator`) runs all K in numpy arrays with an
 env axis; any other runs as :class:`LoopedEstimators`, a list of K
 :class:`~estimation.base.CasterEstimator` stepped one after the other. Both give env ``k`` the
 numbers its single estimator would give (a batched form to within rounding: its sums and
@@ -27,7 +28,10 @@ from estimation.kinematics import FloatArray
 Envs = slice | np.ndarray
 """All envs (``slice(None)``) or an index array of envs."""
 
-BATCHED_FORMS: dict[str, str] = {"coupled": "estimation.coupled_batch:BatchedCoupledEstimator"}
+BATCHED_FORMS: dict[str, str] = {
+    "coupled": "estimation.coupled_batch:BatchedCoupledEstimator",
+    "steering": "estimation.steering_batch:BatchedSteeringEstimator",
+}
 """Estimator name -> ``"module:class"`` of its batched form (a :class:`BatchedEstimator` whose
 constructor takes ``(geometry, n_envs, n_casters, noise, **options)``). The form stands for the
 estimator with its default options and no pose latency."""

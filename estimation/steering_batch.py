@@ -1,0 +1,244 @@
+"""The batched form of the steering estimator: K :class:`~estimation.steering.SteeringEstimator`
+stepped together in numpy arrays with an env axis.
+
+Env ``k`` follows the steps of :mod:`estimation.steering` on its own data and gives the numbers
+its single estimator gives to within rounding (the batched sums and solves may add in another
+order; ``tests/estimation/test_steering_batch.py`` drives both through the same encoder and pose
+streams). The state of every env is the single estimator's, pose, positions and side slips; the
+encoder samples, the pose samples and the views are :class:`~estimation.coupled_batch.
+BatchedCoupledEstimator`'s. Per fusion, the envs whose intervals hold as many samples are fused
+together:
+
+1. **measure**: the module increments, each sample's and the interval's link normals and
+   steering turns of all of them at once (the batched coupled form's samples and encoder noise);
+2. **the compromise**: :func:`~estimation.steering.compromise_motion` over the env axis, the
+   side slips carried over the interval (:func:`~estimation.steering.carry_slips`), ``U``
+   appended (:func:`~estimation.steering.with_motion`);
+3. **steering rows**: each row's NIS at the current state does not depend on which other rows
+   are used (the single estimator's gate reads it at its first iteration), so the gate runs on
+   masks over the env axis: each env leaves out its worst row while it fails the gate and the
+   rest stay more than half of the modules; an env whose rest still fail slides as a whole
+   (every module held, no update). Then the iterated update (the single estimator's
+   ``_ITERATIONS`` Gauss-Newton steps, :class:`~estimation.steering.SteeringRows`) of every env
+   at once, a row left out entering as a zero row of ``H``;
+4. **propagate the pose** with ``U``, ``U`` marginalised.
+
+An interval with missing rows (a gap) moves the pose by the compromise of what was read, as
+:meth:`SteeringEstimator._fuse_gap`. Pushed wheels and fewer than three casters are
+:class:`~estimation.coupled_batch.BatchedCoupledEstimator` itself, as the single estimator falls
+through to :class:`~estimation.coupled.CoupledEstimator`'s steps. Of the single estimator's
+bookkeeping it keeps the counts (``slipped``, ``inconsistent``, ``fusions``, the pose gate's),
+not the list of rejected encoder spans.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimation.base import NoiseModel
+from estimation.coupled_batch import (
+    BatchedCoupledEstimator,
+    _integrate_pose_steps,
+    _rows,
+    _symmetric,
+)
+from estimation.intervals import FUSION_INTERVAL
+from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.steering import (
+    _ITERATIONS,
+    SteeringEstimator,
+    SteeringInterval,
+    SteeringModel,
+    carry_slips,
+    compromise_motion,
+    steering_rows,
+    with_motion,
+)
+
+
+class BatchedSteeringEstimator(BatchedCoupledEstimator):
+    """K steering estimators of N casters each, stepped together (module docstring).
+
+    Args:
+        geometry, n_envs, n_casters, noise, fusion_interval, slip_check: as
+            :class:`~estimation.coupled_batch.BatchedCoupledEstimator` (whose steps fuse pushed
+            wheels).
+        model: as :class:`~estimation.steering.SteeringEstimator`'s.
+    """
+
+    name = "steering"
+
+    def __init__(self, geometry: CasterGeometry, n_envs: int, n_casters: int,
+                 noise: NoiseModel | None = None, *, fusion_interval: float = FUSION_INTERVAL,
+                 slip_check: bool = True, model: SteeringModel | None = None) -> None:
+        super().__init__(geometry, n_envs, n_casters, noise, fusion_interval=fusion_interval,
+                         slip_check=slip_check)
+        # the single estimator checks the options and holds the prior and the row gate
+        single = SteeringEstimator(geometry, np.arange(2.0 * n_casters).reshape(-1, 2),
+                                   self.noise, fusion_interval=fusion_interval,
+                                   slip_check=slip_check, model=model)
+        self.model = single.model
+        self.steers = single.steers
+        if self.steers:  # the side slips appended to the state
+            self.dim_x, self._slips = single.dim_x, single._slips
+            self.x, self.P = np.zeros((n_envs, self.dim_x)), np.zeros((n_envs,) + single.P.shape)
+            self._prior = single.P.copy()
+            self._row_gate = single._row_gate
+
+    def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
+        """Fuse the stored intervals of the envs ``ids`` (:meth:`SteeringEstimator._fuse`; the
+        pose samples ``poses`` serve pushed wheels' steps only)."""
+        if not self.steers:
+            super()._fuse(ids, poses)
+            return
+        samples = self._rows[ids] - 1
+        for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
+            envs = ids[samples == count]
+            gap = self._gap[envs]
+            if gap.any():
+                self._fuse_gap(envs[gap], count)
+            envs = envs[~gap]
+            if envs.size == 0:
+                continue
+            interval = self._measure_steering(envs, count)
+            z, Pz, G, residual = self._with_compromise(envs, interval)
+            z, Pz = self._steering_rows(envs, z, Pz, interval, G, residual)
+            self._propagate_with(envs, z, Pz, G)
+
+    # ---- 1. measure ----------------------------------------------------------------------
+
+    def _measure_steering(self, ids: np.ndarray, k: int) -> SteeringInterval:
+        """:meth:`SteeringEstimator._measure_steering` of the envs ``ids``, whose intervals
+        hold ``k`` samples: its fields with an env axis after the sample axis."""
+        e, n = ids.size, self.n_casters
+        samples = self._samples(ids, k)
+        R = _symmetric(*self._encoder_noise(samples))
+        D = self._moved[ids].reshape(e, n, 3)
+        inc, kw = samples.increments, samples.kw
+        turns = inc[..., 2::3]
+        # each sample's module increments M(phi_mid) dq, M's yaw row [kw, -kw, -1]
+        moved = np.stack([samples.shift_x, samples.shift_y,
+                          kw * inc[..., 0::3] - kw * inc[..., 1::3] - turns], axis=-1)
+        normals = np.stack([-samples.sn, samples.c], axis=-1)  # (k, E, N, 2)
+        normal = np.einsum("ke,keni->eni", samples.steps, normals) / self._span[ids, None, None]
+        return SteeringInterval(D, R, moved, normals, normal, turns.sum(axis=0))
+
+    # ---- 2. the compromise ---------------------------------------------------------------
+
+    def _carried(self, ids: np.ndarray,
+                 slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """:meth:`SteeringEstimator._decayed` of the envs ``ids``."""
+        decay = np.exp(-self._span[ids, None] / self.model.bias_time)
+        return carry_slips(self.x[ids], self.P[ids], self._slips, decay, self.model, slip_speed)
+
+    def _with_compromise(
+        self, ids: np.ndarray, interval: SteeringInterval
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:meth:`SteeringEstimator._with_compromise` of the envs ``ids``."""
+        positions = self.x[ids, self._positions].reshape(ids.size, self.n_casters, 2)
+        U, dU, cov_fit, G, residual = compromise_motion(interval.D, positions, interval.R)
+        x, P = self._carried(ids, np.linalg.norm(residual, axis=-1) / self._span[ids, None])
+        # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
+        z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
+        return z, Pz, G, residual
+
+    # ---- 3. steering rows ----------------------------------------------------------------
+
+    def _steering_rows(self, ids: np.ndarray, z_hat: FloatArray, Pz: FloatArray,
+                       interval: SteeringInterval, G: FloatArray,
+                       residual: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`SteeringEstimator._steering_rows` of the envs ``ids``: the gate on masks,
+        then the iterated update of every env that keeps a majority of rows passing it."""
+        e, n = ids.size, self.n_casters
+        rows = steering_rows(G, interval.samples, interval.normals, interval.normal, residual,
+                             self._span[ids, None], self.geometry.offset,
+                             self.noise.counts_per_rev, self.model)
+        now = self.clock[ids]
+        used = self._held_until[ids] <= now[:, None] + 1e-12  # not held out after a slide
+        count = used.sum(axis=1)
+        voting = 2 * count > n
+        # each row's NIS at the current state: y^2 / (H_i Pz H_i^T + variance_i)
+        h, H = rows.linearised(z_hat)
+        y = interval.turn - h
+        nis = y * y / (np.sum((H @ Pz) * H, axis=-1) + rows.variance)
+        # the worst row left out while it fails and the rest stay more than half
+        score = np.where(used, nis, -np.inf)
+        slid = np.zeros((e, n), bool)
+        every = np.arange(e)
+        while True:
+            worst = np.argmax(score, axis=1)
+            top = score[every, worst]
+            drop = np.flatnonzero(voting & (top > self._row_gate) & (2 * (count - 1) > n))
+            if drop.size == 0:
+                break
+            out = (drop, worst[drop])
+            used[out], slid[out], score[out] = False, True, -np.inf
+            count[drop] -= 1
+        failed = voting & (top > self._row_gate)  # no majority of the modules agrees
+        slid |= used & failed[:, None]
+        self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
+                                         self._held_until[ids])
+        self.slipped[ids] += slid.sum(axis=1)
+        self.inconsistent[ids] += failed
+        update = voting & ~failed
+        if not update.any():
+            return z_hat, Pz
+        # the iterated update, a row left out a zero row of H
+        used &= update[:, None]
+        variance = np.where(used, rows.variance, 1.0)
+        z = z_hat
+        for iteration in range(_ITERATIONS):
+            if iteration:
+                h, H = rows.linearised(z)
+            H = H * used[..., None]
+            HP = H @ Pz
+            # y = z - h(x_hat) to first order about the linearisation point
+            y = np.where(used, interval.turn - h - (H @ (z_hat - z)[..., None])[..., 0], 0.0)
+            S = HP @ H.transpose(0, 2, 1)
+            S[:, np.arange(n), np.arange(n)] += variance
+            # K = Pz H^T S^-1
+            KT = np.linalg.solve(S, HP)
+            z = z_hat + np.einsum("en,end->ed", y, KT)
+        K = KT.transpose(0, 2, 1)
+        # Pz = Pz - K S K^T
+        updated = Pz - K @ S @ KT
+        updated = 0.5 * (updated + updated.transpose(0, 2, 1))
+        return (np.where(update[:, None], z, z_hat),
+                np.where(update[:, None, None], updated, Pz))
+
+    # ---- 4. propagate the pose -----------------------------------------------------------
+
+    def _propagate_with(self, ids: np.ndarray, z: FloatArray, Pz: FloatArray,
+                        G: FloatArray) -> None:
+        """:meth:`SteeringEstimator._propagate_with` of the envs ``ids``: eq. (4) with each
+        env's ``U`` (the last three entries of ``z``), then ``U`` marginalised out."""
+        d, span = self.dim_x, self._span[ids]
+        x, U = z[:, :d].copy(), z[:, d:]
+        P = Pz[:, :d, :d].copy()
+        started = np.flatnonzero(self._started[ids])
+        if started.size:
+            pose, F, B = _integrate_pose_steps(x[started, :3], U[started])
+            T = np.zeros((started.size, d, d + 3))
+            T[:, :3, :3], T[:, :3, d:] = F, B
+            T[:, 3:, 3:d] = np.eye(d - 3)
+            # x = f(x, U);  P = T Pz T^T
+            x[started, :3] = pose
+            P[started] = T @ Pz[started] @ T.transpose(0, 2, 1)
+        self.x[ids], self.P[ids] = x, P
+        self._drift(ids, span)
+        self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
+            U, span, _rows(G))
+        self._next_interval(ids, span)
+
+    def _fuse_gap(self, ids: np.ndarray, k: int) -> None:
+        """:meth:`SteeringEstimator._fuse_gap` of the envs ``ids``: the pose moves by the
+        compromise of what was read, uncoupled from the positions, with the noise of its
+        scatter as if the modules' errors were one."""
+        e, n = ids.size, self.n_casters
+        interval = self._measure_steering(ids, k)
+        x, P = self._carried(ids)
+        U, dU, cov_fit, G, _ = compromise_motion(
+            interval.D, x[:, self._positions].reshape(e, n, 2), interval.R)
+        self.inconsistent[ids] += 1
+        z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
+        self._propagate_with(ids, z, Pz, G)
