@@ -13,7 +13,7 @@ import caster_env
 from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import FIXED_ESTIMATORS, EnvConfig
 from caster_env.vector import ActiveCasterVectorEnv
-from estimation.batched import LoopedEstimators
+from estimation.batched import LoopedEstimators, batched_form
 from estimation.coupled_batch import BatchedCoupledEstimator
 from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 
@@ -223,5 +223,5 @@ def test_the_default_estimator_is_batched_and_others_loop():
     assert DEFAULT_ESTIMATOR == "coupled"
     for name in ESTIMATORS:
         envs = ActiveCasterVectorEnv(2, {"estimator": name})
-        kind = BatchedCoupledEstimator if name == DEFAULT_ESTIMATOR else LoopedEstimators
+        kind = batched_form(name) or LoopedEstimators
         assert isinstance(envs._estimators, kind), name
