@@ -159,8 +159,8 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         voting = 2 * count > n
         # each row's NIS at the current state: y^2 / (H_i Pz H_i^T + variance_i)
         h, H = rows.linearised(z_hat)
-        y = interval.turn - h
-        nis = y * y / (np.sum((H @ Pz) * H, axis=-1) + rows.variance)
+        y, HP = interval.turn - h, H @ Pz
+        nis = y * y / (np.sum(HP * H, axis=-1) + rows.variance)
         # the worst row left out while it fails and the rest stay more than half
         score = np.where(used, nis, -np.inf)
         slid = np.zeros((e, n), bool)
@@ -185,13 +185,13 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             return z_hat, Pz
         # the iterated update, a row left out a zero row of H
         used &= update[:, None]
-        variance = np.where(used, rows.variance, 1.0)
+        variance, rows_used = np.where(used, rows.variance, 1.0), used[..., None]
         z = z_hat
         for iteration in range(_ITERATIONS):
             if iteration:
                 h, H = rows.linearised(z)
-            H = H * used[..., None]
-            HP = H @ Pz
+                HP = H @ Pz
+            H, HP = H * rows_used, HP * rows_used
             # y = z - h(x_hat) to first order about the linearisation point
             y = np.where(used, interval.turn - h - (H @ (z_hat - z)[..., None])[..., 0], 0.0)
             S = HP @ H.transpose(0, 2, 1)
@@ -199,9 +199,8 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             # K = Pz H^T S^-1
             KT = np.linalg.solve(S, HP)
             z = z_hat + np.einsum("en,end->ed", y, KT)
-        K = KT.transpose(0, 2, 1)
-        # Pz = Pz - K S K^T
-        updated = Pz - K @ S @ KT
+        # Pz = Pz - K S K^T = Pz - (H Pz)^T S^-1 H Pz
+        updated = Pz - HP.transpose(0, 2, 1) @ KT
         updated = 0.5 * (updated + updated.transpose(0, 2, 1))
         return (np.where(update[:, None], z, z_hat),
                 np.where(update[:, None, None], updated, Pz))
