@@ -14,7 +14,6 @@ from agents.resolved_rate import ResolvedRateAgent
 from caster_env.config import FIXED_ESTIMATORS, EnvConfig
 from caster_env.vector import ActiveCasterVectorEnv
 from estimation.batched import LoopedEstimators, batched_form
-from estimation.coupled_batch import BatchedCoupledEstimator
 from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 
 ENV_ID = caster_env.ENV_ID
@@ -108,7 +107,7 @@ def test_make_vec_builds_it_and_gymnasium_modes_still_work():
     assert envs.max_episode_steps == caster_env.MAX_EPISODE_STEPS
     assert envs.observation_space.shape == (3, 7 + 6 * 3 + 6)
     assert envs.single_action_space.shape == (6,)
-    assert isinstance(envs.unwrapped._estimators, BatchedCoupledEstimator)
+    assert isinstance(envs.unwrapped._estimators, batched_form(DEFAULT_ESTIMATOR))
     assert isinstance(gym.make_vec(ENV_ID, num_envs=2, config={"estimator": "paper"})
                       .unwrapped._estimators, LoopedEstimators)
     # a pose latency: every estimator runs as its single (DelayedPose) form
@@ -220,7 +219,7 @@ def test_rendering_env_zero_or_a_grid():
 
 
 def test_the_default_estimator_is_batched_and_others_loop():
-    assert DEFAULT_ESTIMATOR == "coupled"
+    assert batched_form(DEFAULT_ESTIMATOR) is not None
     for name in ESTIMATORS:
         envs = ActiveCasterVectorEnv(2, {"estimator": name})
         kind = batched_form(name) or LoopedEstimators

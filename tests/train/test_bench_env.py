@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from estimation.batched import batched_form
 from estimation.factory import DEFAULT_ESTIMATOR
 from train.bench import env as bench_env
 from train.cli import main
@@ -21,7 +22,8 @@ def test_bench_env_prints_throughput_ratios_checks_breakdowns_and_command(capsys
     assert "ratio single env N=2 / LunarLander-v3" in out or "LunarLander-v3 skipped" in out
     assert out.count("PASS") + out.count("FAIL") == 5
     assert "physics: CasterWorld.step" in out and "physics: CasterWorlds.step" in out
-    assert "estimator update (BatchedCoupledEstimator)" in out and "all but the estimator" in out
+    batched = batched_form(DEFAULT_ESTIMATOR).__name__
+    assert f"estimator update ({batched})" in out and "all but the estimator" in out
     assert "command: active-caster bench env --quick --casters 1 2" in out
 
 
