@@ -67,7 +67,7 @@ def ppo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, PPO, VecNor
 def test_a_saved_ppo_policy_acts_as_it_did_in_training(ppo_run) -> None:
     path, model, venv = ppo_run
     agent, config = make_agent(str(path))
-    assert isinstance(agent, PolicyAgent) and config.estimator == "coupled"
+    assert isinstance(agent, PolicyAgent) and config.estimator == DEFAULT_ESTIMATOR
     obs = np.random.default_rng(0).normal(size=(5, 39)).astype(np.float32)
     expected, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
     actions, state = agent.predict(obs)
