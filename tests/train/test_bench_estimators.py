@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from estimation.factory import estimator_names
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names
 from train import cli
 from train.bench.estimators import (
     COST_TARGET,
@@ -39,23 +39,24 @@ def test_every_estimator_is_reported_with_its_error_bound_ratio_nees_and_cost(su
 
 def test_checks_judge_the_reported_values_against_the_targets(summary):
     checks = {c["name"].split(" (")[0].split(":")[0]: c for c in summary["checks"]}
-    coupled = summary["estimators"]["coupled"]
-    largest = checks["coupled largest final error"]
-    assert largest["value"] == coupled["final_max_mm"]
+    name = DEFAULT_ESTIMATOR  # the targets judge the default estimator
+    default = summary["estimators"][name]
+    largest = checks[f"{name} largest final error"]
+    assert largest["value"] == default["final_max_mm"]
     assert largest["passed"] == (largest["value"] <= 1e3 * MAX_ERROR_TARGET)
-    cost = checks["coupled cost per predict + update, N = 4"]
-    assert cost["passed"] == (coupled["us_per_step"] <= COST_TARGET)
-    ratio = summary["estimators"]["paper"]["final_rms_mm"] / coupled["final_rms_mm"]
-    assert checks["paper / coupled final RMS error"]["value"] == pytest.approx(ratio)
+    cost = checks[f"{name} cost per predict + update, N = 4"]
+    assert cost["passed"] == (default["us_per_step"] <= COST_TARGET)
+    ratio = summary["estimators"]["paper"]["final_rms_mm"] / default["final_rms_mm"]
+    assert checks[f"paper / {name} final RMS error"]["value"] == pytest.approx(ratio)
     odometry = summary["odometry"]
     pooled = [c for c in summary["checks"] if "pooled" in c["name"]][0]
-    assert pooled["value"] == odometry["pooled"]["coupled"]
+    assert pooled["value"] == odometry["pooled"][name]
     assert pooled["passed"] == (pooled["value"] <= ODOMETRY_TARGET)
     floor = [c for c in summary["checks"] if "noise floor" in c["name"]][0]
-    assert floor["value"] == max(odometry["floor_ratio"]["coupled"])
+    assert floor["value"] == max(odometry["floor_ratio"][name])
     assert floor["passed"] == (floor["value"] <= FLOOR_TARGET)
-    nominal = [c for c in summary["checks"] if "nominal, coupled, worst run" in c["name"]][0]
-    assert nominal["value"] == max(odometry["ratio"]["coupled"])
+    nominal = [c for c in summary["checks"] if f"nominal, {name}, worst run" in c["name"]][0]
+    assert nominal["value"] == max(odometry["ratio"][name])
     assert nominal["passed"] == (nominal["value"] <= 1.0)
     paper = [c for c in summary["checks"] if c["name"].startswith("paper case")][0]
     assert paper["value"] == summary["paper_case"]["max_deviation"]

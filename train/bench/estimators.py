@@ -21,15 +21,15 @@ perfect dead reckoning would still show against this sensor,
 
 Targets (PASS / FAIL):
 
-* the default (coupled) estimator's largest final error <= 3 mm;
-* coupled at least 10x more accurate (final RMS error) than paper;
-* coupled costs at most 50 us per predict + update for N = 4 (on an idle machine);
+* the default estimator's largest final error <= 3 mm;
+* the default at least 10x more accurate (final RMS error) than paper;
+* the default costs at most 50 us per predict + update for N = 4 (on an idle machine);
 * the paper's own case (true = (0.3 a*, 0.4 b*), trajectory "paper", paper filter with the
   "delta" parameterisation and the paper's fictitious noise S, layout
   :data:`train.experiments.PAPER_NOMINAL`): delta within 0.01 of (0.3, 0.4) on every seed;
-* odometry RMSE with the coupled positions <= 25 % of that with the nominal positions, pooled
+* odometry RMSE with the default's positions <= 25 % of that with the nominal positions, pooled
   over the runs;
-* in every run, the odometry RMSE with the coupled positions at most :data:`FLOOR_TARGET` times
+* in every run, the odometry RMSE with the default's positions at most :data:`FLOOR_TARGET` times
   the sensor's noise floor, and at most the nominal positions' (a correct calibration never
   looks worse than none).
 """
@@ -48,15 +48,15 @@ from estimation import defaults
 from estimation.calibrate import calibrate, odometry_rmse
 from estimation.consistency import average_interval, nees
 from estimation.crlb import crlb_for_run
-from estimation.factory import estimator_names, make_estimator
+from estimation.factory import DEFAULT_ESTIMATOR, estimator_names, make_estimator
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import SimulatedRun, displaced_positions, simulate_log
 from train.bench.common import check_lines
 from train.experiments import CHECK_TIMES, DELTA_TRUE, paper_case_run, paper_filter
 
 PLACEMENT_ERROR = 0.07  # [m]
-MAX_ERROR_TARGET = 0.003  # [m], coupled
-ADVANTAGE_TARGET = 10.0  # coupled RMS error is this many times smaller than paper's
+MAX_ERROR_TARGET = 0.003  # [m], the default estimator
+ADVANTAGE_TARGET = 10.0  # the default's RMS error is this many times smaller than paper's
 DELTA_TOLERANCE = 0.01
 ODOMETRY_TARGET = 0.25  # odometry RMSE with estimated / with nominal positions, pooled
 FLOOR_TARGET = 1.2  # odometry RMSE with estimated positions / the sensor's noise floor, every run
@@ -291,40 +291,41 @@ def _paper_case(seeds: Sequence[int], duration: float) -> dict:
 
 
 def _checks(estimators: dict, paper_case: dict, odometry: dict) -> list[dict]:
-    coupled, paper = estimators.get("coupled", {}), estimators.get("paper", {})
+    label = DEFAULT_ESTIMATOR
+    default, paper = estimators.get(label, {}), estimators.get("paper", {})
     checks = []
 
     def add(name: str, target: str, value: float | None, passed: bool) -> None:
         checks.append({"name": name, "target": target, "value": value, "passed": bool(passed)})
 
-    if coupled.get("available"):
-        value = coupled["final_max_mm"]
-        add("coupled largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
+    if default.get("available"):
+        value = default["final_max_mm"]
+        add(f"{label} largest final error", f"<= {1e3 * MAX_ERROR_TARGET:g} mm", value,
             value <= 1e3 * MAX_ERROR_TARGET)
-        value = odometry["pooled"]["coupled"]
-        add(f"odometry RMSE estimated / nominal, coupled, pooled over "
+        value = odometry["pooled"][label]
+        add(f"odometry RMSE estimated / nominal, {label}, pooled over "
             f"{len(odometry['ratio']['true'])} runs (with the true positions "
             f"{odometry['pooled']['true']:.3g})", f"<= {ODOMETRY_TARGET:g}", value,
             value <= ODOMETRY_TARGET)
-        over_floor = odometry["floor_ratio"]["coupled"]
+        over_floor = odometry["floor_ratio"][label]
         worst = int(np.argmax(over_floor))
-        add(f"odometry RMSE estimated / the sensor's noise floor, coupled, worst run (with the "
+        add(f"odometry RMSE estimated / the sensor's noise floor, {label}, worst run (with the "
             f"true positions there {odometry['floor_ratio']['true'][worst]:.3g})",
             f"<= {FLOOR_TARGET:g}", over_floor[worst], over_floor[worst] <= FLOOR_TARGET)
-        over_nominal = odometry["ratio"]["coupled"]
+        over_nominal = odometry["ratio"][label]
         worst = int(np.argmax(over_nominal))
-        add(f"odometry RMSE estimated / nominal, coupled, worst run (with the true positions "
+        add(f"odometry RMSE estimated / nominal, {label}, worst run (with the true positions "
             f"there {odometry['ratio']['true'][worst]:.3g})", "<= 1", over_nominal[worst],
             over_nominal[worst] <= 1.0)
-        if "us_per_step" in coupled:
-            value = coupled["us_per_step"]
-            add("coupled cost per predict + update, N = 4", f"<= {COST_TARGET:g} us", value,
+        if "us_per_step" in default:
+            value = default["us_per_step"]
+            add(f"{label} cost per predict + update, N = 4", f"<= {COST_TARGET:g} us", value,
                 value <= COST_TARGET)
     else:
-        add("coupled estimator", "available", None, False)
-    if coupled.get("available") and paper.get("available"):
-        value = paper["final_rms_mm"] / max(coupled["final_rms_mm"], 1e-12)
-        add("paper / coupled final RMS error", f">= {ADVANTAGE_TARGET:g}", value,
+        add(f"{label} estimator", "available", None, False)
+    if default.get("available") and paper.get("available"):
+        value = paper["final_rms_mm"] / max(default["final_rms_mm"], 1e-12)
+        add(f"paper / {label} final RMS error", f">= {ADVANTAGE_TARGET:g}", value,
             value >= ADVANTAGE_TARGET)
     if paper_case.get("available"):
         value = paper_case["max_deviation"]
@@ -389,7 +390,7 @@ def _odometry_lines(summary: dict) -> list[str]:
     """Per-run odometry RMSEs, the sensor's floor and the ratios, and the pooled ratios."""
     names = ["nominal", "true"] + [n for n, e in summary["estimators"].items() if e["available"]]
     odometry = summary["odometry"]
-    ratio = [name for name in ("coupled", "true") if name in odometry["ratio"]]
+    ratio = [name for name in (DEFAULT_ESTIMATOR, "true") if name in odometry["ratio"]]
     rows = [["N", "seed"] + names + ["floor"] + [f"{name}/nominal" for name in ratio]
             + [f"{name}/floor" for name in ratio]]
     for j, run in enumerate(summary["runs"]):
