@@ -44,9 +44,9 @@ SOURCES: dict[str, tuple[str, str]] = {
     "online-paper": ("The online estimate of the paper's filter",
                      "active-caster bench online --episodes 100 --seed 7 --workers 2 "
                      "--estimator paper --json > docs/bench/online-paper.json"),
-    "online-steering": ("The online estimate of `steering`",
-                        "active-caster bench online --episodes 100 --seed 7 --workers 2 "
-                        "--estimator steering --json > docs/bench/online-steering.json"),
+    "online-coupled": ("The online estimate of `coupled`",
+                       "active-caster bench online --episodes 100 --seed 7 --workers 2 "
+                       "--estimator coupled --json > docs/bench/online-coupled.json"),
     "faults": ("Encoder faults",
                "active-caster bench faults --json docs/bench/faults.json"),
 }
@@ -235,7 +235,7 @@ def _faults(doc: dict) -> list[str]:
 RENDER: dict[str, Callable[[dict], list[str]]] = {
     "estimators": _estimators, "env": _env, "control": _control, "policies": _policies,
     "online": _online, "online-decentralized": _online, "online-paper": _online,
-    "online-steering": _online, "faults": _faults}
+    "online-coupled": _online, "faults": _faults}
 
 
 def _checks(doc: dict) -> list[str]:
