@@ -33,12 +33,16 @@ not the list of rejected encoder spans.
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 
 from estimation.base import NoiseModel
 from estimation.coupled_batch import (
     BatchedCoupledEstimator,
     _integrate_pose_steps,
+    _inverse3,
     _rows,
     _symmetric,
 )
@@ -50,8 +54,6 @@ from estimation.steering import (
     SteeringInterval,
     SteeringModel,
     carry_slips,
-    compromise_motion,
-    steering_rows,
     with_motion,
 )
 
@@ -109,7 +111,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
 
     def _measure_steering(self, ids: np.ndarray, k: int) -> SteeringInterval:
         """:meth:`SteeringEstimator._measure_steering` of the envs ``ids``, whose intervals
-        hold ``k`` samples: its fields with an env axis after the sample axis."""
+        hold ``k`` samples: its fields with an env axis after the sample axis (``samples``
+        the pivot displacements and yaw increments as the tuple of their ``(k, E, N)``
+        entries)."""
         e, n = ids.size, self.n_casters
         samples = self._samples(ids, k)
         R = _symmetric(*self._encoder_noise(samples))
@@ -117,11 +121,13 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         inc, kw = samples.increments, samples.kw
         turns = inc[..., 2::3]
         # each sample's module increments M(phi_mid) dq, M's yaw row [kw, -kw, -1]
-        moved = np.stack([samples.shift_x, samples.shift_y,
-                          kw * inc[..., 0::3] - kw * inc[..., 1::3] - turns], axis=-1)
-        normals = np.stack([-samples.sn, samples.c], axis=-1)  # (k, E, N, 2)
-        normal = np.einsum("ke,keni->eni", samples.steps, normals) / self._span[ids, None, None]
-        return SteeringInterval(D, R, moved, normals, normal, turns.sum(axis=0))
+        yaws = kw * inc[..., 0::3] - kw * inc[..., 1::3] - turns
+        normals = (-samples.sn, samples.c)  # (k, E, N) each
+        steps = samples.steps[..., None] / self._span[ids, None]
+        normal = np.stack([(steps * normals[0]).sum(axis=0), (steps * normals[1]).sum(axis=0)],
+                          axis=-1)
+        return SteeringInterval(D, R, (samples.shift_x, samples.shift_y, yaws), normals, normal,
+                                turns.sum(axis=0))
 
     # ---- 2. the compromise ---------------------------------------------------------------
 
@@ -136,8 +142,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._with_compromise` of the envs ``ids``."""
         positions = self.x[ids, self._positions].reshape(ids.size, self.n_casters, 2)
-        U, dU, cov_fit, G, residual = compromise_motion(interval.D, positions, interval.R)
-        x, P = self._carried(ids, np.linalg.norm(residual, axis=-1) / self._span[ids, None])
+        U, dU, cov_fit, G, residual = _compromise(interval.D, positions, interval.R)
+        x, P = self._carried(ids, np.sqrt((residual * residual).sum(axis=-1))
+                             / self._span[ids, None])
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
@@ -150,9 +157,8 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         """:meth:`SteeringEstimator._steering_rows` of the envs ``ids``: the gate on masks,
         then the iterated update of every env that keeps a majority of rows passing it."""
         e, n = ids.size, self.n_casters
-        rows = steering_rows(G, interval.samples, interval.normals, interval.normal, residual,
-                             self._span[ids, None], self.geometry.offset,
-                             self.noise.counts_per_rev, self.model)
+        rows = _RowSums.of(G, interval, residual, self._span[ids, None], self.geometry.offset,
+                           self.noise.counts_per_rev, self.model, z_hat.shape[-1])
         now = self.clock[ids]
         used = self._held_until[ids] <= now[:, None] + 1e-12  # not held out after a slide
         count = used.sum(axis=1)
@@ -160,7 +166,7 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         # each row's NIS at the current state: y^2 / (H_i Pz H_i^T + variance_i)
         h, H = rows.linearised(z_hat)
         y, HP = interval.turn - h, H @ Pz
-        nis = y * y / (np.sum(HP * H, axis=-1) + rows.variance)
+        nis = y * y / ((HP * H).sum(axis=-1) + rows.variance)
         # the worst row left out while it fails and the rest stay more than half
         score = np.where(used, nis, -np.inf)
         slid = np.zeros((e, n), bool)
@@ -180,30 +186,47 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
                                          self._held_until[ids])
         self.slipped[ids] += slid.sum(axis=1)
         self.inconsistent[ids] += failed
-        update = voting & ~failed
-        if not update.any():
+        update = np.flatnonzero(voting & ~failed)
+        if update.size == 0:
             return z_hat, Pz
-        # the iterated update, a row left out a zero row of H
-        used &= update[:, None]
-        variance, rows_used = np.where(used, rows.variance, 1.0), used[..., None]
+        # the iterated update of the envs that update, a row left out a zero row of H
+        z_all = z_hat
+        if update.size < e:
+            rows = rows.subset(update)
+            z_hat, Pz_u, h, H, HP = z_hat[update], Pz[update], h[update], H[update], HP[update]
+        else:
+            Pz_u = Pz
+        used = used[update]
+        rows_used, turn = used[..., None], interval.turn[update]
+        variance = np.where(used, rows.variance, 1.0)
+        diagonal = np.arange(n)
         z = z_hat
         for iteration in range(_ITERATIONS):
             if iteration:
                 h, H = rows.linearised(z)
-                HP = H @ Pz
-            H, HP = H * rows_used, HP * rows_used
+                H *= rows_used
+                HP = H @ Pz_u
+            else:
+                H, HP = H * rows_used, HP * rows_used
             # y = z - h(x_hat) to first order about the linearisation point
-            y = np.where(used, interval.turn - h - (H @ (z_hat - z)[..., None])[..., 0], 0.0)
+            y = turn - h
+            if iteration:
+                y -= (H @ (z_hat - z)[..., None])[..., 0]
+            y[~used] = 0.0
             S = HP @ H.transpose(0, 2, 1)
-            S[:, np.arange(n), np.arange(n)] += variance
-            # K = Pz H^T S^-1
-            KT = np.linalg.solve(S, HP)
-            z = z_hat + np.einsum("en,end->ed", y, KT)
-        # Pz = Pz - K S K^T = Pz - (H Pz)^T S^-1 H Pz
-        updated = Pz - HP.transpose(0, 2, 1) @ KT
+            S[:, diagonal, diagonal] += variance
+            # with S = L L^T: K y = (L^-1 H Pz)^T (L^-1 y)
+            solved = _forward(np.linalg.cholesky(S), np.concatenate([HP, y[..., None]], axis=2))
+            LHP = solved[..., :-1]
+            z = z_hat + (LHP * solved[..., -1:]).sum(axis=1)
+        # Pz = Pz - K S K^T = Pz - (L^-1 H Pz)^T (L^-1 H Pz)
+        updated = Pz_u - LHP.transpose(0, 2, 1) @ LHP
         updated = 0.5 * (updated + updated.transpose(0, 2, 1))
-        return (np.where(update[:, None], z, z_hat),
-                np.where(update[:, None, None], updated, Pz))
+        if update.size == e:
+            return z, updated
+        z_all, Pz = z_all.copy(), Pz.copy()
+        z_all[update], Pz[update] = z, updated
+        return z_all, Pz
 
     # ---- 4. propagate the pose -----------------------------------------------------------
 
@@ -236,8 +259,145 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         e, n = ids.size, self.n_casters
         interval = self._measure_steering(ids, k)
         x, P = self._carried(ids)
-        U, dU, cov_fit, G, _ = compromise_motion(
+        U, dU, cov_fit, G, _ = _compromise(
             interval.D, x[:, self._positions].reshape(e, n, 2), interval.R)
         self.inconsistent[ids] += 1
         z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
         self._propagate_with(ids, z, Pz, G)
+
+
+def _compromise(
+    D: FloatArray, positions: FloatArray, R: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`~estimation.steering.compromise_motion` of every env, entry by entry (numpy's
+    small-matrix products and inverses cost a call per matrix): ``D`` ``(E, N, 3)``,
+    ``positions`` ``(E, N, 2)``, ``R`` ``(E, N, 3, 3)``; ``(U, dU/dp, cov_fit, G, r)``.
+
+    The fit of :func:`~estimation.coupled.pivot_fit`: with ``q_i = p_i - c`` about the mean
+    position ``c`` and ``t_i = J q_i``, ``G_i = [[I / n - (J c) t_i^T / |t|^2, 0], [t_i^T / |t|^2,
+    0]]``; ``sum M^T M = [[n, 0, sum jx], [0, n, sum jy], [., ., sum |p|^2]]`` with
+    ``J p = (jx, jy)``."""
+    e, n = positions.shape[:2]
+    px, py = positions[..., 0], positions[..., 1]
+    jx, jy = -py, px  # J p_i
+    cx, cy = px.sum(axis=1, keepdims=True) / n, py.sum(axis=1, keepdims=True) / n
+    tx, ty = cy - py, px - cx  # J q_i
+    spread = (tx * tx + ty * ty).sum(axis=1, keepdims=True)
+    g20, g21 = tx / spread, ty / spread
+    g00, g01, g10, g11 = 1.0 / n + cy * g20, cy * g21, -cx * g20, 1.0 / n - cx * g21
+    Dx, Dy = D[..., 0], D[..., 1]
+    U = np.stack([(g00 * Dx + g01 * Dy).sum(axis=1), (g10 * Dx + g11 * Dy).sum(axis=1),
+                  (g20 * Dx + g21 * Dy).sum(axis=1)], axis=1)
+    Uw = U[:, 2:]
+    rx, ry = Dx - U[:, :1] - Uw * jx, Dy - U[:, 1:2] - Uw * jy
+    G = np.zeros((e, n, 3, 3))
+    G[..., 0, 0], G[..., 0, 1], G[..., 1, 0], G[..., 1, 1] = g00, g01, g10, g11
+    G[..., 2, 0], G[..., 2, 1] = g20, g21
+    count = np.full(e, float(n))
+    normal = _inverse3(_symmetric(count, np.zeros(e), jx.sum(axis=1), count, jy.sum(axis=1),
+                                  (jx * jx + jy * jy).sum(axis=1)))  # (sum M^T M)^-1
+    # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
+    dgx, dgy = ry - Uw * px, -rx - Uw * py
+    dU = np.empty((e, 3, n, 2))
+    dU[..., 0] = normal[:, :, 2, None] * dgx[:, None] - normal[:, :, 1, None] * Uw[:, None]
+    dU[..., 1] = normal[:, :, 0, None] * Uw[:, None] + normal[:, :, 2, None] * dgy[:, None]
+    scatter = (rx * rx + ry * ry).sum(axis=1) / (2 * n - 3)
+    encoders = (R[..., 0, 0] + R[..., 1, 1]).sum(axis=1) / n / 2.0
+    return (U, dU.reshape(e, 3, 2 * n), (scatter + encoders)[:, None, None] * normal, G,
+            np.stack([rx, ry], axis=-1))
+
+
+class _RowSums(NamedTuple):
+    """:class:`~estimation.steering.SteeringRows` of every env with its sums over the samples
+    taken once: eq. (1) summed over the samples is ``-W - (A + jx Bx + jy By) / s`` at the
+    positions' ``J p = (jx, jy)``, whatever the linearisation point.
+
+    Attributes:
+        fitted: ``(E, 3)`` the interval's compromise, the samples' motions summed.
+        A: ``(E, N)`` ``sum_k nbar_k . Uxy_k``.
+        Bx, By: ``(E, N)`` ``sum_k Uw_k nbar_k``, each way.
+        W: ``(E, 1)`` ``sum_k Uw_k``.
+        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``.
+        variance: ``(E, N)`` the white noise of (1) [rad^2].
+        H: ``(E, N, dim + 3)`` the Jacobian's entries that do not change with the
+            linearisation point (the side slips and ``Uxy``).
+        span: ``(E, 1)`` the interval [s].
+        offset: the caster offset ``s`` [m].
+    """
+
+    fitted: FloatArray
+    A: FloatArray
+    Bx: FloatArray
+    By: FloatArray
+    W: FloatArray
+    nx: FloatArray
+    ny: FloatArray
+    variance: FloatArray
+    H: FloatArray
+    span: FloatArray
+    offset: float
+
+    @classmethod
+    def of(cls, G: FloatArray, interval: SteeringInterval, residual: FloatArray,
+           span: FloatArray, offset: float, counts_per_rev: int, model: SteeringModel,
+           dim: int) -> _RowSums:
+        """:func:`~estimation.steering.steering_rows` of every env (``interval.samples`` as
+        :meth:`BatchedSteeringEstimator._measure_steering` gives them); ``dim``: the length
+        of ``z``."""
+        # white noise of (1): the two readings' quantisation, the side slip over the interval
+        # (growing with the module's slip speed: its residual in the compromise fit)
+        q = 2.0 * math.pi / counts_per_rev
+        slip_speed = np.sqrt((residual * residual).sum(axis=-1)) / span
+        side = model.side_slip_std**2 + (model.side_slip_ratio * slip_speed) ** 2
+        variance = q * q / 6.0 + side * (span / offset) ** 2
+        # the samples' compromise motions (G's yaw column is zero)
+        sx, sy, _ = interval.samples
+        mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (k, E)
+        my = (G[:, :, 1, 0] * sx + G[:, :, 1, 1] * sy).sum(axis=-1)
+        mw = (G[:, :, 2, 0] * sx + G[:, :, 2, 1] * sy).sum(axis=-1)
+        fitted = np.stack([mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)], axis=1)
+        kx, ky = interval.normals
+        mw = mw[..., None]
+        A = (kx * mx[..., None] + ky * my[..., None]).sum(axis=0)
+        Bx, By = (mw * kx).sum(axis=0), (mw * ky).sum(axis=0)
+        nx, ny = interval.normal[..., 0], interval.normal[..., 1]
+        e, n = nx.shape
+        H = np.zeros((e, n, dim))
+        d = dim - 3
+        H[..., d], H[..., d + 1] = -nx / offset, -ny / offset
+        i = np.arange(n)
+        H[:, i, d - n + i] = span / offset
+        return cls(fitted, A, Bx, By, mw.sum(axis=0), nx, ny, variance, H, span, offset)
+
+    def subset(self, rows: np.ndarray) -> _RowSums:
+        return _RowSums(*(a[rows] for a in self[:-1]), self.offset)
+
+    def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`~estimation.steering.SteeringRows.linearised` of every env: ``(h, H)``."""
+        s, nx, ny = self.offset, self.nx, self.ny
+        e, n = nx.shape
+        d = z.shape[-1] - 3
+        jx, jy = -z[:, 4:3 + 2 * n:2], z[:, 3:3 + 2 * n:2]  # J p_i
+        correction = z[:, d:] - self.fitted  # shared equally by the samples
+        cx, cy, cw = correction[:, :1], correction[:, 1:2], correction[:, 2:]
+        lever = nx * jx + ny * jy  # nbar . J p
+        # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
+        h = (-self.W - (self.A + jx * self.Bx + jy * self.By) / s
+             - cw - (nx * cx + ny * cy + cw * lever) / s + z[:, d - n:d] * self.span / s)
+        H = self.H.copy()
+        H[..., d + 2] = -1.0 - lever / s
+        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
+        i = np.arange(n)
+        H[:, i, 3 + 2 * i] = -(self.By + cw * ny) / s
+        H[:, i, 4 + 2 * i] = (self.Bx + cw * nx) / s
+        return h, H
+
+
+def _forward(L: FloatArray, B: FloatArray) -> FloatArray:
+    """``L^-1 B`` for lower triangular ``L`` ``(E, n, n)`` and ``B`` ``(E, n, m)``, row by
+    row."""
+    X = np.empty(B.shape)
+    for j in range(L.shape[1]):
+        b = B[:, j] if j == 0 else B[:, j] - (L[:, j, None, :j] @ X[:, :j])[:, 0]
+        X[:, j] = b / L[:, j, j, None]
+    return X
