@@ -433,8 +433,9 @@ def _pose_error(pose: FloatArray, goal: FloatArray, heading_scale: float) -> Flo
 
 
 def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
-    """``math.hypot`` of every pair (numpy's ``hypot`` rounds differently in the last bit)."""
-    return np.array([math.hypot(a, b) for a, b in zip(x.tolist(), y.tolist(), strict=True)])
+    """``math.hypot`` of every pair, to rounding (numpy's ``hypot`` may differ in the last
+    bit)."""
+    return np.hypot(x, y)
 
 
 def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

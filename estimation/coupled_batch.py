@@ -191,7 +191,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if first.any():
             ids, reading = ids[~first], reading[~first]
         rows = self._rows[ids]
-        if rows.max() >= self._capacity:
+        most = int(rows.max())
+        if most >= self._capacity:
             self._grow()
         every = isinstance(envs, slice) and envs == slice(None) and not first.any()
         sel = slice(None) if every else ids
@@ -206,11 +207,17 @@ class BatchedCoupledEstimator(BatchedEstimator):
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading
         self._moved[sel] += moved
-        k = rows - 1  # the new sample
-        self._readings[k + 1, ids] = reading
-        self._steps[k, ids] = dt
-        self._increments[k, ids], self._phi[k, ids] = increments, phi
-        self._rows[sel] = k + 2
+        if every and int(rows.min()) == most:  # the new sample is row most - 1 of every env
+            self._readings[most] = reading
+            self._steps[most - 1] = dt
+            self._increments[most - 1], self._phi[most - 1] = increments, phi
+            self._rows += 1
+        else:
+            k = rows - 1  # the new sample
+            self._readings[k + 1, ids] = reading
+            self._steps[k, ids] = dt
+            self._increments[k, ids], self._phi[k, ids] = increments, phi
+            self._rows[sel] = k + 2
         span = self._span[sel] + dt
         self._span[sel] = span
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)

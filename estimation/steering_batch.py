@@ -239,13 +239,19 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         P = Pz[:, :d, :d].copy()
         started = np.flatnonzero(self._started[ids])
         if started.size:
+            every = started.size == ids.size
+            Ps = Pz if every else Pz[started]
             pose, F, B = _integrate_pose_steps(x[started, :3], U[started])
-            T = np.zeros((started.size, d, d + 3))
-            T[:, :3, :3], T[:, :3, d:] = F, B
-            T[:, 3:, 3:d] = np.eye(d - 3)
-            # x = f(x, U);  P = T Pz T^T
+            # x = f(x, U);  P = T Pz T^T with T = [[F, 0, B], [0, I, 0]]: rows 0-2 of T Pz
+            top = F @ Ps[:, :3] + B @ Ps[:, d:]
+            block = P if every else P[started]
+            block[:, :3, 3:] = top[:, :, 3:d]
+            block[:, 3:, :3] = top[:, :, 3:d].transpose(0, 2, 1)
+            block[:, :3, :3] = (top[:, :, :3] @ F.transpose(0, 2, 1)
+                                + top[:, :, d:] @ B.transpose(0, 2, 1))
             x[started, :3] = pose
-            P[started] = T @ Pz[started] @ T.transpose(0, 2, 1)
+            if not every:
+                P[started] = block
         self.x[ids], self.P[ids] = x, P
         self._drift(ids, span)
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
