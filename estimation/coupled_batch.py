@@ -284,10 +284,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
         K = (S_inv @ P[:, :3, :]).transpose(0, 2, 1)
         # x = x + K y
         self.x[ids] = x + (K @ y[..., None])[..., 0]
-        I_KH = np.broadcast_to(np.eye(self.dim_x), P.shape).copy()
-        I_KH[:, :, :3] -= K
-        # P = (I - K H) P (I - K H)^T + K R K^T
-        self.P[ids] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+        # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
+        KT = K.transpose(0, 2, 1)
+        M = P - K @ P[:, :3, :]
+        self.P[ids] = M - M[:, :, :3] @ KT + K @ R @ KT
 
     def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
