@@ -191,7 +191,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if first.any():
             ids, reading = ids[~first], reading[~first]
         rows = self._rows[ids]
-        if rows.max() >= self._capacity:
+        most = int(rows.max())
+        if most >= self._capacity:
             self._grow()
         every = isinstance(envs, slice) and envs == slice(None) and not first.any()
         sel = slice(None) if every else ids
@@ -206,11 +207,17 @@ class BatchedCoupledEstimator(BatchedEstimator):
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading
         self._moved[sel] += moved
-        k = rows - 1  # the new sample
-        self._readings[k + 1, ids] = reading
-        self._steps[k, ids] = dt
-        self._increments[k, ids], self._phi[k, ids] = increments, phi
-        self._rows[sel] = k + 2
+        if every and int(rows.min()) == most:  # the new sample is row most - 1 of every env
+            self._readings[most] = reading
+            self._steps[most - 1] = dt
+            self._increments[most - 1], self._phi[most - 1] = increments, phi
+            self._rows += 1
+        else:
+            k = rows - 1  # the new sample
+            self._readings[k + 1, ids] = reading
+            self._steps[k, ids] = dt
+            self._increments[k, ids], self._phi[k, ids] = increments, phi
+            self._rows[sel] = k + 2
         span = self._span[sel] + dt
         self._span[sel] = span
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
@@ -277,10 +284,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
         K = (S_inv @ P[:, :3, :]).transpose(0, 2, 1)
         # x = x + K y
         self.x[ids] = x + (K @ y[..., None])[..., 0]
-        I_KH = np.broadcast_to(np.eye(self.dim_x), P.shape).copy()
-        I_KH[:, :, :3] -= K
-        # P = (I - K H) P (I - K H)^T + K R K^T
-        self.P[ids] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+        # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
+        KT = K.transpose(0, 2, 1)
+        M = P - K @ P[:, :3, :]
+        self.P[ids] = M - M[:, :, :3] @ KT + K @ R @ KT
 
     def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
