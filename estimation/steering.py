@@ -258,6 +258,17 @@ class SteeringRows(NamedTuple):
         return h, H
 
 
+def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset: float,
+                          counts_per_rev: int, model: SteeringModel) -> FloatArray:
+    """The white noise of (1) per module, ``(..., N)`` [rad^2]: the two steering readings'
+    quantisation and the side slip over the interval, growing with the module's slip speed
+    (its residual in the compromise fit, ``(..., N, 2)`` [m], over the span ``T`` [s])."""
+    q = 2.0 * math.pi / counts_per_rev
+    slip_speed = np.sqrt((residual * residual).sum(axis=-1)) / span
+    side = model.side_slip_std**2 + (model.side_slip_ratio * slip_speed) ** 2
+    return q * q / 6.0 + side * (span / offset) ** 2
+
+
 def steering_rows(G: FloatArray, samples: FloatArray, normals: FloatArray, normal: FloatArray,
                   residual: FloatArray, span: FloatArray | float, offset: float,
                   counts_per_rev: int, model: SteeringModel) -> SteeringRows:
@@ -266,12 +277,7 @@ def steering_rows(G: FloatArray, samples: FloatArray, normals: FloatArray, norma
     mean ``(..., N, 2)``, each module's residual in the compromise fit ``(..., N, 2)`` [m], the
     span ``T`` [s] (a float or ``(..., 1)``), the caster offset [m], the steering encoder's
     resolution [counts/rev] and the model."""
-    # white noise of (1): the two readings' quantisation, the side slip over the interval
-    # (growing with the module's slip speed: its residual in the compromise fit)
-    q = 2.0 * math.pi / counts_per_rev
-    slip_speed = np.linalg.norm(residual, axis=-1) / span
-    side = model.side_slip_std**2 + (model.side_slip_ratio * slip_speed) ** 2
-    variance = q * q / 6.0 + side * (span / offset) ** 2
+    variance = steering_row_variance(residual, span, offset, counts_per_rev, model)
     moves = np.einsum("...nij,k...nj->k...i", G, samples)  # the samples' compromise
     # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
     turned = np.einsum("k...,k...ni->...ni", moves[..., 2], normals) @ _TURN

@@ -33,7 +33,6 @@ not the list of rejected encoder spans.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -54,6 +53,7 @@ from estimation.steering import (
     SteeringInterval,
     SteeringModel,
     carry_slips,
+    steering_row_variance,
     with_motion,
 )
 
@@ -350,12 +350,7 @@ class _RowSums(NamedTuple):
         """:func:`~estimation.steering.steering_rows` of every env (``interval.samples`` as
         :meth:`BatchedSteeringEstimator._measure_steering` gives them); ``dim``: the length
         of ``z``."""
-        # white noise of (1): the two readings' quantisation, the side slip over the interval
-        # (growing with the module's slip speed: its residual in the compromise fit)
-        q = 2.0 * math.pi / counts_per_rev
-        slip_speed = np.sqrt((residual * residual).sum(axis=-1)) / span
-        side = model.side_slip_std**2 + (model.side_slip_ratio * slip_speed) ** 2
-        variance = q * q / 6.0 + side * (span / offset) ** 2
+        variance = steering_row_variance(residual, span, offset, counts_per_rev, model)
         # the samples' compromise motions (G's yaw column is zero)
         sx, sy, _ = interval.samples
         mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (k, E)
