@@ -36,7 +36,7 @@ env_config:
   pose_dropout: 0.0
   pose_outlier: 0.0
   pose_outlier_scale: 0.3
-  estimator: coupled
+  estimator: steering
   position_prior_std: null
   slip_allowance: 2.0
   action_mode: twist
