@@ -147,7 +147,7 @@ def test_installed_script_runs(tmp_path: Path) -> None:
                            str(tmp_path / "c.svg")], capture_output=True, text=True, env=env,
                           cwd=tmp_path, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout)["estimator"] == "coupled"
+    assert json.loads(done.stdout)["estimator"] == DEFAULT_ESTIMATOR
     assert b"<svg" in (tmp_path / "c.svg").read_bytes()[:400]
     bad = subprocess.run([str(script), "calibrate", str(tmp_path / "none.csv"), "--geometry",
                           str(EXAMPLE_GEOMETRY)], capture_output=True, text=True, env=env,
