@@ -23,8 +23,8 @@ Each control step, from the observation only (estimates and measurements, never 
 
 Which kinematics the controller uses is the env's choice, not the agent's: it reads the caster
 positions from the observation, so the same agent runs with the true positions (env
-``estimator="oracle"``), the online estimate (``"coupled"``, ...) or the nominal positions
-(``"none"``); see :mod:`agents.registry`.
+``estimator="oracle"``), the online estimate (``"steering"``, the default, ...) or the nominal
+positions (``"none"``); see :mod:`agents.registry`.
 
 In ``action_mode="twist"`` the env maps the twist itself (through its estimate), and the agent
 outputs the twist of step 1, scaled as in step 3, as fractions of the env's ``max_speed`` /

@@ -9,10 +9,11 @@ estimator's sums; ``tests/caster_env/test_vector.py`` checks whole episodes). Wh
 * the physics: all K worlds in one pymunk Space (:class:`~caster_env.physics.CasterWorlds`),
   every body written and read in one ``pymunk.batch`` call each way per control step;
 * the encoders, the observation, the rewards and the episode ends, in numpy over the envs;
-* the online estimator, through its batched form where it has one (the default ``coupled``,
-  :class:`~estimation.coupled_batch.BatchedCoupledEstimator`), else a loop over K single ones
-  (:class:`~estimation.batched.LoopedEstimators`: ``paper``, ``decentralized``, ``none``,
-  ``oracle``, any registered estimator, and every estimator under a pose latency);
+* the online estimator, through its batched form where it has one (the default ``steering``,
+  :class:`~estimation.steering_batch.BatchedSteeringEstimator`, and ``coupled``), else a loop
+  over K single ones (:class:`~estimation.batched.LoopedEstimators`: ``paper``,
+  ``decentralized``, ``none``, ``oracle``, any registered estimator, and every estimator under
+  a pose latency);
 * the pose sensors' due times; only the due sensors draw, each from its own env's stream.
 
 Each env's random stream is its own (``reset(seed=s)`` seeds env ``k`` with ``s + k``), drawn in

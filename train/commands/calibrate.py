@@ -38,7 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--example", action="store_true",
                         help="calibrate the bundled example log (no LOG or --geometry)")
     parser.add_argument("--estimator", metavar="NAME",
-                        help="coupled (default), paper, decentralized or batch")
+                        help="steering (default), coupled, paper, decentralized or batch")
     parser.add_argument("--pose-latency", default="0", metavar="S|auto",
                         help="age of each pose sample when it was logged [s]: it is fused at "
                         "the time it was captured; 'auto' estimates it from the log's headings "

@@ -199,7 +199,7 @@ def markdown(settings: DemoSettings, s: dict) -> str:
         f"{settings.experiment_casters} --placement-error "
         f"{settings.experiment_placement_error:g}` then "
         "`active-caster calibrate rec/log.csv --geometry rec/geometry.toml --plot rec.png` "
-        "(the same log: it prints the `coupled` positions and odometry figures above)",
+        f"(the same log: it prints the `{DEFAULT_ESTIMATOR}` positions and odometry figures above)",
         f"- part 4: `active-caster compare --agents {','.join(p4['agents'])} --episodes "
         f"{p4['episodes']} --seed {p4['seed']}`",
         "- a larger part 3 (3-6 casters, NEES, cost per update): `active-caster bench estimators`",
