@@ -692,6 +692,25 @@ def _place(
     return positions, 0.5 * (covariance + covariance.T)
 
 
+def pivot_maps(positions: FloatArray) -> FloatArray:
+    """The map ``G`` of :func:`pivot_fit` (it depends on the positions alone): ``(N, 3, 3)``
+    for ``(N, 2)`` positions [m], N >= 2, leading axes carried through. With
+    ``q_i = p_i - mean p``: ``G_i[2, :2] = (J q_i)^T / sum |q|^2`` and
+    ``G_i[:2, :2] = I / n - (J mean p) G_i[2, :2]``; the modules' own yaw increments get no
+    weight."""
+    n = positions.shape[-2]
+    # entry by entry (numpy's small-matrix products cost a call per matrix over many envs)
+    px, py = positions[..., 0], positions[..., 1]
+    cx, cy = px.sum(axis=-1, keepdims=True) / n, py.sum(axis=-1, keepdims=True) / n
+    tx, ty = cy - py, px - cx  # J q_i
+    spread = (tx * tx + ty * ty).sum(axis=-1, keepdims=True)
+    G = np.zeros(positions.shape[:-1] + (3, 3))
+    G[..., 2, 0], G[..., 2, 1] = tx / spread, ty / spread
+    G[..., 0, 0], G[..., 0, 1] = 1.0 / n + cy * G[..., 2, 0], cy * G[..., 2, 1]
+    G[..., 1, 0], G[..., 1, 1] = -cx * G[..., 2, 0], 1.0 / n - cx * G[..., 2, 1]
+    return G
+
+
 def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The rigid motion closest in least squares to the modules' pivot displacements.
 
@@ -699,21 +718,20 @@ def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatAr
     out: ``Uw = sum (J q_i) . D_i / sum |q_i|^2`` with ``q_i = p_i - mean p``, ``(Ux, Uy) =
     mean D - Uw J mean p``.
 
-    Returns ``(G, U, r)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``) and the residuals
-    ``r_i = D_i[:2] - (Ux, Uy) - Uw J p_i`` ``(N, 2)`` [m], for ``(N, 3)`` increments ``D``
-    and ``(N, 2)`` positions [m], N >= 2. Leading axes (many envs' intervals) carry through:
-    ``(..., N, 3)`` and ``(..., N, 2)`` give ``(..., N, 3, 3)``, ``(..., 3)``, ``(..., N, 2)``.
+    Returns ``(G, U, r)`` with ``U = sum G_i D_i`` (``G``: ``(N, 3, 3)``, :func:`pivot_maps`)
+    and the residuals ``r_i = D_i[:2] - (Ux, Uy) - Uw J p_i`` ``(N, 2)`` [m], for ``(N, 3)``
+    increments ``D`` and ``(N, 2)`` positions [m], N >= 2. Leading axes (many envs'
+    intervals) carry through: ``(..., N, 3)`` and ``(..., N, 2)`` give ``(..., N, 3, 3)``,
+    ``(..., 3)``, ``(..., N, 2)``.
     """
-    n = positions.shape[-2]
-    centre = positions.mean(axis=-2)
-    turned = (positions - centre[..., None, :]) @ _TURN.T  # J q_i
-    spread = np.sum(turned**2, axis=(-2, -1))[..., None, None]
-    G = np.zeros(positions.shape[:-1] + (3, 3))
-    G[..., 2, :2] = turned / spread
-    G[..., :2, :2] = (np.eye(2) / n
-                      - (centre @ _TURN.T)[..., None, :, None] * G[..., None, 2, :2])
-    U = np.einsum("...nij,...nj->...i", G, D)
-    return G, U, D[..., :2] - U[..., None, :2] - U[..., None, 2:] * (positions @ _TURN.T)
+    G = pivot_maps(positions)
+    Dx, Dy = D[..., 0], D[..., 1]
+    U = np.stack([(G[..., j, 0] * Dx + G[..., j, 1] * Dy).sum(axis=-1) for j in range(3)],
+                 axis=-1)
+    Uw = U[..., 2:]  # r_i = D_i[:2] - Uxy - Uw J p_i,  J p_i = (-py, px)
+    r = np.stack([Dx - U[..., :1] + Uw * positions[..., 1],
+                  Dy - U[..., 1:2] - Uw * positions[..., 0]], axis=-1)
+    return G, U, r
 
 
 def _slipping_motion(

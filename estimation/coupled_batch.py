@@ -39,13 +39,14 @@ from estimation.batched import BatchedEstimator, Envs
 from estimation.coupled import (
     _CONVERGED,
     _MAX_ITERATIONS,
-    _TURN,
     _TURN_SAMPLES,
     RESTART_SCALE,
     CoupledEstimator,
     _place,
     _reference_maps,
     difference_map,
+    pivot_fit,
+    pivot_maps,
 )
 from estimation.intervals import FUSION_INTERVAL
 from estimation.kinematics import (
@@ -159,7 +160,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if initial_pose is not None:
             self._restart_pose(ids, np.asarray(initial_pose, float).reshape(ids.size, 3))
         self._increment[ids], self._increment_span[ids] = 0.0, 0.0
-        self._motion_rows[ids] = _rows(_slipping_maps(nominal) if n >= 2 else _reference_maps(
+        self._motion_rows[ids] = _rows(pivot_maps(nominal) if n >= 2 else _reference_maps(
             nominal.reshape(-1, 2)).reshape(-1, n, 3, 3))
         self._gated_in_a_row[ids] = 0
         self.y[ids], self.nis[ids] = np.nan, np.nan
@@ -922,32 +923,14 @@ def _integrate_pose_steps(pose: FloatArray,
     return out, F, B
 
 
-def _slipping_maps(positions: FloatArray) -> FloatArray:
-    """The map ``G`` ``(E, N, 3, 3)`` of :func:`_slipping_motion` (it depends on the positions
-    alone)."""
-    n = positions.shape[1]
-    centre = positions.mean(axis=1)
-    turned = (positions - centre[:, None]) @ _TURN.T  # J q_i
-    spread = np.sum(turned**2, axis=(1, 2))
-    G = np.zeros(positions.shape[:2] + (3, 3))
-    G[:, :, 2, :2] = turned / spread[:, None, None]
-    G[:, :, :2, :2] = (np.eye(2) / n
-                       - (centre @ _TURN.T)[:, None, :, None] * G[:, :, None, 2, :2])
-    return G
-
-
 def _slipping_motion(D: FloatArray, positions: FloatArray,
                      P_positions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.coupled._slipping_motion` of every env: ``D`` ``(E, N, 3)``,
     ``positions`` ``(E, N, 2)``, their covariance ``(E, 2N, 2N)``; returns ``(G, U, cov_U)``
     with ``G`` as rows (:func:`_rows`)."""
     e, n = positions.shape[:2]
-    G = _slipping_maps(positions)
+    G, U, residual = pivot_fit(D, positions)
     rows = _rows(G)
-    U = (rows @ D.reshape(e, 3 * n, 1))[..., 0]
-    turned = np.empty(positions.shape)  # J p_i
-    turned[..., 0], turned[..., 1] = -positions[..., 1], positions[..., 0]
-    residual = D[..., :2] - U[:, None, :2] - U[:, 2, None, None] * turned
     var = np.sum(residual**2, axis=(1, 2)) / max(2 * n - 3, 1)
     pivots = _rows(G[..., :2])  # (E, 3, 2N)
     cov_u = n * var[:, None, None] * (pivots @ pivots.transpose(0, 2, 1))

@@ -121,6 +121,10 @@ def compromise_motion(
     of the normal equations ``sum M_i^T r_i = 0`` (``r_i``: the residuals),
     ``dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]``.
 
+    Written entry by entry, since the batched form runs it over many envs at once (numpy's
+    small-matrix products cost a call per matrix): ``sum M^T M = [[n, 0, sum jx], [0, n,
+    sum jy], [., ., sum |p|^2]]`` with ``J p = (jx, jy)``.
+
     Args:
         D: ``(N, 3)`` module increments [m, m, rad], N >= 3.
         positions: ``(N, 2)`` caster positions [m].
@@ -132,19 +136,28 @@ def compromise_motion(
         and ``e^2`` the encoders' mean variance of a pivot coordinate; ``r`` the residuals [m].
         Leading axes of the arguments (many envs' intervals) lead every result.
     """
-    n = positions.shape[-2]
+    lead, n = positions.shape[:-2], positions.shape[-2]
     G, U, r = pivot_fit(D, positions)
-    M = np.zeros(positions.shape[:-1] + (2, 3))
-    M[..., 0, 0] = M[..., 1, 1] = 1.0
-    M[..., :, 2] = positions @ _TURN.T
-    normal = np.linalg.inv(np.einsum("...nki,...nkj->...ij", M, M))  # (sum M^T M)^-1
-    dg = np.empty(positions.shape[:-1] + (3, 2))
-    dg[..., :2, :] = -U[..., None, None, 2:] * _TURN
-    dg[..., 2, :] = r @ _TURN - U[..., None, 2:] * positions
-    dU = np.einsum("...ij,...njk->...ink", normal, dg).reshape(U.shape + (2 * n,))
-    scatter = np.sum(r**2, axis=(-2, -1)) / (2 * n - 3)
-    encoders = np.mean(R[..., 0, 0] + R[..., 1, 1], axis=-1) / 2.0
-    return U, dU, (scatter + encoders)[..., None, None] * normal, G, r
+    px, py = positions[..., 0], positions[..., 1]
+    jx, jy = -py, px  # J p_i
+    rx, ry, Uw = r[..., 0], r[..., 1], U[..., 2:]
+    sx, sy = jx.sum(axis=-1), jy.sum(axis=-1)
+    MtM = np.zeros(lead + (3, 3))
+    MtM[..., 0, 0] = MtM[..., 1, 1] = n
+    MtM[..., 0, 2] = MtM[..., 2, 0] = sx
+    MtM[..., 1, 2] = MtM[..., 2, 1] = sy
+    MtM[..., 2, 2] = (jx * jx + jy * jy).sum(axis=-1)
+    normal = np.linalg.inv(MtM)  # (sum M^T M)^-1
+    # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
+    dgx, dgy = ry - Uw * px, -rx - Uw * py
+    dU = np.empty(lead + (3, n, 2))
+    uw = Uw[..., None]
+    dU[..., 0] = normal[..., :, 2, None] * dgx[..., None, :] - normal[..., :, 1, None] * uw
+    dU[..., 1] = normal[..., :, 0, None] * uw + normal[..., :, 2, None] * dgy[..., None, :]
+    scatter = (rx * rx + ry * ry).sum(axis=-1) / (2 * n - 3)
+    encoders = (R[..., 0, 0] + R[..., 1, 1]).sum(axis=-1) / n / 2.0
+    cov_fit = (scatter + encoders)[..., None, None] * normal
+    return U, dU.reshape(lead + (3, 2 * n)), cov_fit, G, r
 
 
 def steering_turn(U: FloatArray, positions: FloatArray, normal: FloatArray,
@@ -208,56 +221,6 @@ def with_motion(x: FloatArray, P: FloatArray, U: FloatArray, dU: FloatArray,
     return np.concatenate([x, U], axis=-1), Pz
 
 
-class SteeringRows(NamedTuple):
-    """Eq. (1) over an interval's samples, prepared for its iterated update (step 3): what
-    does not change with the linearisation point. Leading axes (many envs) carry through.
-
-    Attributes:
-        moves: ``(K, ..., 3)`` each sample's compromise motion (``G`` applied to its module
-            increments).
-        fitted: ``(..., 3)`` their sum, the interval's compromise.
-        normals: ``(K, ..., N, 2)`` each sample's link normals.
-        normal: ``(..., N, 2)`` their time-weighted mean ``nbar_i``.
-        turned: ``(..., N, 2)`` ``sum_k Uw_k nbar_k^T J``: the turn-weighted normals of the
-            position Jacobian.
-        variance: ``(..., N)`` the white noise of (1) [rad^2].
-        span: the interval ``T`` [s], a float or ``(..., 1)``.
-        offset: the caster offset ``s`` [m].
-    """
-
-    moves: FloatArray
-    fitted: FloatArray
-    normals: FloatArray
-    normal: FloatArray
-    turned: FloatArray
-    variance: FloatArray
-    span: FloatArray | float
-    offset: float
-
-    def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """``(h(z), H = dh/dz)`` of (1) summed over the samples, ``(..., N)`` and
-        ``(..., N, dim + 3)``, at ``z = (x, U)`` (the layout of :class:`SteeringEstimator`:
-        the positions at ``3:3 + 2N``, the side slips after them, ``U`` last). Each sample's
-        motion is its own compromise plus an equal share of the correction to ``U``."""
-        n, s, span = self.normal.shape[-2], self.offset, self.span
-        dim = z.shape[-1] - 3
-        normal, slips = self.normal, slice(dim - n, dim)
-        p = z[..., 3:3 + 2 * n].reshape(z.shape[:-1] + (n, 2))
-        correction = z[..., dim:] - self.fitted  # shared equally by the samples
-        # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
-        h = (steering_turn(self.moves, p, self.normals, s).sum(axis=0)
-             + steering_turn(correction, p, normal, s) + z[..., slips] * span / s)
-        lever = np.sum(normal * (p @ _TURN.T), axis=-1)  # nbar . J p
-        H = np.zeros(h.shape + (dim + 3,))
-        H[..., dim], H[..., dim + 1] = -normal[..., 0] / s, -normal[..., 1] / s
-        H[..., dim + 2] = -1.0 - lever / s
-        jac = -(self.turned + correction[..., None, 2:] * (normal @ _TURN)) / s  # dh / dp_i
-        i = np.arange(n)
-        H[..., i, 3 + 2 * i], H[..., i, 4 + 2 * i] = jac[..., 0], jac[..., 1]
-        H[..., i, dim - n + i] = span / s
-        return h, H
-
-
 def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset: float,
                           counts_per_rev: int, model: SteeringModel) -> FloatArray:
     """The white noise of (1) per module, ``(..., N)`` [rad^2]: the two steering readings'
@@ -269,20 +232,96 @@ def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset
     return q * q / 6.0 + side * (span / offset) ** 2
 
 
-def steering_rows(G: FloatArray, samples: FloatArray, normals: FloatArray, normal: FloatArray,
-                  residual: FloatArray, span: FloatArray | float, offset: float,
-                  counts_per_rev: int, model: SteeringModel) -> SteeringRows:
-    """:class:`SteeringRows` of an interval: its compromise map ``G`` ``(..., N, 3, 3)``, the
-    samples' module increments ``(K, ..., N, 3)`` and link normals ``(K, ..., N, 2)``, their
-    mean ``(..., N, 2)``, each module's residual in the compromise fit ``(..., N, 2)`` [m], the
-    span ``T`` [s] (a float or ``(..., 1)``), the caster offset [m], the steering encoder's
-    resolution [counts/rev] and the model."""
-    variance = steering_row_variance(residual, span, offset, counts_per_rev, model)
-    moves = np.einsum("...nij,k...nj->k...i", G, samples)  # the samples' compromise
-    # sum_k Uw_k nbar_k^T J: the turn-weighted normals of the position Jacobian
-    turned = np.einsum("k...,k...ni->...ni", moves[..., 2], normals) @ _TURN
-    return SteeringRows(moves, moves.sum(axis=0), normals, normal, turned, variance, span,
-                        offset)
+class SteeringRows(NamedTuple):
+    """Eq. (1) over an interval's samples, prepared for its iterated update (step 3), with the
+    sums over the samples taken once: summed over the samples, (1) is
+    ``-W - (A + jx Bx + jy By) / s`` at the positions' ``J p = (jx, jy)``, whatever the
+    linearisation point. Each array has an env axis ``E`` first (one for the single
+    estimator, K for the batched form).
+
+    Attributes:
+        fitted: ``(E, 3)`` the interval's compromise, the samples' motions summed.
+        A: ``(E, N)`` ``sum_k nbar_k . Uxy_k``.
+        Bx, By: ``(E, N)`` ``sum_k Uw_k nbar_k``, each way.
+        W: ``(E, 1)`` ``sum_k Uw_k``.
+        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``.
+        variance: ``(E, N)`` the white noise of (1) [rad^2].
+        H: ``(E, N, dim + 3)`` the Jacobian's entries that do not change with the
+            linearisation point (the side slips and ``Uxy``).
+        span: ``(E, 1)`` the interval [s].
+        offset: the caster offset ``s`` [m].
+    """
+
+    fitted: FloatArray
+    A: FloatArray
+    Bx: FloatArray
+    By: FloatArray
+    W: FloatArray
+    nx: FloatArray
+    ny: FloatArray
+    variance: FloatArray
+    H: FloatArray
+    span: FloatArray
+    offset: float
+
+    @classmethod
+    def of(cls, G: FloatArray, shifts: tuple[FloatArray, FloatArray],
+           normals: tuple[FloatArray, FloatArray], normal: FloatArray, residual: FloatArray,
+           span: FloatArray, offset: float, counts_per_rev: int, model: SteeringModel,
+           dim: int) -> SteeringRows:
+        """The rows of an interval: its compromise map ``G`` ``(E, N, 3, 3)``, each sample's
+        pivot displacements ``(dx, dy)`` and link normals ``(-sin phi, cos phi)`` (object
+        frame) as pairs of ``(K, E, N)`` arrays, their time-weighted mean normal ``(E, N, 2)``,
+        each module's residual in the compromise fit ``(E, N, 2)`` [m], the span ``(E, 1)``
+        [s], the caster offset [m], the steering encoder's resolution [counts/rev], the model
+        and the length ``dim`` of ``z``."""
+        variance = steering_row_variance(residual, span, offset, counts_per_rev, model)
+        # the samples' compromise motions (G's yaw column is zero)
+        sx, sy = shifts
+        mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (K, E)
+        my = (G[:, :, 1, 0] * sx + G[:, :, 1, 1] * sy).sum(axis=-1)
+        mw = (G[:, :, 2, 0] * sx + G[:, :, 2, 1] * sy).sum(axis=-1)
+        fitted = np.stack([mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)], axis=1)
+        kx, ky = normals
+        mw = mw[..., None]
+        A = (kx * mx[..., None] + ky * my[..., None]).sum(axis=0)
+        Bx, By = (mw * kx).sum(axis=0), (mw * ky).sum(axis=0)
+        nx, ny = normal[..., 0], normal[..., 1]
+        e, n = nx.shape
+        H = np.zeros((e, n, dim))
+        d = dim - 3
+        H[..., d], H[..., d + 1] = -nx / offset, -ny / offset
+        i = np.arange(n)
+        H[:, i, d - n + i] = span / offset
+        return cls(fitted, A, Bx, By, mw.sum(axis=0), nx, ny, variance, H, span, offset)
+
+    def subset(self, envs: np.ndarray) -> SteeringRows:
+        """The rows of the envs ``envs`` only."""
+        return SteeringRows(*(a[envs] for a in self[:-1]), self.offset)
+
+    def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(h(z), H = dh/dz)`` of (1) summed over the samples, ``(E, N)`` and
+        ``(E, N, dim + 3)``, at ``z = (x, U)`` ``(E, dim + 3)`` (the layout of
+        :class:`SteeringEstimator`: the positions at ``3:3 + 2N``, the side slips after them,
+        ``U`` last). Each sample's motion is its own compromise plus an equal share of the
+        correction to ``U``."""
+        s, nx, ny = self.offset, self.nx, self.ny
+        n = nx.shape[1]
+        d = z.shape[-1] - 3
+        jx, jy = -z[:, 4:3 + 2 * n:2], z[:, 3:3 + 2 * n:2]  # J p_i
+        correction = z[:, d:] - self.fitted  # shared equally by the samples
+        cx, cy, cw = correction[:, :1], correction[:, 1:2], correction[:, 2:]
+        lever = nx * jx + ny * jy  # nbar . J p
+        # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
+        h = (-self.W - (self.A + jx * self.Bx + jy * self.By) / s
+             - cw - (nx * cx + ny * cy + cw * lever) / s + z[:, d - n:d] * self.span / s)
+        H = self.H.copy()
+        H[..., d + 2] = -1.0 - lever / s
+        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
+        i = np.arange(n)
+        H[:, i, 3 + 2 * i] = -(self.By + cw * ny) / s
+        H[:, i, 4 + 2 * i] = (self.Bx + cw * nx) / s
+        return h, H
 
 
 class SteeringInterval(NamedTuple):
@@ -406,9 +445,14 @@ class SteeringEstimator(CoupledEstimator):
         equal share of the correction to the interval's ``U``. ``residual``: each module's
         residual in the compromise fit [m]."""
         n = self.n_casters
-        rows = steering_rows(G, interval.samples, interval.normals, interval.normal, residual,
-                             self._span, self.geometry.offset, self.noise.counts_per_rev,
-                             self.model)
+        # the rows of one env
+        shifts, normals = interval.samples[:, None], interval.normals[:, None]
+        rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
+                               (normals[..., 0], normals[..., 1]), interval.normal[None],
+                               residual[None], np.full((1, 1), self._span),
+                               self.geometry.offset, self.noise.counts_per_rev, self.model,
+                               self.dim_x + 3)
+        variance = rows.variance[0]
         now = self.clock
         used = np.flatnonzero(self._held_until <= now + 1e-12)  # not held out after a slide
         if 2 * used.size <= n:
@@ -416,11 +460,11 @@ class SteeringEstimator(CoupledEstimator):
         while True:
             z = z_hat
             for iteration in range(_ITERATIONS):
-                h, H = rows.linearised(z)
+                h, H = (a[0] for a in rows.linearised(z[None]))
                 Hu = H[used]
                 # y = z - h(x_hat) to first order about the linearisation point
                 y = interval.turn[used] - h[used] - Hu @ (z_hat - z)
-                S = Hu @ Pz @ Hu.T + np.diag(rows.variance[used])
+                S = Hu @ Pz @ Hu.T + np.diag(variance[used])
                 # K = Pz H^T S^-1
                 K = np.linalg.solve(S, Hu @ Pz).T
                 if not iteration:
@@ -473,16 +517,13 @@ class SteeringEstimator(CoupledEstimator):
         """Rows are missing inside the interval: its motion was not measured. The pose moves
         by the compromise of what was read, uncoupled from the positions, with the noise of its
         scatter as if the modules' errors were one (N times the independent figure)."""
-        n, span, dim = self.n_casters, self._span, self.dim_x
+        n, span = self.n_casters, self._span
         interval = self._measure_steering()
         x, P = self._decayed()
-        U, _, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
-                                                interval.R)
+        U, dU, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
+                                                 interval.R)
         for i in range(n):
             self.reject_encoders(i, self.clock - span, self.clock, MISSING_ROWS)
         self.inconsistent += 1
-        z = np.concatenate([x, U])
-        Pz = np.zeros((dim + 3, dim + 3))
-        Pz[:dim, :dim] = P
-        Pz[dim:, dim:] = n * self.model.motion_scale * cov_fit
+        z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
         self._propagate_with(z, Pz, G)

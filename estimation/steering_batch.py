@@ -33,15 +33,12 @@ not the list of rejected encoder spans.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from estimation.base import NoiseModel
 from estimation.coupled_batch import (
     BatchedCoupledEstimator,
     _integrate_pose_steps,
-    _inverse3,
     _rows,
     _symmetric,
 )
@@ -52,8 +49,9 @@ from estimation.steering import (
     SteeringEstimator,
     SteeringInterval,
     SteeringModel,
+    SteeringRows,
     carry_slips,
-    steering_row_variance,
+    compromise_motion,
     with_motion,
 )
 
@@ -142,7 +140,7 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._with_compromise` of the envs ``ids``."""
         positions = self.x[ids, self._positions].reshape(ids.size, self.n_casters, 2)
-        U, dU, cov_fit, G, residual = _compromise(interval.D, positions, interval.R)
+        U, dU, cov_fit, G, residual = compromise_motion(interval.D, positions, interval.R)
         x, P = self._carried(ids, np.sqrt((residual * residual).sum(axis=-1))
                              / self._span[ids, None])
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
@@ -157,8 +155,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         """:meth:`SteeringEstimator._steering_rows` of the envs ``ids``: the gate on masks,
         then the iterated update of every env that keeps a majority of rows passing it."""
         e, n = ids.size, self.n_casters
-        rows = _RowSums.of(G, interval, residual, self._span[ids, None], self.geometry.offset,
-                           self.noise.counts_per_rev, self.model, z_hat.shape[-1])
+        rows = SteeringRows.of(G, interval.samples[:2], interval.normals, interval.normal,
+                               residual, self._span[ids, None], self.geometry.offset,
+                               self.noise.counts_per_rev, self.model, z_hat.shape[-1])
         now = self.clock[ids]
         used = self._held_until[ids] <= now[:, None] + 1e-12  # not held out after a slide
         count = used.sum(axis=1)
@@ -265,133 +264,11 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         e, n = ids.size, self.n_casters
         interval = self._measure_steering(ids, k)
         x, P = self._carried(ids)
-        U, dU, cov_fit, G, _ = _compromise(
+        U, dU, cov_fit, G, _ = compromise_motion(
             interval.D, x[:, self._positions].reshape(e, n, 2), interval.R)
         self.inconsistent[ids] += 1
         z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
         self._propagate_with(ids, z, Pz, G)
-
-
-def _compromise(
-    D: FloatArray, positions: FloatArray, R: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`~estimation.steering.compromise_motion` of every env, entry by entry (numpy's
-    small-matrix products and inverses cost a call per matrix): ``D`` ``(E, N, 3)``,
-    ``positions`` ``(E, N, 2)``, ``R`` ``(E, N, 3, 3)``; ``(U, dU/dp, cov_fit, G, r)``.
-
-    The fit of :func:`~estimation.coupled.pivot_fit`: with ``q_i = p_i - c`` about the mean
-    position ``c`` and ``t_i = J q_i``, ``G_i = [[I / n - (J c) t_i^T / |t|^2, 0], [t_i^T / |t|^2,
-    0]]``; ``sum M^T M = [[n, 0, sum jx], [0, n, sum jy], [., ., sum |p|^2]]`` with
-    ``J p = (jx, jy)``."""
-    e, n = positions.shape[:2]
-    px, py = positions[..., 0], positions[..., 1]
-    jx, jy = -py, px  # J p_i
-    cx, cy = px.sum(axis=1, keepdims=True) / n, py.sum(axis=1, keepdims=True) / n
-    tx, ty = cy - py, px - cx  # J q_i
-    spread = (tx * tx + ty * ty).sum(axis=1, keepdims=True)
-    g20, g21 = tx / spread, ty / spread
-    g00, g01, g10, g11 = 1.0 / n + cy * g20, cy * g21, -cx * g20, 1.0 / n - cx * g21
-    Dx, Dy = D[..., 0], D[..., 1]
-    U = np.stack([(g00 * Dx + g01 * Dy).sum(axis=1), (g10 * Dx + g11 * Dy).sum(axis=1),
-                  (g20 * Dx + g21 * Dy).sum(axis=1)], axis=1)
-    Uw = U[:, 2:]
-    rx, ry = Dx - U[:, :1] - Uw * jx, Dy - U[:, 1:2] - Uw * jy
-    G = np.zeros((e, n, 3, 3))
-    G[..., 0, 0], G[..., 0, 1], G[..., 1, 0], G[..., 1, 1] = g00, g01, g10, g11
-    G[..., 2, 0], G[..., 2, 1] = g20, g21
-    count = np.full(e, float(n))
-    normal = _inverse3(_symmetric(count, np.zeros(e), jx.sum(axis=1), count, jy.sum(axis=1),
-                                  (jx * jx + jy * jy).sum(axis=1)))  # (sum M^T M)^-1
-    # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
-    dgx, dgy = ry - Uw * px, -rx - Uw * py
-    dU = np.empty((e, 3, n, 2))
-    dU[..., 0] = normal[:, :, 2, None] * dgx[:, None] - normal[:, :, 1, None] * Uw[:, None]
-    dU[..., 1] = normal[:, :, 0, None] * Uw[:, None] + normal[:, :, 2, None] * dgy[:, None]
-    scatter = (rx * rx + ry * ry).sum(axis=1) / (2 * n - 3)
-    encoders = (R[..., 0, 0] + R[..., 1, 1]).sum(axis=1) / n / 2.0
-    return (U, dU.reshape(e, 3, 2 * n), (scatter + encoders)[:, None, None] * normal, G,
-            np.stack([rx, ry], axis=-1))
-
-
-class _RowSums(NamedTuple):
-    """:class:`~estimation.steering.SteeringRows` of every env with its sums over the samples
-    taken once: eq. (1) summed over the samples is ``-W - (A + jx Bx + jy By) / s`` at the
-    positions' ``J p = (jx, jy)``, whatever the linearisation point.
-
-    Attributes:
-        fitted: ``(E, 3)`` the interval's compromise, the samples' motions summed.
-        A: ``(E, N)`` ``sum_k nbar_k . Uxy_k``.
-        Bx, By: ``(E, N)`` ``sum_k Uw_k nbar_k``, each way.
-        W: ``(E, 1)`` ``sum_k Uw_k``.
-        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``.
-        variance: ``(E, N)`` the white noise of (1) [rad^2].
-        H: ``(E, N, dim + 3)`` the Jacobian's entries that do not change with the
-            linearisation point (the side slips and ``Uxy``).
-        span: ``(E, 1)`` the interval [s].
-        offset: the caster offset ``s`` [m].
-    """
-
-    fitted: FloatArray
-    A: FloatArray
-    Bx: FloatArray
-    By: FloatArray
-    W: FloatArray
-    nx: FloatArray
-    ny: FloatArray
-    variance: FloatArray
-    H: FloatArray
-    span: FloatArray
-    offset: float
-
-    @classmethod
-    def of(cls, G: FloatArray, interval: SteeringInterval, residual: FloatArray,
-           span: FloatArray, offset: float, counts_per_rev: int, model: SteeringModel,
-           dim: int) -> _RowSums:
-        """:func:`~estimation.steering.steering_rows` of every env (``interval.samples`` as
-        :meth:`BatchedSteeringEstimator._measure_steering` gives them); ``dim``: the length
-        of ``z``."""
-        variance = steering_row_variance(residual, span, offset, counts_per_rev, model)
-        # the samples' compromise motions (G's yaw column is zero)
-        sx, sy, _ = interval.samples
-        mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (k, E)
-        my = (G[:, :, 1, 0] * sx + G[:, :, 1, 1] * sy).sum(axis=-1)
-        mw = (G[:, :, 2, 0] * sx + G[:, :, 2, 1] * sy).sum(axis=-1)
-        fitted = np.stack([mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)], axis=1)
-        kx, ky = interval.normals
-        mw = mw[..., None]
-        A = (kx * mx[..., None] + ky * my[..., None]).sum(axis=0)
-        Bx, By = (mw * kx).sum(axis=0), (mw * ky).sum(axis=0)
-        nx, ny = interval.normal[..., 0], interval.normal[..., 1]
-        e, n = nx.shape
-        H = np.zeros((e, n, dim))
-        d = dim - 3
-        H[..., d], H[..., d + 1] = -nx / offset, -ny / offset
-        i = np.arange(n)
-        H[:, i, d - n + i] = span / offset
-        return cls(fitted, A, Bx, By, mw.sum(axis=0), nx, ny, variance, H, span, offset)
-
-    def subset(self, rows: np.ndarray) -> _RowSums:
-        return _RowSums(*(a[rows] for a in self[:-1]), self.offset)
-
-    def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """:meth:`~estimation.steering.SteeringRows.linearised` of every env: ``(h, H)``."""
-        s, nx, ny = self.offset, self.nx, self.ny
-        e, n = nx.shape
-        d = z.shape[-1] - 3
-        jx, jy = -z[:, 4:3 + 2 * n:2], z[:, 3:3 + 2 * n:2]  # J p_i
-        correction = z[:, d:] - self.fitted  # shared equally by the samples
-        cx, cy, cw = correction[:, :1], correction[:, 1:2], correction[:, 2:]
-        lever = nx * jx + ny * jy  # nbar . J p
-        # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
-        h = (-self.W - (self.A + jx * self.Bx + jy * self.By) / s
-             - cw - (nx * cx + ny * cy + cw * lever) / s + z[:, d - n:d] * self.span / s)
-        H = self.H.copy()
-        H[..., d + 2] = -1.0 - lever / s
-        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
-        i = np.arange(n)
-        H[:, i, 3 + 2 * i] = -(self.By + cw * ny) / s
-        H[:, i, 4 + 2 * i] = (self.Bx + cw * nx) / s
-        return h, H
 
 
 def _forward(L: FloatArray, B: FloatArray) -> FloatArray:

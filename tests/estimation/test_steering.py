@@ -16,7 +16,13 @@ from estimation.coupled import CoupledEstimator
 from estimation.factory import make_estimator
 from estimation.kinematics import inverse_jacobian
 from estimation.logio import CalibrationLog
-from estimation.steering import SteeringEstimator, SteeringModel, compromise_motion, steering_turn
+from estimation.steering import (
+    SteeringEstimator,
+    SteeringModel,
+    SteeringRows,
+    compromise_motion,
+    steering_turn,
+)
 
 from .conftest import GEOMETRY, NOMINAL4, replay
 from .test_coupled_driven import DRIVEN
@@ -84,6 +90,44 @@ def test_the_compromise_jacobian_is_its_derivative():
         down = compromise_motion(D, moved.reshape(4, 2), R)[0]
         numeric[:, j] = (up - down) / (2 * step)
     np.testing.assert_allclose(dU, numeric, rtol=1e-6, atol=1e-9)
+
+
+def test_the_summed_rows_are_eq_1_over_the_samples_and_their_jacobian():
+    # SteeringRows' sums give h = sum_k (1) at each sample's compromise plus an equal share of
+    # the correction to U (equal samples), plus beta T / s; H is h's derivative
+    rng = np.random.default_rng(3)
+    n, k, span, s = 4, 5, 0.1, GEOMETRY.offset
+    positions = np.array(NOMINAL4) + rng.normal(0.0, 0.03, (n, 2))
+    D = rng.normal(0.0, 0.02, (n, 3))
+    samples = rng.normal(0.0, 0.004, (k, n, 3))
+    phi = rng.uniform(-np.pi, np.pi, (k, n))
+    normals = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+    _, _, _, G, residual = compromise_motion(D, positions, np.tile(np.eye(3) * 1e-8, (n, 1, 1)))
+    dim = 3 + 3 * n + 3  # pose, positions, side slips, U
+    rows = SteeringRows.of(G[None], (samples[:, None, :, 0], samples[:, None, :, 1]),
+                           (normals[:, None, :, 0], normals[:, None, :, 1]),
+                           normals.mean(axis=0)[None], residual[None], np.full((1, 1), span),
+                           s, 4096, SteeringModel(), dim)
+
+    def expected(z):
+        p, beta, U = z[3:3 + 2 * n].reshape(n, 2), z[3 + 2 * n:3 + 3 * n], z[-3:]
+        moves = np.einsum("nij,knj->ki", G, samples)
+        share = (U - moves.sum(axis=0)) / k
+        return steering_turn(moves + share, p, normals, s).sum(axis=0) + beta * span / s
+
+    z = np.concatenate([rng.normal(0.0, 0.1, 3), positions.ravel(), rng.normal(0.0, 0.01, n),
+                        rng.normal(0.0, 0.02, 3)])
+    h, H = (a[0] for a in rows.linearised(z[None]))
+    np.testing.assert_allclose(h, expected(z), rtol=1e-10, atol=1e-13)
+    step = 1e-7
+    numeric = np.empty_like(H)
+    for j in range(dim):
+        moved = z.copy()
+        moved[j] += step
+        up = expected(moved)
+        moved[j] -= 2 * step
+        numeric[:, j] = (up - expected(moved)) / (2 * step)
+    np.testing.assert_allclose(H, numeric, rtol=1e-6, atol=1e-8)
 
 
 def test_corrupted_wheel_rows_leave_the_steering_rows_to_place_the_casters(sim):
