@@ -99,6 +99,8 @@ class TrainSummary:
         seconds: wall time of the training loop [s], evaluations and checkpoints excluded.
         eval_seconds: wall time of the evaluations [s].
         last_eval: the last row of ``eval.csv``.
+        rollout_seconds: the part of ``seconds`` spent collecting rollouts (the envs' steps
+            and the policy's actions) [s]; the rest went to the gradient updates.
     """
 
     folder: Path
@@ -107,6 +109,7 @@ class TrainSummary:
     seconds: float
     eval_seconds: float
     last_eval: dict[str, float]
+    rollout_seconds: float = math.nan
 
     @property
     def steps_per_second(self) -> float:
@@ -379,9 +382,11 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
         eval_freq=1, log_path=str(folder / "logs" / f"from_{start:09d}"), deterministic=True,
         verbose=0, warn=False), hyper["eval_freq"], start)
     checkpoints = _BetweenRollouts(Checkpoints(folder), hyper["checkpoint_freq"], start)
+    rollouts = _RolloutClock()  # last: its clock starts after the evaluations and checkpoints
     callbacks: list[BaseCallback] = [evaluation, checkpoints]
     if progress:
         callbacks.append(_progress_bar())
+    callbacks.append(rollouts)
     try:
         began = time.perf_counter()
         model.learn(run.timesteps - start, callback=CallbackList(callbacks),
@@ -398,10 +403,11 @@ def _learn(model: BaseAlgorithm, folder: Path, run: RunConfig, start: int, progr
         if (final / name).is_file():
             write_atomically(folder / name, (final / name).read_bytes())
     summary = TrainSummary(folder, start, model.num_timesteps, seconds, evaluation.seconds,
-                           {k: float(v) for k, v in rows.rows[-1].items()})
+                           {k: float(v) for k, v in rows.rows[-1].items()}, rollouts.seconds)
     log(f"trained {summary.timesteps - start} timesteps in {seconds:.1f} s: "
-        f"{summary.steps_per_second:.0f} env steps/s ({evaluation.seconds:.1f} s of "
-        f"evaluation not counted); model {folder / MODEL_FILE}")
+        f"{summary.steps_per_second:.0f} env steps/s, {rollouts.seconds:.1f} s of it collecting "
+        f"rollouts ({evaluation.seconds:.1f} s of evaluation not counted); "
+        f"model {folder / MODEL_FILE}")
     return summary
 
 
@@ -416,6 +422,25 @@ def _evaluation_env(run: RunConfig, training_env: VecEnv) -> VecEnv:
                             norm_reward=False, clip_obs=training_env.clip_obs,
                             gamma=training_env.gamma, epsilon=training_env.epsilon)
     return venv
+
+
+class _RolloutClock(BaseCallback):
+    """Wall time spent inside rollouts (``seconds``): the env steps and the policy's actions,
+    not the gradient updates between them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seconds = 0.0
+        self._began = math.nan
+
+    def _on_rollout_start(self) -> None:
+        self._began = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.seconds += time.perf_counter() - self._began
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class _BetweenRollouts(EventCallback):

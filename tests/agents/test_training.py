@@ -139,6 +139,14 @@ def test_a_resume_continues_from_the_last_checkpoint(twist_run: Path, tmp_path: 
     assert load_policy(killed / "model.zip", EnvConfig(action_mode="twist")) is not None
 
 
+def test_the_summary_splits_the_loop_into_rollouts_and_updates(tmp_path: Path,
+                                                               tiny_hyperparameters) -> None:
+    summary = train(algo="ppo", timesteps=512, hyperparameters=tiny_hyperparameters(tmp_path),
+                    out=tmp_path / "run", log=quiet)
+    # both parts took time: the rollouts step the env, the updates run between them
+    assert 0.0 < summary.rollout_seconds < summary.seconds
+
+
 def test_a_sac_run_keeps_the_replay_buffer_of_its_newest_checkpoint(tmp_path: Path) -> None:
     hyper = tmp_path / "sac.yaml"
     # one gradient step per 16 env steps: the buffer, not the learning, is under test

@@ -11,7 +11,8 @@ time included):
 * SB3 PPO in ``active-caster train`` (:func:`agents.training.train`, the packaged PPO
   hyperparameters, their ``n_envs``) with the native vector env and with the former setup of
   single envs in ``SubprocVecEnv`` (``DummyVecEnv`` for one), in env-steps per second of the
-  training loop;
+  training loop, with the part of its time spent collecting rollouts (the rest is the gradient
+  updates, which no env speed shortens);
 * ``--workers`` processes, each stepping its own native vector env, against one such process.
 
 Steps/s are wall-clock; the CPU time of the stepping thread is shown beside them, as on a
@@ -66,6 +67,7 @@ class Throughput:
     steps: int
     seconds: float  # wall time of the loop [s]
     cpu_seconds: float  # the loop's thread CPU time [s]: what other processes' load leaves out
+    rollout_seconds: float | None = None  # of a training loop: the part collecting rollouts [s]
 
     @property
     def steps_per_second(self) -> float:
@@ -168,7 +170,8 @@ def measure_ppo(vectorization: str, timesteps: int, seed: int = 0) -> Throughput
                         out=Path(folder) / "run", log=lambda line: None,
                         vectorization=vectorization)
         cpu = time.thread_time() - cpu_start
-    return Throughput(f"PPO, {vectorization}", summary.timesteps, summary.seconds, cpu)
+    return Throughput(f"PPO, {vectorization}", summary.timesteps, summary.seconds, cpu,
+                      summary.rollout_seconds)
 
 
 def _worker(k: int, steps: int, seed: int, ready: object, go: object,
@@ -449,7 +452,10 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
 
 
 def _row(result: Throughput) -> dict:
-    return {**asdict(result), "steps_per_second": result.steps_per_second,
+    row = asdict(result)
+    if row["rollout_seconds"] is None:
+        del row["rollout_seconds"]
+    return {**row, "steps_per_second": result.steps_per_second,
             "cpu_steps_per_second": result.cpu_steps_per_second}
 
 
@@ -488,8 +494,12 @@ def format_report(summary: dict) -> str:
     if summary.get("ppo"):
         lines.append("")
         for row in summary["ppo"].values():
+            split = ""
+            if row.get("rollout_seconds") is not None:
+                split = (f", {row['rollout_seconds']:.2f} s of {row['seconds']:.2f} s collecting "
+                         "rollouts, the rest gradient updates")
             lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} env-steps/s "
-                         f"({row['steps']} timesteps, the packaged hyperparameters)")
+                         f"({row['steps']} timesteps, the packaged hyperparameters{split})")
     if summary.get("workers"):
         w = summary["workers"]
         lines.append("")
