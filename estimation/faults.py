@@ -40,6 +40,7 @@ from estimation.logio import CalibrationLog
 
 INCONSISTENT = "inconsistent with the other casters"
 MISSING_ROWS = "missing rows"
+NOT_FOLLOWED = "the object did not move as they report"
 FAULTS = ("step", "spike", "slip", "frozen", "missing-rows")
 """What :func:`inject_fault` can write into a log."""
 

@@ -34,6 +34,14 @@ interval (:meth:`SteeringEstimator._fuse`), four named steps:
    pivot displacements ``D_i[:2] = Uxy + Uw J p_i`` at the estimated positions, its Jacobian
    ``dU/dp`` and its covariance; ``U`` joins the state for this interval, correlated with the
    positions through ``dU/dp``.
+   **Checked against the pose**: when a pose sample ends the interval, its innovation against
+   the pose carried by ``U`` (eq. (4), with the compromise's covariance) must pass the
+   chi-square gate (3 dof at :attr:`DrivenWheels.check_probability`). If it fails, the object
+   did not move as its modules' compromise says: they slid together (an agent asking for more
+   than the grip gives; the fit's residuals stay small when every module scrubs alike), and
+   neither the compromise's dependence on the positions nor the steering rows mean anything.
+   A slide lasts: for :attr:`DrivenWheels.slip_hold` the intervals move the pose as an
+   interval with missing rows does (below), and teach the positions nothing.
 3. **steering rows**: the iterated EKF update of ``(x, U)`` with (1) over the modules whose
    row passes a chi-square gate (1 dof at :attr:`DrivenWheels.check_probability`; the worst is
    left out until the rest pass). The rest must be more than half of the modules: where most
@@ -64,9 +72,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.base import NoiseModel, check_finite_fields
+from estimation.base import NoiseModel, check_finite_fields, innovation_nis, pose_residual
 from estimation.coupled import CoupledEstimator, pivot_fit
-from estimation.faults import INCONSISTENT, MISSING_ROWS
+from estimation.faults import INCONSISTENT, MISSING_ROWS, NOT_FOLLOWED
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
@@ -87,7 +95,9 @@ class SteeringModel:
         side_slip_std: white side slip of a rolling axle [m/s].
         side_slip_ratio: white side slip per unit of the module's slip speed, its residual in
             the compromise fit [1] (a wheel sliding along its path grips less across it).
-        bias_std: stationary std of the persistent side slip ``beta`` [m/s].
+        bias_std: stationary std of the persistent side slip ``beta`` [m/s], of an axle
+            whose module rolls; the object sliding past all of its modules together is caught
+            against the pose instead (step 2 of the module docstring).
         bias_ratio: its stationary std grows by this much per unit of the module's slip speed
             over the interval [1].
         bias_time: its correlation time [s].
@@ -99,7 +109,7 @@ class SteeringModel:
 
     side_slip_std: float = 1e-3  # [m/s]
     side_slip_ratio: float = 0.2
-    bias_std: float = 1e-2  # [m/s]
+    bias_std: float = 2e-3  # [m/s]
     bias_ratio: float = 0.5
     bias_time: float = 3.0  # [s]
     motion_scale: float = 4.0
@@ -219,6 +229,28 @@ def with_motion(x: FloatArray, P: FloatArray, U: FloatArray, dU: FloatArray,
     Pz[..., :dim, dim:] = np.swapaxes(GP, -1, -2)
     Pz[..., dim:, dim:] = GP @ np.swapaxes(Gx, -1, -2) + cov_u
     return np.concatenate([x, U], axis=-1), Pz
+
+
+def matched_scale(y: FloatArray, S_rest: FloatArray, S_motion: FloatArray) -> FloatArray:
+    """The factor on a motion's covariance that gives a pose innovation its expected size:
+    ``y ~ N(0, S_rest + lam S_motion)`` matched in its second moment after whitening by
+    ``S_rest = L L^T``, ``lam = (|L^-1 y|^2 - 3) / tr(L^-1 S_motion L^-T)``, at least 1.
+
+    Args:
+        y: ``(..., 3)`` pose innovations (heading wrapped).
+        S_rest: ``(..., 3, 3)`` their covariance but the motion's (the pose before it, the
+            sensor).
+        S_motion: ``(..., 3, 3)`` the motion's part at factor 1.
+
+    Returns:
+        ``(...)`` the factors (a float for one innovation).
+    """
+    L = np.linalg.cholesky(S_rest)
+    yw = np.linalg.solve(L, y[..., None])[..., 0]
+    half = np.linalg.solve(L, S_motion)  # L^-1 S_motion
+    M = np.linalg.solve(L, np.swapaxes(half, -1, -2))  # L^-1 S_motion L^-T (S_motion symmetric)
+    trace = np.trace(M, axis1=-2, axis2=-1)
+    return np.maximum(1.0, ((yw * yw).sum(axis=-1) - 3.0) / np.maximum(trace, 1e-300))
 
 
 def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset: float,
@@ -387,6 +419,9 @@ class SteeringEstimator(CoupledEstimator):
             self._drift_index = np.arange(3, inner) * (self.dim_x + 1)
             p = self.driven.check_probability
             self._row_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 1))
+            self._follow_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 3))
+            self._sliding_until = -math.inf  # [s] on the clock: the modules slid together
+        self.slid_together = 0  # pose samples the object did not follow its modules to
 
     def _fuse(self, pose: FloatArray | None = None) -> None:
         if not self.steers:
@@ -397,6 +432,16 @@ class SteeringEstimator(CoupledEstimator):
             return
         steering = self._measure_steering()
         z, Pz, G, residual = self._with_compromise(steering.D, steering.R)
+        under_way = self.clock < self._sliding_until - 1e-12  # a slide began before
+        if pose is not None and self._started and not self._follows(z, Pz, pose):
+            # the modules slid together, and a slide lasts
+            self._sliding_until = self.clock + self.driven.slip_hold
+            self.slid_together += 1
+        if self.clock < self._sliding_until - 1e-12:
+            # under way, a sample shows where the object went; the one that starts a slide
+            # may be an outlier instead, for the pose gate to judge
+            self._fuse_sliding(steering, pose if under_way else None)
+            return
         z, Pz = self._steering_rows(z, Pz, steering, G, residual)
         self._propagate_with(z, Pz, G)
 
@@ -434,6 +479,29 @@ class SteeringEstimator(CoupledEstimator):
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
+
+    # ---- the compromise against the pose ------------------------------------------------
+
+    def _follows(self, z: FloatArray, Pz: FloatArray, pose: FloatArray) -> bool:
+        """Whether the pose sample that ends the interval passes the chi-square gate (3 dof at
+        :attr:`DrivenWheels.check_probability`) against the pose carried by the compromise
+        ``U`` (eq. (4)), with the compromise's covariance: the object moved as its modules'
+        compromise says."""
+        dim = self.dim_x
+        predicted, F, B = integrate_pose_step(z[:3], z[dim:], 1.0)
+        T = np.hstack([F, B])
+        carried = np.r_[0:3, dim:dim + 3]
+        S = T @ Pz[np.ix_(carried, carried)] @ T.T + self.R_pose
+        return innovation_nis(pose_residual(pose, predicted), S) <= self._follow_gate
+
+    def _fuse_sliding(self, interval: SteeringInterval, pose: FloatArray | None) -> None:
+        """The object did not follow its modules (an agent asking for more than the grip
+        gives): neither their compromise's dependence on the positions nor their steering rows
+        mean anything while they slide together (:meth:`_fuse_uncoupled`, ``pose``: the
+        sample that ends the interval, to size the motion's error by)."""
+        for i in range(self.n_casters):
+            self.reject_encoders(i, self.clock - self._span, self.clock, NOT_FOLLOWED)
+        self._fuse_uncoupled(interval, pose)
 
     # ---- 3. steering rows -----------------------------------------------------------------
 
@@ -514,16 +582,27 @@ class SteeringEstimator(CoupledEstimator):
         self._next_interval(span)
 
     def _fuse_gap(self) -> None:
-        """Rows are missing inside the interval: its motion was not measured. The pose moves
-        by the compromise of what was read, uncoupled from the positions, with the noise of its
-        scatter as if the modules' errors were one (N times the independent figure)."""
-        n, span = self.n_casters, self._span
-        interval = self._measure_steering()
+        """Rows are missing inside the interval: its motion was not measured
+        (:meth:`_fuse_uncoupled`)."""
+        for i in range(self.n_casters):
+            self.reject_encoders(i, self.clock - self._span, self.clock, MISSING_ROWS)
+        self.inconsistent += 1
+        self._fuse_uncoupled(self._measure_steering())
+
+    def _fuse_uncoupled(self, interval: SteeringInterval, pose: FloatArray | None = None) -> None:
+        """An interval that tells nothing about the positions (rows missing, or the modules
+        sliding together): the pose moves by the compromise of what was read, uncoupled from
+        the positions, with the noise of its scatter as if the modules' errors were one (N
+        times the independent figure), or, given the ``pose`` sample that ends the interval,
+        as much more as its innovation shows (:func:`matched_scale`)."""
+        n = self.n_casters
         x, P = self._decayed()
         U, dU, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
                                                  interval.R)
-        for i in range(n):
-            self.reject_encoders(i, self.clock - span, self.clock, MISSING_ROWS)
-        self.inconsistent += 1
-        z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
+        cov = n * self.model.motion_scale * cov_fit
+        if pose is not None and self._started:
+            predicted, F, B = integrate_pose_step(x[:3], U, 1.0)
+            cov = cov * matched_scale(pose_residual(pose, predicted),
+                                      F @ P[:3, :3] @ F.T + self.R_pose, B @ cov @ B.T)
+        z, Pz = with_motion(x, P, U, np.zeros_like(dU), cov)
         self._propagate_with(z, Pz, G)

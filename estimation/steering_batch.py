@@ -13,7 +13,10 @@ together:
    steering turns of all of them at once (the batched coupled form's samples and encoder noise);
 2. **the compromise**: :func:`~estimation.steering.compromise_motion` over the env axis, the
    side slips carried over the interval (:func:`~estimation.steering.carry_slips`), ``U``
-   appended (:func:`~estimation.steering.with_motion`);
+   appended (:func:`~estimation.steering.with_motion`); checked against the pose sample of
+   every env whose interval one ends, the envs whose object did not follow their modules
+   starting a slide, and the envs sliding fused as a gap is (the motion's noise sized by the
+   innovation, :func:`~estimation.steering.matched_scale`, once a slide is under way);
 3. **steering rows**: each row's NIS at the current state does not depend on which other rows
    are used (the single estimator's gate reads it at its first iteration), so the gate runs on
    masks over the env axis: each env leaves out its worst row while it fails the gate and the
@@ -27,11 +30,13 @@ An interval with missing rows (a gap) moves the pose by the compromise of what w
 :meth:`SteeringEstimator._fuse_gap`. Pushed wheels and fewer than three casters are
 :class:`~estimation.coupled_batch.BatchedCoupledEstimator` itself, as the single estimator falls
 through to :class:`~estimation.coupled.CoupledEstimator`'s steps. Of the single estimator's
-bookkeeping it keeps the counts (``slipped``, ``inconsistent``, ``fusions``, the pose gate's),
-not the list of rejected encoder spans.
+bookkeeping it keeps the counts (``slipped``, ``inconsistent``, ``slid_together``,
+``fusions``, the pose gate's), not the list of rejected encoder spans.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -39,11 +44,12 @@ from estimation.base import NoiseModel
 from estimation.coupled_batch import (
     BatchedCoupledEstimator,
     _integrate_pose_steps,
+    _inverse3,
     _rows,
     _symmetric,
 )
 from estimation.intervals import FUSION_INTERVAL
-from estimation.kinematics import CasterGeometry, FloatArray
+from estimation.kinematics import CasterGeometry, FloatArray, wrap_angle
 from estimation.steering import (
     _ITERATIONS,
     SteeringEstimator,
@@ -52,6 +58,7 @@ from estimation.steering import (
     SteeringRows,
     carry_slips,
     compromise_motion,
+    matched_scale,
     with_motion,
 )
 
@@ -83,7 +90,16 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             self.dim_x, self._slips = single.dim_x, single._slips
             self.x, self.P = np.zeros((n_envs, self.dim_x)), np.zeros((n_envs,) + single.P.shape)
             self._prior = single.P.copy()
-            self._row_gate = single._row_gate
+            self._row_gate, self._follow_gate = single._row_gate, single._follow_gate
+            self._sliding_until = np.full(n_envs, -np.inf)  # [s] the modules slid together
+        self.slid_together = np.zeros(n_envs, np.int64)
+
+    def start(self, envs: Sequence[int], nominal: FloatArray, initial_pose: FloatArray) -> None:
+        super().start(envs, nominal, initial_pose)
+        ids = np.asarray(envs, dtype=np.int64)
+        self.slid_together[ids] = 0
+        if self.steers:
+            self._sliding_until[ids] = -np.inf
 
     def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
         """Fuse the stored intervals of the envs ``ids`` (:meth:`SteeringEstimator._fuse`; the
@@ -93,7 +109,8 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             return
         samples = self._rows[ids] - 1
         for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
-            envs = ids[samples == count]
+            group = samples == count
+            envs = ids[group]
             gap = self._gap[envs]
             if gap.any():
                 self._fuse_gap(envs[gap], count)
@@ -102,6 +119,23 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
                 continue
             interval = self._measure_steering(envs, count)
             z, Pz, G, residual = self._with_compromise(envs, interval)
+            sampled = None if poses is None else poses[group][~gap]
+            under_way = self.clock[envs] < self._sliding_until[envs] - 1e-12
+            if sampled is not None:
+                self._check_following(envs, z, Pz, sampled)
+            sliding = self.clock[envs] < self._sliding_until[envs] - 1e-12
+            if sliding.any():
+                # under way, a sample sizes the motion's error; one that starts a slide may be
+                # an outlier, for the pose gate to judge
+                sizing = None
+                if sampled is not None:
+                    sizing = np.where(under_way[:, None], sampled, np.nan)[sliding]
+                self._fuse_uncoupled(envs[sliding], _subset(interval, sliding), sizing)
+                if sliding.all():
+                    continue
+                rest = ~sliding
+                envs, z, Pz, G, residual = envs[rest], z[rest], Pz[rest], G[rest], residual[rest]
+                interval = _subset(interval, rest)
             z, Pz = self._steering_rows(envs, z, Pz, interval, G, residual)
             self._propagate_with(envs, z, Pz, G)
 
@@ -146,6 +180,29 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
+
+    # ---- the compromise against the pose ----------------------------------------------
+
+    def _check_following(self, ids: np.ndarray, z: FloatArray, Pz: FloatArray,
+                         poses: FloatArray) -> None:
+        """:meth:`SteeringEstimator._follows` of the envs ``ids`` whose interval a pose sample
+        ends (``poses`` NaN elsewhere): an env whose object did not follow its modules starts
+        a slide of :attr:`DrivenWheels.slip_hold`."""
+        check = np.flatnonzero(np.isfinite(poses[:, 0]) & self._started[ids])
+        if check.size == 0:
+            return
+        d = self.dim_x
+        zc, Pc = z[check], Pz[check]
+        predicted, F, B = _integrate_pose_steps(zc[:, :3], zc[:, d:])
+        T = np.concatenate([F, B], axis=2)  # (E, 3, 6) on (pose, U)
+        carried = np.r_[0:3, d:d + 3]
+        S = T @ Pc[:, carried[:, None], carried] @ T.transpose(0, 2, 1) + self.R_pose
+        y = poses[check] - predicted
+        y[:, 2] = wrap_angle(y[:, 2])
+        nis = (y * (_inverse3(S) @ y[..., None])[..., 0]).sum(axis=1)
+        slid = ids[check[nis > self._follow_gate]]
+        self._sliding_until[slid] = self.clock[slid] + self.driven.slip_hold
+        self.slid_together[slid] += 1
 
     # ---- 3. steering rows ----------------------------------------------------------------
 
@@ -258,17 +315,43 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         self._next_interval(ids, span)
 
     def _fuse_gap(self, ids: np.ndarray, k: int) -> None:
-        """:meth:`SteeringEstimator._fuse_gap` of the envs ``ids``: the pose moves by the
-        compromise of what was read, uncoupled from the positions, with the noise of its
-        scatter as if the modules' errors were one."""
+        """:meth:`SteeringEstimator._fuse_gap` of the envs ``ids``, whose intervals hold ``k``
+        samples."""
+        self.inconsistent[ids] += 1
+        self._fuse_uncoupled(ids, self._measure_steering(ids, k))
+
+    def _fuse_uncoupled(self, ids: np.ndarray, interval: SteeringInterval,
+                        poses: FloatArray | None = None) -> None:
+        """:meth:`SteeringEstimator._fuse_uncoupled` of the envs ``ids``: the pose moves by
+        the compromise of what was read, uncoupled from the positions, with the noise of its
+        scatter as if the modules' errors were one, or as much more as the innovation of a
+        sample in ``poses`` (NaN rows: none) shows."""
         e, n = ids.size, self.n_casters
-        interval = self._measure_steering(ids, k)
         x, P = self._carried(ids)
         U, dU, cov_fit, G, _ = compromise_motion(
             interval.D, x[:, self._positions].reshape(e, n, 2), interval.R)
-        self.inconsistent[ids] += 1
-        z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
+        cov = n * self.model.motion_scale * cov_fit
+        if poses is not None:
+            sized = np.flatnonzero(np.isfinite(poses[:, 0]) & self._started[ids])
+            if sized.size:
+                predicted, F, B = _integrate_pose_steps(x[sized, :3], U[sized])
+                y = poses[sized] - predicted
+                y[:, 2] = wrap_angle(y[:, 2])
+                Ft = F.transpose(0, 2, 1)
+                scale = matched_scale(y, F @ P[sized, :3, :3] @ Ft + self.R_pose,
+                                      B @ cov[sized] @ B.transpose(0, 2, 1))
+                cov[sized] *= scale[:, None, None]
+        z, Pz = with_motion(x, P, U, np.zeros_like(dU), cov)
         self._propagate_with(ids, z, Pz, G)
+
+
+def _subset(interval: SteeringInterval, envs: np.ndarray) -> SteeringInterval:
+    """The batched interval (:meth:`BatchedSteeringEstimator._measure_steering`) of the envs
+    ``envs`` only (an index or mask on its env axis)."""
+    return SteeringInterval(interval.D[envs], interval.R[envs],
+                            tuple(a[:, envs] for a in interval.samples),
+                            tuple(a[:, envs] for a in interval.normals), interval.normal[envs],
+                            interval.turn[envs])
 
 
 def _forward(L: FloatArray, B: FloatArray) -> FloatArray:

@@ -14,6 +14,7 @@ import pytest
 from estimation.base import NoiseModel
 from estimation.coupled import CoupledEstimator
 from estimation.factory import make_estimator
+from estimation.faults import NOT_FOLLOWED
 from estimation.kinematics import inverse_jacobian
 from estimation.logio import CalibrationLog
 from estimation.steering import (
@@ -150,6 +151,43 @@ def test_corrupted_wheel_rows_leave_the_steering_rows_to_place_the_casters(sim):
         nominal = np.linalg.norm(np.array(NOMINAL4) - run.true_positions, axis=1).max()
         assert np.linalg.norm(error, axis=1).max() < 0.5 * nominal
         assert np.all(error <= 4.5 * est.position_std)
+
+
+def test_an_object_left_behind_by_its_modules_teaches_the_positions_nothing(sim):
+    # from t = 4 s the object falls behind the motion its modules report, 0.2 m/s along x for
+    # half a second (every module scrubs alike, so their fit alone cannot tell): the pose
+    # samples flag the slide, whose intervals are left out of the positions for slip_hold
+    run = sim(0)
+    t, pose = run.log.t, run.log.pose.copy()
+    lag = np.clip(t - 4.0, 0.0, 0.5) * 0.2  # [m]
+    pose[:, 0] -= lag
+    clean, lagged = SteeringEstimator(GEOMETRY, NOMINAL4, DRIVEN), SteeringEstimator(
+        GEOMETRY, NOMINAL4, DRIVEN)
+    replay(clean, run)
+    log = CalibrationLog(t=t, encoders=run.log.encoders, pose=pose)
+    replay(lagged, type(run)(log=log, true_positions=run.true_positions,
+                             true_pose=run.true_pose, true_twist=run.true_twist))
+    assert clean.slid_together == 0  # a log whose object follows its modules: no false alarm
+    assert lagged.slid_together >= 1
+    spans = [r for r in lagged.rejected_encoders if r.reason == NOT_FOLLOWED]
+    assert {r.caster for r in spans} == {0, 1, 2, 3}
+    assert all(3.9 <= r.start and r.end <= 4.5 + lagged.driven.slip_hold + 0.2 for r in spans)
+    error = np.abs(lagged.positions - run.true_positions)
+    assert np.all(error <= 4.5 * lagged.position_std)
+
+
+def test_a_pose_outlier_that_starts_a_slide_is_still_gated(sim):
+    # the sample that starts a slide may be an outlier: the pose gate judges it, and the pose
+    # stays with the motion
+    run = sim(0)
+    pose = run.log.pose.copy()
+    pose[1000, :2] += 0.3  # t = 10 s
+    est = SteeringEstimator(GEOMETRY, NOMINAL4, DRIVEN)
+    log = CalibrationLog(t=run.log.t, encoders=run.log.encoders, pose=pose)
+    replay(est, type(run)(log=log, true_positions=run.true_positions, true_pose=run.true_pose,
+                          true_twist=run.true_twist))
+    assert est.slid_together == 1 and est.rejected == 1 and est.restarts == 0
+    assert np.linalg.norm(est.pose[:2] - run.true_pose[-1, :2]) < 0.02
 
 
 def test_a_log_with_missing_rows_keeps_the_filter_consistent(sim):

@@ -24,7 +24,7 @@ from .test_coupled_driven import DRIVEN
 # tolerance (test_coupled_batch.py) allows for its weakly observed states.
 TOLERANCE = 1e-10
 VIEWS = ("pose", "twist", "positions", "position_std")
-COUNTS = ("slipped", "inconsistent", "fusions", "rejected", "restarts")
+COUNTS = ("slipped", "inconsistent", "fusions", "rejected", "restarts", "slid_together")
 NOMINAL8 = np.concatenate([np.array(NOMINAL4), 0.5 * np.array(NOMINAL4)])
 
 
@@ -226,5 +226,6 @@ def test_driven_episodes_in_the_world(mode):
     lock.finish()
     assert lock.worst <= TOLERANCE
     assert lock.totals["fusions"].min() >= 50
-    if mode == "twist":  # more acceleration than the grip gives: axles slide
+    if mode == "twist":  # more acceleration than the grip gives: axles slide, the object lags
         assert (lock.totals["slipped"] >= 1).all() and lock.totals["inconsistent"].sum() >= 1
+        assert lock.totals["slid_together"].sum() >= 1
