@@ -22,6 +22,7 @@ from estimation.steering import (
     SteeringModel,
     SteeringRows,
     compromise_motion,
+    matched_scale,
     steering_turn,
 )
 
@@ -151,6 +152,21 @@ def test_corrupted_wheel_rows_leave_the_steering_rows_to_place_the_casters(sim):
         nominal = np.linalg.norm(np.array(NOMINAL4) - run.true_positions, axis=1).max()
         assert np.linalg.norm(error, axis=1).max() < 0.5 * nominal
         assert np.all(error <= 4.5 * est.position_std)
+
+
+def test_the_matched_scale_sizes_the_motion_by_its_innovations():
+    # a slide: innovations drawn with the motion's covariance 40 times its nominal, the motion
+    # dominating them, give back 40 on average (the moment match is unbiased before its floor
+    # of 1, which such innovations all but never reach), and an innovation no larger than the
+    # rest expects leaves the motion's covariance as it is
+    rng = np.random.default_rng(7)
+    A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    S_rest, S_motion = 1e-2 * (A @ A.T + np.eye(3)), B @ B.T + np.eye(3)
+    y = rng.multivariate_normal(np.zeros(3), S_rest + 40.0 * S_motion, size=20000)
+    scale = matched_scale(y, np.broadcast_to(S_rest, (y.shape[0], 3, 3)),
+                          np.broadcast_to(S_motion, (y.shape[0], 3, 3)))
+    assert abs(scale.mean() - 40.0) < 4.0 * scale.std() / np.sqrt(scale.size)
+    assert matched_scale(np.zeros(3), S_rest, S_motion) == 1.0
 
 
 def test_an_object_left_behind_by_its_modules_teaches_the_positions_nothing(sim):
