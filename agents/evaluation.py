@@ -90,10 +90,11 @@ class EpisodeResult:
             the end (NaN for a fixed estimate).
         nominal_error: largest ``|nominal - true|`` caster position [m], what the estimate
             started from.
-        bound: ``(2,)`` the Cramer-Rao bound on the largest caster error at the end [m]
-            (``sqrt`` of the largest caster's covariance trace): under the estimator's own noise
-            model (driven wheels within the slip allowance), then as if the wheels had rolled
-            (:func:`estimation.crlb.episode_bound`); NaN unless ``bound`` was asked for.
+        bound: ``(3,)`` the Cramer-Rao bound on the largest caster error at the end [m]
+            (``sqrt`` of the largest caster's covariance trace): with the driven wheels' rates
+            within the slip allowance as white noise, as if the wheels had rolled, and under
+            the steering model (:func:`estimation.crlb.episode_bound`); NaN unless ``bound``
+            was asked for.
     """
 
     agent: str
@@ -115,7 +116,7 @@ class EpisodeResult:
     estimate: FloatArray
     final_estimator_z: FloatArray
     nominal_error: float
-    bound: FloatArray = field(default_factory=lambda: np.full(2, math.nan))
+    bound: FloatArray = field(default_factory=lambda: np.full(3, math.nan))
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -163,7 +164,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         energy += world.motor_power * dt  # [J], power of the step's last substep
     pose, goal = info["pose"], info["goal"]
     trajectory = np.array(poses)
-    bounds = np.full(2, math.nan)
+    bounds = np.full(3, math.nan)
     if bound:
         config = env.unwrapped.config
         bounds = episode_bound(config.geometry, info["true_positions"], trajectory,

@@ -15,6 +15,7 @@ then falls back to the prior.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -23,8 +24,9 @@ from numpy.typing import ArrayLike
 from estimation.base import NoiseModel
 from estimation.batch_model import build_problem, marginalise, whitened_system
 from estimation.intervals import FUSION_INTERVAL
-from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose
+from estimation.kinematics import CasterGeometry, FloatArray, integrate_pose, wrap_angle
 from estimation.simulate import SimulatedRun
+from estimation.steering import SteeringEstimator, SteeringModel
 
 
 def position_information(
@@ -173,13 +175,14 @@ def episode_bound(
     pose_rows: ArrayLike,
     noise: NoiseModel,
 ) -> FloatArray:
-    """The bound on the largest caster error of an episode driven by motors, two ways.
+    """The bound on the largest caster error of an episode driven by motors, three ways.
 
     A driven wheel's encoder reads its command; how much it says of the ground depends on how
     well the wheel rolls, which the data cannot settle. The first bound takes ``noise`` as it
-    is (an online estimator's model: each wheel rate within the slip allowance
-    ``wheel_rate_std``); the second lets the wheels roll as pushed ones do
-    (``NoiseModel().wheel_rate_std``), the most the encoders could say.
+    is (each wheel rate within the slip allowance ``wheel_rate_std``, white); the second lets
+    the wheels roll as pushed ones do (``NoiseModel().wheel_rate_std``) and the axles hold
+    sideways, the most the encoders could say; the third is :func:`steering_bound`, the wheel
+    rows echoes and the axles' side slips modelled.
 
     Args:
         geometry, true_positions, encoders, t, pose_rows: as for :func:`position_information`.
@@ -187,7 +190,8 @@ def episode_bound(
         noise: the estimator's noise model, its prior included.
 
     Returns:
-        ``(2,)`` ``sqrt`` of the largest caster's covariance trace [m]: ``(model, rolling)``.
+        ``(3,)`` ``sqrt`` of the largest caster's covariance trace [m]: ``(white, rolling,
+        steering)``, the last NaN for wheels not declared driven.
     """
     poses = np.array(true_poses, float)
     poses[:, 2] = np.unwrap(poses[:, 2])
@@ -197,7 +201,61 @@ def episode_bound(
         info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, model)
         per_caster = np.diag(_inverse(info)).reshape(-1, 2).sum(axis=1)
         bounds.append(float(np.sqrt(per_caster.max())))
+    bounds.append(math.nan if noise.driven is None else steering_bound(
+        geometry, true_positions, poses, encoders, t, pose_rows, noise))
     return np.array(bounds)
+
+
+def steering_bound(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    true_poses: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel,
+    model: SteeringModel | None = None,
+) -> float:
+    """The bound on the largest caster error of a driven episode under the steering model.
+
+    The wheel rows of driven wheels echo their commands; what an episode holds about the
+    positions is then the compromise motion the pose sensor sees and the steering rows, whose
+    side slips (a persistent part and a part growing with each module's slip speed,
+    :class:`~estimation.steering.SteeringModel`) look, over a turn, like misplaced casters. The
+    bound is the posterior covariance of :class:`~estimation.steering.SteeringEstimator`
+    carried along the truth: every fusion linearised at the true pose and positions (each one
+    put back after every fusion), the sensor's samples the true poses. Its noise model is the
+    estimator's, the slip speeds and gates those of the episode's own readings; the recursion
+    is the posterior Cramer-Rao bound of that model where its noise is additive.
+
+    Args:
+        geometry, true_positions, true_poses, encoders, t, pose_rows, noise: as for
+            :func:`episode_bound` (``noise`` must declare the wheels driven).
+        model: the steering model (its defaults when ``None``).
+
+    Returns:
+        ``sqrt`` of the largest caster's covariance trace [m].
+    """
+    if noise.driven is None:
+        raise ValueError("the steering bound is that of driven wheels: noise.driven is None")
+    positions = np.asarray(true_positions, float)
+    poses, readings = np.asarray(true_poses, float), np.asarray(encoders, float)
+    t = np.asarray(t, float)
+    sampled = np.zeros(t.size, bool)
+    sampled[np.asarray(pose_rows, dtype=np.int64)] = True
+    est = SteeringEstimator(geometry, positions, noise, model=model)
+    n = positions.shape[0]
+    placed = slice(3, 3 + 2 * n)  # the positions in the state
+    for k in range(t.size):
+        fused = est.fusions
+        est.predict(readings[k], float(t[k] - t[k - 1]) if k else 0.0)
+        est.update(poses[k] if sampled[k] else None)
+        if est.fusions > fused or k == 0:  # the state now stands at row k: back to the truth
+            est.x[:3] = poses[k]
+            est.x[2] = est.x[2] + wrap_angle(poses[k, 2] - est.x[2])
+            est.x[placed] = positions.ravel()
+    per_caster = np.diag(est.P)[placed].reshape(n, 2).sum(axis=1)
+    return float(np.sqrt(per_caster.max()))
 
 
 def _inverse(info: FloatArray) -> FloatArray:

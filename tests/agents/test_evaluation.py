@@ -114,6 +114,7 @@ def test_an_episode_bound_is_sharper_the_more_the_episode_turns() -> None:
     brief = run_episode(agent, gym.make(ENV_ID, config=config, max_episode_steps=5), 3,
                         bound=True)
     assert whole.bound[1] < whole.bound[0] < brief.bound[0] <= prior
+    assert whole.bound[2] < brief.bound[2] <= prior  # under the steering model too
     assert np.isnan(run_episode(agent, gym.make(ENV_ID, config=config, max_episode_steps=5),
                                 3).bound).all()
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimation.base import NoiseModel
+from estimation.base import DrivenWheels, NoiseModel
 from estimation.batch import batch_estimate
 from estimation.batch_model import interval_displacement
 from estimation.crlb import crlb, crlb_for_run, episode_bound, position_information
@@ -77,8 +77,9 @@ def test_pure_translation_carries_no_information():
 
 def test_an_episode_bound_is_the_prior_without_turning_and_sharper_if_wheels_roll():
     """Driven wheels (each rate within a slip allowance) tell less than rolling ones, so the
-    model's bound is the larger; neither goes beyond the prior, which a translation keeps."""
-    driven = NoiseModel(wheel_rate_std=2.0, position_prior_std=0.03)
+    model's bound is the larger; none of the three goes beyond the prior, which a translation
+    keeps (the positions show only through the turn)."""
+    driven = NoiseModel(wheel_rate_std=2.0, position_prior_std=0.03, driven=DrivenWheels())
     prior = math.sqrt(2.0) * driven.position_prior_std  # [m] a caster's two coordinates
 
     def bound(run):
@@ -86,14 +87,14 @@ def test_an_episode_bound_is_the_prior_without_turning_and_sharper_if_wheels_rol
         return episode_bound(GEOMETRY, run.true_positions, run.true_pose, log.encoders, log.t,
                              np.flatnonzero(log.has_pose), driven)
 
-    model, rolling = bound(simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3))
-    assert rolling < model < prior
+    model, rolling, steering = bound(simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3))
+    assert rolling < model < prior and steering < prior
     assert rolling == pytest.approx(
         math.sqrt(np.diag(crlb_for_run(simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3),
                                        GEOMETRY, replace(driven, wheel_rate_std=0.02)))
                   .reshape(-1, 2).sum(axis=1).max()), rel=1e-9)
     still = bound(simulate_log(GEOMETRY, _true(3), duration=5.0, trajectory="translation", seed=3))
-    assert still == pytest.approx([prior, prior], rel=1e-6)
+    assert still == pytest.approx([prior, prior, prior], rel=1e-6)
 
 
 def test_shared_readings_sharpen_the_relative_layout():

@@ -25,7 +25,7 @@ def test_every_agent_is_summed_up_from_its_episodes(summary):
     prior = math.sqrt(2.0) * EnvConfig().prior_std  # [m] a caster's two coordinates
     for s in summary["agents"].values():
         errors, bounds = np.array(s["episode_errors"]), np.array(s["episode_bounds"])
-        assert errors.shape == (3,) and bounds.shape == (3, 2)
+        assert errors.shape == (3,) and bounds.shape == (3, 3)
         assert s["median_error"] == pytest.approx(np.median(errors))
         assert s["max_error"] == pytest.approx(errors.max())
         assert 0.0 <= s["worse_than_nominal"] <= 1.0 and 0.0 <= s["beyond_3_std"] <= 1.0
@@ -34,6 +34,7 @@ def test_every_agent_is_summed_up_from_its_episodes(summary):
         # rolling wheels would tell more than driven ones; neither tells more than nothing
         assert np.all(bounds[:, 1] < bounds[:, 0]) and np.all(bounds <= prior * (1 + 1e-9))
         assert s["rolling_bound_ratio"] == pytest.approx(np.median(errors / bounds[:, 1]))
+        assert s["steering_bound_ratio"] == pytest.approx(np.median(errors / bounds[:, 2]))
         course = s["course"]
         assert len(course["t"]) == len(course["median"]) and course["t"][0] == 0.0
 

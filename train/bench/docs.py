@@ -188,26 +188,33 @@ def _policies(doc: dict) -> list[str]:
 
 def _online(doc: dict) -> list[str]:
     rows = ["| agent | median / p95 / max error [mm] | nominal median [mm] | worse than nominal "
-            "| NEES per dof [95 % band] | beyond 3 std | success | bound: model / rolling [mm] "
-            "| error / rolling bound |",
+            "| NEES per dof [95 % band] | beyond 3 std | success | bound: white / rolling / "
+            "steering [mm] | error / rolling, / steering bound |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, a in doc["agents"].items():
         band = a["nees_band"]
         nees = "-" if a["nees_per_dof"] is None else (
             f"{a['nees_per_dof']:.2f} [{band[0]:.2f}, {band[1]:.2f}]")
         beyond = _number(a["beyond_3_std"], "{:.1%}")
+        steering = a.get("steering_bound_median")  # older records have two bounds
+        bounds = f"{1e3 * a['bound_median']:.1f} / {1e3 * a['rolling_bound_median']:.1f}"
+        ratios = f"{a['rolling_bound_ratio']:.2f}"
+        if steering is not None:
+            bounds += f" / {1e3 * steering:.1f}"
+            ratios += f", {a['steering_bound_ratio']:.2f}"
         rows.append(f"| `{name}` | {1e3 * a['median_error']:.1f} / {1e3 * a['p95_error']:.1f} / "
                     f"{1e3 * a['max_error']:.1f} | {1e3 * a['nominal_median_error']:.1f} | "
                     f"{a['worse_than_nominal']:.0%} | {nees} | {beyond} | "
-                    f"{a['success_rate']:.0%} | {1e3 * a['bound_median']:.1f} / "
-                    f"{1e3 * a['rolling_bound_median']:.1f} | {a['rolling_bound_ratio']:.2f} |")
+                    f"{a['success_rate']:.0%} | {bounds} | {ratios} |")
     return [f"{doc['episodes']} episodes per agent of the default `ActiveCaster-v0` from seed "
             f"{doc['seed']}, estimator {doc['estimator']}; the largest caster error at the "
-            "episode's end. The bound is the median over the episodes of the Cramer-Rao bound of "
-            "each episode's own motion and sensing on that error, under the estimator's noise "
-            "model (driven wheels within the slip allowance) and as if the wheels had rolled "
-            "(`estimation.crlb.episode_bound`); the last column is the median of the error over "
-            "the rolling bound.", "", *rows]
+            "episode's end. The bounds are the medians over the episodes of the Cramer-Rao bound "
+            "of each episode's own motion and sensing on that error "
+            "(`estimation.crlb.episode_bound`): with the driven wheels' rates within the slip "
+            "allowance as white noise; as if the wheels had rolled and the axles held sideways; "
+            "and under the steering model, the wheel rows echoes of the commands and the axles' "
+            "side slips modelled (`estimation.crlb.steering_bound`). The last column is the "
+            "median of the error over the rolling and the steering bounds.", "", *rows]
 
 
 def _faults(doc: dict) -> list[str]:

@@ -13,17 +13,21 @@ truth the estimator never sees (:class:`agents.evaluation.EpisodeResult`):
 * the share of coordinates more than 3 std off (0.27 % for an honest Gaussian estimate);
 * the error against time, median and 10-90 % band over the episodes, as a figure (``--plot``);
 * the Cramer-Rao bound of each episode's own motion and sensing on the largest caster error
-  (:func:`estimation.crlb.episode_bound`), under the estimator's noise model and as if the
-  driven wheels had rolled, and the median ratio of the error to the latter: how far from the
-  most the data could give an estimator ends.
+  (:func:`estimation.crlb.episode_bound`) three ways: the driven wheels' rates within the slip
+  allowance as white noise; as if the wheels had rolled and the axles held sideways, the most
+  the encoders could say; and under the steering model, where the wheel rows echo the
+  commands and the axles' side slips are modelled (:func:`estimation.crlb.steering_bound`);
+  with the median ratio of the error to the last two.
 
 Targets (PASS / FAIL): for every agent at most 2 % of episodes worse than nominal, NEES per dof
 within [0.5, 2.0], at most 2 % of coordinates beyond 3 std; for every agent that reaches the
 goal in at least half of its episodes a median end error at most half the nominal layout's;
 under ``resolved-rate/estimated`` a median of at most 8 mm and a 95th percentile of at most
 25 mm, success at least 99 % and time to goal within 5 % of ``resolved-rate/true`` (paired);
-under ``ppo`` a median of at most 20 mm. Where the bound shows 8 mm beyond the episodes'
-information, the controller's median error / bound (wheels rolling) must be at most 1.2 instead.
+under ``ppo`` a median of at most 20 mm. Where the steering model's bound shows 8 mm beyond the
+episodes' information (its median above 8 mm), the controller's median error / that bound must
+be at most 1.2 instead (judged either way); the rolling-wheel bound, which no axle's side slip
+limits, is reported beside it.
 The default episode seed is one no test or tuning used.
 """
 
@@ -65,7 +69,7 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
     fixed = bool(np.isnan(z).any())
     low, high = (math.nan, math.nan) if fixed else average_interval(dof, len(results))
     times = [r.time_to_goal for r in results if r.success]
-    bounds = np.array([r.bound for r in results])  # (episodes, 2): model, wheels rolling
+    bounds = np.array([r.bound for r in results])  # (episodes, 3): white, rolling, steering
     return {
         "episodes": len(results),
         "median_error": float(np.median(error)),
@@ -82,6 +86,8 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
         "bound_median": float(np.median(bounds[:, 0])),
         "rolling_bound_median": float(np.median(bounds[:, 1])),
         "rolling_bound_ratio": float(np.median(error / bounds[:, 1])),
+        "steering_bound_median": float(np.median(bounds[:, 2])),
+        "steering_bound_ratio": float(np.median(error / bounds[:, 2])),
         "episode_errors": error.tolist(),
         "episode_bounds": bounds.tolist(),
     }
@@ -165,10 +171,11 @@ def _checks(summaries: dict[str, dict]) -> list[dict]:
         checks.append(check(f"{CONTROLLER}: 95th percentile [mm]", 1e3 * s["p95_error"],
                             f"<= {1e3 * CONTROLLER_P95:g}", s["p95_error"] <= CONTROLLER_P95,
                             "{:.1f}"))
-        ratio = s["rolling_bound_ratio"]
-        checks.append(check(f"{CONTROLLER}: median end error / Cramer-Rao bound (wheels "
-                            "rolling)", ratio, f"<= {BOUND_RATIO:g}", ratio <= BOUND_RATIO,
-                            "{:.2f}"))
+        ratio = s["steering_bound_ratio"]
+        checks.append(check(
+            f"{CONTROLLER}: median end error / Cramer-Rao bound (steering model, median "
+            f"{1e3 * s['steering_bound_median']:.1f} mm)", ratio, f"<= {BOUND_RATIO:g}",
+            ratio <= BOUND_RATIO, "{:.2f}"))
         checks.append(check(f"{CONTROLLER}: success rate", s["success_rate"],
                             f">= {CONTROLLER_SUCCESS:.0%}",
                             s["success_rate"] >= CONTROLLER_SUCCESS, "{:.1%}"))
@@ -187,7 +194,7 @@ def format_report(summary: dict) -> str:
              "at the episode's end", "",
              f"{'agent':26s} {'median':>7s} {'p95':>7s} {'max':>7s} {'nominal':>8s} "
              f"{'worse':>6s} {'NEES/dof':>9s} {'95 % band':>13s} {'>3 std':>7s} {'success':>8s} "
-             f"{'CRLB':>6s} {'rolled':>6s} {'e/rolled':>8s}"]
+             f"{'white':>6s} {'rolled':>6s} {'e/rolled':>8s} {'steer':>6s} {'e/steer':>7s}"]
     for name, s in summary["agents"].items():
         low, high = s["nees_band"]
         band = "-" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
@@ -197,10 +204,12 @@ def format_report(summary: dict) -> str:
                      f"{1e3 * s['max_error']:6.1f}  {1e3 * s['nominal_median_error']:7.1f}  "
                      f"{s['worse_than_nominal']:5.0%}  {nees:>9s} {band:>13s} {beyond:>7s} "
                      f"{s['success_rate']:7.0%}  {1e3 * s['bound_median']:5.1f}  "
-                     f"{1e3 * s['rolling_bound_median']:5.1f}  {s['rolling_bound_ratio']:7.2f}")
-    lines += ["(errors in mm; nominal: the nominal layout's median; CRLB: the median Cramer-Rao "
-              "bound of the episodes under the estimator's model, rolled: as if the driven "
-              "wheels had rolled, e/rolled: the median of error / rolled)", "",
+                     f"{1e3 * s['rolling_bound_median']:5.1f}  {s['rolling_bound_ratio']:7.2f}  "
+                     f"{1e3 * s['steering_bound_median']:5.1f}  {s['steering_bound_ratio']:6.2f}")
+    lines += ["(errors in mm; nominal: the nominal layout's median; the median Cramer-Rao bound "
+              "of the episodes: white, the driven wheels' rates within the slip allowance as "
+              "white noise; rolled, as if they had rolled; steer, under the steering model; "
+              "e/rolled, e/steer: the median of the error over each)", "",
               *check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
 
