@@ -214,7 +214,10 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             y[~used] = 0.0
             S = HP @ H.transpose(0, 2, 1)
             S[:, diagonal, diagonal] += variance
-            # with S = L L^T: K y = (L^-1 H Pz)^T (L^-1 y)
+            if iteration < _ITERATIONS - 1:  # K y = (H Pz)^T S^-1 y moves the linearisation
+                z = z_hat + (HP * np.linalg.solve(S, y[..., None])).sum(axis=1)
+                continue
+            # the last K also updates Pz; with S = L L^T: K y = (L^-1 H Pz)^T (L^-1 y)
             solved = _forward(np.linalg.cholesky(S), np.concatenate([HP, y[..., None]], axis=2))
             LHP = solved[..., :-1]
             z = z_hat + (LHP * solved[..., -1:]).sum(axis=1)
