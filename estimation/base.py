@@ -521,7 +521,26 @@ def pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:
 
 
 def innovation_nis(y: FloatArray, S: FloatArray) -> float:
-    """Normalised innovation squared ``y^T S^-1 y`` (chi-square, ``len(y)`` dof, if consistent)."""
+    """Normalised innovation squared ``y^T S^-1 y`` (chi-square, ``len(y)`` dof, if consistent).
+
+    A pose innovation (3 entries) is whitened by the Cholesky factor of ``S`` on Python floats,
+    which costs less than numpy's solve of one small system."""
+    if y.shape == (3,):
+        (s00, s01, s02), (_, s11, s12), (_, _, s22) = S.tolist()
+        y0, y1, y2 = y.tolist()
+        if s00 > 0.0:  # S = L L^T;  y^T S^-1 y = |L^-1 y|^2
+            l00 = math.sqrt(s00)
+            l10, l20 = s01 / l00, s02 / l00
+            d11 = s11 - l10 * l10
+            if d11 > 0.0:
+                l11 = math.sqrt(d11)
+                l21 = (s12 - l20 * l10) / l11
+                d22 = s22 - l20 * l20 - l21 * l21
+                if d22 > 0.0:
+                    w0 = y0 / l00
+                    w1 = (y1 - l10 * w0) / l11
+                    w2 = (y2 - l20 * w0 - l21 * w1) / math.sqrt(d22)
+                    return w0 * w0 + w1 * w1 + w2 * w2
     return float(y @ np.linalg.solve(S, y))
 
 

@@ -66,11 +66,12 @@ Consecutive intervals share a reading (a moving average of order 1, which the ba
 models exactly); taking them as independent overstates the slowly varying part of the encoder
 noise, which makes the reported std pessimistic on kinematic logs.
 
-Between fusions each sample's module increments are summed on Python floats and its readings
-stored; :attr:`pose` and :attr:`twist` dead-reckon the sum with the last fusion's positions and
-weights. Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the
-whole step here); the vocabulary is filterpy's and each equation is written above the line
-computing it.
+Between fusions the readings are stored; each sample's joint increments and module increments
+are computed when first needed: all of the interval's at once in numpy when it is fused, on
+Python floats (summed) when :attr:`pose` or :attr:`twist` is read in between, which dead-reckon
+the sum with the last fusion's positions and weights. Hand-written numpy (filterpy's class
+methods deep-copy ``z`` and cost more than the whole step here); the vocabulary is filterpy's
+and each equation is written above the line computing it.
 """
 
 from __future__ import annotations
@@ -91,9 +92,11 @@ from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
+    encoder_rates,
     integrate_pose_step,
     module_increment_step,
     wrap_angle,
+    wrap_angle_float,
 )
 
 _POSE = slice(0, 3)
@@ -189,11 +192,13 @@ class CoupledEstimator(CasterEstimator):
         self._I = np.eye(self.dim_x)
         self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
         # readings since the last fusion (row 0: the one fused last), the time between them, the
-        # time they span; per sample (module_increment_step) joint increments and link angles
+        # time they span; per sample (encoder_rates with dt = 1) joint increments and link
+        # angles, of the first _processed samples
         self._readings, self._increments = np.empty((16, 3 * n)), np.empty((16, 3 * n))  # [rad]
         self._steps, self._phi = np.empty(16), np.empty((16, n))  # [s], [rad]
-        self._last_reading: list[float] = []
-        self._moved = [0.0] * (3 * n)  # module_increments of the readings since the last fusion
+        self._processed = 0
+        # module_increments of the first _reckoned samples since the last fusion (the views')
+        self._moved, self._reckoned = [0.0] * (3 * n), 0
         self._rows, self._span = 0, 0.0  # [s]
         self._due = False  # the interval spans fusion_interval: fused at the next update
         self._gap = False  # rows are missing inside the interval (base class: gap)
@@ -225,11 +230,10 @@ class CoupledEstimator(CasterEstimator):
         """Store one encoder reading; once the interval spans ``fusion_interval`` it is fused
         by the next :meth:`update` (with the pose sample of this reading, if any)."""
         reading = self.check_encoders(encoders)
-        floats = reading.tolist()
         if self._due:  # no update() since the interval closed
             self._fuse()
         if self._rows == 0:  # the first reading only starts the first interval
-            self._readings[0], self._last_reading, self._rows = reading, floats, 1
+            self._readings[0], self._rows = reading, 1
             return
         dt = self.check_dt(dt)
         self.advance_clock(dt)
@@ -238,13 +242,8 @@ class CoupledEstimator(CasterEstimator):
             self._readings, self._steps, self._increments, self._phi = (
                 np.concatenate([a, np.empty_like(a)])
                 for a in (self._readings, self._steps, self._increments, self._phi))
-        moved, increments, phi = module_increment_step(
-            self.geometry, self._last_reading, floats, self.noise.steering_offset)
-        self._last_reading = floats
-        self._moved = [a + b for a, b in zip(self._moved, moved, strict=True)]
         k = self._rows - 1  # the new sample
         self._readings[k + 1], self._steps[k] = reading, dt
-        self._increments[k], self._phi[k] = increments, phi
         self._rows, self._span, self._current = k + 2, self._span + dt, None
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
         self._due = self._span >= self._reach
@@ -258,15 +257,20 @@ class CoupledEstimator(CasterEstimator):
     def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
         """One accepted pose sample, ``H = [I 0]``."""
         x, P, R = self.x, self.P, self.R_pose
-        # K = P H^T S^-1
-        K = np.linalg.solve(S, P[_POSE, :]).T
+        # K = P H^T S^-1  (Cholesky: S is SPD while P is)
+        K = dposv(S, P[_POSE, :])[1].T
         # x = x + K y
         self.x = x + K @ y
-        I_KH = self._I.copy()
-        I_KH[:, _POSE] -= K
-        # P = (I - K H) P (I - K H)^T + K R K^T
-        self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
+        M = P - K @ P[_POSE, :]
+        self.P = M - M[:, _POSE] @ K.T + K @ R @ K.T
         self._record_heading(z[2])
+
+    def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`CasterEstimator._pose_innovation`, on the filter's own copy of ``R``."""
+        y = z - self.x[_POSE]
+        y[2] = wrap_angle_float(float(y[2]))
+        return y, self.P[_POSE, _POSE] + self.R_pose
 
     def finish(self) -> None:
         """The data have ended: fuse an interval still waiting for its :meth:`update`."""
@@ -287,13 +291,26 @@ class CoupledEstimator(CasterEstimator):
 
     # ---- 1. measure -----------------------------------------------------------------------
 
+    def _samples(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The interval's samples ``(increments (K, 3N), phi (K, N), dt (K,))``
+        (:func:`~estimation.kinematics.encoder_rates` with ``dt = 1`` of its readings, those not
+        computed yet all at once)."""
+        k, done = self._rows - 1, self._processed
+        if done < k:
+            readings = self._readings
+            increments, phi = encoder_rates(readings[done:k], readings[done + 1:k + 1], 1.0,
+                                            self.noise.steering_offset)
+            self._increments[done:k] = increments.reshape(k - done, -1)
+            self._phi[done:k] = phi.reshape(k - done, -1)
+            self._processed = k
+        return self._increments[:k], self._phi[:k], self._steps[:k]
+
     def _measure(self) -> Interval:
         """The interval's module increments ``D`` and their noise ``R`` (eq. (1))."""
         n, k, span = self.n_casters, self._rows - 1, self._span  # k: samples
-        phi = self._phi[:k]
-        D, noise = interval_from_samples(self.geometry, self._increments[:k], phi,
-                                         self._steps[:k], self._readings[: k + 1, 2::3],
-                                         self.noise)
+        increments, phi, steps = self._samples()
+        D, noise = interval_from_samples(self.geometry, increments, phi, steps,
+                                         self._readings[: k + 1, 2::3], self.noise)
         R = noise.covariance
         turn = self._turn_rate() * span if self.driven is not None else 0.0  # driven: a gate
         yaw_variance = R[:, 2, 2].copy()
@@ -560,6 +577,7 @@ class CoupledEstimator(CasterEstimator):
         n = self.n_casters
         self._readings[0] = self._readings[self._rows - 1]
         self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
+        self._processed = self._reckoned = 0
         self._due = self._gap = False
         self.fusions += 1
 
@@ -571,12 +589,29 @@ class CoupledEstimator(CasterEstimator):
         self._started = True
         self._record_heading(z[2])
 
+    def _reckon(self) -> None:
+        """Add the samples not yet summed to :attr:`_moved`, on Python floats
+        (:func:`~estimation.kinematics.module_increment_step`; cheaper than numpy for one or
+        two samples between two reads of the views)."""
+        k, offset = self._rows - 1, self.noise.steering_offset
+        previous = self._readings[self._reckoned].tolist()
+        for j in range(self._reckoned, k):
+            current = self._readings[j + 1].tolist()
+            moved, increments, phi = module_increment_step(self.geometry, previous, current,
+                                                           offset)
+            self._moved = [a + b for a, b in zip(self._moved, moved, strict=True)]
+            if j >= self._processed:
+                self._increments[j], self._phi[j] = increments, phi
+            previous = current
+        self._reckoned = self._processed = k
+
     def _dead_reckoned(self) -> tuple[FloatArray, FloatArray]:
         """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through
         the last fusion's map from module increments to ``U`` (its positions and weights)."""
         if self._current is None:
             U, span, pose = self._increment, self._increment_span, self.x[_POSE].copy()
             if self._rows >= 2:
+                self._reckon()
                 D = np.array(self._moved).reshape(-1, 3)  # module_increments since the fusion
                 U, span = np.einsum("nij,nj->i", self._motion_map, D), self._span
                 pose = integrate_pose_step(pose, U, 1.0)[0]

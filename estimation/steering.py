@@ -142,12 +142,15 @@ def compromise_motion(
     jx, jy = -py, px  # J p_i
     rx, ry, Uw = r[..., 0], r[..., 1], U[..., 2:]
     sx, sy = jx.sum(axis=-1), jy.sum(axis=-1)
-    MtM = np.zeros(lead + (3, 3))
-    MtM[..., 0, 0] = MtM[..., 1, 1] = n
-    MtM[..., 0, 2] = MtM[..., 2, 0] = sx
-    MtM[..., 1, 2] = MtM[..., 2, 1] = sy
-    MtM[..., 2, 2] = (jx * jx + jy * jy).sum(axis=-1)
-    normal = np.linalg.inv(MtM)  # (sum M^T M)^-1
+    # (sum M^T M)^-1 through the Schur complement of its yaw entry, sum |p|^2 - |sum J p|^2 / n
+    c = n * (jx * jx + jy * jy).sum(axis=-1) - (sx * sx + sy * sy)  # n times that complement
+    ax, ay = sx / c, sy / c
+    normal = np.empty(lead + (3, 3))
+    normal[..., 0, 0], normal[..., 1, 1] = (1.0 + sx * ax) / n, (1.0 + sy * ay) / n
+    normal[..., 0, 1] = normal[..., 1, 0] = sx * ay / n
+    normal[..., 0, 2] = normal[..., 2, 0] = -ax
+    normal[..., 1, 2] = normal[..., 2, 1] = -ay
+    normal[..., 2, 2] = n / c
     # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
     dgx, dgy = ry - Uw * px, -rx - Uw * py
     dU = np.empty(lead + (3, n, 2))
@@ -405,7 +408,7 @@ class SteeringEstimator(CoupledEstimator):
     def _measure_steering(self) -> SteeringInterval:
         """The interval's module increments, in total and per sample, and its steering."""
         k, n, span = self._rows - 1, self.n_casters, self._span
-        phi, dt, increments = self._phi[:k], self._steps[:k], self._increments[:k]
+        increments, phi, dt = self._samples()
         D, noise = interval_from_samples(self.geometry, increments, phi, dt,
                                          self._readings[: k + 1, 2::3], self.noise)
         samples = np.einsum("knij,knj->kni", module_motion_matrix(self.geometry, phi),
