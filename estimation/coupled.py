@@ -76,6 +76,7 @@ and each equation is written above the line computing it.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -100,6 +101,7 @@ from estimation.kinematics import (
 )
 
 _POSE = slice(0, 3)
+_EYE3 = np.eye(3)
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
 _CONVERGED = 1e-3  # [m] position change below which relinearising changes nothing that matters:
@@ -368,9 +370,11 @@ class CoupledEstimator(CasterEstimator):
             slipping[left_out] = True
         if self.driven is not None:
             self._held_until[slipping] = now + self.driven.slip_hold
-        self.slipped += int(slipping.sum())
-        for i in np.flatnonzero(~candidates | slipping):  # recorded for calibrate's report
-            self.reject_encoders(int(i), now - interval.span, now, INCONSISTENT)
+        left_out = ~candidates | slipping
+        if left_out.any():
+            self.slipped += int(slipping.sum())
+            for i in np.flatnonzero(left_out).tolist():  # recorded for calibrate's report
+                self.reject_encoders(i, now - interval.span, now, INCONSISTENT)
         if fit is None and used.size < 2:
             self.inconsistent += 1
         return used, fit
@@ -380,19 +384,19 @@ class CoupledEstimator(CasterEstimator):
         is dropped until the rest agree, and the rest must be more than half of all the modules
         (two against two cannot say which pair slips, and two modules agreeing by chance while
         the others are held out say little). No position enters, so a slip cannot pass for a
-        misplacement here."""
-        yaw, variance = interval.D[:, 2], interval.yaw_variance
-        agree = candidates.copy()
-        while agree.sum() >= 2:
-            weight = agree / variance
-            mean = (weight @ yaw) / weight.sum()
-            share = weight * (yaw - mean) ** 2
-            if share.sum() <= self._yaw_gates[int(agree.sum())]:
+        misplacement here. On Python floats (a few modules)."""
+        yaw, variance = interval.D[:, 2].tolist(), interval.yaw_variance.tolist()
+        agree = candidates.tolist()
+        while sum(agree) >= 2:
+            weight = [a / v for a, v in zip(agree, variance, strict=True)]
+            mean = sum(w * y for w, y in zip(weight, yaw, strict=True)) / sum(weight)
+            share = [w * (y - mean) ** 2 for w, y in zip(weight, yaw, strict=True)]
+            if sum(share) <= self._yaw_gates[sum(agree)]:
                 break
-            agree[np.argmax(share)] = False
-        if 2 * agree.sum() <= self.n_casters:
-            agree[:] = False
-        return agree
+            agree[share.index(max(share))] = False
+        if 2 * sum(agree) <= self.n_casters:
+            return np.zeros(self.n_casters, bool)
+        return np.array(agree)
 
     def _yaw_matches_pose(self, interval: Interval, agree: np.ndarray,
                           pose: FloatArray | None) -> bool:
@@ -495,14 +499,16 @@ class CoupledEstimator(CasterEstimator):
             if iteration:
                 u, Q, W, _ = _linearisation(x_lin[self._positions].reshape(-1, 2), D, R)
             # linearisation point of Uw: the weighted mean of these modules
-            w = dposv(W[used].sum(axis=0), np.einsum("nij,nj->i", W[used], u[used]))[1][2]
+            Wu = W[used]
+            w = dposv(Wu.sum(axis=0), np.einsum("nij,nj->i", Wu, u[used]))[1][2]
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
-            moved = x_hat[self._positions] - x_lin[self._positions]
-            y = (u[others] - u[ref]).ravel() - w * (E @ moved)
+            y = (u[others] - u[ref]).ravel()
+            if iteration:
+                y -= w * (E @ (x_hat[self._positions] - x_lin[self._positions]))
             # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
             Rd = np.empty((m, 3, m, 3))
             Rd[...] = Q[ref][:, None, :]  # np.tile(Q[ref], (m, m)), cheaper
-            Rd[np.arange(m), :, np.arange(m), :] += Q[others]
+            Rd.reshape(-1)[_block_diagonal(m)] += Q[others].ravel()
             # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]  (Cholesky: S is SPD while P is)
             PHT = w * PE
             rhs = np.empty((3 * m, self.dim_x + 1))
@@ -547,10 +553,16 @@ class CoupledEstimator(CasterEstimator):
             G, U, cov_u = _slipping_motion(D, positions, self.P[self._positions, self._positions])
             gamma = np.zeros((3, 2 * n))
         else:
-            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
-            cov_u = np.linalg.inv(W[used].sum(axis=0))
+            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used;
+            # cov(U) = (sum W)^-1: one Cholesky solve for both
+            m, weights = used.size, W[used]
+            rhs = np.empty((3, 3 * (m + 1)))
+            rhs[:, :3] = _EYE3
+            rhs[:, 3:] = weights.transpose(1, 0, 2).reshape(3, -1)
+            solved = dposv(weights.sum(axis=0), rhs, overwrite_b=True)[1]
+            cov_u = solved[:, :3]
             L = np.zeros((n, 3, 3))
-            L[used] = cov_u @ W[used]
+            L[used] = solved[:, 3:].reshape(3, m, 3).transpose(1, 0, 2)
             G = L @ _reference_maps(positions)
             U = np.einsum("nij,nj->i", G, D)
             # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
@@ -661,6 +673,13 @@ class CoupledEstimator(CasterEstimator):
         """Mean object-frame twist since the last fusion (of the last fused interval just after
         one) [m/s, m/s, rad/s]."""
         return self._dead_reckoned()[1].copy()
+
+
+@functools.cache
+def _block_diagonal(m: int) -> np.ndarray:
+    """Flat indices of the diagonal blocks ``[i, :, i, :]`` of an ``(m, 3, m, 3)`` array."""
+    return np.ravel_multi_index(np.ix_(range(m), range(3), range(m), range(3)),
+                                (m, 3, m, 3))[np.arange(m), :, np.arange(m), :].ravel()
 
 
 def difference_map(used: Sequence[int], n_casters: int) -> FloatArray:

@@ -272,11 +272,18 @@ def _sample_noise(
     ``(K, N, 3, 3)`` and joint increments ``(K, N, 3)``, the ``(K + 1, N)`` steering readings
     and the boundaries ``rows``."""
     shift = (m[..., :2, :] @ increments[..., None])[..., 0]  # pivot displacements
-    slip = (noise.wheel_rate_std * dt)[:, None, None, None] ** 2 * _outer(m[..., :, :2])
-    slip_sum = np.concatenate([np.zeros((1,) + m.shape[1:]), np.cumsum(slip, axis=0)])
     start, end = rows[:-1], rows[1:]
     variance = noise.encoder_angle_std**2
-    independent = slip_sum[end] - slip_sum[start]
+    # the slip allowance: sum over each interval's samples of (wheel_rate_std dt)^2 M M^T
+    if rows.size == 2:  # one interval (an online filter's): the sum as one product per module
+        a, b = int(rows[0]), int(rows[1])
+        scaled = m[a:b, ..., :2] * (noise.wheel_rate_std * dt[a:b])[:, None, None, None]
+        blocks = scaled.transpose(1, 2, 0, 3).reshape(m.shape[1], 3, -1)  # (N, 3, 2K)
+        independent = (blocks @ blocks.transpose(0, 2, 1))[None]
+    else:
+        slip = (noise.wheel_rate_std * dt)[:, None, None, None] ** 2 * _outer(m[..., :, :2])
+        slip_sum = np.concatenate([np.zeros((1,) + m.shape[1:]), np.cumsum(slip, axis=0)])
+        independent = slip_sum[end] - slip_sum[start]
     independent[..., :2, :2] += variance * _turning(shift, steering, rows)
     return IntervalNoise(independent, -m[start], m[end - 1], variance)
 
@@ -324,20 +331,21 @@ def _turning_one(shift: FloatArray, steering: FloatArray) -> FloatArray:
     """:func:`_turning` of one interval, on Python floats (the online filter's case, a few
     samples, where numpy's call overhead costs more than the sums): the same sums in the same
     order. ``shift``: ``(K, N, 2)``, ``steering``: ``(K + 1, N)``; returns ``(1, N, 2, 2)``."""
-    halves, k = (0.5 * shift).tolist(), shift.shape[0]
+    k = shift.shape[0]
+    # each reading's weight: half of each of the (one or two) samples it bounds
+    halves = 0.5 * shift
+    weight = np.empty((k + 1,) + shift.shape[1:])
+    weight[0], weight[k] = halves[0], halves[k - 1]
+    weight[1:k] = halves[:-1] + halves[1:]
     out = []
-    for i, values in enumerate(steering.T.tolist()):
+    for values, xs, ys in zip(steering.T.tolist(), weight[..., 0].T.tolist(),
+                              weight[..., 1].T.tolist(), strict=True):
         xx = xy = yy = 0.0  # sum over runs of (J D)(J D)^T, J D = (-Dy, Dx)
-        dx = dy = 0.0  # D of the running run: half of each sample its readings bound
-        for j in range(k + 1):
-            if j and values[j] != values[j - 1]:  # a new run
+        dx, dy = xs[0], ys[0]  # D of the running run
+        for j in range(1, k + 1):
+            if values[j] != values[j - 1]:  # a new run
                 xx, xy, yy, dx, dy = xx + dy * dy, xy + -dy * dx, yy + dx * dx, 0.0, 0.0
-            wx = wy = 0.0
-            if j:
-                wx, wy = wx + halves[j - 1][i][0], wy + halves[j - 1][i][1]
-            if j < k:
-                wx, wy = wx + halves[j][i][0], wy + halves[j][i][1]
-            dx, dy = dx + wx, dy + wy
+            dx, dy = dx + xs[j], dy + ys[j]
         xx, xy, yy = xx + dy * dy, xy + -dy * dx, yy + dx * dx
         out.append(((xx, xy), (xy, yy)))
     return np.array([out])

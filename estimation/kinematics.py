@@ -206,8 +206,8 @@ def integrate_pose_step(
         ``(pose_next, F, B)``: the end pose and the ``3 x 3`` derivatives of the end pose with
         respect to the start pose and to the twist.
     """
-    x, y, heading = (float(v) for v in pose)
-    vx, vy, w = (float(v) for v in twist)
+    x, y, heading = np.asarray(pose, float).tolist()
+    vx, vy, w = np.asarray(twist, float).tolist()
     heading_mid = heading + 0.5 * w * dt
     c, s = math.cos(heading_mid), math.sin(heading_mid)
     dx, dy = (c * vx - s * vy) * dt, (s * vx + c * vy) * dt
