@@ -362,6 +362,8 @@ class CasterEstimator(ABC):
     @staticmethod
     def check_dt(dt: float) -> float:
         """Time since the previous reading as a positive finite float [s], else ``ValueError``."""
+        if type(dt) is float and 0.0 < dt < math.inf:  # the common case, checked first
+            return dt
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
             raise ValueError(f"dt must be a number of seconds, got {dt!r}")
         if not (math.isfinite(dt) and dt > 0):
@@ -548,7 +550,9 @@ def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    # a finite sum of squares has only finite terms (one product, cheaper than isfinite + all);
+    # a non-finite one (a non-finite entry, or an overflow) is checked entry by entry
+    if not math.isfinite(arr @ arr) and not np.isfinite(arr).all():
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ValueError(f"{name} has a non-finite value at index {bad}")
     return arr

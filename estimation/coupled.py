@@ -560,9 +560,12 @@ class CoupledEstimator(CasterEstimator):
             rhs[:, :3] = _EYE3
             rhs[:, 3:] = weights.transpose(1, 0, 2).reshape(3, -1)
             solved = dposv(weights.sum(axis=0), rhs, overwrite_b=True)[1]
-            cov_u = solved[:, :3]
-            L = np.zeros((n, 3, 3))
-            L[used] = solved[:, 3:].reshape(3, m, 3).transpose(1, 0, 2)
+            cov_u, L_used = solved[:, :3], solved[:, 3:].reshape(3, m, 3).transpose(1, 0, 2)
+            if m == n:
+                L = L_used
+            else:
+                L = np.zeros((n, 3, 3))
+                L[used] = L_used
             G = L @ _reference_maps(positions)
             U = np.einsum("nij,nj->i", G, D)
             # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]

@@ -280,12 +280,14 @@ def _sample_noise(
         scaled = m[a:b, ..., :2] * (noise.wheel_rate_std * dt[a:b])[:, None, None, None]
         blocks = scaled.transpose(1, 2, 0, 3).reshape(m.shape[1], 3, -1)  # (N, 3, 2K)
         independent = (blocks @ blocks.transpose(0, 2, 1))[None]
+        first, last = m[a:a + 1], m[b - 1:b]
     else:
         slip = (noise.wheel_rate_std * dt)[:, None, None, None] ** 2 * _outer(m[..., :, :2])
         slip_sum = np.concatenate([np.zeros((1,) + m.shape[1:]), np.cumsum(slip, axis=0)])
         independent = slip_sum[end] - slip_sum[start]
+        first, last = m[start], m[end - 1]
     independent[..., :2, :2] += variance * _turning(shift, steering, rows)
-    return IntervalNoise(independent, -m[start], m[end - 1], variance)
+    return IntervalNoise(independent, -first, last, variance)
 
 
 def _turning(shift: FloatArray, steering: FloatArray, rows: NDArray[np.int64]) -> FloatArray:

@@ -320,17 +320,15 @@ def module_motion_matrix(geometry: CasterGeometry, phi: ArrayLike) -> FloatArray
     phi = np.asarray(phi, float)
     r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
     c, sn = np.cos(phi), np.sin(phi)
-    out = np.zeros(phi.shape + (3, 3))
+    out = np.empty(phi.shape + (3, 3))
     # v_P = e (r/2)(thL + thR) + n (-s r / (2d))(thL - thR), e = (c, sn), n = (-sn, c).
     ka, kn = 0.5 * r, -s * r / (2.0 * d)
-    out[..., 0, 0] = c * ka - sn * kn
-    out[..., 0, 1] = c * ka + sn * kn
-    out[..., 1, 0] = sn * ka + c * kn
-    out[..., 1, 1] = sn * ka - c * kn
+    c_ka, s_kn, s_ka, c_kn = c * ka, sn * kn, sn * ka, c * kn
+    out[..., 0, 0], out[..., 0, 1] = c_ka - s_kn, c_ka + s_kn
+    out[..., 1, 0], out[..., 1, 1] = s_ka + c_kn, s_ka - c_kn
+    out[..., :2, 2] = 0.0
     # w = r (thL - thR) / (2 d) - phi_dot.
-    out[..., 2, 0] = r / (2.0 * d)
-    out[..., 2, 1] = -r / (2.0 * d)
-    out[..., 2, 2] = -1.0
+    out[..., 2, :] = (r / (2.0 * d), -r / (2.0 * d), -1.0)
     return out
 
 
