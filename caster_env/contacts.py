@@ -169,44 +169,50 @@ def driven_ground_batch(links: FloatArray, command: FloatArray, forces: FloatArr
     ``(K, 1)``); returns the ground rows ``(K, 2N, 6)`` and the clipped wheel rates ``(K, 2N)``
     [rad/s]."""
     half = 0.5 * span
+    k, n = links.shape[:2]
     psi_dot = links[..., 5]
     psi_mid = links[..., 0] + half * psi_dot
-    # per caster, then each value for both of its wheels
-    psi_mid, psi_dot, c, s = np.repeat(
-        np.stack([psi_mid, psi_dot, np.cos(psi_mid), np.sin(psi_mid)]), 2, axis=-1)
-    omega = np.clip(command, -max_speed, max_speed)
-    roll = r * omega
-    turn = roll * psi_dot  # [m/s^2]
+    c, s = np.cos(psi_mid)[..., None], np.sin(psi_mid)[..., None]  # (K, N, 1): both wheels
+    omega = np.minimum(np.maximum(command, -max_speed), max_speed)
+    roll = (r * omega).reshape(k, n, 2)  # per caster, its two wheels
+    turn = roll * psi_dot[..., None]  # [m/s^2]
     w_g = np.sqrt(np.abs(turn))
-    rows = np.zeros(command.shape + (6,))
-    rows[..., 0] = psi_mid - half * w_g
-    rows[..., 0] += np.where(turn < 0, math.pi, 0.0)
+    rows = np.empty((k, n, 2, 6))
+    rows[..., 0] = psi_mid[..., None] - half * w_g
+    rows[..., 0] += (turn < 0) * math.pi
+    rows[..., 1:3] = 0.0
     speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
-    rows[..., 3:5] = speed[..., None] * np.stack([c, s], axis=-1) - forces * creep_rate[..., None]
+    creep = (forces * creep_rate[..., None]).reshape(k, n, 2, 2)
+    rows[..., 3] = speed * c - creep[..., 0]
+    rows[..., 4] = speed * s - creep[..., 1]
     rows[..., 5] = w_g
-    return rows, omega
+    return rows.reshape(k, 2 * n, 6), omega
 
 
 def slips_batch(links: FloatArray, omega: FloatArray, r: float, d: float) -> FloatArray:
     """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s]."""
     psi = links[..., 0]
-    e = np.stack([np.cos(psi), np.sin(psi)], axis=-1)  # (K, N, 2)
-    turn = (d * links[..., 5])[..., None] * e
+    c, s = np.cos(psi), np.sin(psi)
+    turn = d * links[..., 5]
+    turn_x, turn_y = turn * c, turn * s
     roll = (r * omega).reshape(omega.shape[0], -1, 2)
-    velocity = links[..., 3:5]
+    roll_l, roll_r = roll[..., 0], roll[..., 1]
+    vx, vy = links[..., 3], links[..., 4]
     # the contact velocities less r omega e: L = v + turn - roll_L e, R = v - turn - roll_R e
-    left = velocity + turn - roll[..., 0, None] * e
-    right = velocity - turn - roll[..., 1, None] * e
-    both = np.stack([left, right], axis=-2)  # (K, N, 2 wheels, 2)
-    return np.sqrt(both[..., 0] * both[..., 0] + both[..., 1] * both[..., 1])
+    lx, ly = vx + turn_x - roll_l * c, vy + turn_y - roll_l * s
+    rx, ry = vx - turn_x - roll_r * c, vy - turn_y - roll_r * s
+    out = np.empty(roll.shape)
+    out[..., 0] = np.sqrt(lx * lx + ly * ly)
+    out[..., 1] = np.sqrt(rx * rx + ry * ry)
+    return out
 
 
 def internal_force_batch(forces: FloatArray) -> FloatArray:
     """:func:`internal_force` of K worlds: ``forces (K, 2N, 2)`` [N]; ``(K,)`` [N]."""
-    fx, fy = forces[..., 0], forces[..., 1]
-    total = np.sqrt(fx * fx + fy * fy).T.copy().sum(axis=0)  # wheel-major: added in order
-    summed = forces.sum(axis=1)
-    return total - np.sqrt(summed[:, 0] * summed[:, 0] + summed[:, 1] * summed[:, 1])
+    wheels = forces.transpose(1, 2, 0).copy()  # (2N, 2, K) wheel-major: added in order
+    fx, fy = wheels[:, 0], wheels[:, 1]
+    total, sx, sy = np.sqrt(fx * fx + fy * fy).sum(axis=0), fx.sum(axis=0), fy.sum(axis=0)
+    return total - np.sqrt(sx * sx + sy * sy)
 
 
 def motor_power_batch(links: FloatArray, forces: FloatArray, omega: FloatArray,

@@ -218,19 +218,27 @@ class PoseSensors:
         first = self._sensors[0]
         self._period, self._latency = first._period, first.latency  # [s]
         self._count = np.zeros(n_envs)  # samples due so far, per env
+        self._due_at = self._next_due(self._count)  # [s] when the next one is due, per env
+        self._every = np.arange(n_envs)
 
     def restart(self, envs: Sequence[int], rngs: Sequence[np.random.Generator]) -> None:
         """New sensors for a new episode of the envs ``envs``, drawing from ``rngs``."""
         for env, rng in zip(envs, rngs, strict=True):
             self._sensors[env] = PoseSensor(**self._spec, rng=rng)
         self._count[list(envs)] = 0.0
+        self._due_at[list(envs)] = self._next_due(self._count[list(envs)])
+
+    def _next_due(self, count: FloatArray) -> FloatArray:
+        """The time [s] from which the next sample is due after ``count`` samples
+        (:meth:`PoseSensor._take_due`'s test, ``t < count period - 1e-9 period``)."""
+        return count * self._period - 1e-9 * self._period
 
     def sample(self, t: FloatArray, true_pose: FloatArray,
                envs: np.ndarray | slice = slice(None)) -> tuple[FloatArray, np.ndarray]:
         """:meth:`PoseSensor.sample` of the envs ``envs`` (all by default) at their times ``t``
         ``(m,)`` [s] and true poses ``(m, 3)``: the measured poses ``(m, 3)`` (NaN rows where no
         sample arrived) and whether one arrived ``(m,)``."""
-        ids = np.arange(len(self._sensors))[envs]
+        ids = self._every[envs]
         out = np.full((ids.size, 3), np.nan)
         arrived = np.zeros(ids.size, bool)
         if self._latency > 0:
@@ -242,11 +250,12 @@ class PoseSensors:
         if not np.isfinite(true_pose).all() or not np.isfinite(t).all():
             raise ValueError("true_pose and t must be finite")
         # PoseSensor._take_due of each env, at once
-        count = self._count[envs]
-        due = np.flatnonzero(~(t < count * self._period - 1e-9 * self._period))
+        due = np.flatnonzero(~(t < self._due_at[envs]))
         if due.size == 0:
             return out, arrived
-        self._count[ids[due]] = np.floor(t[due] / self._period + 1e-9) + 1
+        count = np.floor(t[due] / self._period + 1e-9) + 1
+        self._count[ids[due]] = count
+        self._due_at[ids[due]] = self._next_due(count)
         # PoseSensor._measure of each due env: its draws in its order from its own stream, the
         # arithmetic for all of them at once (uniform(-1, 1) is -1 + 2 u, normal is 0 + 1 z)
         parts: list[FloatArray] = []

@@ -442,13 +442,12 @@ def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
 def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
     """``info`` with a ``_key`` mask beside every key (nested dicts too), Gymnasium's vector
     convention (the masks are rows of one new array)."""
-    keys = [key for key, value in info.items() if not isinstance(value, dict)]
     masks = np.empty((len(info), mask.size), bool)
     masks[:] = mask
     out: dict[str, Any] = {}
     for row, (key, value) in enumerate(info.items()):
-        out[key] = _with_masks(value, mask) if key not in keys else value
-        out[f"_{key}"] = masks[row]
+        out[key] = _with_masks(value, mask) if isinstance(value, dict) else value
+        out["_" + key] = masks[row]
     return out
 
 

@@ -56,6 +56,7 @@ from estimation.kinematics import (
 )
 
 _TAU = 2.0 * math.pi
+_DIAGONAL = np.arange(3)  # the diagonal of a 3 x 3 block
 # CasterEstimator's gap rule (a sample this many times the typical one); estimation.base defines
 # it from the estimators' clock on, which this form follows
 GAP_FACTOR = getattr(base, "GAP_FACTOR", 3.0)
@@ -106,6 +107,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.x, self.P = np.zeros((k, d)), np.zeros((k, d, d))
         self._prior = np.diag([0.0] * 3 + [noise.position_prior_std**2] * 2 * n)  # P at start
         self._started = np.zeros(k, bool)
+        self._all_started = False  # every env's pose known (then no view is NaN)
         self._capacity = 16
         # the readings since the last fusion (row 0: the one fused last) and per sample the joint
         # increments, the time step and the link angles; sample-major, so that the sums over an
@@ -150,7 +152,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.x[ids] = 0.0
         self.x[ids, self._positions] = nominal.reshape(ids.size, -1)
         self.P[ids] = self._prior
-        self._started[ids] = False
+        self._started[ids], self._all_started = False, False
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
         self._due[ids], self._held_until[ids] = False, 0.0
         self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
@@ -175,34 +177,40 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
         ids = self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
-        if not np.isfinite(reading).all():
+        flat = reading.reshape(-1)
+        # a finite sum of squares has only finite terms; a non-finite one is checked in full
+        if not math.isfinite(flat @ flat) and not np.isfinite(reading).all():
             raise ValueError("encoders must be finite")
         self._views = None
         due = self._due[ids]
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
         first = self._rows[ids] == 0  # the first reading only starts the first interval
-        if first.any():
+        starting = bool(first.any())
+        if starting:
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
-        if first.all():
-            return
+            if first.all():
+                return
         dt = CoupledEstimator.check_dt(dt)
-        if first.any():
+        if starting:
             ids, reading = ids[~first], reading[~first]
         rows = self._rows[ids]
         most = int(rows.max())
         if most >= self._capacity:
             self._grow()
-        every = isinstance(envs, slice) and envs == slice(None) and not first.any()
+        every = not starting and isinstance(envs, slice) and envs == slice(None)
         sel = slice(None) if every else ids
         # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
         self.clock[sel] += dt
         typical = self._typical_dt[sel]
         gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
-        self._typical_dt[sel] = np.where(np.isnan(typical), dt,
-                                         np.where(gap, typical, typical + 0.1 * (dt - typical)))
+        typical = np.where(gap, typical, typical + 0.1 * (dt - typical))
+        unknown = np.isnan(typical)
+        if unknown.any():
+            typical[unknown] = dt
+        self._typical_dt[sel] = typical
         self._gap[sel] |= gap
         moved, increments, phi = _increment_step(self.geometry, self._last_reading[sel],
                                                  reading, self.noise.steering_offset)
@@ -333,7 +341,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def _samples(self, ids: np.ndarray, k: int) -> _Samples:
         """The samples of the envs ``ids``, whose intervals hold ``k`` samples."""
         g = self.geometry
-        envs = slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
+        envs = self._select(ids)
         phi, steps = self._phi[:k, envs], self._steps[:k, envs]  # (k, E, N), (k, E)
         inc = self._increments[:k, envs]
         left, right = inc[..., 0::3], inc[..., 1::3]
@@ -681,18 +689,28 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
 
+    def _select(self, ids: np.ndarray) -> slice | np.ndarray:
+        """``ids`` as an index of the env axis: ``slice(None)`` when they are every env in order
+        (a view, where an index array copies)."""
+        return slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
+
     def _drift(self, ids: np.ndarray, span: FloatArray) -> None:
         """The positions of the envs ``ids`` drift by ``position_drift_std`` over ``span``."""
         drift = self.noise.position_drift_std**2 * span
-        index = np.arange(self._positions.start, self._positions.stop)[:, None]
-        self.P[ids, index, index] += drift
+        index = np.arange(self._positions.start, self._positions.stop)
+        sel = self._select(ids)
+        if isinstance(sel, slice):
+            self.P[:, index, index] += drift[:, None]
+        else:
+            self.P[ids, index[:, None], index[:, None]] += drift
 
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
         """The last reading starts the next interval."""
-        self._readings[0, ids] = self._readings[self._rows[ids] - 1, ids]
-        self._rows[ids], self._span[ids], self._moved[ids], self._due[ids] = 1, 0.0, 0.0, False
-        self._gap[ids] = False
-        self.fusions[ids] += 1
+        sel = self._select(ids)
+        self._readings[0, sel] = self._readings[self._rows[sel] - 1, ids]
+        self._rows[sel], self._span[sel], self._moved[sel], self._due[sel] = 1, 0.0, 0.0, False
+        self._gap[sel] = False
+        self.fusions[sel] += 1
 
     def _restart_pose(self, ids: np.ndarray, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the rest; its heading
@@ -720,7 +738,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
             # pose unmoved where no reading came since)
             U = (self._motion_rows @ self._moved[..., None])[..., 0]
             pose = _integrate_poses(self.x[:, :3], U)
-            pose[~self._started] = np.nan
+            if not self._all_started:
+                self._all_started = bool(self._started.all())
+                pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
             moving = self._rows >= 2
             span = np.where(moving, self._span, self._increment_span)
@@ -890,13 +910,15 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
 
 
 def _integrate_poses(pose: FloatArray, U: FloatArray) -> FloatArray:
-    """The end poses of :func:`_integrate_pose_steps` alone."""
-    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    """The end poses of :func:`_integrate_pose_steps` alone (``dt = 1``: its products by
+    ``dt`` are exact and left out)."""
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]
+    heading_mid = pose[:, 2] + 0.5 * uw
     c, s = np.cos(heading_mid), np.sin(heading_mid)
     out = np.empty(pose.shape)
-    out[:, 0] = pose[:, 0] + (c * U[:, 0] - s * U[:, 1]) * 1.0
-    out[:, 1] = pose[:, 1] + (s * U[:, 0] + c * U[:, 1]) * 1.0
-    out[:, 2] = pose[:, 2] + U[:, 2] * 1.0
+    out[:, 0] = pose[:, 0] + (c * ux - s * uy)
+    out[:, 1] = pose[:, 1] + (s * ux + c * uy)
+    out[:, 2] = pose[:, 2] + uw
     return out
 
 
@@ -909,16 +931,19 @@ def _integrate_pose_steps(pose: FloatArray,
                           U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.kinematics.integrate_pose_step` ``(pose, U, 1)`` of every env: the end
     poses ``(E, 3)`` and the Jacobians ``F``, ``B`` ``(E, 3, 3)``."""
-    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]  # dt = 1: the products by dt are exact, left out
+    heading_mid = pose[:, 2] + 0.5 * uw
     c, s = np.cos(heading_mid), np.sin(heading_mid)
-    dx, dy = (c * U[:, 0] - s * U[:, 1]) * 1.0, (s * U[:, 0] + c * U[:, 1]) * 1.0
-    out = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + U[:, 2] * 1.0], axis=1)
+    dx, dy = c * ux - s * uy, s * ux + c * uy
+    out = np.empty(pose.shape)
+    out[:, 0], out[:, 1], out[:, 2] = pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + uw
     e = pose.shape[0]
-    F = np.broadcast_to(np.eye(3), (e, 3, 3)).copy()
+    F = np.zeros((e, 3, 3))
+    F[:, _DIAGONAL, _DIAGONAL] = 1.0
     F[:, 0, 2], F[:, 1, 2] = -dy, dx
     B = np.zeros((e, 3, 3))
-    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c * 1.0, -s * 1.0, -0.5 * 1.0 * dy
-    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s * 1.0, c * 1.0, 0.5 * 1.0 * dx
+    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c, -s, -0.5 * dy
+    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s, c, 0.5 * dx
     B[:, 2, 2] = 1.0
     return out, F, B
 

@@ -133,13 +133,15 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
                  slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._decayed` of the envs ``ids``."""
         decay = np.exp(-self._span[ids, None] / self.model.bias_time)
-        return carry_slips(self.x[ids], self.P[ids], self._slips, decay, self.model, slip_speed)
+        sel = self._select(ids)
+        return carry_slips(self.x[sel], self.P[sel], self._slips, decay, self.model, slip_speed)
 
     def _with_compromise(
         self, ids: np.ndarray, interval: SteeringInterval
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._with_compromise` of the envs ``ids``."""
-        positions = self.x[ids, self._positions].reshape(ids.size, self.n_casters, 2)
+        positions = self.x[self._select(ids), self._positions].reshape(ids.size,
+                                                                          self.n_casters, 2)
         U, dU, cov_fit, G, residual = compromise_motion(interval.D, positions, interval.R)
         x, P = self._carried(ids, np.sqrt((residual * residual).sum(axis=-1))
                              / self._span[ids, None])
@@ -254,7 +256,10 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             x[started, :3] = pose
             if not every:
                 P[started] = block
-        self.x[ids], self.P[ids] = x, P
+        if isinstance(self._select(ids), slice):  # every env: the new arrays themselves
+            self.x, self.P = x, P
+        else:
+            self.x[ids], self.P[ids] = x, P
         self._drift(ids, span)
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, span, _rows(G))
