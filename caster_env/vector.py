@@ -269,7 +269,7 @@ class ActiveCasterVectorEnv(VectorEnv):
             env, index = (int(v[0]) for v in np.nonzero(~np.isfinite(a)))
             raise ValueError(f"actions has a non-finite value {a[env, index]} at env {env}, "
                              f"index {index}")
-        self._action = np.clip(a, -1.0, 1.0)
+        self._action = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip, in fewer calls
 
     def _wheel_commands(self) -> FloatArray:
         """Wheel-rate commands ``(K, N, 2)`` [rad/s] of the current actions (a new array)."""

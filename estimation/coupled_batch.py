@@ -185,19 +185,18 @@ class BatchedCoupledEstimator(BatchedEstimator):
         due = self._due[ids]
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
-        first = self._rows[ids] == 0  # the first reading only starts the first interval
-        starting = bool(first.any())
-        if starting:
+        rows = self._rows[ids]
+        fewest, most = int(rows.min()), int(rows.max())
+        starting = fewest == 0
+        if starting:  # the first reading only starts the first interval
+            first = rows == 0
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
-            if first.all():
+            if most == 0:
                 return
+            ids, reading, rows = ids[~first], reading[~first], rows[~first]
         dt = CoupledEstimator.check_dt(dt)
-        if starting:
-            ids, reading = ids[~first], reading[~first]
-        rows = self._rows[ids]
-        most = int(rows.max())
         if most >= self._capacity:
             self._grow()
         every = not starting and isinstance(envs, slice) and envs == slice(None)
@@ -216,7 +215,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading
         self._moved[sel] += moved
-        if every and int(rows.min()) == most:  # the new sample is row most - 1 of every env
+        if every and fewest == most:  # the new sample is row most - 1 of every env
             self._readings[most] = reading
             self._steps[most - 1] = dt
             self._increments[most - 1], self._phi[most - 1] = increments, phi
@@ -239,8 +238,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
-        if arrived.any() or self._due[ids].any():
-            self._placed = None
+        if not (arrived.any() or self._due[ids].any()):  # no sample, no interval due: a skip
+            self.y[ids], self.nis[ids] = np.nan, np.nan
+            return
+        self._placed = None
         skip = ids[~arrived]
         fuse = skip[self._due[skip]]
         self.y[skip], self.nis[skip] = np.nan, np.nan
@@ -743,9 +744,12 @@ class BatchedCoupledEstimator(BatchedEstimator):
                 pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
             moving = self._rows >= 2
-            span = np.where(moving, self._span, self._increment_span)
-            U = np.where(moving[:, None], U, self._increment)
-            twist = U / np.where(span > 0, span, np.inf)[:, None]
+            if moving.all():  # a reading in every env since its fusion: a positive span
+                twist = U / self._span[:, None]
+            else:
+                span = np.where(moving, self._span, self._increment_span)
+                U = np.where(moving[:, None], U, self._increment)
+                twist = U / np.where(span > 0, span, np.inf)[:, None]
             self._views = (pose, twist, *self._placements())
         return self._views
 
