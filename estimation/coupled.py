@@ -783,11 +783,13 @@ def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatAr
     """
     G = pivot_maps(positions)
     Dx, Dy = D[..., 0], D[..., 1]
-    U = np.stack([(G[..., j, 0] * Dx + G[..., j, 1] * Dy).sum(axis=-1) for j in range(3)],
-                 axis=-1)
+    U = np.empty(D.shape[:-2] + (3,))
+    for j in range(3):
+        U[..., j] = (G[..., j, 0] * Dx + G[..., j, 1] * Dy).sum(axis=-1)
     Uw = U[..., 2:]  # r_i = D_i[:2] - Uxy - Uw J p_i,  J p_i = (-py, px)
-    r = np.stack([Dx - U[..., :1] + Uw * positions[..., 1],
-                  Dy - U[..., 1:2] - Uw * positions[..., 0]], axis=-1)
+    r = np.empty(positions.shape)
+    r[..., 0] = Dx - U[..., :1] + Uw * positions[..., 1]
+    r[..., 1] = Dy - U[..., 1:2] - Uw * positions[..., 0]
     return G, U, r
 
 

@@ -359,32 +359,33 @@ class BatchedCoupledEstimator(BatchedEstimator):
         noise :attr:`~estimation.intervals.IntervalNoise.covariance`: the slip allowance, the
         steering readings turning the pivot displacements, the first and last readings'
         quantisation."""
-        noise, steps, kw = self.noise, samples.steps, samples.kw
-        ma, mb, mc, md = samples.ma, samples.mb, samples.mc, samples.md
+        noise, steps, kw, c, sn = self.noise, samples.steps, samples.kw, samples.c, samples.sn
         k = steps.shape[0]
-        # the slip allowance: sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T
-        w2 = ((noise.wheel_rate_std * steps) ** 2)[..., None]
-        r00 = (w2 * (ma * ma + mb * mb)).sum(axis=0)
-        r01 = (w2 * (ma * mc + mb * md)).sum(axis=0)
-        r02 = (w2 * (ma * kw - mb * kw)).sum(axis=0)
-        r11 = (w2 * (mc * mc + md * md)).sum(axis=0)
-        r12 = (w2 * (mc * kw - md * kw)).sum(axis=0)
-        r22 = w2.sum(axis=0) * (2.0 * kw * kw)
-        # the runs of equal steering readings turning the pivot displacements
         variance = noise.encoder_angle_std**2
+        # the slip allowance sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T and the first and
+        # last readings' quantisation sigma_q^2 (M_first M_first^T + M_last M_last^T) as one
+        # weighted sum (M's last column adds sigma_q^2 twice to the yaw entry), with M's pivot
+        # rows [[c ka - s kn, c ka + s kn], [s ka + c kn, s ka - c kn]] and yaw row [kw, -kw, -1]
+        weight = (noise.wheel_rate_std * steps) ** 2  # (k, E)
+        weight[0] += variance
+        weight[k - 1] += variance
+        weight = weight[..., None]
+        total = weight.sum(axis=0)
+        cc, cs = (weight * (c * c)).sum(axis=0), (weight * (c * sn)).sum(axis=0)
+        wc, ws = (weight * c).sum(axis=0), (weight * sn).sum(axis=0)
+        g = self.geometry
+        ka2, kn = (0.5 * g.wheel_radius) ** 2, -g.offset * g.wheel_radius / (2.0 * g.half_track)
+        kn2 = kn * kn
+        r00 = 2.0 * kn2 * total + 2.0 * (ka2 - kn2) * cc  # sum w (ma^2 + mb^2)
+        r11 = 2.0 * ka2 * total - 2.0 * (ka2 - kn2) * cc  # sum w (mc^2 + md^2)
+        r01 = 2.0 * (ka2 - kn2) * cs
+        r02, r12 = -2.0 * kw * kn * ws, 2.0 * kw * kn * wc
+        r22 = np.broadcast_to(2.0 * kw * kw * total + 2.0 * variance, r00.shape)
+        # the runs of equal steering readings turning the pivot displacements
         txx, txy, tyy = _turning(samples.shift_x, samples.shift_y,
                                  self._readings[:k + 1, samples.envs, 2::3])
-        r00, r01, r11 = r00 + variance * txx, r01 + variance * txy, r11 + variance * tyy
-        # the first and last readings' quantisation: sigma_q^2 (M_first M_first^T + M_last ...)
-        for sample in (0, k - 1):
-            a, b, cc, dd = ma[sample], mb[sample], mc[sample], md[sample]
-            r00 = r00 + variance * (a * a + b * b)
-            r01 = r01 + variance * (a * cc + b * dd)
-            r02 = r02 + variance * (a * kw - b * kw)
-            r11 = r11 + variance * (cc * cc + dd * dd)
-            r12 = r12 + variance * (cc * kw - dd * kw)
-            r22 = r22 + variance * (2.0 * kw * kw + 1.0)
-        return r00, r01, r02, r11, r12, r22
+        return (r00 + variance * txx, r01 + variance * txy, r02, r11 + variance * tyy, r12,
+                r22)
 
     # ---- 2. check consistency ------------------------------------------------------------
 
@@ -980,22 +981,19 @@ def _turning(shift_x: FloatArray, shift_y: FloatArray,
     """:func:`estimation.intervals._turning` of one interval of every env and module, by the
     float function's sums in its order: the samples' pivot displacements ``(k, E, N)`` each way
     and the steering readings ``(k + 1, E, N)``; the entries ``xx, xy, yy`` ``(E, N)`` of
-    ``sum over runs (J D_run)(J D_run)^T``."""
-    hx, hy = 0.5 * shift_x, 0.5 * shift_y
+    ``sum over runs (J D_run)(J D_run)^T`` (``J D = (-dy, dx)``)."""
+    half = np.empty((2,) + shift_x.shape)
+    np.multiply(0.5, shift_x, out=half[0])
+    np.multiply(0.5, shift_y, out=half[1])
     k = shift_x.shape[0]
-    xx = xy = yy = dx = dy = np.zeros(steering.shape[1:])
-    for j in range(k + 1):
-        if j:
-            new = steering[j] != steering[j - 1]  # a new run
-            xx, xy, yy = (np.where(new, xx + dy * dy, xx), np.where(new, xy + -dy * dx, xy),
-                          np.where(new, yy + dx * dx, yy))
-            dx, dy = np.where(new, 0.0, dx), np.where(new, 0.0, dy)
-        if 0 < j < k:  # half of each of the two samples the reading bounds
-            wx, wy = hx[j - 1] + hx[j], hy[j - 1] + hy[j]
-        else:
-            wx, wy = (hx[j - 1], hy[j - 1]) if j else (hx[j], hy[j])
-        dx, dy = dx + wx, dy + wy
-    return xx + dy * dy, xy + -dy * dx, yy + dx * dx
+    outer = np.zeros((2, 2) + steering.shape[1:])  # sum over runs of D D^T
+    run = half[:, 0]  # D of the running run: half of each sample its readings bound
+    for j in range(1, k + 1):
+        new = steering[j] != steering[j - 1]  # a new run
+        outer = np.where(new, outer + run[:, None] * run[None], outer)
+        run = np.where(new, 0.0, run) + (half[:, j - 1] + half[:, j] if j < k else half[:, j - 1])
+    outer += run[:, None] * run[None]
+    return outer[1, 1], -outer[1, 0], outer[0, 0]
 
 
 def _outer(blocks: FloatArray) -> FloatArray:

@@ -196,12 +196,10 @@ def carry_slips(x: FloatArray, P: FloatArray, slips: slice, decay: FloatArray | 
         model: the side slips' process.
         slip_speed: ``(..., N)`` or a float.
     """
-    x, P = x.copy(), P.copy()
-    a = np.asarray(decay)[..., None]
     # beta_k+1 = a beta_k + w,  var(w) = (bias_std^2 + (bias_ratio v)^2) (1 - a^2)
-    x[..., slips] *= decay
-    P[..., slips, :] *= a
-    P[..., :, slips] *= a
+    scale = np.ones(x.shape)
+    scale[..., slips] = decay
+    x, P = x * scale, P * (scale[..., :, None] * scale[..., None, :])
     drive = model.bias_std**2 + (model.bias_ratio * np.asarray(slip_speed)) ** 2
     diagonal = np.arange(slips.start, slips.stop)
     P[..., diagonal, diagonal] += drive * (1.0 - decay**2)
@@ -213,15 +211,15 @@ def with_motion(x: FloatArray, P: FloatArray, U: FloatArray, dU: FloatArray,
     """``(z, Pz)``: the state with the interval's motion ``U`` appended (step 2),
     ``U = U(p_hat) + dU/dp (p - p_hat) + w``, ``cov(w) = cov_u``, the positions at
     ``x[3:3 + 2N]``. Leading axes carry through."""
-    dim = x.shape[-1]
-    Gx = np.zeros(x.shape[:-1] + (3, dim))
-    Gx[..., 3:3 + dU.shape[-1]] = dU
-    GP = Gx @ P
+    dim, positions = x.shape[-1], slice(3, 3 + dU.shape[-1])
+    GP = dU @ P[..., positions, :]  # G = [0, dU/dp, 0]:  G P
     Pz = np.empty(x.shape[:-1] + (dim + 3, dim + 3))
     Pz[..., :dim, :dim], Pz[..., dim:, :dim] = P, GP
     Pz[..., :dim, dim:] = np.swapaxes(GP, -1, -2)
-    Pz[..., dim:, dim:] = GP @ np.swapaxes(Gx, -1, -2) + cov_u
-    return np.concatenate([x, U], axis=-1), Pz
+    Pz[..., dim:, dim:] = GP[..., positions] @ np.swapaxes(dU, -1, -2) + cov_u
+    z = np.empty(x.shape[:-1] + (dim + 3,))
+    z[..., :dim], z[..., dim:] = x, U
+    return z, Pz
 
 
 def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset: float,
@@ -240,32 +238,30 @@ class SteeringRows(NamedTuple):
     sums over the samples taken once: summed over the samples, (1) is
     ``-W - (A + jx Bx + jy By) / s`` at the positions' ``J p = (jx, jy)``, whatever the
     linearisation point. Each array has an env axis ``E`` first (one for the single
-    estimator, K for the batched form).
+    estimator, K for the batched form); the sums are kept divided by ``s``, as (1) uses them.
 
     Attributes:
         fitted: ``(E, 3)`` the interval's compromise, the samples' motions summed.
-        A: ``(E, N)`` ``sum_k nbar_k . Uxy_k``.
-        Bx, By: ``(E, N)`` ``sum_k Uw_k nbar_k``, each way.
-        W: ``(E, 1)`` ``sum_k Uw_k``.
-        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``.
+        base: ``(E, N)`` ``-W - A / s``, with ``A = sum_k nbar_k . Uxy_k`` and
+            ``W = sum_k Uw_k``.
+        bx, by: ``(E, N)`` ``sum_k Uw_k nbar_k / s``, each way.
+        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``, over ``s``
+            [1/m].
         variance: ``(E, N)`` the white noise of (1) [rad^2].
         H: ``(E, N, dim + 3)`` the Jacobian's entries that do not change with the
             linearisation point (the side slips and ``Uxy``).
-        span: ``(E, 1)`` the interval [s].
-        offset: the caster offset ``s`` [m].
+        slip: ``(E, 1)`` ``T / s``, the side slips' factor in (1) [s/m].
     """
 
     fitted: FloatArray
-    A: FloatArray
-    Bx: FloatArray
-    By: FloatArray
-    W: FloatArray
+    base: FloatArray
+    bx: FloatArray
+    by: FloatArray
     nx: FloatArray
     ny: FloatArray
     variance: FloatArray
     H: FloatArray
-    span: FloatArray
-    offset: float
+    slip: FloatArray
 
     @classmethod
     def of(cls, G: FloatArray, shifts: tuple[FloatArray, FloatArray],
@@ -284,23 +280,26 @@ class SteeringRows(NamedTuple):
         mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (K, E)
         my = (G[:, :, 1, 0] * sx + G[:, :, 1, 1] * sy).sum(axis=-1)
         mw = (G[:, :, 2, 0] * sx + G[:, :, 2, 1] * sy).sum(axis=-1)
-        fitted = np.stack([mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)], axis=1)
+        fitted = np.empty(mx.shape[1:] + (3,))
+        fitted[:, 0], fitted[:, 1], fitted[:, 2] = mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)
         kx, ky = normals
         mw = mw[..., None]
         A = (kx * mx[..., None] + ky * my[..., None]).sum(axis=0)
         Bx, By = (mw * kx).sum(axis=0), (mw * ky).sum(axis=0)
-        nx, ny = normal[..., 0], normal[..., 1]
+        nx, ny = normal[..., 0] / offset, normal[..., 1] / offset
         e, n = nx.shape
         H = np.zeros((e, n, dim))
         d = dim - 3
-        H[..., d], H[..., d + 1] = -nx / offset, -ny / offset
+        H[..., d], H[..., d + 1] = -nx, -ny
         i = np.arange(n)
-        H[:, i, d - n + i] = span / offset
-        return cls(fitted, A, Bx, By, mw.sum(axis=0), nx, ny, variance, H, span, offset)
+        slip = span / offset
+        H[:, i, d - n + i] = slip
+        return cls(fitted, -mw.sum(axis=0) - A / offset, Bx / offset, By / offset, nx, ny,
+                   variance, H, slip)
 
     def subset(self, envs: np.ndarray) -> SteeringRows:
         """The rows of the envs ``envs`` only."""
-        return SteeringRows(*(a[envs] for a in self[:-1]), self.offset)
+        return SteeringRows(*(a[envs] for a in self))
 
     def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(h(z), H = dh/dz)`` of (1) summed over the samples, ``(E, N)`` and
@@ -308,22 +307,22 @@ class SteeringRows(NamedTuple):
         :class:`SteeringEstimator`: the positions at ``3:3 + 2N``, the side slips after them,
         ``U`` last). Each sample's motion is its own compromise plus an equal share of the
         correction to ``U``."""
-        s, nx, ny = self.offset, self.nx, self.ny
+        nx, ny = self.nx, self.ny
         n = nx.shape[1]
         d = z.shape[-1] - 3
         jx, jy = -z[:, 4:3 + 2 * n:2], z[:, 3:3 + 2 * n:2]  # J p_i
         correction = z[:, d:] - self.fitted  # shared equally by the samples
         cx, cy, cw = correction[:, :1], correction[:, 1:2], correction[:, 2:]
-        lever = nx * jx + ny * jy  # nbar . J p
+        lever = nx * jx + ny * jy  # nbar . J p / s
         # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
-        h = (-self.W - (self.A + jx * self.Bx + jy * self.By) / s
-             - cw - (nx * cx + ny * cy + cw * lever) / s + z[:, d - n:d] * self.span / s)
+        h = (self.base - (jx * self.bx + jy * self.by) - cw * (1.0 + lever)
+             - (nx * cx + ny * cy) + z[:, d - n:d] * self.slip)
         H = self.H.copy()
-        H[..., d + 2] = -1.0 - lever / s
+        H[..., d + 2] = -1.0 - lever
         # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
         i = np.arange(n)
-        H[:, i, 3 + 2 * i] = -(self.By + cw * ny) / s
-        H[:, i, 4 + 2 * i] = (self.Bx + cw * nx) / s
+        H[:, i, 3 + 2 * i] = -(self.by + cw * ny)
+        H[:, i, 4 + 2 * i] = self.bx + cw * nx
         return h, H
 
 

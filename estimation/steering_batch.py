@@ -217,14 +217,14 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             S = HP @ H.transpose(0, 2, 1)
             S[:, diagonal, diagonal] += variance
             if iteration < _ITERATIONS - 1:  # K y = (H Pz)^T S^-1 y moves the linearisation
-                z = z_hat + (HP * np.linalg.solve(S, y[..., None])).sum(axis=1)
+                z = z_hat + (np.linalg.solve(S, y[..., None]).transpose(0, 2, 1) @ HP)[:, 0]
                 continue
-            # the last K also updates Pz; with S = L L^T: K y = (L^-1 H Pz)^T (L^-1 y)
-            solved = _forward(np.linalg.cholesky(S), np.concatenate([HP, y[..., None]], axis=2))
-            LHP = solved[..., :-1]
-            z = z_hat + (LHP * solved[..., -1:]).sum(axis=1)
-        # Pz = Pz - K S K^T = Pz - (L^-1 H Pz)^T (L^-1 H Pz)
-        updated = Pz_u - LHP.transpose(0, 2, 1) @ LHP
+            # the last K also updates Pz: K^T = S^-1 H Pz
+            S_inv = np.linalg.inv(S)
+            KT = S_inv @ HP
+            z = z_hat + ((S_inv @ y[..., None]).transpose(0, 2, 1) @ HP)[:, 0]
+        # Pz = Pz - K S K^T = Pz - (H Pz)^T S^-1 (H Pz)
+        updated = Pz_u - HP.transpose(0, 2, 1) @ KT
         updated = 0.5 * (updated + updated.transpose(0, 2, 1))
         if update.size == e:
             return z, updated
@@ -278,12 +278,3 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         z, Pz = with_motion(x, P, U, np.zeros_like(dU), n * self.model.motion_scale * cov_fit)
         self._propagate_with(ids, z, Pz, G)
 
-
-def _forward(L: FloatArray, B: FloatArray) -> FloatArray:
-    """``L^-1 B`` for lower triangular ``L`` ``(E, n, n)`` and ``B`` ``(E, n, m)``, row by
-    row."""
-    X = np.empty(B.shape)
-    for j in range(L.shape[1]):
-        b = B[:, j] if j == 0 else B[:, j] - (L[:, j, None, :j] @ X[:, :j])[:, 0]
-        X[:, j] = b / L[:, j, j, None]
-    return X
