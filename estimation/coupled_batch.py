@@ -265,7 +265,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         ids, z = ids[~new], z[~new]
         if ids.size == 0:
             return
-        x, P, R = self.x[ids], self.P[ids], self.R_pose
+        sel = self._select(ids)
+        x, P, R = self.x[sel], self.P[sel], self.R_pose
         # y = z - H x  (heading wrapped)
         y = z - x[:, :3]
         y[:, 2] = wrap_angle(y[:, 2])
@@ -273,31 +274,40 @@ class BatchedCoupledEstimator(BatchedEstimator):
         S = P[:, :3, :3] + R
         S_inv = _inverse3(S)
         nis = (y * (S_inv @ y[..., None])[..., 0]).sum(axis=1)
-        self.y[ids], self.nis[ids] = y, nis
+        self.y[sel], self.nis[sel] = y, nis
         # the shared chi-square gate, with recovery from a lost lock (CasterEstimator.gate_pose)
         accept = nis <= self._pose_gate
-        self._gated_in_a_row[ids[accept]] = 0
-        gated = ids[~accept]
-        self._gated_in_a_row[gated] += 1
-        restart = self._gated_in_a_row[ids] >= self._restart_after
-        restart &= ~accept
-        self._gated_in_a_row[ids[restart]] = 0
-        self.restarts[ids[restart]] += 1
-        self.rejected[ids[~accept & ~restart]] += 1
-        self._record_heading(ids[accept], z[accept, 2])
-        if restart.any():
-            self._restart_pose(ids[restart], z[restart])
-        if not accept.any():
-            return
-        ids, x, P, y, S_inv = ids[accept], x[accept], P[accept], y[accept], S_inv[accept]
+        if accept.all():  # every sample accepted
+            self._gated_in_a_row[sel] = 0
+            self._record_heading(ids, z[:, 2])
+        else:
+            self._gated_in_a_row[ids[accept]] = 0
+            gated = ids[~accept]
+            self._gated_in_a_row[gated] += 1
+            restart = self._gated_in_a_row[ids] >= self._restart_after
+            restart &= ~accept
+            self._gated_in_a_row[ids[restart]] = 0
+            self.restarts[ids[restart]] += 1
+            self.rejected[ids[~accept & ~restart]] += 1
+            self._record_heading(ids[accept], z[accept, 2])
+            if restart.any():
+                self._restart_pose(ids[restart], z[restart])
+            if not accept.any():
+                return
+            ids, x, P, y, S_inv = ids[accept], x[accept], P[accept], y[accept], S_inv[accept]
+            sel = ids
         # K = P H^T S^-1
         K = (S_inv @ P[:, :3, :]).transpose(0, 2, 1)
         # x = x + K y
-        self.x[ids] = x + (K @ y[..., None])[..., 0]
+        x = x + (K @ y[..., None])[..., 0]
         # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
         KT = K.transpose(0, 2, 1)
         M = P - K @ P[:, :3, :]
-        self.P[ids] = M - M[:, :, :3] @ KT + K @ R @ KT
+        P = M - M[:, :, :3] @ KT + K @ R @ KT
+        if isinstance(sel, slice):  # every env: the new arrays themselves
+            self.x, self.P = x, P
+        else:
+            self.x[ids], self.P[ids] = x, P
 
     def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the

@@ -105,6 +105,12 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             z, Pz = self._steering_rows(envs, z, Pz, interval, G, residual)
             self._propagate_with(envs, z, Pz, G)
 
+    def _record_heading(self, ids: np.ndarray, heading: FloatArray) -> None:
+        """The pose sensor's turn rate gates the coupled steps only: its headings are kept
+        where those steps fuse (pushed wheels, fewer than three casters)."""
+        if not self.steers:
+            super()._record_heading(ids, heading)
+
     # ---- 1. measure ----------------------------------------------------------------------
 
     def _measure_steering(self, ids: np.ndarray, k: int) -> SteeringInterval:
