@@ -122,6 +122,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         # CasterEstimator.clock (time of the newest reading since the first [s]), its typical
         # sample interval and gap (advance_clock), and whether rows are missing in the interval
         self.clock, self._typical_dt = np.zeros(k), np.full(k, np.nan)
+        self._steady_dt: float | None = None  # every env's typical interval, when one for all
         self._gap = np.zeros(k, bool)
         self._held_until = np.zeros((k, n))
         self._misplaced: list[list[tuple[FloatArray, FloatArray]]] = [[] for _ in range(k)]
@@ -156,6 +157,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
         self._due[ids], self._held_until[ids] = False, 0.0
         self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
+        self._steady_dt = None
         for env in ids.tolist():
             self._misplaced[env] = []
         self._heading_count[ids] = 0
@@ -203,14 +205,16 @@ class BatchedCoupledEstimator(BatchedEstimator):
         sel = slice(None) if every else ids
         # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
         self.clock[sel] += dt
-        typical = self._typical_dt[sel]
-        gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
-        typical = np.where(gap, typical, typical + 0.1 * (dt - typical))
-        unknown = np.isnan(typical)
-        if unknown.any():
-            typical[unknown] = dt
-        self._typical_dt[sel] = typical
-        self._gap[sel] |= gap
+        if dt != self._steady_dt:  # (a typical interval of dt stays dt and sees no gap)
+            typical = self._typical_dt[sel]
+            gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
+            typical = np.where(gap, typical, typical + 0.1 * (dt - typical))
+            unknown = np.isnan(typical)
+            if unknown.any():
+                typical[unknown] = dt
+            self._typical_dt[sel] = typical
+            self._gap[sel] |= gap
+            self._steady_dt = dt if (self._typical_dt == dt).all() else None
         moved, increments, phi = _increment_step(self.geometry, self._last_reading[sel],
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading

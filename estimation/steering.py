@@ -56,6 +56,7 @@ positions (its motion was not measured).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -233,6 +234,14 @@ def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset
     return q * q / 6.0 + side * (span / offset) ** 2
 
 
+@functools.cache
+def _position_entries(n: int, width: int) -> np.ndarray:
+    """Flat indices of the entries ``[i, 3 + 2 i]`` of ``(n, width)`` rows (row ``i``'s
+    derivative by its own caster's ``a_i``)."""
+    i = np.arange(n)
+    return i * width + 3 + 2 * i
+
+
 class SteeringRows(NamedTuple):
     """Eq. (1) over an interval's samples, prepared for its iterated update (step 3), with the
     sums over the samples taken once: summed over the samples, (1) is
@@ -319,10 +328,11 @@ class SteeringRows(NamedTuple):
              - (nx * cx + ny * cy) + z[:, d - n:d] * self.slip)
         H = self.H.copy()
         H[..., d + 2] = -1.0 - lever
-        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
-        i = np.arange(n)
-        H[:, i, 3 + 2 * i] = -(self.by + cw * ny)
-        H[:, i, 4 + 2 * i] = self.bx + cw * nx
+        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s, at H[:, i, 3 + 2 i (+ 1)]
+        at = _position_entries(n, d + 3)
+        flat = H.reshape(H.shape[0], -1)
+        flat[:, at] = -(self.by + cw * ny)
+        flat[:, at + 1] = self.bx + cw * nx
         return h, H
 
 

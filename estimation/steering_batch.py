@@ -177,21 +177,20 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         # the worst row left out while it fails and the rest stay more than half
         score = np.where(used, nis, -np.inf)
         slid = np.zeros((e, n), bool)
-        every = np.arange(e)
         while True:
-            worst = np.argmax(score, axis=1)
-            top = score[every, worst]
+            top = score.max(axis=1)
             drop = np.flatnonzero(voting & (top > self._row_gate) & (2 * (count - 1) > n))
             if drop.size == 0:
                 break
-            out = (drop, worst[drop])
+            out = (drop, np.argmax(score[drop], axis=1))
             used[out], slid[out], score[out] = False, True, -np.inf
             count[drop] -= 1
         failed = voting & (top > self._row_gate)  # no majority of the modules agrees
         slid |= used & failed[:, None]
-        self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
-                                         self._held_until[ids])
-        self.slipped[ids] += slid.sum(axis=1)
+        if slid.any():
+            self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
+                                             self._held_until[ids])
+            self.slipped[ids] += slid.sum(axis=1)
         self.inconsistent[ids] += failed
         update = np.flatnonzero(voting & ~failed)
         if update.size == 0:
@@ -204,24 +203,28 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         else:
             Pz_u = Pz
         used = used[update]
+        every_row = bool(used.all())  # no row left out: no zero rows to make
         rows_used, turn = used[..., None], interval.turn[update]
-        variance = np.where(used, rows.variance, 1.0)
-        diagonal = np.arange(n)
+        # the rows' white noise as a diagonal (a row left out: 1, with its zero row of H)
+        noise = np.zeros(used.shape + (n,))
+        noise[:, np.arange(n), np.arange(n)] = rows.variance if every_row else np.where(
+            used, rows.variance, 1.0)
         z = z_hat
         for iteration in range(_ITERATIONS):
             if iteration:
                 h, H = rows.linearised(z)
-                H *= rows_used
+                if not every_row:
+                    H *= rows_used
                 HP = H @ Pz_u
-            else:
+            elif not every_row:
                 H, HP = H * rows_used, HP * rows_used
             # y = z - h(x_hat) to first order about the linearisation point
             y = turn - h
             if iteration:
                 y -= (H @ (z_hat - z)[..., None])[..., 0]
-            y[~used] = 0.0
-            S = HP @ H.transpose(0, 2, 1)
-            S[:, diagonal, diagonal] += variance
+            if not every_row:
+                y[~used] = 0.0
+            S = HP @ H.transpose(0, 2, 1) + noise
             if iteration < _ITERATIONS - 1:  # K y = (H Pz)^T S^-1 y moves the linearisation
                 z = z_hat + (np.linalg.solve(S, y[..., None]).transpose(0, 2, 1) @ HP)[:, 0]
                 continue
