@@ -128,8 +128,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         yaws = kw * inc[..., 0::3] - kw * inc[..., 1::3] - turns
         normals = (-samples.sn, samples.c)  # (k, E, N) each
         steps = samples.steps[..., None] / self._span[ids, None]
-        normal = np.stack([(steps * normals[0]).sum(axis=0), (steps * normals[1]).sum(axis=0)],
-                          axis=-1)
+        normal = np.empty((e, n, 2))
+        normal[..., 0], normal[..., 1] = (steps * normals[0]).sum(axis=0), (
+            steps * normals[1]).sum(axis=0)
         return SteeringInterval(D, R, (samples.shift_x, samples.shift_y, yaws), normals, normal,
                                 turns.sum(axis=0))
 
@@ -250,9 +251,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         d, span = self.dim_x, self._span[ids]
         x, U = z[:, :d].copy(), z[:, d:]
         P = Pz[:, :d, :d].copy()
-        started = np.flatnonzero(self._started[ids])
-        if started.size:
-            every = started.size == ids.size
+        every = bool(self._started[ids].all())
+        started = slice(None) if every else np.flatnonzero(self._started[ids])
+        if every or started.size:
             Ps = Pz if every else Pz[started]
             pose, F, B = _integrate_pose_steps(x[started, :3], U[started])
             # x = f(x, U);  P = T Pz T^T with T = [[F, 0, B], [0, I, 0]]: rows 0-2 of T Pz
@@ -265,12 +266,13 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             x[started, :3] = pose
             if not every:
                 P[started] = block
-        if isinstance(self._select(ids), slice):  # every env: the new arrays themselves
+        sel = self._select(ids)
+        if isinstance(sel, slice):  # every env: the new arrays themselves
             self.x, self.P = x, P
         else:
             self.x[ids], self.P[ids] = x, P
         self._drift(ids, span)
-        self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
+        self._increment[sel], self._increment_span[sel], self._motion_rows[sel] = (
             U, span, _rows(G))
         self._next_interval(ids, span)
 
