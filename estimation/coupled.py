@@ -260,7 +260,7 @@ class CoupledEstimator(CasterEstimator):
         """One accepted pose sample, ``H = [I 0]``."""
         x, P, R = self.x, self.P, self.R_pose
         # K = P H^T S^-1  (Cholesky: S is SPD while P is)
-        K = dposv(S, P[_POSE, :])[1].T
+        K = _spd_solve(S, P[_POSE, :]).T
         # x = x + K y
         self.x = x + K @ y
         # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
@@ -559,7 +559,7 @@ class CoupledEstimator(CasterEstimator):
             rhs = np.empty((3, 3 * (m + 1)))
             rhs[:, :3] = _EYE3
             rhs[:, 3:] = weights.transpose(1, 0, 2).reshape(3, -1)
-            solved = dposv(weights.sum(axis=0), rhs, overwrite_b=True)[1]
+            solved = _spd_solve(weights.sum(axis=0), rhs)
             cov_u, L_used = solved[:, :3], solved[:, 3:].reshape(3, m, 3).transpose(1, 0, 2)
             if m == n:
                 L = L_used
@@ -676,6 +676,14 @@ class CoupledEstimator(CasterEstimator):
         """Mean object-frame twist since the last fusion (of the last fused interval just after
         one) [m/s, m/s, rad/s]."""
         return self._dead_reckoned()[1].copy()
+
+
+def _spd_solve(A: FloatArray, B: FloatArray) -> FloatArray:
+    """``A^-1 B`` for a symmetric positive definite ``A``, by Cholesky (LAPACK's ``dposv``,
+    cheaper than numpy's general solve on small systems); numpy's solve where the factorisation
+    fails."""
+    _, solution, info = dposv(A, B)
+    return solution if info == 0 else np.linalg.solve(A, B)
 
 
 @functools.cache
