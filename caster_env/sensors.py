@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from caster_env.scalar import all_finite
+from estimation.base import finite_array
 from estimation.kinematics import FloatArray, wrap_angle, wrap_angle_float
 from estimation.sensor_model import (
     SensorSpec,
@@ -247,7 +248,7 @@ class PoseSensors:
                 if measured is not None:
                     out[row], arrived[row] = measured, True
             return out, arrived
-        if not np.isfinite(true_pose).all() or not np.isfinite(t).all():
+        if not finite_array(true_pose) or not finite_array(t):
             raise ValueError("true_pose and t must be finite")
         # PoseSensor._take_due of each env, at once
         due = np.flatnonzero(~(t < self._due_at[envs]))

@@ -50,6 +50,7 @@ from caster_env.env import (
 from caster_env.physics import CasterWorlds
 from caster_env.rewards import StepOutcome, reward_terms, total_reward
 from caster_env.sensors import PoseSensors
+from estimation.base import finite_array
 from estimation.batched import BatchedEstimator, LoopedEstimators, batched_form
 from estimation.kinematics import FloatArray, inverse_jacobian, wrap_angle
 from estimation.sensor_model import read_encoders
@@ -265,7 +266,7 @@ class ActiveCasterVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != self._action.shape:
             raise ValueError(f"actions must have shape {self._action.shape}, got {a.shape}")
-        if not np.isfinite(a).all():
+        if not finite_array(a):
             env, index = (int(v[0]) for v in np.nonzero(~np.isfinite(a)))
             raise ValueError(f"actions has a non-finite value {a[env, index]} at env {env}, "
                              f"index {index}")
@@ -291,7 +292,7 @@ class ActiveCasterVectorEnv(VectorEnv):
         """Read the sensors of the envs ``envs``, run their estimators on what they give."""
         worlds, est = self._worlds, self._estimators
         angles = worlds.joint_angles[envs].reshape(-1, 3 * self.n_casters)
-        if not np.isfinite(angles).all():
+        if not finite_array(angles):
             raise ValueError("joint_angles must be finite")
         reading = read_encoders(angles, self.config.counts_per_rev)
         self._reading[envs] = reading

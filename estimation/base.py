@@ -546,13 +546,19 @@ def innovation_nis(y: FloatArray, S: FloatArray) -> float:
     return float(y @ np.linalg.solve(S, y))
 
 
+def finite_array(values: FloatArray) -> bool:
+    """Whether every entry of a float array is finite. A finite sum of squares has only finite
+    terms (one product, cheaper than ``np.isfinite(values).all()``); a non-finite one (a
+    non-finite entry, or an overflow) is checked entry by entry."""
+    flat = values.reshape(-1)
+    return math.isfinite(flat @ flat) or bool(np.isfinite(flat).all())
+
+
 def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    # a finite sum of squares has only finite terms (one product, cheaper than isfinite + all);
-    # a non-finite one (a non-finite entry, or an overflow) is checked entry by entry
-    if not math.isfinite(arr @ arr) and not np.isfinite(arr).all():
+    if not finite_array(arr):
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ValueError(f"{name} has a non-finite value at index {bad}")
     return arr

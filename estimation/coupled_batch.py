@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from estimation import base
-from estimation.base import NoiseModel
+from estimation.base import NoiseModel, finite_array
 from estimation.batched import BatchedEstimator, Envs
 from estimation.coupled import (
     _CONVERGED,
@@ -179,9 +179,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
         ids = self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
-        flat = reading.reshape(-1)
-        # a finite sum of squares has only finite terms; a non-finite one is checked in full
-        if not math.isfinite(flat @ flat) and not np.isfinite(reading).all():
+        if not finite_array(reading):
             raise ValueError("encoders must be finite")
         self._views = None
         due = self._due[ids]
@@ -242,8 +240,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
-        if not (arrived.any() or self._due[ids].any()):  # no sample, no interval due: a skip
-            self.y[ids], self.nis[ids] = np.nan, np.nan
+        if not (arrived.any() or self._due[envs].any()):  # no sample, no interval due: a skip
+            self.y[envs], self.nis[envs] = np.nan, np.nan
             return
         self._placed = None
         skip = ids[~arrived]
@@ -254,7 +252,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             if fuse.size:
                 self._fuse(fuse, None)
             return
-        if not np.isfinite(z).all():
+        if not finite_array(z):
             raise ValueError("a pose sample has a non-finite value")
         ready = self._rows[ids] > 1
         together = np.concatenate([fuse, ids[ready]])
