@@ -50,6 +50,7 @@ from caster_env.env import (
 from caster_env.physics import CasterWorlds
 from caster_env.rewards import StepOutcome, reward_terms, total_reward
 from caster_env.sensors import PoseSensors
+from estimation.base import finite_array
 from estimation.batched import BatchedEstimator, LoopedEstimators, batched_form
 from estimation.kinematics import FloatArray, inverse_jacobian, wrap_angle
 from estimation.sensor_model import read_encoders
@@ -265,11 +266,11 @@ class ActiveCasterVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != self._action.shape:
             raise ValueError(f"actions must have shape {self._action.shape}, got {a.shape}")
-        if not np.isfinite(a).all():
+        if not finite_array(a):
             env, index = (int(v[0]) for v in np.nonzero(~np.isfinite(a)))
             raise ValueError(f"actions has a non-finite value {a[env, index]} at env {env}, "
                              f"index {index}")
-        self._action = np.clip(a, -1.0, 1.0)
+        self._action = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip, in fewer calls
 
     def _wheel_commands(self) -> FloatArray:
         """Wheel-rate commands ``(K, N, 2)`` [rad/s] of the current actions (a new array)."""
@@ -291,7 +292,7 @@ class ActiveCasterVectorEnv(VectorEnv):
         """Read the sensors of the envs ``envs``, run their estimators on what they give."""
         worlds, est = self._worlds, self._estimators
         angles = worlds.joint_angles[envs].reshape(-1, 3 * self.n_casters)
-        if not np.isfinite(angles).all():
+        if not finite_array(angles):
             raise ValueError("joint_angles must be finite")
         reading = read_encoders(angles, self.config.counts_per_rev)
         self._reading[envs] = reading
@@ -442,13 +443,12 @@ def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
 def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
     """``info`` with a ``_key`` mask beside every key (nested dicts too), Gymnasium's vector
     convention (the masks are rows of one new array)."""
-    keys = [key for key, value in info.items() if not isinstance(value, dict)]
     masks = np.empty((len(info), mask.size), bool)
     masks[:] = mask
     out: dict[str, Any] = {}
     for row, (key, value) in enumerate(info.items()):
-        out[key] = _with_masks(value, mask) if key not in keys else value
-        out[f"_{key}"] = masks[row]
+        out[key] = _with_masks(value, mask) if isinstance(value, dict) else value
+        out["_" + key] = masks[row]
     return out
 
 

@@ -362,6 +362,8 @@ class CasterEstimator(ABC):
     @staticmethod
     def check_dt(dt: float) -> float:
         """Time since the previous reading as a positive finite float [s], else ``ValueError``."""
+        if type(dt) is float and 0.0 < dt < math.inf:  # the common case, checked first
+            return dt
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
             raise ValueError(f"dt must be a number of seconds, got {dt!r}")
         if not (math.isfinite(dt) and dt > 0):
@@ -521,15 +523,42 @@ def pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:
 
 
 def innovation_nis(y: FloatArray, S: FloatArray) -> float:
-    """Normalised innovation squared ``y^T S^-1 y`` (chi-square, ``len(y)`` dof, if consistent)."""
+    """Normalised innovation squared ``y^T S^-1 y`` (chi-square, ``len(y)`` dof, if consistent).
+
+    A pose innovation (3 entries) is whitened by the Cholesky factor of ``S`` on Python floats,
+    which costs less than numpy's solve of one small system."""
+    if y.shape == (3,):
+        (s00, s01, s02), (_, s11, s12), (_, _, s22) = S.tolist()
+        y0, y1, y2 = y.tolist()
+        if s00 > 0.0:  # S = L L^T;  y^T S^-1 y = |L^-1 y|^2
+            l00 = math.sqrt(s00)
+            l10, l20 = s01 / l00, s02 / l00
+            d11 = s11 - l10 * l10
+            if d11 > 0.0:
+                l11 = math.sqrt(d11)
+                l21 = (s12 - l20 * l10) / l11
+                d22 = s22 - l20 * l20 - l21 * l21
+                if d22 > 0.0:
+                    w0 = y0 / l00
+                    w1 = (y1 - l10 * w0) / l11
+                    w2 = (y2 - l20 * w0 - l21 * w1) / math.sqrt(d22)
+                    return w0 * w0 + w1 * w1 + w2 * w2
     return float(y @ np.linalg.solve(S, y))
+
+
+def finite_array(values: FloatArray) -> bool:
+    """Whether every entry of a float array is finite. A finite sum of squares has only finite
+    terms (one product, cheaper than ``np.isfinite(values).all()``); a non-finite one (a
+    non-finite entry, or an overflow) is checked entry by entry."""
+    flat = values.reshape(-1)
+    return math.isfinite(flat @ flat) or bool(np.isfinite(flat).all())
 
 
 def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not finite_array(arr):
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ValueError(f"{name} has a non-finite value at index {bad}")
     return arr

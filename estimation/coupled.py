@@ -66,15 +66,17 @@ Consecutive intervals share a reading (a moving average of order 1, which the ba
 models exactly); taking them as independent overstates the slowly varying part of the encoder
 noise, which makes the reported std pessimistic on kinematic logs.
 
-Between fusions each sample's module increments are summed on Python floats and its readings
-stored; :attr:`pose` and :attr:`twist` dead-reckon the sum with the last fusion's positions and
-weights. Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the
-whole step here); the vocabulary is filterpy's and each equation is written above the line
-computing it.
+Between fusions the readings are stored; each sample's joint increments and module increments
+are computed when first needed: all of the interval's at once in numpy when it is fused, on
+Python floats (summed) when :attr:`pose` or :attr:`twist` is read in between, which dead-reckon
+the sum with the last fusion's positions and weights. Hand-written numpy (filterpy's class
+methods deep-copy ``z`` and cost more than the whole step here); the vocabulary is filterpy's
+and each equation is written above the line computing it.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -91,12 +93,15 @@ from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
+    encoder_rates,
     integrate_pose_step,
     module_increment_step,
     wrap_angle,
+    wrap_angle_float,
 )
 
 _POSE = slice(0, 3)
+_EYE3 = np.eye(3)
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _MAX_ITERATIONS = 5  # Gauss-Newton steps of one interval's position update
 _CONVERGED = 1e-3  # [m] position change below which relinearising changes nothing that matters:
@@ -189,11 +194,13 @@ class CoupledEstimator(CasterEstimator):
         self._I = np.eye(self.dim_x)
         self._drift_index = np.arange(3, self.dim_x) * (self.dim_x + 1)
         # readings since the last fusion (row 0: the one fused last), the time between them, the
-        # time they span; per sample (module_increment_step) joint increments and link angles
+        # time they span; per sample (encoder_rates with dt = 1) joint increments and link
+        # angles, of the first _processed samples
         self._readings, self._increments = np.empty((16, 3 * n)), np.empty((16, 3 * n))  # [rad]
         self._steps, self._phi = np.empty(16), np.empty((16, n))  # [s], [rad]
-        self._last_reading: list[float] = []
-        self._moved = [0.0] * (3 * n)  # module_increments of the readings since the last fusion
+        self._processed = 0
+        # module_increments of the first _reckoned samples since the last fusion (the views')
+        self._moved, self._reckoned = [0.0] * (3 * n), 0
         self._rows, self._span = 0, 0.0  # [s]
         self._due = False  # the interval spans fusion_interval: fused at the next update
         self._gap = False  # rows are missing inside the interval (base class: gap)
@@ -225,11 +232,10 @@ class CoupledEstimator(CasterEstimator):
         """Store one encoder reading; once the interval spans ``fusion_interval`` it is fused
         by the next :meth:`update` (with the pose sample of this reading, if any)."""
         reading = self.check_encoders(encoders)
-        floats = reading.tolist()
         if self._due:  # no update() since the interval closed
             self._fuse()
         if self._rows == 0:  # the first reading only starts the first interval
-            self._readings[0], self._last_reading, self._rows = reading, floats, 1
+            self._readings[0], self._rows = reading, 1
             return
         dt = self.check_dt(dt)
         self.advance_clock(dt)
@@ -238,13 +244,8 @@ class CoupledEstimator(CasterEstimator):
             self._readings, self._steps, self._increments, self._phi = (
                 np.concatenate([a, np.empty_like(a)])
                 for a in (self._readings, self._steps, self._increments, self._phi))
-        moved, increments, phi = module_increment_step(
-            self.geometry, self._last_reading, floats, self.noise.steering_offset)
-        self._last_reading = floats
-        self._moved = [a + b for a, b in zip(self._moved, moved, strict=True)]
         k = self._rows - 1  # the new sample
         self._readings[k + 1], self._steps[k] = reading, dt
-        self._increments[k], self._phi[k] = increments, phi
         self._rows, self._span, self._current = k + 2, self._span + dt, None
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
         self._due = self._span >= self._reach
@@ -258,15 +259,20 @@ class CoupledEstimator(CasterEstimator):
     def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
         """One accepted pose sample, ``H = [I 0]``."""
         x, P, R = self.x, self.P, self.R_pose
-        # K = P H^T S^-1
-        K = np.linalg.solve(S, P[_POSE, :]).T
+        # K = P H^T S^-1  (Cholesky: S is SPD while P is)
+        K = _spd_solve(S, P[_POSE, :]).T
         # x = x + K y
         self.x = x + K @ y
-        I_KH = self._I.copy()
-        I_KH[:, _POSE] -= K
-        # P = (I - K H) P (I - K H)^T + K R K^T
-        self.P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
+        M = P - K @ P[_POSE, :]
+        self.P = M - M[:, _POSE] @ K.T + K @ R @ K.T
         self._record_heading(z[2])
+
+    def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`CasterEstimator._pose_innovation`, on the filter's own copy of ``R``."""
+        y = z - self.x[_POSE]
+        y[2] = wrap_angle_float(float(y[2]))
+        return y, self.P[_POSE, _POSE] + self.R_pose
 
     def finish(self) -> None:
         """The data have ended: fuse an interval still waiting for its :meth:`update`."""
@@ -287,13 +293,26 @@ class CoupledEstimator(CasterEstimator):
 
     # ---- 1. measure -----------------------------------------------------------------------
 
+    def _samples(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The interval's samples ``(increments (K, 3N), phi (K, N), dt (K,))``
+        (:func:`~estimation.kinematics.encoder_rates` with ``dt = 1`` of its readings, those not
+        computed yet all at once)."""
+        k, done = self._rows - 1, self._processed
+        if done < k:
+            readings = self._readings
+            increments, phi = encoder_rates(readings[done:k], readings[done + 1:k + 1], 1.0,
+                                            self.noise.steering_offset)
+            self._increments[done:k] = increments.reshape(k - done, -1)
+            self._phi[done:k] = phi.reshape(k - done, -1)
+            self._processed = k
+        return self._increments[:k], self._phi[:k], self._steps[:k]
+
     def _measure(self) -> Interval:
         """The interval's module increments ``D`` and their noise ``R`` (eq. (1))."""
         n, k, span = self.n_casters, self._rows - 1, self._span  # k: samples
-        phi = self._phi[:k]
-        D, noise = interval_from_samples(self.geometry, self._increments[:k], phi,
-                                         self._steps[:k], self._readings[: k + 1, 2::3],
-                                         self.noise)
+        increments, phi, steps = self._samples()
+        D, noise = interval_from_samples(self.geometry, increments, phi, steps,
+                                         self._readings[: k + 1, 2::3], self.noise)
         R = noise.covariance
         turn = self._turn_rate() * span if self.driven is not None else 0.0  # driven: a gate
         yaw_variance = R[:, 2, 2].copy()
@@ -351,9 +370,11 @@ class CoupledEstimator(CasterEstimator):
             slipping[left_out] = True
         if self.driven is not None:
             self._held_until[slipping] = now + self.driven.slip_hold
-        self.slipped += int(slipping.sum())
-        for i in np.flatnonzero(~candidates | slipping):  # recorded for calibrate's report
-            self.reject_encoders(int(i), now - interval.span, now, INCONSISTENT)
+        left_out = ~candidates | slipping
+        if left_out.any():
+            self.slipped += int(slipping.sum())
+            for i in np.flatnonzero(left_out).tolist():  # recorded for calibrate's report
+                self.reject_encoders(i, now - interval.span, now, INCONSISTENT)
         if fit is None and used.size < 2:
             self.inconsistent += 1
         return used, fit
@@ -363,19 +384,19 @@ class CoupledEstimator(CasterEstimator):
         is dropped until the rest agree, and the rest must be more than half of all the modules
         (two against two cannot say which pair slips, and two modules agreeing by chance while
         the others are held out say little). No position enters, so a slip cannot pass for a
-        misplacement here."""
-        yaw, variance = interval.D[:, 2], interval.yaw_variance
-        agree = candidates.copy()
-        while agree.sum() >= 2:
-            weight = agree / variance
-            mean = (weight @ yaw) / weight.sum()
-            share = weight * (yaw - mean) ** 2
-            if share.sum() <= self._yaw_gates[int(agree.sum())]:
+        misplacement here. On Python floats (a few modules)."""
+        yaw, variance = interval.D[:, 2].tolist(), interval.yaw_variance.tolist()
+        agree = candidates.tolist()
+        while sum(agree) >= 2:
+            weight = [a / v for a, v in zip(agree, variance, strict=True)]
+            mean = sum(w * y for w, y in zip(weight, yaw, strict=True)) / sum(weight)
+            share = [w * (y - mean) ** 2 for w, y in zip(weight, yaw, strict=True)]
+            if sum(share) <= self._yaw_gates[sum(agree)]:
                 break
-            agree[np.argmax(share)] = False
-        if 2 * agree.sum() <= self.n_casters:
-            agree[:] = False
-        return agree
+            agree[share.index(max(share))] = False
+        if 2 * sum(agree) <= self.n_casters:
+            return np.zeros(self.n_casters, bool)
+        return np.array(agree)
 
     def _yaw_matches_pose(self, interval: Interval, agree: np.ndarray,
                           pose: FloatArray | None) -> bool:
@@ -478,14 +499,16 @@ class CoupledEstimator(CasterEstimator):
             if iteration:
                 u, Q, W, _ = _linearisation(x_lin[self._positions].reshape(-1, 2), D, R)
             # linearisation point of Uw: the weighted mean of these modules
-            w = dposv(W[used].sum(axis=0), np.einsum("nij,nj->i", W[used], u[used]))[1][2]
+            Wu = W[used]
+            w = dposv(Wu.sum(axis=0), np.einsum("nij,nj->i", Wu, u[used]))[1][2]
             # y = z - h(x_hat) to first order about x_lin: (u_i - u_ref) - H (x_hat - x_lin)
-            moved = x_hat[self._positions] - x_lin[self._positions]
-            y = (u[others] - u[ref]).ravel() - w * (E @ moved)
+            y = (u[others] - u[ref]).ravel()
+            if iteration:
+                y -= w * (E @ (x_hat[self._positions] - x_lin[self._positions]))
             # R = blockdiag(Q_i) + Q_ref in every block (u_ref is common to all differences)
             Rd = np.empty((m, 3, m, 3))
             Rd[...] = Q[ref][:, None, :]  # np.tile(Q[ref], (m, m)), cheaper
-            Rd[np.arange(m), :, np.arange(m), :] += Q[others]
+            Rd.reshape(-1)[_block_diagonal(m)] += Q[others].ravel()
             # S = H P H^T + R;  [K^T, S^-1 y] = S^-1 [H P, y]  (Cholesky: S is SPD while P is)
             PHT = w * PE
             rhs = np.empty((3 * m, self.dim_x + 1))
@@ -530,10 +553,19 @@ class CoupledEstimator(CasterEstimator):
             G, U, cov_u = _slipping_motion(D, positions, self.P[self._positions, self._positions])
             gamma = np.zeros((3, 2 * n))
         else:
-            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used
-            cov_u = np.linalg.inv(W[used].sum(axis=0))
-            L = np.zeros((n, 3, 3))
-            L[used] = cov_u @ W[used]
+            # U = sum L_i u_i = sum L_i A_i^-1 D_i, L_i = (sum W)^-1 W_i over the modules used;
+            # cov(U) = (sum W)^-1: one Cholesky solve for both
+            m, weights = used.size, W[used]
+            rhs = np.empty((3, 3 * (m + 1)))
+            rhs[:, :3] = _EYE3
+            rhs[:, 3:] = weights.transpose(1, 0, 2).reshape(3, -1)
+            solved = _spd_solve(weights.sum(axis=0), rhs)
+            cov_u, L_used = solved[:, :3], solved[:, 3:].reshape(3, m, 3).transpose(1, 0, 2)
+            if m == n:
+                L = L_used
+            else:
+                L = np.zeros((n, 3, 3))
+                L[used] = L_used
             G = L @ _reference_maps(positions)
             U = np.einsum("nij,nj->i", G, D)
             # Gamma = d U / d positions: L_i d u_i / d(a_i, b_i) = L_i Uw [[0, -1], [1, 0], [0, 0]]
@@ -560,6 +592,7 @@ class CoupledEstimator(CasterEstimator):
         n = self.n_casters
         self._readings[0] = self._readings[self._rows - 1]
         self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
+        self._processed = self._reckoned = 0
         self._due = self._gap = False
         self.fusions += 1
 
@@ -571,12 +604,29 @@ class CoupledEstimator(CasterEstimator):
         self._started = True
         self._record_heading(z[2])
 
+    def _reckon(self) -> None:
+        """Add the samples not yet summed to :attr:`_moved`, on Python floats
+        (:func:`~estimation.kinematics.module_increment_step`; cheaper than numpy for one or
+        two samples between two reads of the views)."""
+        k, offset = self._rows - 1, self.noise.steering_offset
+        previous = self._readings[self._reckoned].tolist()
+        for j in range(self._reckoned, k):
+            current = self._readings[j + 1].tolist()
+            moved, increments, phi = module_increment_step(self.geometry, previous, current,
+                                                           offset)
+            self._moved = [a + b for a, b in zip(self._moved, moved, strict=True)]
+            if j >= self._processed:
+                self._increments[j], self._phi[j] = increments, phi
+            previous = current
+        self._reckoned = self._processed = k
+
     def _dead_reckoned(self) -> tuple[FloatArray, FloatArray]:
         """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through
         the last fusion's map from module increments to ``U`` (its positions and weights)."""
         if self._current is None:
             U, span, pose = self._increment, self._increment_span, self.x[_POSE].copy()
             if self._rows >= 2:
+                self._reckon()
                 D = np.array(self._moved).reshape(-1, 3)  # module_increments since the fusion
                 U, span = np.einsum("nij,nj->i", self._motion_map, D), self._span
                 pose = integrate_pose_step(pose, U, 1.0)[0]
@@ -626,6 +676,21 @@ class CoupledEstimator(CasterEstimator):
         """Mean object-frame twist since the last fusion (of the last fused interval just after
         one) [m/s, m/s, rad/s]."""
         return self._dead_reckoned()[1].copy()
+
+
+def _spd_solve(A: FloatArray, B: FloatArray) -> FloatArray:
+    """``A^-1 B`` for a symmetric positive definite ``A``, by Cholesky (LAPACK's ``dposv``,
+    cheaper than numpy's general solve on small systems); numpy's solve where the factorisation
+    fails."""
+    _, solution, info = dposv(A, B)
+    return solution if info == 0 else np.linalg.solve(A, B)
+
+
+@functools.cache
+def _block_diagonal(m: int) -> np.ndarray:
+    """Flat indices of the diagonal blocks ``[i, :, i, :]`` of an ``(m, 3, m, 3)`` array."""
+    return np.ravel_multi_index(np.ix_(range(m), range(3), range(m), range(3)),
+                                (m, 3, m, 3))[np.arange(m), :, np.arange(m), :].ravel()
 
 
 def difference_map(used: Sequence[int], n_casters: int) -> FloatArray:
@@ -726,11 +791,13 @@ def pivot_fit(D: FloatArray, positions: FloatArray) -> tuple[FloatArray, FloatAr
     """
     G = pivot_maps(positions)
     Dx, Dy = D[..., 0], D[..., 1]
-    U = np.stack([(G[..., j, 0] * Dx + G[..., j, 1] * Dy).sum(axis=-1) for j in range(3)],
-                 axis=-1)
+    U = np.empty(D.shape[:-2] + (3,))
+    for j in range(3):
+        U[..., j] = (G[..., j, 0] * Dx + G[..., j, 1] * Dy).sum(axis=-1)
     Uw = U[..., 2:]  # r_i = D_i[:2] - Uxy - Uw J p_i,  J p_i = (-py, px)
-    r = np.stack([Dx - U[..., :1] + Uw * positions[..., 1],
-                  Dy - U[..., 1:2] - Uw * positions[..., 0]], axis=-1)
+    r = np.empty(positions.shape)
+    r[..., 0] = Dx - U[..., :1] + Uw * positions[..., 1]
+    r[..., 1] = Dy - U[..., 1:2] - Uw * positions[..., 0]
     return G, U, r
 
 

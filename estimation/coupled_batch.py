@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from estimation import base
-from estimation.base import NoiseModel
+from estimation.base import NoiseModel, finite_array
 from estimation.batched import BatchedEstimator, Envs
 from estimation.coupled import (
     _CONVERGED,
@@ -56,6 +56,7 @@ from estimation.kinematics import (
 )
 
 _TAU = 2.0 * math.pi
+_DIAGONAL = np.arange(3)  # the diagonal of a 3 x 3 block
 # CasterEstimator's gap rule (a sample this many times the typical one); estimation.base defines
 # it from the estimators' clock on, which this form follows
 GAP_FACTOR = getattr(base, "GAP_FACTOR", 3.0)
@@ -106,6 +107,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.x, self.P = np.zeros((k, d)), np.zeros((k, d, d))
         self._prior = np.diag([0.0] * 3 + [noise.position_prior_std**2] * 2 * n)  # P at start
         self._started = np.zeros(k, bool)
+        self._all_started = False  # every env's pose known (then no view is NaN)
         self._capacity = 16
         # the readings since the last fusion (row 0: the one fused last) and per sample the joint
         # increments, the time step and the link angles; sample-major, so that the sums over an
@@ -120,6 +122,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         # CasterEstimator.clock (time of the newest reading since the first [s]), its typical
         # sample interval and gap (advance_clock), and whether rows are missing in the interval
         self.clock, self._typical_dt = np.zeros(k), np.full(k, np.nan)
+        self._steady_dt: float | None = None  # every env's typical interval, when one for all
         self._gap = np.zeros(k, bool)
         self._held_until = np.zeros((k, n))
         self._misplaced: list[list[tuple[FloatArray, FloatArray]]] = [[] for _ in range(k)]
@@ -150,10 +153,11 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.x[ids] = 0.0
         self.x[ids, self._positions] = nominal.reshape(ids.size, -1)
         self.P[ids] = self._prior
-        self._started[ids] = False
+        self._started[ids], self._all_started = False, False
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
         self._due[ids], self._held_until[ids] = False, 0.0
         self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
+        self._steady_dt = None
         for env in ids.tolist():
             self._misplaced[env] = []
         self._heading_count[ids] = 0
@@ -175,40 +179,45 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
         ids = self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
-        if not np.isfinite(reading).all():
+        if not finite_array(reading):
             raise ValueError("encoders must be finite")
         self._views = None
         due = self._due[ids]
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
-        first = self._rows[ids] == 0  # the first reading only starts the first interval
-        if first.any():
+        rows = self._rows[ids]
+        fewest, most = int(rows.min()), int(rows.max())
+        starting = fewest == 0
+        if starting:  # the first reading only starts the first interval
+            first = rows == 0
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
-        if first.all():
-            return
+            if most == 0:
+                return
+            ids, reading, rows = ids[~first], reading[~first], rows[~first]
         dt = CoupledEstimator.check_dt(dt)
-        if first.any():
-            ids, reading = ids[~first], reading[~first]
-        rows = self._rows[ids]
-        most = int(rows.max())
         if most >= self._capacity:
             self._grow()
-        every = isinstance(envs, slice) and envs == slice(None) and not first.any()
+        every = not starting and isinstance(envs, slice) and envs == slice(None)
         sel = slice(None) if every else ids
         # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
         self.clock[sel] += dt
-        typical = self._typical_dt[sel]
-        gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
-        self._typical_dt[sel] = np.where(np.isnan(typical), dt,
-                                         np.where(gap, typical, typical + 0.1 * (dt - typical)))
-        self._gap[sel] |= gap
+        if dt != self._steady_dt:  # (a typical interval of dt stays dt and sees no gap)
+            typical = self._typical_dt[sel]
+            gap = dt > GAP_FACTOR * typical  # False where no typical interval yet (NaN)
+            typical = np.where(gap, typical, typical + 0.1 * (dt - typical))
+            unknown = np.isnan(typical)
+            if unknown.any():
+                typical[unknown] = dt
+            self._typical_dt[sel] = typical
+            self._gap[sel] |= gap
+            self._steady_dt = dt if (self._typical_dt == dt).all() else None
         moved, increments, phi = _increment_step(self.geometry, self._last_reading[sel],
                                                  reading, self.noise.steering_offset)
         self._last_reading[sel] = reading
         self._moved[sel] += moved
-        if every and int(rows.min()) == most:  # the new sample is row most - 1 of every env
+        if every and fewest == most:  # the new sample is row most - 1 of every env
             self._readings[most] = reading
             self._steps[most - 1] = dt
             self._increments[most - 1], self._phi[most - 1] = increments, phi
@@ -231,8 +240,10 @@ class BatchedCoupledEstimator(BatchedEstimator):
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
-        if arrived.any() or self._due[ids].any():
-            self._placed = None
+        if not (arrived.any() or self._due[envs].any()):  # no sample, no interval due: a skip
+            self.y[envs], self.nis[envs] = np.nan, np.nan
+            return
+        self._placed = None
         skip = ids[~arrived]
         fuse = skip[self._due[skip]]
         self.y[skip], self.nis[skip] = np.nan, np.nan
@@ -241,7 +252,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
             if fuse.size:
                 self._fuse(fuse, None)
             return
-        if not np.isfinite(z).all():
+        if not finite_array(z):
             raise ValueError("a pose sample has a non-finite value")
         ready = self._rows[ids] > 1
         together = np.concatenate([fuse, ids[ready]])
@@ -256,7 +267,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
         ids, z = ids[~new], z[~new]
         if ids.size == 0:
             return
-        x, P, R = self.x[ids], self.P[ids], self.R_pose
+        sel = self._select(ids)
+        x, P, R = self.x[sel], self.P[sel], self.R_pose
         # y = z - H x  (heading wrapped)
         y = z - x[:, :3]
         y[:, 2] = wrap_angle(y[:, 2])
@@ -264,31 +276,40 @@ class BatchedCoupledEstimator(BatchedEstimator):
         S = P[:, :3, :3] + R
         S_inv = _inverse3(S)
         nis = (y * (S_inv @ y[..., None])[..., 0]).sum(axis=1)
-        self.y[ids], self.nis[ids] = y, nis
+        self.y[sel], self.nis[sel] = y, nis
         # the shared chi-square gate, with recovery from a lost lock (CasterEstimator.gate_pose)
         accept = nis <= self._pose_gate
-        self._gated_in_a_row[ids[accept]] = 0
-        gated = ids[~accept]
-        self._gated_in_a_row[gated] += 1
-        restart = self._gated_in_a_row[ids] >= self._restart_after
-        restart &= ~accept
-        self._gated_in_a_row[ids[restart]] = 0
-        self.restarts[ids[restart]] += 1
-        self.rejected[ids[~accept & ~restart]] += 1
-        self._record_heading(ids[accept], z[accept, 2])
-        if restart.any():
-            self._restart_pose(ids[restart], z[restart])
-        if not accept.any():
-            return
-        ids, x, P, y, S_inv = ids[accept], x[accept], P[accept], y[accept], S_inv[accept]
+        if accept.all():  # every sample accepted
+            self._gated_in_a_row[sel] = 0
+            self._record_heading(ids, z[:, 2])
+        else:
+            self._gated_in_a_row[ids[accept]] = 0
+            gated = ids[~accept]
+            self._gated_in_a_row[gated] += 1
+            restart = self._gated_in_a_row[ids] >= self._restart_after
+            restart &= ~accept
+            self._gated_in_a_row[ids[restart]] = 0
+            self.restarts[ids[restart]] += 1
+            self.rejected[ids[~accept & ~restart]] += 1
+            self._record_heading(ids[accept], z[accept, 2])
+            if restart.any():
+                self._restart_pose(ids[restart], z[restart])
+            if not accept.any():
+                return
+            ids, x, P, y, S_inv = ids[accept], x[accept], P[accept], y[accept], S_inv[accept]
+            sel = ids
         # K = P H^T S^-1
         K = (S_inv @ P[:, :3, :]).transpose(0, 2, 1)
         # x = x + K y
-        self.x[ids] = x + (K @ y[..., None])[..., 0]
+        x = x + (K @ y[..., None])[..., 0]
         # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
         KT = K.transpose(0, 2, 1)
         M = P - K @ P[:, :3, :]
-        self.P[ids] = M - M[:, :, :3] @ KT + K @ R @ KT
+        P = M - M[:, :, :3] @ KT + K @ R @ KT
+        if isinstance(sel, slice):  # every env: the new arrays themselves
+            self.x, self.P = x, P
+        else:
+            self.x[ids], self.P[ids] = x, P
 
     def _fuse(self, ids: np.ndarray, poses: FloatArray | None) -> None:
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
@@ -333,7 +354,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def _samples(self, ids: np.ndarray, k: int) -> _Samples:
         """The samples of the envs ``ids``, whose intervals hold ``k`` samples."""
         g = self.geometry
-        envs = slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
+        envs = self._select(ids)
         phi, steps = self._phi[:k, envs], self._steps[:k, envs]  # (k, E, N), (k, E)
         inc = self._increments[:k, envs]
         left, right = inc[..., 0::3], inc[..., 1::3]
@@ -350,32 +371,33 @@ class BatchedCoupledEstimator(BatchedEstimator):
         noise :attr:`~estimation.intervals.IntervalNoise.covariance`: the slip allowance, the
         steering readings turning the pivot displacements, the first and last readings'
         quantisation."""
-        noise, steps, kw = self.noise, samples.steps, samples.kw
-        ma, mb, mc, md = samples.ma, samples.mb, samples.mc, samples.md
+        noise, steps, kw, c, sn = self.noise, samples.steps, samples.kw, samples.c, samples.sn
         k = steps.shape[0]
-        # the slip allowance: sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T
-        w2 = ((noise.wheel_rate_std * steps) ** 2)[..., None]
-        r00 = (w2 * (ma * ma + mb * mb)).sum(axis=0)
-        r01 = (w2 * (ma * mc + mb * md)).sum(axis=0)
-        r02 = (w2 * (ma * kw - mb * kw)).sum(axis=0)
-        r11 = (w2 * (mc * mc + md * md)).sum(axis=0)
-        r12 = (w2 * (mc * kw - md * kw)).sum(axis=0)
-        r22 = w2.sum(axis=0) * (2.0 * kw * kw)
-        # the runs of equal steering readings turning the pivot displacements
         variance = noise.encoder_angle_std**2
+        # the slip allowance sum_k (wheel_rate_std dt_k)^2 M[:, :2] M[:, :2]^T and the first and
+        # last readings' quantisation sigma_q^2 (M_first M_first^T + M_last M_last^T) as one
+        # weighted sum (M's last column adds sigma_q^2 twice to the yaw entry), with M's pivot
+        # rows [[c ka - s kn, c ka + s kn], [s ka + c kn, s ka - c kn]] and yaw row [kw, -kw, -1]
+        weight = (noise.wheel_rate_std * steps) ** 2  # (k, E)
+        weight[0] += variance
+        weight[k - 1] += variance
+        weight = weight[..., None]
+        total = weight.sum(axis=0)
+        cc, cs = (weight * (c * c)).sum(axis=0), (weight * (c * sn)).sum(axis=0)
+        wc, ws = (weight * c).sum(axis=0), (weight * sn).sum(axis=0)
+        g = self.geometry
+        ka2, kn = (0.5 * g.wheel_radius) ** 2, -g.offset * g.wheel_radius / (2.0 * g.half_track)
+        kn2 = kn * kn
+        r00 = 2.0 * kn2 * total + 2.0 * (ka2 - kn2) * cc  # sum w (ma^2 + mb^2)
+        r11 = 2.0 * ka2 * total - 2.0 * (ka2 - kn2) * cc  # sum w (mc^2 + md^2)
+        r01 = 2.0 * (ka2 - kn2) * cs
+        r02, r12 = -2.0 * kw * kn * ws, 2.0 * kw * kn * wc
+        r22 = np.broadcast_to(2.0 * kw * kw * total + 2.0 * variance, r00.shape)
+        # the runs of equal steering readings turning the pivot displacements
         txx, txy, tyy = _turning(samples.shift_x, samples.shift_y,
                                  self._readings[:k + 1, samples.envs, 2::3])
-        r00, r01, r11 = r00 + variance * txx, r01 + variance * txy, r11 + variance * tyy
-        # the first and last readings' quantisation: sigma_q^2 (M_first M_first^T + M_last ...)
-        for sample in (0, k - 1):
-            a, b, cc, dd = ma[sample], mb[sample], mc[sample], md[sample]
-            r00 = r00 + variance * (a * a + b * b)
-            r01 = r01 + variance * (a * cc + b * dd)
-            r02 = r02 + variance * (a * kw - b * kw)
-            r11 = r11 + variance * (cc * cc + dd * dd)
-            r12 = r12 + variance * (cc * kw - dd * kw)
-            r22 = r22 + variance * (2.0 * kw * kw + 1.0)
-        return r00, r01, r02, r11, r12, r22
+        return (r00 + variance * txx, r01 + variance * txy, r02, r11 + variance * tyy, r12,
+                r22)
 
     # ---- 2. check consistency ------------------------------------------------------------
 
@@ -681,18 +703,28 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
 
+    def _select(self, ids: np.ndarray) -> slice | np.ndarray:
+        """``ids`` as an index of the env axis: ``slice(None)`` when they are every env in order
+        (a view, where an index array copies)."""
+        return slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
+
     def _drift(self, ids: np.ndarray, span: FloatArray) -> None:
         """The positions of the envs ``ids`` drift by ``position_drift_std`` over ``span``."""
         drift = self.noise.position_drift_std**2 * span
-        index = np.arange(self._positions.start, self._positions.stop)[:, None]
-        self.P[ids, index, index] += drift
+        index = np.arange(self._positions.start, self._positions.stop)
+        sel = self._select(ids)
+        if isinstance(sel, slice):
+            self.P[:, index, index] += drift[:, None]
+        else:
+            self.P[ids, index[:, None], index[:, None]] += drift
 
     def _next_interval(self, ids: np.ndarray, span: FloatArray) -> None:
         """The last reading starts the next interval."""
-        self._readings[0, ids] = self._readings[self._rows[ids] - 1, ids]
-        self._rows[ids], self._span[ids], self._moved[ids], self._due[ids] = 1, 0.0, 0.0, False
-        self._gap[ids] = False
-        self.fusions[ids] += 1
+        sel = self._select(ids)
+        self._readings[0, sel] = self._readings[self._rows[sel] - 1, ids]
+        self._rows[sel], self._span[sel], self._moved[sel], self._due[sel] = 1, 0.0, 0.0, False
+        self._gap[sel] = False
+        self.fusions[sel] += 1
 
     def _restart_pose(self, ids: np.ndarray, z: FloatArray) -> None:
         """Take the pose from the sample: uncertainty R, uncorrelated with the rest; its heading
@@ -720,12 +752,17 @@ class BatchedCoupledEstimator(BatchedEstimator):
             # pose unmoved where no reading came since)
             U = (self._motion_rows @ self._moved[..., None])[..., 0]
             pose = _integrate_poses(self.x[:, :3], U)
-            pose[~self._started] = np.nan
+            if not self._all_started:
+                self._all_started = bool(self._started.all())
+                pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
             moving = self._rows >= 2
-            span = np.where(moving, self._span, self._increment_span)
-            U = np.where(moving[:, None], U, self._increment)
-            twist = U / np.where(span > 0, span, np.inf)[:, None]
+            if moving.all():  # a reading in every env since its fusion: a positive span
+                twist = U / self._span[:, None]
+            else:
+                span = np.where(moving, self._span, self._increment_span)
+                U = np.where(moving[:, None], U, self._increment)
+                twist = U / np.where(span > 0, span, np.inf)[:, None]
             self._views = (pose, twist, *self._placements())
         return self._views
 
@@ -890,13 +927,15 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
 
 
 def _integrate_poses(pose: FloatArray, U: FloatArray) -> FloatArray:
-    """The end poses of :func:`_integrate_pose_steps` alone."""
-    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    """The end poses of :func:`_integrate_pose_steps` alone (``dt = 1``: its products by
+    ``dt`` are exact and left out)."""
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]
+    heading_mid = pose[:, 2] + 0.5 * uw
     c, s = np.cos(heading_mid), np.sin(heading_mid)
     out = np.empty(pose.shape)
-    out[:, 0] = pose[:, 0] + (c * U[:, 0] - s * U[:, 1]) * 1.0
-    out[:, 1] = pose[:, 1] + (s * U[:, 0] + c * U[:, 1]) * 1.0
-    out[:, 2] = pose[:, 2] + U[:, 2] * 1.0
+    out[:, 0] = pose[:, 0] + (c * ux - s * uy)
+    out[:, 1] = pose[:, 1] + (s * ux + c * uy)
+    out[:, 2] = pose[:, 2] + uw
     return out
 
 
@@ -909,16 +948,19 @@ def _integrate_pose_steps(pose: FloatArray,
                           U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.kinematics.integrate_pose_step` ``(pose, U, 1)`` of every env: the end
     poses ``(E, 3)`` and the Jacobians ``F``, ``B`` ``(E, 3, 3)``."""
-    heading_mid = pose[:, 2] + 0.5 * U[:, 2] * 1.0
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]  # dt = 1: the products by dt are exact, left out
+    heading_mid = pose[:, 2] + 0.5 * uw
     c, s = np.cos(heading_mid), np.sin(heading_mid)
-    dx, dy = (c * U[:, 0] - s * U[:, 1]) * 1.0, (s * U[:, 0] + c * U[:, 1]) * 1.0
-    out = np.stack([pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + U[:, 2] * 1.0], axis=1)
+    dx, dy = c * ux - s * uy, s * ux + c * uy
+    out = np.empty(pose.shape)
+    out[:, 0], out[:, 1], out[:, 2] = pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + uw
     e = pose.shape[0]
-    F = np.broadcast_to(np.eye(3), (e, 3, 3)).copy()
+    F = np.zeros((e, 3, 3))
+    F[:, _DIAGONAL, _DIAGONAL] = 1.0
     F[:, 0, 2], F[:, 1, 2] = -dy, dx
     B = np.zeros((e, 3, 3))
-    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c * 1.0, -s * 1.0, -0.5 * 1.0 * dy
-    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s * 1.0, c * 1.0, 0.5 * 1.0 * dx
+    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c, -s, -0.5 * dy
+    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s, c, 0.5 * dx
     B[:, 2, 2] = 1.0
     return out, F, B
 
@@ -951,22 +993,19 @@ def _turning(shift_x: FloatArray, shift_y: FloatArray,
     """:func:`estimation.intervals._turning` of one interval of every env and module, by the
     float function's sums in its order: the samples' pivot displacements ``(k, E, N)`` each way
     and the steering readings ``(k + 1, E, N)``; the entries ``xx, xy, yy`` ``(E, N)`` of
-    ``sum over runs (J D_run)(J D_run)^T``."""
-    hx, hy = 0.5 * shift_x, 0.5 * shift_y
+    ``sum over runs (J D_run)(J D_run)^T`` (``J D = (-dy, dx)``)."""
+    half = np.empty((2,) + shift_x.shape)
+    np.multiply(0.5, shift_x, out=half[0])
+    np.multiply(0.5, shift_y, out=half[1])
     k = shift_x.shape[0]
-    xx = xy = yy = dx = dy = np.zeros(steering.shape[1:])
-    for j in range(k + 1):
-        if j:
-            new = steering[j] != steering[j - 1]  # a new run
-            xx, xy, yy = (np.where(new, xx + dy * dy, xx), np.where(new, xy + -dy * dx, xy),
-                          np.where(new, yy + dx * dx, yy))
-            dx, dy = np.where(new, 0.0, dx), np.where(new, 0.0, dy)
-        if 0 < j < k:  # half of each of the two samples the reading bounds
-            wx, wy = hx[j - 1] + hx[j], hy[j - 1] + hy[j]
-        else:
-            wx, wy = (hx[j - 1], hy[j - 1]) if j else (hx[j], hy[j])
-        dx, dy = dx + wx, dy + wy
-    return xx + dy * dy, xy + -dy * dx, yy + dx * dx
+    outer = np.zeros((2, 2) + steering.shape[1:])  # sum over runs of D D^T
+    run = half[:, 0]  # D of the running run: half of each sample its readings bound
+    for j in range(1, k + 1):
+        new = steering[j] != steering[j - 1]  # a new run
+        outer = np.where(new, outer + run[:, None] * run[None], outer)
+        run = np.where(new, 0.0, run) + (half[:, j - 1] + half[:, j] if j < k else half[:, j - 1])
+    outer += run[:, None] * run[None]
+    return outer[1, 1], -outer[1, 0], outer[0, 0]
 
 
 def _outer(blocks: FloatArray) -> FloatArray:

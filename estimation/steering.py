@@ -64,6 +64,7 @@ positions (its motion was not measured).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -152,12 +153,15 @@ def compromise_motion(
     jx, jy = -py, px  # J p_i
     rx, ry, Uw = r[..., 0], r[..., 1], U[..., 2:]
     sx, sy = jx.sum(axis=-1), jy.sum(axis=-1)
-    MtM = np.zeros(lead + (3, 3))
-    MtM[..., 0, 0] = MtM[..., 1, 1] = n
-    MtM[..., 0, 2] = MtM[..., 2, 0] = sx
-    MtM[..., 1, 2] = MtM[..., 2, 1] = sy
-    MtM[..., 2, 2] = (jx * jx + jy * jy).sum(axis=-1)
-    normal = np.linalg.inv(MtM)  # (sum M^T M)^-1
+    # (sum M^T M)^-1 through the Schur complement of its yaw entry, sum |p|^2 - |sum J p|^2 / n
+    c = n * (jx * jx + jy * jy).sum(axis=-1) - (sx * sx + sy * sy)  # n times that complement
+    ax, ay = sx / c, sy / c
+    normal = np.empty(lead + (3, 3))
+    normal[..., 0, 0], normal[..., 1, 1] = (1.0 + sx * ax) / n, (1.0 + sy * ay) / n
+    normal[..., 0, 1] = normal[..., 1, 0] = sx * ay / n
+    normal[..., 0, 2] = normal[..., 2, 0] = -ax
+    normal[..., 1, 2] = normal[..., 2, 1] = -ay
+    normal[..., 2, 2] = n / c
     # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
     dgx, dgy = ry - Uw * px, -rx - Uw * py
     dU = np.empty(lead + (3, n, 2))
@@ -203,12 +207,10 @@ def carry_slips(x: FloatArray, P: FloatArray, slips: slice, decay: FloatArray | 
         model: the side slips' process.
         slip_speed: ``(..., N)`` or a float.
     """
-    x, P = x.copy(), P.copy()
-    a = np.asarray(decay)[..., None]
     # beta_k+1 = a beta_k + w,  var(w) = (bias_std^2 + (bias_ratio v)^2) (1 - a^2)
-    x[..., slips] *= decay
-    P[..., slips, :] *= a
-    P[..., :, slips] *= a
+    scale = np.ones(x.shape)
+    scale[..., slips] = decay
+    x, P = x * scale, P * (scale[..., :, None] * scale[..., None, :])
     drive = model.bias_std**2 + (model.bias_ratio * np.asarray(slip_speed)) ** 2
     diagonal = np.arange(slips.start, slips.stop)
     P[..., diagonal, diagonal] += drive * (1.0 - decay**2)
@@ -220,15 +222,15 @@ def with_motion(x: FloatArray, P: FloatArray, U: FloatArray, dU: FloatArray,
     """``(z, Pz)``: the state with the interval's motion ``U`` appended (step 2),
     ``U = U(p_hat) + dU/dp (p - p_hat) + w``, ``cov(w) = cov_u``, the positions at
     ``x[3:3 + 2N]``. Leading axes carry through."""
-    dim = x.shape[-1]
-    Gx = np.zeros(x.shape[:-1] + (3, dim))
-    Gx[..., 3:3 + dU.shape[-1]] = dU
-    GP = Gx @ P
+    dim, positions = x.shape[-1], slice(3, 3 + dU.shape[-1])
+    GP = dU @ P[..., positions, :]  # G = [0, dU/dp, 0]:  G P
     Pz = np.empty(x.shape[:-1] + (dim + 3, dim + 3))
     Pz[..., :dim, :dim], Pz[..., dim:, :dim] = P, GP
     Pz[..., :dim, dim:] = np.swapaxes(GP, -1, -2)
-    Pz[..., dim:, dim:] = GP @ np.swapaxes(Gx, -1, -2) + cov_u
-    return np.concatenate([x, U], axis=-1), Pz
+    Pz[..., dim:, dim:] = GP[..., positions] @ np.swapaxes(dU, -1, -2) + cov_u
+    z = np.empty(x.shape[:-1] + (dim + 3,))
+    z[..., :dim], z[..., dim:] = x, U
+    return z, Pz
 
 
 def matched_scale(y: FloatArray, S_rest: FloatArray, S_motion: FloatArray) -> FloatArray:
@@ -264,37 +266,43 @@ def steering_row_variance(residual: FloatArray, span: FloatArray | float, offset
     return q * q / 6.0 + side * (span / offset) ** 2
 
 
+@functools.cache
+def _position_entries(n: int, width: int) -> np.ndarray:
+    """Flat indices of the entries ``[i, 3 + 2 i]`` of ``(n, width)`` rows (row ``i``'s
+    derivative by its own caster's ``a_i``)."""
+    i = np.arange(n)
+    return i * width + 3 + 2 * i
+
+
 class SteeringRows(NamedTuple):
     """Eq. (1) over an interval's samples, prepared for its iterated update (step 3), with the
     sums over the samples taken once: summed over the samples, (1) is
     ``-W - (A + jx Bx + jy By) / s`` at the positions' ``J p = (jx, jy)``, whatever the
     linearisation point. Each array has an env axis ``E`` first (one for the single
-    estimator, K for the batched form).
+    estimator, K for the batched form); the sums are kept divided by ``s``, as (1) uses them.
 
     Attributes:
         fitted: ``(E, 3)`` the interval's compromise, the samples' motions summed.
-        A: ``(E, N)`` ``sum_k nbar_k . Uxy_k``.
-        Bx, By: ``(E, N)`` ``sum_k Uw_k nbar_k``, each way.
-        W: ``(E, 1)`` ``sum_k Uw_k``.
-        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``.
+        base: ``(E, N)`` ``-W - A / s``, with ``A = sum_k nbar_k . Uxy_k`` and
+            ``W = sum_k Uw_k``.
+        bx, by: ``(E, N)`` ``sum_k Uw_k nbar_k / s``, each way.
+        nx, ny: ``(E, N)`` the time-weighted mean link normal ``nbar_i``, over ``s``
+            [1/m].
         variance: ``(E, N)`` the white noise of (1) [rad^2].
         H: ``(E, N, dim + 3)`` the Jacobian's entries that do not change with the
             linearisation point (the side slips and ``Uxy``).
-        span: ``(E, 1)`` the interval [s].
-        offset: the caster offset ``s`` [m].
+        slip: ``(E, 1)`` ``T / s``, the side slips' factor in (1) [s/m].
     """
 
     fitted: FloatArray
-    A: FloatArray
-    Bx: FloatArray
-    By: FloatArray
-    W: FloatArray
+    base: FloatArray
+    bx: FloatArray
+    by: FloatArray
     nx: FloatArray
     ny: FloatArray
     variance: FloatArray
     H: FloatArray
-    span: FloatArray
-    offset: float
+    slip: FloatArray
 
     @classmethod
     def of(cls, G: FloatArray, shifts: tuple[FloatArray, FloatArray],
@@ -313,23 +321,26 @@ class SteeringRows(NamedTuple):
         mx = (G[:, :, 0, 0] * sx + G[:, :, 0, 1] * sy).sum(axis=-1)  # (K, E)
         my = (G[:, :, 1, 0] * sx + G[:, :, 1, 1] * sy).sum(axis=-1)
         mw = (G[:, :, 2, 0] * sx + G[:, :, 2, 1] * sy).sum(axis=-1)
-        fitted = np.stack([mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)], axis=1)
+        fitted = np.empty(mx.shape[1:] + (3,))
+        fitted[:, 0], fitted[:, 1], fitted[:, 2] = mx.sum(axis=0), my.sum(axis=0), mw.sum(axis=0)
         kx, ky = normals
         mw = mw[..., None]
         A = (kx * mx[..., None] + ky * my[..., None]).sum(axis=0)
         Bx, By = (mw * kx).sum(axis=0), (mw * ky).sum(axis=0)
-        nx, ny = normal[..., 0], normal[..., 1]
+        nx, ny = normal[..., 0] / offset, normal[..., 1] / offset
         e, n = nx.shape
         H = np.zeros((e, n, dim))
         d = dim - 3
-        H[..., d], H[..., d + 1] = -nx / offset, -ny / offset
+        H[..., d], H[..., d + 1] = -nx, -ny
         i = np.arange(n)
-        H[:, i, d - n + i] = span / offset
-        return cls(fitted, A, Bx, By, mw.sum(axis=0), nx, ny, variance, H, span, offset)
+        slip = span / offset
+        H[:, i, d - n + i] = slip
+        return cls(fitted, -mw.sum(axis=0) - A / offset, Bx / offset, By / offset, nx, ny,
+                   variance, H, slip)
 
     def subset(self, envs: np.ndarray) -> SteeringRows:
         """The rows of the envs ``envs`` only."""
-        return SteeringRows(*(a[envs] for a in self[:-1]), self.offset)
+        return SteeringRows(*(a[envs] for a in self))
 
     def linearised(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``(h(z), H = dh/dz)`` of (1) summed over the samples, ``(E, N)`` and
@@ -337,22 +348,23 @@ class SteeringRows(NamedTuple):
         :class:`SteeringEstimator`: the positions at ``3:3 + 2N``, the side slips after them,
         ``U`` last). Each sample's motion is its own compromise plus an equal share of the
         correction to ``U``."""
-        s, nx, ny = self.offset, self.nx, self.ny
+        nx, ny = self.nx, self.ny
         n = nx.shape[1]
         d = z.shape[-1] - 3
         jx, jy = -z[:, 4:3 + 2 * n:2], z[:, 3:3 + 2 * n:2]  # J p_i
         correction = z[:, d:] - self.fitted  # shared equally by the samples
         cx, cy, cw = correction[:, :1], correction[:, 1:2], correction[:, 2:]
-        lever = nx * jx + ny * jy  # nbar . J p
+        lever = nx * jx + ny * jy  # nbar . J p / s
         # h(z) = sum_k (1) at U_k = moves_k + correction dt_k / T, + beta T / s
-        h = (-self.W - (self.A + jx * self.Bx + jy * self.By) / s
-             - cw - (nx * cx + ny * cy + cw * lever) / s + z[:, d - n:d] * self.span / s)
+        h = (self.base - (jx * self.bx + jy * self.by) - cw * (1.0 + lever)
+             - (nx * cx + ny * cy) + z[:, d - n:d] * self.slip)
         H = self.H.copy()
-        H[..., d + 2] = -1.0 - lever / s
-        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s
-        i = np.arange(n)
-        H[:, i, 3 + 2 * i] = -(self.By + cw * ny) / s
-        H[:, i, 4 + 2 * i] = (self.Bx + cw * nx) / s
+        H[..., d + 2] = -1.0 - lever
+        # dh / dp_i = -(sum_k Uw_k nbar_k^T J + Uw_c nbar^T J) / s, at H[:, i, 3 + 2 i (+ 1)]
+        at = _position_entries(n, d + 3)
+        flat = H.reshape(H.shape[0], -1)
+        flat[:, at] = -(self.by + cw * ny)
+        flat[:, at + 1] = self.bx + cw * nx
         return h, H
 
 
@@ -450,7 +462,7 @@ class SteeringEstimator(CoupledEstimator):
     def _measure_steering(self) -> SteeringInterval:
         """The interval's module increments, in total and per sample, and its steering."""
         k, n, span = self._rows - 1, self.n_casters, self._span
-        phi, dt, increments = self._phi[:k], self._steps[:k], self._increments[:k]
+        increments, phi, dt = self._samples()
         D, noise = interval_from_samples(self.geometry, increments, phi, dt,
                                          self._readings[: k + 1, 2::3], self.noise)
         samples = np.einsum("knij,knj->kni", module_motion_matrix(self.geometry, phi),

@@ -139,6 +139,12 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             z, Pz = self._steering_rows(envs, z, Pz, interval, G, residual)
             self._propagate_with(envs, z, Pz, G)
 
+    def _record_heading(self, ids: np.ndarray, heading: FloatArray) -> None:
+        """The pose sensor's turn rate gates the coupled steps only: its headings are kept
+        where those steps fuse (pushed wheels, fewer than three casters)."""
+        if not self.steers:
+            super()._record_heading(ids, heading)
+
     # ---- 1. measure ----------------------------------------------------------------------
 
     def _measure_steering(self, ids: np.ndarray, k: int) -> SteeringInterval:
@@ -156,8 +162,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         yaws = kw * inc[..., 0::3] - kw * inc[..., 1::3] - turns
         normals = (-samples.sn, samples.c)  # (k, E, N) each
         steps = samples.steps[..., None] / self._span[ids, None]
-        normal = np.stack([(steps * normals[0]).sum(axis=0), (steps * normals[1]).sum(axis=0)],
-                          axis=-1)
+        normal = np.empty((e, n, 2))
+        normal[..., 0], normal[..., 1] = (steps * normals[0]).sum(axis=0), (
+            steps * normals[1]).sum(axis=0)
         return SteeringInterval(D, R, (samples.shift_x, samples.shift_y, yaws), normals, normal,
                                 turns.sum(axis=0))
 
@@ -167,13 +174,15 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
                  slip_speed: FloatArray | float = 0.0) -> tuple[FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._decayed` of the envs ``ids``."""
         decay = np.exp(-self._span[ids, None] / self.model.bias_time)
-        return carry_slips(self.x[ids], self.P[ids], self._slips, decay, self.model, slip_speed)
+        sel = self._select(ids)
+        return carry_slips(self.x[sel], self.P[sel], self._slips, decay, self.model, slip_speed)
 
     def _with_compromise(
         self, ids: np.ndarray, interval: SteeringInterval
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """:meth:`SteeringEstimator._with_compromise` of the envs ``ids``."""
-        positions = self.x[ids, self._positions].reshape(ids.size, self.n_casters, 2)
+        positions = self.x[self._select(ids), self._positions].reshape(ids.size,
+                                                                          self.n_casters, 2)
         U, dU, cov_fit, G, residual = compromise_motion(interval.D, positions, interval.R)
         x, P = self._carried(ids, np.sqrt((residual * residual).sum(axis=-1))
                              / self._span[ids, None])
@@ -226,21 +235,20 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         # the worst row left out while it fails and the rest stay more than half
         score = np.where(used, nis, -np.inf)
         slid = np.zeros((e, n), bool)
-        every = np.arange(e)
         while True:
-            worst = np.argmax(score, axis=1)
-            top = score[every, worst]
+            top = score.max(axis=1)
             drop = np.flatnonzero(voting & (top > self._row_gate) & (2 * (count - 1) > n))
             if drop.size == 0:
                 break
-            out = (drop, worst[drop])
+            out = (drop, np.argmax(score[drop], axis=1))
             used[out], slid[out], score[out] = False, True, -np.inf
             count[drop] -= 1
         failed = voting & (top > self._row_gate)  # no majority of the modules agrees
         slid |= used & failed[:, None]
-        self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
-                                         self._held_until[ids])
-        self.slipped[ids] += slid.sum(axis=1)
+        if slid.any():
+            self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
+                                             self._held_until[ids])
+            self.slipped[ids] += slid.sum(axis=1)
         self.inconsistent[ids] += failed
         update = np.flatnonzero(voting & ~failed)
         if update.size == 0:
@@ -253,30 +261,37 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         else:
             Pz_u = Pz
         used = used[update]
+        every_row = bool(used.all())  # no row left out: no zero rows to make
         rows_used, turn = used[..., None], interval.turn[update]
-        variance = np.where(used, rows.variance, 1.0)
-        diagonal = np.arange(n)
+        # the rows' white noise as a diagonal (a row left out: 1, with its zero row of H)
+        noise = np.zeros(used.shape + (n,))
+        noise[:, np.arange(n), np.arange(n)] = rows.variance if every_row else np.where(
+            used, rows.variance, 1.0)
         z = z_hat
         for iteration in range(_ITERATIONS):
             if iteration:
                 h, H = rows.linearised(z)
-                H *= rows_used
+                if not every_row:
+                    H *= rows_used
                 HP = H @ Pz_u
-            else:
+            elif not every_row:
                 H, HP = H * rows_used, HP * rows_used
             # y = z - h(x_hat) to first order about the linearisation point
             y = turn - h
             if iteration:
                 y -= (H @ (z_hat - z)[..., None])[..., 0]
-            y[~used] = 0.0
-            S = HP @ H.transpose(0, 2, 1)
-            S[:, diagonal, diagonal] += variance
-            # with S = L L^T: K y = (L^-1 H Pz)^T (L^-1 y)
-            solved = _forward(np.linalg.cholesky(S), np.concatenate([HP, y[..., None]], axis=2))
-            LHP = solved[..., :-1]
-            z = z_hat + (LHP * solved[..., -1:]).sum(axis=1)
-        # Pz = Pz - K S K^T = Pz - (L^-1 H Pz)^T (L^-1 H Pz)
-        updated = Pz_u - LHP.transpose(0, 2, 1) @ LHP
+            if not every_row:
+                y[~used] = 0.0
+            S = HP @ H.transpose(0, 2, 1) + noise
+            if iteration < _ITERATIONS - 1:  # K y = (H Pz)^T S^-1 y moves the linearisation
+                z = z_hat + (np.linalg.solve(S, y[..., None]).transpose(0, 2, 1) @ HP)[:, 0]
+                continue
+            # the last K also updates Pz: K^T = S^-1 H Pz
+            S_inv = np.linalg.inv(S)
+            KT = S_inv @ HP
+            z = z_hat + ((S_inv @ y[..., None]).transpose(0, 2, 1) @ HP)[:, 0]
+        # Pz = Pz - K S K^T = Pz - (H Pz)^T S^-1 (H Pz)
+        updated = Pz_u - HP.transpose(0, 2, 1) @ KT
         updated = 0.5 * (updated + updated.transpose(0, 2, 1))
         if update.size == e:
             return z, updated
@@ -293,9 +308,9 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         d, span = self.dim_x, self._span[ids]
         x, U = z[:, :d].copy(), z[:, d:]
         P = Pz[:, :d, :d].copy()
-        started = np.flatnonzero(self._started[ids])
-        if started.size:
-            every = started.size == ids.size
+        every = bool(self._started[ids].all())
+        started = slice(None) if every else np.flatnonzero(self._started[ids])
+        if every or started.size:
             Ps = Pz if every else Pz[started]
             pose, F, B = _integrate_pose_steps(x[started, :3], U[started])
             # x = f(x, U);  P = T Pz T^T with T = [[F, 0, B], [0, I, 0]]: rows 0-2 of T Pz
@@ -308,9 +323,13 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             x[started, :3] = pose
             if not every:
                 P[started] = block
-        self.x[ids], self.P[ids] = x, P
+        sel = self._select(ids)
+        if isinstance(sel, slice):  # every env: the new arrays themselves
+            self.x, self.P = x, P
+        else:
+            self.x[ids], self.P[ids] = x, P
         self._drift(ids, span)
-        self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
+        self._increment[sel], self._increment_span[sel], self._motion_rows[sel] = (
             U, span, _rows(G))
         self._next_interval(ids, span)
 
@@ -353,12 +372,3 @@ def _subset(interval: SteeringInterval, envs: np.ndarray) -> SteeringInterval:
                             tuple(a[:, envs] for a in interval.normals), interval.normal[envs],
                             interval.turn[envs])
 
-
-def _forward(L: FloatArray, B: FloatArray) -> FloatArray:
-    """``L^-1 B`` for lower triangular ``L`` ``(E, n, n)`` and ``B`` ``(E, n, m)``, row by
-    row."""
-    X = np.empty(B.shape)
-    for j in range(L.shape[1]):
-        b = B[:, j] if j == 0 else B[:, j] - (L[:, j, None, :j] @ X[:, :j])[:, 0]
-        X[:, j] = b / L[:, j, j, None]
-    return X
