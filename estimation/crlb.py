@@ -199,8 +199,7 @@ def episode_bound(
     bounds = []
     for model in (noise, rolling):
         info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, model)
-        per_caster = np.diag(_inverse(info)).reshape(-1, 2).sum(axis=1)
-        bounds.append(float(np.sqrt(per_caster.max())))
+        bounds.append(_largest_caster(np.diag(_inverse(info))))
     bounds.append(math.nan if noise.driven is None else steering_bound(
         geometry, true_positions, poses, encoders, t, pose_rows, noise))
     return np.array(bounds)
@@ -251,11 +250,16 @@ def steering_bound(
         est.predict(readings[k], float(t[k] - t[k - 1]) if k else 0.0)
         est.update(poses[k] if sampled[k] else None)
         if est.fusions > fused or k == 0:  # the state now stands at row k: back to the truth
-            est.x[:3] = poses[k]
-            est.x[2] = est.x[2] + wrap_angle(poses[k, 2] - est.x[2])
+            est.x[:2] = poses[k, :2]
+            est.x[2] += wrap_angle(poses[k, 2] - est.x[2])  # on the estimator's own branch
             est.x[placed] = positions.ravel()
-    per_caster = np.diag(est.P)[placed].reshape(n, 2).sum(axis=1)
-    return float(np.sqrt(per_caster.max()))
+    return _largest_caster(np.diag(est.P)[placed])
+
+
+def _largest_caster(variances: FloatArray) -> float:
+    """``sqrt`` of the largest caster's covariance trace, from the ``(2N,)`` variances of the
+    positions [m]."""
+    return float(np.sqrt(variances.reshape(-1, 2).sum(axis=1).max()))
 
 
 def _inverse(info: FloatArray) -> FloatArray:

@@ -202,12 +202,10 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             return
         d = self.dim_x
         zc, Pc = z[check], Pz[check]
-        predicted, F, B = _integrate_pose_steps(zc[:, :3], zc[:, d:])
+        y, F, B = _carried_innovations(poses[check], zc[:, :3], zc[:, d:])
         T = np.concatenate([F, B], axis=2)  # (E, 3, 6) on (pose, U)
         carried = np.r_[0:3, d:d + 3]
         S = T @ Pc[:, carried[:, None], carried] @ T.transpose(0, 2, 1) + self.R_pose
-        y = poses[check] - predicted
-        y[:, 2] = wrap_angle(y[:, 2])
         nis = (y * (_inverse3(S) @ y[..., None])[..., 0]).sum(axis=1)
         slid = ids[check[nis > self._follow_gate]]
         self._sliding_until[slid] = self.clock[slid] + self.driven.slip_hold
@@ -353,15 +351,23 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         if poses is not None:
             sized = np.flatnonzero(np.isfinite(poses[:, 0]) & self._started[ids])
             if sized.size:
-                predicted, F, B = _integrate_pose_steps(x[sized, :3], U[sized])
-                y = poses[sized] - predicted
-                y[:, 2] = wrap_angle(y[:, 2])
+                y, F, B = _carried_innovations(poses[sized], x[sized, :3], U[sized])
                 Ft = F.transpose(0, 2, 1)
                 scale = matched_scale(y, F @ P[sized, :3, :3] @ Ft + self.R_pose,
                                       B @ cov[sized] @ B.transpose(0, 2, 1))
                 cov[sized] *= scale[:, None, None]
         z, Pz = with_motion(x, P, U, np.zeros_like(dU), cov)
         self._propagate_with(ids, z, Pz, G)
+
+
+def _carried_innovations(samples: FloatArray, pose: FloatArray,
+                         U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(y, F, B)``: the pose samples' innovations ``(E, 3)`` (heading wrapped) against the
+    poses ``pose`` carried by the motions ``U`` (eq. (4)), and that step's Jacobians."""
+    predicted, F, B = _integrate_pose_steps(pose, U)
+    y = samples - predicted
+    y[:, 2] = wrap_angle(y[:, 2])
+    return y, F, B
 
 
 def _subset(interval: SteeringInterval, envs: np.ndarray) -> SteeringInterval:
