@@ -89,6 +89,10 @@ class DrivenWheels:
         report_after: a caster's estimate is reported once its std falls below this fraction
             of the prior std; until then its nominal position and prior std are (weak data
             from sliding wheels must not move it at random).
+        module_report_after: the same for a module filter alone (``decentralized``). A module
+            cannot check its wheels against the others', so a slide its own turn check misses
+            moves its estimate unseen; its shift is reported only once the data hold at least
+            three times the prior's information (variance a quarter of the prior's).
     """
 
     rolling_wheel_std: float = 0.5  # [rad/s]
@@ -99,13 +103,15 @@ class DrivenWheels:
     min_turn_rate: float = 0.12  # [rad/s]
     check_probability: float = 0.999
     report_after: float = 0.7
+    module_report_after: float = 0.5
 
     def __post_init__(self) -> None:
         check_finite_fields(self, ("rolling_wheel_std", "lateral_slip_std", "motion_lag_std",
                                    "motion_lag_yaw_std", "slip_hold", "min_turn_rate"),
                             positive=False)
         for name, top, closed in (("check_probability", 1.0, False),
-                                  ("report_after", 1.0, True)):
+                                  ("report_after", 1.0, True),
+                                  ("module_report_after", 1.0, True)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
                     0.0 < value <= top if closed else 0.0 < value < top):

@@ -27,7 +27,7 @@ pose sample against the sensor's: a module whose yaw disagrees is sliding, and o
 sliding or the object turning slower than ``min_turn_rate`` is no evidence about a mounting
 position. Such a module does not fuse the sample but restarts its pivot from it, keeping its
 mounting estimate and its variance (a sliding module stays out for ``slip_hold``), and a caster
-is reported at its prior until its std falls below ``report_after`` of the prior. A driven
+is reported at its prior until its std falls below ``module_report_after`` of the prior. A driven
 wheel's slip follows its command, so it persists between pose samples: the slip allowance on
 the wheel rates is taken constant over that span (its dead-reckoning variance grows with the
 square of the time since the last sample), not white.
@@ -262,12 +262,13 @@ class DecentralizedEstimator(CasterEstimator):
         return block_diag(*[kf.P for kf in self.modules])
 
     def _held_at_prior(self) -> np.ndarray:
-        """``(N,)`` the casters reported at their prior (:attr:`DrivenWheels.report_after`)."""
+        """``(N,)`` the casters reported at their prior
+        (:attr:`DrivenWheels.module_report_after`)."""
         driven = self.noise.driven
         std = np.sqrt(np.array([np.diag(kf.P)[3:5] for kf in self.modules]))
         if driven is None:
             return np.zeros(self.n_casters, bool)
-        return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
+        return std.max(axis=1) > driven.module_report_after * self.noise.position_prior_std
 
     @property
     def positions(self) -> FloatArray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimation.base import DrivenWheels, NoiseModel
 from estimation.decentralized import reference_pose, reference_pose_jacobian
 
 
@@ -77,3 +78,21 @@ def test_rows_missing_restart_every_pivot_from_the_next_sample(make, sim, replay
     assert {r.reason for r in est.rejected_encoders} == {"missing rows"}
     assert est.rejected == 0  # nothing the sensor said was refused
     assert np.all(np.abs(est.positions - run.true_positions) <= 4.5 * est.position_std)
+
+
+def test_a_module_alone_reports_its_shift_once_its_variance_is_a_quarter_of_the_prior(make):
+    # driven wheels: a module cannot check its wheels against the others', so a caster whose
+    # data have not cut its std to module_report_after of the prior stays at its nominal position
+    noise = NoiseModel(wheel_rate_std=2.0, position_prior_std=0.03, driven=DrivenWheels())
+    est = make("decentralized", noise=noise)
+    prior = noise.position_prior_std
+    shift = np.array([0.02, -0.01])
+    ratios = [1.0, noise.driven.report_after, 0.55, 0.45]  # the std each module reached
+    for kf, ratio in zip(est.modules, ratios, strict=True):
+        kf.x[3:5] += shift
+        kf.P[3:5, 3:5] = np.eye(2) * (ratio * prior) ** 2
+    reported = [i for i in range(4) if np.any(est.positions[i] != est.nominal[i])]
+    assert reported == [3]
+    np.testing.assert_allclose(est.positions[3], est.nominal[3] + shift)
+    np.testing.assert_allclose(est.position_std[:3], prior)
+    np.testing.assert_allclose(est.position_std[3], 0.45 * prior)

@@ -54,11 +54,16 @@ def test_the_targets_are_judged_and_printed_with_the_command(summary):
     assert "--seed 11" in summary["command"] and "--episodes 3" in summary["command"]
 
 
-def test_another_estimator_is_judged_against_the_same_reference():
+def test_another_estimator_is_judged_on_its_honesty_against_the_same_reference():
     summary = run_online_bench(agents=[CONTROLLER], episodes=1, seed=11,
                                estimator="decentralized")
     assert summary["estimator"] == "decentralized"
     assert "--estimator decentralized" in summary["command"]
+    assert summary["agents"][CONTROLLER]["time_ratio"] > 0
+    # the accuracy targets are the default estimator's
+    names = [c["name"] for c in summary["checks"]]
+    assert names and all(any(word in name for word in ("worse than nominal", "NEES", "3 std"))
+                         for name in names)
 
 
 def test_the_command_line_prints_json_and_refuses_bad_input(capsys):

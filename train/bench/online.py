@@ -27,7 +27,9 @@ under ``resolved-rate/estimated`` a median of at most 8 mm and a 95th percentile
 under ``ppo`` a median of at most 20 mm. Where the steering model's bound shows 8 mm beyond the
 episodes' information (its median above 8 mm), the controller's median error / that bound must
 be at most 1.2 instead (judged either way); the rolling-wheel bound, which no axle's side slip
-limits, is reported beside it.
+limits, is reported beside it. These accuracy targets are the default estimator's: under
+``--estimator`` another one is judged on the honesty targets alone (``paper``, the faithful
+baseline, and ``decentralized``, one filter per module, report what they reach).
 The default episode seed is one no test or tuning used.
 """
 
@@ -42,6 +44,7 @@ from agents.evaluation import EpisodeResult, evaluate
 from agents.registry import agent_names
 from caster_env.config import EnvConfig
 from estimation.consistency import average_interval
+from estimation.factory import DEFAULT_ESTIMATOR
 from train.bench.common import check, check_lines, paired_times
 
 DEFAULT_AGENTS = ("resolved-rate/estimated", "ppo", "ppo/residual-twist", "ppo/twist",
@@ -128,7 +131,9 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
     results = evaluate(names, episodes=episodes, seed=seed, env_config=settings, workers=workers,
                        progress=progress, bound=True)
     summaries = {name: agent_summary(results[name]) for name in names}
-    checks = _checks(summaries)
+    # the accuracy targets are the default estimator's; any other is judged on its honesty
+    accuracy = estimator in (None, DEFAULT_ESTIMATOR)
+    checks = _checks(summaries, accuracy)
     if CONTROLLER in names:
         # the reference reads the true positions, whatever the estimator under test
         reference = evaluate([REFERENCE], episodes=episodes, seed=seed, workers=workers,
@@ -136,16 +141,18 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
         timing = paired_times(reference, results[CONTROLLER])
         summaries[CONTROLLER]["time_ratio"] = timing["time_ratio"]
         ratio = timing["time_ratio"]
-        checks.append(check(f"{CONTROLLER} / {REFERENCE} time to goal", ratio,
-                            f"<= {1 + CONTROLLER_TIME:.2f}", ratio <= 1 + CONTROLLER_TIME,
-                            "{:.3f}"))
+        if accuracy:
+            checks.append(check(f"{CONTROLLER} / {REFERENCE} time to goal", ratio,
+                                f"<= {1 + CONTROLLER_TIME:.2f}", ratio <= 1 + CONTROLLER_TIME,
+                                "{:.3f}"))
     command = (f"active-caster bench online --agents {','.join(names)} --episodes {episodes} "
                f"--seed {seed}" + (f" --estimator {estimator}" if estimator else ""))
     return {"episodes": episodes, "seed": seed, "estimator": estimator or "default",
             "agents": summaries, "checks": checks, "command": command}
 
 
-def _checks(summaries: dict[str, dict]) -> list[dict]:
+def _checks(summaries: dict[str, dict], accuracy: bool = True) -> list[dict]:
+    """The honesty checks of every agent and, with ``accuracy``, the accuracy ones."""
     checks = []
     for name, s in summaries.items():
         if math.isnan(s["nees_per_dof"]):
@@ -159,11 +166,11 @@ def _checks(summaries: dict[str, dict]) -> list[dict]:
         checks.append(check(f"{name}: coordinates beyond 3 std", s["beyond_3_std"],
                             f"<= {BEYOND_TARGET:.0%}", s["beyond_3_std"] <= BEYOND_TARGET,
                             "{:.1%}"))
-        if s["success_rate"] >= 0.5:
+        if accuracy and s["success_rate"] >= 0.5:
             ratio = s["median_error"] / s["nominal_median_error"]
             checks.append(check(f"{name}: median end error / nominal's", ratio,
                                 f"<= {HALF_NOMINAL:g}", ratio <= HALF_NOMINAL, "{:.2f}"))
-    if CONTROLLER in summaries:
+    if accuracy and CONTROLLER in summaries:
         s = summaries[CONTROLLER]
         checks.append(check(f"{CONTROLLER}: median end error [mm]", 1e3 * s["median_error"],
                             f"<= {1e3 * CONTROLLER_MEDIAN:g}",
@@ -179,7 +186,7 @@ def _checks(summaries: dict[str, dict]) -> list[dict]:
         checks.append(check(f"{CONTROLLER}: success rate", s["success_rate"],
                             f">= {CONTROLLER_SUCCESS:.0%}",
                             s["success_rate"] >= CONTROLLER_SUCCESS, "{:.1%}"))
-    if "ppo" in summaries:
+    if accuracy and "ppo" in summaries:
         s = summaries["ppo"]
         checks.append(check("ppo: median end error [mm]", 1e3 * s["median_error"],
                             f"<= {1e3 * PPO_MEDIAN:g}", s["median_error"] <= PPO_MEDIAN,
