@@ -11,7 +11,7 @@ Built-in names:
   positions);
 * ``random``: uniformly random actions (:class:`~agents.random_agent.RandomAgent`) with the env's
   online estimate, the harshest driver an estimator meets;
-* ``ppo``, ``ppo/residual-twist``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
+* ``ppo``, ``ppo/residual-wheels``, ``ppo/twist``, ``ppo/wheels``: the policies shipped in
   ``agents/policies/`` (each folder holds the model, its normalisation statistics, the run's
   ``config.yml``, ``command.txt``, ``eval.csv`` and hyperparameter file; see
   :data:`SHIPPED_POLICIES`), registered when their folder is installed;
@@ -273,9 +273,9 @@ def _run_record(path: Path) -> tuple[dict[str, Any], float, str | None]:
 
 
 SHIPPED_POLICIES: dict[str, tuple[str, str]] = {
-    "ppo": ("ppo", "PPO correcting resolved-rate control (wheels, residual), shipped"),
-    "ppo/residual-twist": ("ppo-residual-twist",
-                           "PPO correcting resolved-rate control (twist, residual), shipped"),
+    "ppo": ("ppo", "PPO correcting resolved-rate control (twist, residual), shipped"),
+    "ppo/residual-wheels": ("ppo-residual-wheels",
+                            "PPO correcting resolved-rate control (wheels, residual), shipped"),
     "ppo/twist": ("ppo-twist", "PPO commanding the object twist through the estimate, shipped"),
     "ppo/wheels": ("ppo-wheels", "PPO commanding the wheel rates directly, shipped"),
 }

@@ -1,6 +1,7 @@
-# PPO hyperparameters of the residual policies `ppo` and `ppo/residual-twist` (agents/policies/):
+# PPO hyperparameters of the residual policies `ppo` and `ppo/residual-wheels` (agents/policies/):
 #   active-caster train --algo ppo --config agents/hyperparams/ppo_residual.yaml \
-#       --env-config effort_weight=0.005 success_bonus=30 [action_mode=twist] --seed 0
+#       --env-config action_mode=twist effort_weight=0.005 success_bonus=30 --seed 0
+# (`ppo`; `ppo/residual-wheels` in the env's default action mode, wheels).
 # The policy corrects the resolved-rate controller (residual: 0.25 of the action box), which
 # already reaches the goal, so the updates are kept small (learning rate 1e-4, 5 epochs, clip 0.1,
 # target_kl 0.01, exploration std 0.14): with larger steps the policy drifts away from the

@@ -47,7 +47,7 @@ from estimation.consistency import average_interval
 from estimation.factory import DEFAULT_ESTIMATOR
 from train.bench.common import check, check_lines, paired_times
 
-DEFAULT_AGENTS = ("resolved-rate/estimated", "ppo", "ppo/residual-twist", "ppo/twist",
+DEFAULT_AGENTS = ("resolved-rate/estimated", "ppo", "ppo/residual-wheels", "ppo/twist",
                   "ppo/wheels", "random")
 DEFAULT_EPISODES = 100
 DEFAULT_SEED = 7  # no test and no tuning used these episodes

@@ -148,7 +148,7 @@ def _agents(module: str, seed_note: str) -> Callable[[argparse.ArgumentParser], 
 def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
     parser.add_argument("--agents", metavar="A,B,...",
                         help="agents, comma-separated (default: resolved-rate/estimated, ppo, "
-                        "ppo/residual-twist, ppo/twist, ppo/wheels, random)")
+                        "ppo/residual-wheels, ppo/twist, ppo/wheels, random)")
     parser.add_argument("--estimator", help="the env's online estimator (default: the default "
                         "one)")
     parser.add_argument("--plot", type=Path, metavar="OUT.png",

@@ -179,8 +179,9 @@ def markdown(settings: DemoSettings, s: dict) -> str:
         "of it on the TRUE pose). "
         "The resolved-rate controller drives with the true positions, with the online estimate "
         "of the default estimator, or with the nominal positions; the shipped PPO policies "
-        "(`ppo`: a correction learnt on top of resolved-rate control in wheel-rate actions, "
-        "`ppo/residual-twist` the same in twist actions, `ppo/twist` and `ppo/wheels` alone) "
+        "(`ppo`: a correction learnt on top of resolved-rate control in twist actions, "
+        "`ppo/residual-wheels` the same in wheel-rate actions, `ppo/twist` and `ppo/wheels` "
+        "alone) "
         "read the same observation as the controller with the online estimate.",
         "",
         format_table(p4["agents"], markdown=True),

@@ -39,7 +39,7 @@ env_config:
   estimator: steering
   position_prior_std: null
   slip_allowance: 2.0
-  action_mode: twist
+  action_mode: wheels
   max_speed: 0.5
   max_yaw_rate: 1.0
   goal_distance:
