@@ -95,6 +95,8 @@ class EpisodeResult:
             within the slip allowance as white noise, as if the wheels had rolled, and under
             the steering model (:func:`estimation.crlb.episode_bound`); NaN unless ``bound``
             was asked for.
+        bound_covariance: ``(2N, 2N)`` the positions' covariance under the steering model
+            [m^2] (:func:`estimation.crlb.efficient_errors` draws from it); NaN like ``bound``.
     """
 
     agent: str
@@ -117,6 +119,7 @@ class EpisodeResult:
     final_estimator_z: FloatArray
     nominal_error: float
     bound: FloatArray = field(default_factory=lambda: np.full(3, math.nan))
+    bound_covariance: FloatArray = field(default_factory=lambda: np.full((0, 0), math.nan))
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -164,12 +167,14 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         energy += world.motor_power * dt  # [J], power of the step's last substep
     pose, goal = info["pose"], info["goal"]
     trajectory = np.array(poses)
-    bounds = np.full(3, math.nan)
+    n = 2 * info["true_positions"].shape[0]
+    bounds, covariance = np.full(3, math.nan), np.full((n, n), math.nan)
     if bound:
         config = env.unwrapped.config
-        bounds = episode_bound(config.geometry, info["true_positions"], trajectory,
-                               np.array(encoders), np.array(times), np.flatnonzero(sampled),
-                               config.noise_model)
+        *largest, covariance = episode_bound(
+            config.geometry, info["true_positions"], trajectory, np.array(encoders),
+            np.array(times), np.flatnonzero(sampled), config.noise_model)
+        bounds = np.array(largest)
     success = bool(info["is_success"])
     estimator_error = np.linalg.norm(info["estimated_positions"] - info["true_positions"], axis=1)
     return EpisodeResult(
@@ -185,7 +190,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         estimate=np.array(estimate), final_estimator_z=_z_scores(info),
         nominal_error=float(np.linalg.norm(info["nominal_positions"] - info["true_positions"],
                                            axis=1).max()),
-        bound=bounds,
+        bound=bounds, bound_covariance=covariance,
     )
 
 

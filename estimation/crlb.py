@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -166,6 +167,24 @@ def information_bound(
     return with_prior, np.sqrt(np.maximum(np.diag(_inverse(info)), 0.0))
 
 
+class EpisodeBound(NamedTuple):
+    """The Cramer-Rao bound of one driven episode (:func:`episode_bound`).
+
+    Attributes:
+        white, rolling, steering: ``sqrt`` of the largest caster's covariance trace [m], with
+            the driven wheels' rates white within the slip allowance, as if the wheels had
+            rolled, and under the steering model (NaN for wheels not declared driven).
+        steering_covariance: ``(2N, 2N)`` the positions' covariance under the steering model
+            [m^2] (NaN where ``steering`` is), what an efficient estimator's error spreads by
+            (:func:`efficient_errors`).
+    """
+
+    white: float
+    rolling: float
+    steering: float
+    steering_covariance: FloatArray
+
+
 def episode_bound(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
@@ -174,7 +193,7 @@ def episode_bound(
     t: ArrayLike,
     pose_rows: ArrayLike,
     noise: NoiseModel,
-) -> FloatArray:
+) -> EpisodeBound:
     """The bound on the largest caster error of an episode driven by motors, three ways.
 
     A driven wheel's encoder reads its command; how much it says of the ground depends on how
@@ -182,7 +201,7 @@ def episode_bound(
     is (each wheel rate within the slip allowance ``wheel_rate_std``, white); the second lets
     the wheels roll as pushed ones do (``NoiseModel().wheel_rate_std``) and the axles hold
     sideways, the most the encoders could say; the third is :func:`steering_bound`, the wheel
-    rows echoes and the axles' side slips modelled.
+    rows echoes and the axles' side slips modelled (:func:`steering_covariance`).
 
     Args:
         geometry, true_positions, encoders, t, pose_rows: as for :func:`position_information`.
@@ -190,8 +209,7 @@ def episode_bound(
         noise: the estimator's noise model, its prior included.
 
     Returns:
-        ``(3,)`` ``sqrt`` of the largest caster's covariance trace [m]: ``(white, rolling,
-        steering)``, the last NaN for wheels not declared driven.
+        The three bounds and the steering model's covariance.
     """
     poses = np.array(true_poses, float)
     poses[:, 2] = np.unwrap(poses[:, 2])
@@ -200,12 +218,13 @@ def episode_bound(
     for model in (noise, rolling):
         info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, model)
         bounds.append(_largest_caster(np.diag(_inverse(info))))
-    bounds.append(math.nan if noise.driven is None else steering_bound(
-        geometry, true_positions, poses, encoders, t, pose_rows, noise))
-    return np.array(bounds)
+    n = 2 * np.asarray(true_positions).shape[0]
+    covariance = np.full((n, n), math.nan) if noise.driven is None else steering_covariance(
+        geometry, true_positions, poses, encoders, t, pose_rows, noise)
+    return EpisodeBound(*bounds, _largest_caster(np.diag(covariance)), covariance)
 
 
-def steering_bound(
+def steering_covariance(
     geometry: CasterGeometry,
     true_positions: ArrayLike,
     true_poses: ArrayLike,
@@ -214,8 +233,9 @@ def steering_bound(
     pose_rows: ArrayLike,
     noise: NoiseModel,
     model: SteeringModel | None = None,
-) -> float:
-    """The bound on the largest caster error of a driven episode under the steering model.
+) -> FloatArray:
+    """The bound on the caster positions' covariance of a driven episode under the steering
+    model.
 
     The wheel rows of driven wheels echo their commands; what an episode holds about the
     positions is then the compromise motion the pose sensor sees and the steering rows, whose
@@ -233,7 +253,7 @@ def steering_bound(
         model: the steering model (its defaults when ``None``).
 
     Returns:
-        ``sqrt`` of the largest caster's covariance trace [m].
+        ``(2N, 2N)`` the covariance of ``positions.ravel()`` [m^2].
     """
     if noise.driven is None:
         raise ValueError("the steering bound is that of driven wheels: noise.driven is None")
@@ -253,7 +273,49 @@ def steering_bound(
             est.x[:2] = poses[k, :2]
             est.x[2] += wrap_angle(poses[k, 2] - est.x[2])  # on the estimator's own branch
             est.x[placed] = positions.ravel()
-    return _largest_caster(np.diag(est.P)[placed])
+    return est.P[placed, placed].copy()
+
+
+def steering_bound(
+    geometry: CasterGeometry,
+    true_positions: ArrayLike,
+    true_poses: ArrayLike,
+    encoders: ArrayLike,
+    t: ArrayLike,
+    pose_rows: ArrayLike,
+    noise: NoiseModel,
+    model: SteeringModel | None = None,
+) -> float:
+    """``sqrt`` of the largest caster's covariance trace under :func:`steering_covariance`
+    (the same arguments) [m]: the bound on the largest caster error of a driven episode."""
+    return _largest_caster(np.diag(steering_covariance(
+        geometry, true_positions, true_poses, encoders, t, pose_rows, noise, model)))
+
+
+def efficient_errors(covariances: ArrayLike, draws: int,
+                     rng: np.random.Generator) -> FloatArray:
+    """The largest caster error of an estimator that attains the bound, over episodes.
+
+    Such an estimator's error is Gaussian with the bound's covariance. The largest caster
+    error is the maximum of several casters' error norms, so its median or 95th percentile
+    over episodes is not the bound's own (it depends on how the casters' covariances compare):
+    these draws are what an estimator's figures compare with.
+
+    Args:
+        covariances: ``(E, 2N, 2N)`` each episode's covariance of the positions [m^2].
+        draws: how many errors to draw per episode.
+        rng: the draws' generator.
+
+    Returns:
+        ``(draws, E)`` the largest caster error of each draw and episode [m].
+    """
+    covariances = np.asarray(covariances, float)
+    e, m = covariances.shape[0], covariances.shape[1]
+    # a singular direction (a coordinate the data pinned to rounding) draws no error
+    w, v = np.linalg.eigh(0.5 * (covariances + np.swapaxes(covariances, 1, 2)))
+    root = v * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+    error = np.einsum("eij,dej->dei", root, rng.standard_normal((draws, e, m)))
+    return np.sqrt((error.reshape(draws, e, m // 2, 2) ** 2).sum(axis=-1)).max(axis=-1)
 
 
 def _largest_caster(variances: FloatArray) -> float:

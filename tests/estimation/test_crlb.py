@@ -12,7 +12,13 @@ from scipy.stats import chi2
 from estimation.base import DrivenWheels, NoiseModel
 from estimation.batch import batch_estimate
 from estimation.batch_model import interval_displacement
-from estimation.crlb import crlb, crlb_for_run, episode_bound, position_information
+from estimation.crlb import (
+    crlb,
+    crlb_for_run,
+    efficient_errors,
+    episode_bound,
+    position_information,
+)
 from estimation.kinematics import CasterGeometry
 from estimation.simulate import displaced_positions, simulate_log
 
@@ -87,14 +93,16 @@ def test_an_episode_bound_is_the_prior_without_turning_and_sharper_if_wheels_rol
         return episode_bound(GEOMETRY, run.true_positions, run.true_pose, log.encoders, log.t,
                              np.flatnonzero(log.has_pose), driven)
 
-    model, rolling, steering = bound(simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3))
+    model, rolling, steering, covariance = bound(
+        simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3))
     assert rolling < model < prior and steering < prior
+    assert steering == pytest.approx(math.sqrt(np.diag(covariance).reshape(-1, 2).sum(1).max()))
     assert rolling == pytest.approx(
         math.sqrt(np.diag(crlb_for_run(simulate_log(GEOMETRY, _true(3), duration=5.0, seed=3),
                                        GEOMETRY, replace(driven, wheel_rate_std=0.02)))
                   .reshape(-1, 2).sum(axis=1).max()), rel=1e-9)
     still = bound(simulate_log(GEOMETRY, _true(3), duration=5.0, trajectory="translation", seed=3))
-    assert still == pytest.approx([prior, prior, prior], rel=1e-6)
+    assert still[:3] == pytest.approx([prior, prior, prior], rel=1e-6)
 
 
 def test_shared_readings_sharpen_the_relative_layout():
@@ -163,3 +171,22 @@ def test_batch_error_spread_matches_the_bound_over_seeds(slip):
     s = len(seeds)
     for values in (ratios, relative_ratios):
         assert chi2.ppf(0.001, s) / s < np.mean(values) < chi2.ppf(0.999, s) / s
+
+
+def test_an_efficient_estimators_largest_caster_error_follows_the_bounds_covariance():
+    """Draws of the largest caster error of an estimator attaining the bound: for one caster
+    with a 2 x 2 covariance ``s^2 I`` the error norm is Rayleigh (median ``s sqrt(2 ln 2)``);
+    the largest of four such casters has ``(1 - exp(-x^2 / 2 s^2))^4 = 1/2`` at its median;
+    a direction the data pinned draws no error."""
+    rng = np.random.default_rng(0)
+    s = 0.01
+    one = efficient_errors(np.eye(2)[None] * s**2, 20000, rng)
+    assert one.shape == (20000, 1)
+    assert np.median(one) == pytest.approx(s * math.sqrt(2 * math.log(2)), rel=0.02)
+    four = efficient_errors(np.stack([np.eye(8) * s**2] * 3), 20000, rng)
+    assert four.shape == (20000, 3)
+    median = s * math.sqrt(-2 * math.log(1 - 0.5**0.25))
+    assert np.median(four, axis=0) == pytest.approx([median] * 3, rel=0.02)
+    pinned = np.diag([s**2, 0.0, 0.0, 0.0])  # caster 0 free along x only
+    x = efficient_errors(pinned[None], 20000, rng)[:, 0]
+    assert np.percentile(x, 50) == pytest.approx(s * 0.6745, rel=0.03)  # |N(0, s^2)|

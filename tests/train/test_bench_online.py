@@ -10,6 +10,7 @@ import pytest
 
 from caster_env.config import EnvConfig
 from train import cli
+from train.bench import online as bench_online
 from train.bench.online import CONTROLLER, format_report, run_online_bench
 
 AGENTS = [CONTROLLER, "random"]
@@ -35,6 +36,12 @@ def test_every_agent_is_summed_up_from_its_episodes(summary):
         assert np.all(bounds[:, 1] < bounds[:, 0]) and np.all(bounds <= prior * (1 + 1e-9))
         assert s["rolling_bound_ratio"] == pytest.approx(np.median(errors / bounds[:, 1]))
         assert s["steering_bound_ratio"] == pytest.approx(np.median(errors / bounds[:, 2]))
+        # an estimator attaining the bound: the largest of four casters' errors, each of which
+        # is Rayleigh-like, lies between the Rayleigh median of the largest caster alone
+        # (0.83 of its rms) and the median of the largest of four equal ones (1.36 of it)
+        assert 0.8 * np.median(bounds[:, 2]) < s["efficient_median_error"]
+        assert s["efficient_median_error"] < 1.4 * bounds[:, 2].max()
+        assert s["efficient_p95_error"] > s["efficient_median_error"]
         course = s["course"]
         assert len(course["t"]) == len(course["median"]) and course["t"][0] == 0.0
 
@@ -44,8 +51,17 @@ def test_the_targets_are_judged_and_printed_with_the_command(summary):
     for agent in AGENTS:
         assert f"{agent}: NEES per dof" in names
         assert f"{agent}: episodes worse than nominal" in names
-    assert f"{CONTROLLER}: median end error [mm]" in names
-    assert any("Cramer-Rao bound" in name for name in names)
+    # the controller's fixed targets, or 1.2x an efficient estimator's where they are beyond it
+    checks = {c["name"]: c for c in summary["checks"]}
+    s = summary["agents"][CONTROLLER]
+    for label, key, fixed in (("median end error", "median", bench_online.CONTROLLER_MEDIAN),
+                              ("95th percentile", "p95", bench_online.CONTROLLER_P95)):
+        check = checks[f"{CONTROLLER}: {label} [mm]"]
+        efficient = s[f"efficient_{key}_error"]
+        beyond = efficient > fixed
+        assert ("efficient estimator" in check["target"]) == beyond
+        target = bench_online.BOUND_RATIO * efficient if beyond else fixed
+        assert check["passed"] == (s[f"{key}_error"] <= target)
     assert any("time to goal" in name for name in names)
     text = format_report(summary)
     for agent in AGENTS:

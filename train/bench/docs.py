@@ -189,8 +189,8 @@ def _policies(doc: dict) -> list[str]:
 def _online(doc: dict) -> list[str]:
     rows = ["| agent | median / p95 / max error [mm] | nominal median [mm] | worse than nominal "
             "| NEES per dof [95 % band] | beyond 3 std | success | bound: white / rolling / "
-            "steering [mm] | error / rolling, / steering bound |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+            "steering [mm] | error / rolling, / steering bound | efficient median / p95 [mm] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, a in doc["agents"].items():
         band = a["nees_band"]
         nees = "-" if a["nees_per_dof"] is None else (
@@ -202,10 +202,14 @@ def _online(doc: dict) -> list[str]:
         if steering is not None:
             bounds += f" / {1e3 * steering:.1f}"
             ratios += f", {a['steering_bound_ratio']:.2f}"
+        efficient = "-"
+        if a.get("efficient_median_error") is not None:  # older records have none
+            efficient = (f"{1e3 * a['efficient_median_error']:.1f} / "
+                         f"{1e3 * a['efficient_p95_error']:.1f}")
         rows.append(f"| `{name}` | {1e3 * a['median_error']:.1f} / {1e3 * a['p95_error']:.1f} / "
                     f"{1e3 * a['max_error']:.1f} | {1e3 * a['nominal_median_error']:.1f} | "
                     f"{a['worse_than_nominal']:.0%} | {nees} | {beyond} | "
-                    f"{a['success_rate']:.0%} | {bounds} | {ratios} |")
+                    f"{a['success_rate']:.0%} | {bounds} | {ratios} | {efficient} |")
     return [f"{doc['episodes']} episodes per agent of the default `ActiveCaster-v0` from seed "
             f"{doc['seed']}, estimator {doc['estimator']}; the largest caster error at the "
             "episode's end. The bounds are the medians over the episodes of the Cramer-Rao bound "
@@ -213,8 +217,11 @@ def _online(doc: dict) -> list[str]:
             "(`estimation.crlb.episode_bound`): with the driven wheels' rates within the slip "
             "allowance as white noise; as if the wheels had rolled and the axles held sideways; "
             "and under the steering model, the wheel rows echoes of the commands and the axles' "
-            "side slips modelled (`estimation.crlb.steering_bound`). The last column is the "
-            "median of the error over the rolling and the steering bounds.", "", *rows]
+            "side slips modelled (`estimation.crlb.steering_bound`). Then the median of the "
+            "error over the rolling and the steering bounds, and the median and 95th percentile "
+            "over the episodes of the largest caster error an estimator attaining each "
+            "episode's steering bound would make (its errors drawn from the bound's covariance, "
+            "`estimation.crlb.efficient_errors`).", "", *rows]
 
 
 def _faults(doc: dict) -> list[str]:

@@ -17,19 +17,22 @@ truth the estimator never sees (:class:`agents.evaluation.EpisodeResult`):
   allowance as white noise; as if the wheels had rolled and the axles held sideways, the most
   the encoders could say; and under the steering model, where the wheel rows echo the
   commands and the axles' side slips are modelled (:func:`estimation.crlb.steering_bound`);
-  with the median ratio of the error to the last two.
+  with the median ratio of the error to the last two, and the median and 95th percentile of
+  the largest caster error an estimator attaining the steering bound would make.
 
 Targets (PASS / FAIL): for every agent at most 2 % of episodes worse than nominal, NEES per dof
 within [0.5, 2.0], at most 2 % of coordinates beyond 3 std; for every agent that reaches the
 goal in at least half of its episodes a median end error at most half the nominal layout's;
 under ``resolved-rate/estimated`` a median of at most 8 mm and a 95th percentile of at most
 25 mm, success at least 99 % and time to goal within 5 % of ``resolved-rate/true`` (paired);
-under ``ppo`` a median of at most 20 mm. Where the steering model's bound shows 8 mm beyond the
-episodes' information (its median above 8 mm), the controller's median error / that bound must
-be at most 1.2 instead (judged either way); the rolling-wheel bound, which no axle's side slip
-limits, is reported beside it. These accuracy targets are the default estimator's: under
-``--estimator`` another one is judged on the honesty targets alone (``paper``, the faithful
-baseline, and ``decentralized``, one filter per module, report what they reach).
+under ``ppo`` a median of at most 20 mm. Where the episodes' information puts 8 mm (25 mm)
+beyond reach, that is where an estimator attaining each episode's steering bound would have a
+larger median (95th percentile; its errors drawn from the bound's covariance,
+:func:`efficient_figures`), the controller's must be at most 1.2 times that instead; the
+rolling-wheel bound, which no axle's side slip limits, is reported beside it. These accuracy
+targets are the default estimator's: under ``--estimator`` another one is judged on the honesty
+targets alone (``paper``, the faithful baseline, and ``decentralized``, one filter per module,
+report what they reach).
 The default episode seed is one no test or tuning used.
 """
 
@@ -44,6 +47,7 @@ from agents.evaluation import EpisodeResult, evaluate
 from agents.registry import agent_names
 from caster_env.config import EnvConfig
 from estimation.consistency import average_interval
+from estimation.crlb import efficient_errors
 from estimation.factory import DEFAULT_ESTIMATOR
 from train.bench.common import check, check_lines, paired_times
 
@@ -61,6 +65,7 @@ CONTROLLER_MEDIAN, CONTROLLER_P95 = 0.008, 0.025  # [m]
 CONTROLLER_SUCCESS, CONTROLLER_TIME = 0.99, 0.05
 PPO_MEDIAN = 0.020  # [m]
 BOUND_RATIO = 1.2
+EFFICIENT_DRAWS = 400  # errors drawn per episode for an efficient estimator's figures
 
 
 def agent_summary(results: Sequence[EpisodeResult]) -> dict:
@@ -73,6 +78,7 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
     low, high = (math.nan, math.nan) if fixed else average_interval(dof, len(results))
     times = [r.time_to_goal for r in results if r.success]
     bounds = np.array([r.bound for r in results])  # (episodes, 3): white, rolling, steering
+    efficient = efficient_figures([r.bound_covariance for r in results])
     return {
         "episodes": len(results),
         "median_error": float(np.median(error)),
@@ -91,9 +97,23 @@ def agent_summary(results: Sequence[EpisodeResult]) -> dict:
         "rolling_bound_ratio": float(np.median(error / bounds[:, 1])),
         "steering_bound_median": float(np.median(bounds[:, 2])),
         "steering_bound_ratio": float(np.median(error / bounds[:, 2])),
+        "efficient_median_error": efficient[0],
+        "efficient_p95_error": efficient[1],
         "episode_errors": error.tolist(),
         "episode_bounds": bounds.tolist(),
     }
+
+
+def efficient_figures(covariances: Sequence[np.ndarray]) -> tuple[float, float]:
+    """The median and 95th percentile over the episodes of the largest caster error an
+    estimator attaining each episode's steering bound would make, averaged over draws
+    (:func:`estimation.crlb.efficient_errors`, a fixed generator) [m]; NaN without bounds."""
+    covariances = np.array(covariances)
+    if covariances.size == 0 or np.isnan(covariances).any():
+        return math.nan, math.nan
+    draws = efficient_errors(covariances, EFFICIENT_DRAWS, np.random.default_rng(0))
+    return (float(np.median(draws, axis=1).mean()),
+            float(np.percentile(draws, 95, axis=1).mean()))
 
 
 def course(results: Sequence[EpisodeResult], step: float = 0.1) -> dict:
@@ -172,17 +192,17 @@ def _checks(summaries: dict[str, dict], accuracy: bool = True) -> list[dict]:
                                 f"<= {HALF_NOMINAL:g}", ratio <= HALF_NOMINAL, "{:.2f}"))
     if accuracy and CONTROLLER in summaries:
         s = summaries[CONTROLLER]
-        checks.append(check(f"{CONTROLLER}: median end error [mm]", 1e3 * s["median_error"],
-                            f"<= {1e3 * CONTROLLER_MEDIAN:g}",
-                            s["median_error"] <= CONTROLLER_MEDIAN, "{:.1f}"))
-        checks.append(check(f"{CONTROLLER}: 95th percentile [mm]", 1e3 * s["p95_error"],
-                            f"<= {1e3 * CONTROLLER_P95:g}", s["p95_error"] <= CONTROLLER_P95,
-                            "{:.1f}"))
-        ratio = s["steering_bound_ratio"]
-        checks.append(check(
-            f"{CONTROLLER}: median end error / Cramer-Rao bound (steering model, median "
-            f"{1e3 * s['steering_bound_median']:.1f} mm)", ratio, f"<= {BOUND_RATIO:g}",
-            ratio <= BOUND_RATIO, "{:.2f}"))
+        for label, key, fixed in (("median end error", "median", CONTROLLER_MEDIAN),
+                                  ("95th percentile", "p95", CONTROLLER_P95)):
+            value, efficient = s[f"{key}_error"], s[f"efficient_{key}_error"]
+            if efficient > fixed:  # beyond the episodes' information: 1.2x what it allows
+                target = BOUND_RATIO * efficient
+                text = (f"<= {1e3 * target:.1f} ({BOUND_RATIO:g} x an efficient estimator's "
+                        f"{1e3 * efficient:.1f}; {1e3 * fixed:g} is beyond the bound)")
+            else:
+                target, text = fixed, f"<= {1e3 * fixed:g}"
+            checks.append(check(f"{CONTROLLER}: {label} [mm]", 1e3 * value, text,
+                                value <= target, "{:.1f}"))
         checks.append(check(f"{CONTROLLER}: success rate", s["success_rate"],
                             f">= {CONTROLLER_SUCCESS:.0%}",
                             s["success_rate"] >= CONTROLLER_SUCCESS, "{:.1%}"))
@@ -201,7 +221,8 @@ def format_report(summary: dict) -> str:
              "at the episode's end", "",
              f"{'agent':26s} {'median':>7s} {'p95':>7s} {'max':>7s} {'nominal':>8s} "
              f"{'worse':>6s} {'NEES/dof':>9s} {'95 % band':>13s} {'>3 std':>7s} {'success':>8s} "
-             f"{'white':>6s} {'rolled':>6s} {'e/rolled':>8s} {'steer':>6s} {'e/steer':>7s}"]
+             f"{'white':>6s} {'rolled':>6s} {'e/rolled':>8s} {'steer':>6s} {'e/steer':>7s} "
+             f"{'eff':>6s} {'eff95':>6s}"]
     for name, s in summary["agents"].items():
         low, high = s["nees_band"]
         band = "-" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
@@ -212,11 +233,14 @@ def format_report(summary: dict) -> str:
                      f"{s['worse_than_nominal']:5.0%}  {nees:>9s} {band:>13s} {beyond:>7s} "
                      f"{s['success_rate']:7.0%}  {1e3 * s['bound_median']:5.1f}  "
                      f"{1e3 * s['rolling_bound_median']:5.1f}  {s['rolling_bound_ratio']:7.2f}  "
-                     f"{1e3 * s['steering_bound_median']:5.1f}  {s['steering_bound_ratio']:6.2f}")
+                     f"{1e3 * s['steering_bound_median']:5.1f}  {s['steering_bound_ratio']:6.2f}  "
+                     f"{1e3 * s['efficient_median_error']:5.1f}  "
+                     f"{1e3 * s['efficient_p95_error']:5.1f}")
     lines += ["(errors in mm; nominal: the nominal layout's median; the median Cramer-Rao bound "
               "of the episodes: white, the driven wheels' rates within the slip allowance as "
               "white noise; rolled, as if they had rolled; steer, under the steering model; "
-              "e/rolled, e/steer: the median of the error over each)", "",
+              "e/rolled, e/steer: the median of the error over each; eff, eff95: the median "
+              "and 95th percentile of an estimator attaining the steering bound)", "",
               *check_lines(summary["checks"]), "", f"reproduce: {summary['command']}"]
     return "\n".join(lines)
 
