@@ -188,16 +188,18 @@ def test_other_fusion_intervals(make, sim, replay_log, interval):
     assert est.fusions == pytest.approx(run.log.t[-1] / interval, rel=0.01)
 
 
+@pytest.mark.parametrize("name", ["coupled", "steering"])  # steering: coupled's steps, pushed
 @pytest.mark.parametrize(("trajectory", "seed"), [("paper", 0), ("push-turning", 0),
                                                   ("push-turning", 2), ("semicircle", 3)])
-def test_casters_30_to_40_cm_off_are_found_within_5_s_of_turning(make, sim, trajectory, seed):
+def test_casters_30_to_40_cm_off_are_found_within_5_s_of_turning(make, sim, trajectory, seed,
+                                                                   name):
     # the paper's case, true positions (0.3 a*, 0.4 b*): 39 cm off for the 1.2 m x 0.8 m
     # corners, four times the default prior std (where the filter's linearisation does not
     # reach, every module agrees on the yaw and none on the positions, and after
     # restart_after intervals the positions are placed again from those intervals alone); by 5 s
     # of motion the largest error is within 10 mm
     run = sim(seed, trajectory=trajectory, scale=(0.3, 0.4), duration=6.0)
-    est = make("coupled")
+    est = make(name)
     log = run.log
     for k in np.flatnonzero(log.t <= 5.0):
         est.predict(log.encoders[k], float(log.t[k] - log.t[k - 1]) if k else 0.0)
