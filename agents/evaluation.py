@@ -47,6 +47,7 @@ from agents.base import Agent
 from agents.registry import make_agent
 from estimation.crlb import episode_bound
 from estimation.kinematics import FloatArray, wrap_angle_float
+from estimation.steering import SteeringModel
 
 METRICS: dict[str, str] = {
     "success_rate": "",
@@ -128,7 +129,8 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episode: int = 0,
-                options: Mapping[str, Any] | None = None, bound: bool = False) -> EpisodeResult:
+                options: Mapping[str, Any] | None = None, bound: bool = False,
+                bound_model: SteeringModel | None = None) -> EpisodeResult:
     """Run one episode of ``agent`` in ``env`` (made by ``gym.make``, with its time limit).
 
     Args:
@@ -140,6 +142,8 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         options: per-episode overrides passed to ``env.reset`` (``goal``, ``initial_phi``, ...).
         bound: also the Cramer-Rao bound of the episode's motion and sensing
             (:attr:`EpisodeResult.bound`).
+        bound_model: the side slips that bound's steering model assumes (the estimator's
+            defaults when ``None``).
     """
     agent.reset()
     obs, info = env.reset(seed=seed, options=None if options is None else dict(options))
@@ -173,7 +177,7 @@ def run_episode(agent: Agent, env: gym.Env, seed: int, *, name: str = "", episod
         config = env.unwrapped.config
         *largest, covariance = episode_bound(
             config.geometry, info["true_positions"], trajectory, np.array(encoders),
-            np.array(times), np.flatnonzero(sampled), config.noise_model)
+            np.array(times), np.flatnonzero(sampled), config.noise_model, bound_model)
         bounds = np.array(largest)
     success = bool(info["is_success"])
     estimator_error = np.linalg.norm(info["estimated_positions"] - info["true_positions"], axis=1)
@@ -248,6 +252,7 @@ def evaluate(
     workers: int = 1,
     progress: bool = False,
     bound: bool = False,
+    bound_model: SteeringModel | None = None,
 ) -> dict[str, list[EpisodeResult]]:
     """Run every named agent on the same ``episodes`` episodes.
 
@@ -259,6 +264,7 @@ def evaluate(
         workers: processes to run episodes in (1: this process).
         progress: show a progress bar on stderr.
         bound: also each episode's Cramer-Rao bound (:attr:`EpisodeResult.bound`).
+        bound_model: its steering model (:func:`run_episode`).
 
     Returns:
         name -> its results, in episode order.
@@ -277,14 +283,15 @@ def evaluate(
     # run goes on with them
     built = {_cache_key(name, settings): make_agent(name, settings) for name in names}
     seeds = episode_seeds(seed, episodes)
-    tasks = [(name, settings, k, s, bound) for name in names for k, s in enumerate(seeds)]
+    tasks = [(name, settings, k, s, bound, bound_model) for name in names
+             for k, s in enumerate(seeds)]
     results: dict[str, list[EpisodeResult]] = {name: [] for name in names}
     for result in _progress(_run_tasks(tasks, workers, built), len(tasks), progress):
         results[result.agent].append(result)
     return results
 
 
-def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int, bool]], workers: int,
+def _run_tasks(tasks: list[tuple[str, dict[str, Any], int, int, bool, Any]], workers: int,
                built: Mapping[str, tuple[Agent, Any]]) -> Iterator[EpisodeResult]:
     """Results of the tasks, in task order, from this process (with the agents ``built``, by
     :func:`_cache_key`: ``(agent, env config)``) or a pool of ``workers``."""
@@ -309,18 +316,19 @@ def _one_thread_per_worker() -> None:
         os.environ[name] = "1"
 
 
-def _run_task(task: tuple[str, dict[str, Any], int, int, bool],
+def _run_task(task: tuple[str, dict[str, Any], int, int, bool, Any],
               cache: dict[str, tuple[Agent, gym.Env]] | None = None) -> EpisodeResult:
     """One episode of one agent; ``cache`` keeps each agent and its env for the next episodes
     (a pool's worker, which lives for one :func:`evaluate` call, keeps them in a global)."""
-    name, settings, episode, seed, bound = task
+    name, settings, episode, seed, bound, bound_model = task
     cache = _WORKER_CACHE if cache is None else cache
     key = _cache_key(name, settings)
     if key not in cache:
         agent, config = make_agent(name, settings)
         cache[key] = (agent, gym.make("ActiveCaster-v0", config=config))
     agent, env = cache[key]
-    return run_episode(agent, env, seed, name=name, episode=episode, bound=bound)
+    return run_episode(agent, env, seed, name=name, episode=episode, bound=bound,
+                       bound_model=bound_model)
 
 
 def _cache_key(name: str, settings: Mapping[str, Any]) -> str:

@@ -193,6 +193,7 @@ def episode_bound(
     t: ArrayLike,
     pose_rows: ArrayLike,
     noise: NoiseModel,
+    model: SteeringModel | None = None,
 ) -> EpisodeBound:
     """The bound on the largest caster error of an episode driven by motors, three ways.
 
@@ -207,6 +208,7 @@ def episode_bound(
         geometry, true_positions, encoders, t, pose_rows: as for :func:`position_information`.
         true_poses: ``(T, 3)`` the true pose at every row (the heading is unwrapped here).
         noise: the estimator's noise model, its prior included.
+        model: the steering model of the third bound (its defaults when ``None``).
 
     Returns:
         The three bounds and the steering model's covariance.
@@ -215,12 +217,13 @@ def episode_bound(
     poses[:, 2] = np.unwrap(poses[:, 2])
     rolling = replace(noise, wheel_rate_std=NoiseModel.wheel_rate_std, driven=None)
     bounds = []
-    for model in (noise, rolling):
-        info = position_information(geometry, true_positions, poses, encoders, t, pose_rows, model)
+    for wheels in (noise, rolling):
+        info = position_information(geometry, true_positions, poses, encoders, t, pose_rows,
+                                    wheels)
         bounds.append(_largest_caster(np.diag(_inverse(info))))
     n = 2 * np.asarray(true_positions).shape[0]
     covariance = np.full((n, n), math.nan) if noise.driven is None else steering_covariance(
-        geometry, true_positions, poses, encoders, t, pose_rows, noise)
+        geometry, true_positions, poses, encoders, t, pose_rows, noise, model)
     return EpisodeBound(*bounds, _largest_caster(np.diag(covariance)), covariance)
 
 

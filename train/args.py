@@ -62,9 +62,10 @@ def integer(low: int, high: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def parse_env_config(items: Sequence[str]) -> dict[str, Any]:
+def parse_env_config(items: Sequence[str], option: str = "--env-config") -> dict[str, Any]:
     """``key=value`` strings -> settings; a value is JSON when it parses, a string otherwise
     (``n_casters=6``, ``goal_distance=[0.2,0.5]``, ``shape_seed=null``, ``shape=table``).
+    ``option``: the command-line option they came from, for the errors.
 
     Raises:
         UsageError: an item without ``=``, or a key given twice.
@@ -73,9 +74,9 @@ def parse_env_config(items: Sequence[str]) -> dict[str, Any]:
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key:
-            raise UsageError(f"--env-config: expected KEY=VALUE, got {item!r}")
+            raise UsageError(f"{option}: expected KEY=VALUE, got {item!r}")
         if key in settings:
-            raise UsageError(f"--env-config: {key} given twice")
+            raise UsageError(f"{option}: {key} given twice")
         try:
             value = json.loads(text)
         except json.JSONDecodeError:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from caster_env.config import EnvConfig
+from estimation.steering import SteeringModel
 from train import cli
 from train.bench import online as bench_online
 from train.bench.online import CONTROLLER, format_report, run_online_bench
@@ -82,6 +84,20 @@ def test_another_estimator_is_judged_on_its_honesty_against_the_same_reference()
                          for name in names)
 
 
+def test_the_bound_under_smaller_side_slips_is_sharper_and_recorded(summary):
+    # a world whose axles slide sideways less than the estimator assumes holds more information
+    fields = {"side_slip_std": 3e-4, "side_slip_ratio": 0.05, "bias_std": 9e-4,
+              "bias_ratio": 0.17, "bias_time": 0.5}
+    sharper = run_online_bench(agents=[CONTROLLER], episodes=3, seed=11, bound_model=fields)
+    before = np.array(summary["agents"][CONTROLLER]["episode_bounds"])
+    after = np.array(sharper["agents"][CONTROLLER]["episode_bounds"])
+    np.testing.assert_allclose(after[:, :2], before[:, :2])  # the other two bounds are not its
+    assert np.all(after[:, 2] < before[:, 2])
+    assert sharper["bound_model"]["bias_time"] == 0.5
+    assert summary["bound_model"] == dataclasses.asdict(SteeringModel())
+    assert "--bound-model side_slip_std=0.0003" in sharper["command"]
+
+
 def test_the_command_line_prints_json_and_refuses_bad_input(capsys):
     # exit 0 when every check passes, 1 when one fails: either way the figures are printed
     status = cli.main(["bench", "online", "--agents", "random", "--episodes", "1", "--json"])
@@ -93,3 +109,9 @@ def test_the_command_line_prints_json_and_refuses_bad_input(capsys):
     assert len(err) == 1 and "unknown agent 'nope'" in err[0]
     assert cli.main(["bench", "online", "--agents", ",", "--episodes", "1"]) == 2
     assert "no agent named" in capsys.readouterr().err
+    for item, message in (("bias_tim=0.5", "unknown steering model field 'bias_tim'"),
+                          ("bias_time=-1", "bias_time must be positive"),
+                          ("bias_time", "expected KEY=VALUE")):
+        assert cli.main(["bench", "online", "--episodes", "1", "--bound-model", item]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]

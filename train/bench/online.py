@@ -39,7 +39,9 @@ The default episode seed is one no test or tuning used.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
@@ -49,6 +51,7 @@ from caster_env.config import EnvConfig
 from estimation.consistency import average_interval
 from estimation.crlb import efficient_errors
 from estimation.factory import DEFAULT_ESTIMATOR
+from estimation.steering import SteeringModel
 from train.bench.common import check, check_lines, paired_times
 
 DEFAULT_AGENTS = ("resolved-rate/estimated", "ppo", "ppo/residual-wheels", "ppo/twist",
@@ -137,8 +140,12 @@ def course(results: Sequence[EpisodeResult], step: float = 0.1) -> dict:
 
 def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEFAULT_EPISODES,
                      seed: int = DEFAULT_SEED, estimator: str | None = None, workers: int = 1,
-                     progress: bool = False) -> dict:
+                     progress: bool = False,
+                     bound_model: Mapping[str, float] | None = None) -> dict:
     """Run the agents (and ``resolved-rate/true`` for the time reference); a JSON-ready summary.
+
+    ``bound_model``: :class:`~estimation.steering.SteeringModel` fields for the steering bound
+    (the side slips of a world measured otherwise; the estimator's own model when ``None``).
 
     Raises:
         ValueError: an unknown agent or estimator, or a bad count.
@@ -148,8 +155,9 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
     if unknown:
         raise ValueError(f"unknown agent {unknown[0]!r}; known: {', '.join(agent_names())}")
     settings = {} if estimator is None else {"estimator": estimator}
+    model = steering_model(bound_model)
     results = evaluate(names, episodes=episodes, seed=seed, env_config=settings, workers=workers,
-                       progress=progress, bound=True)
+                       progress=progress, bound=True, bound_model=model)
     summaries = {name: agent_summary(results[name]) for name in names}
     # the accuracy targets are the default estimator's; any other is judged on its honesty
     accuracy = estimator in (None, DEFAULT_ESTIMATOR)
@@ -167,8 +175,30 @@ def run_online_bench(agents: Sequence[str] = DEFAULT_AGENTS, episodes: int = DEF
                                 "{:.3f}"))
     command = (f"active-caster bench online --agents {','.join(names)} --episodes {episodes} "
                f"--seed {seed}" + (f" --estimator {estimator}" if estimator else ""))
+    if bound_model:
+        command += " --bound-model " + " ".join(f"{k}={v!r}" for k, v in bound_model.items())
     return {"episodes": episodes, "seed": seed, "estimator": estimator or "default",
-            "agents": summaries, "checks": checks, "command": command}
+            "bound_model": asdict(model or SteeringModel()), "agents": summaries,
+            "checks": checks, "command": command}
+
+
+def steering_model(fields: Mapping[str, float] | None) -> SteeringModel | None:
+    """The steering model of the given fields (``None``: the estimator's own).
+
+    Raises:
+        ValueError: an unknown field or a bad value, named.
+    """
+    if not fields:
+        return None
+    known = {f.name for f in dataclass_fields(SteeringModel)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(f"unknown steering model field {unknown[0]!r}; known: "
+                         f"{', '.join(sorted(known))}")
+    try:
+        return SteeringModel(**fields)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"steering model: {exc}") from None
 
 
 def _checks(summaries: dict[str, dict], accuracy: bool = True) -> list[dict]:

@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from estimation import defaults
-from train.args import OneLineParser, UsageError, integer, number, progress_wanted
+from train.args import (
+    OneLineParser,
+    UsageError,
+    integer,
+    number,
+    parse_env_config,
+    progress_wanted,
+)
 
 
 def given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
@@ -153,6 +160,9 @@ def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], i
                         "one)")
     parser.add_argument("--plot", type=Path, metavar="OUT.png",
                         help="also draw the error against time")
+    parser.add_argument("--bound-model", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="SteeringModel fields of the steering bound, the side slips of the "
+                        "world (default: the estimator's own model)")
     _episode_options(parser, "7: no test or tuning used it")
 
     def run(args: argparse.Namespace) -> int:
@@ -165,8 +175,14 @@ def _online(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], i
             options["agents"] = [a.strip() for a in args.agents.split(",") if a.strip()]
             if not options["agents"]:
                 raise UsageError("--agents: no agent named")
+        bound_model = parse_env_config(args.bound_model, "--bound-model")
+        try:
+            online.steering_model(bound_model)
+        except ValueError as exc:
+            raise UsageError(f"--bound-model: {exc}") from None
         summary = online.run_online_bench(workers=args.workers,
-                                          progress=progress_wanted(args.json), **options)
+                                          progress=progress_wanted(args.json),
+                                          bound_model=bound_model, **options)
         if args.plot:
             online.plot(summary, str(args.plot))
         return common.print_bench(summary, args.json, online.format_report)
