@@ -16,8 +16,10 @@ import json
 import math
 import sys
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
+from estimation.steering import SteeringModel
 from train.args import OneLineParser
 from train.evaluation import format_table
 from train.experiments import CHECK_TIMES
@@ -37,6 +39,12 @@ SOURCES: dict[str, tuple[str, str]] = {
     "online": ("The online estimate under every agent",
                "active-caster bench online --episodes 100 --seed 7 --workers 2 --json "
                "> docs/bench/online.json"),
+    "online-world-slip": ("The online estimate against the bound under the world's own slips",
+                          "active-caster bench online --agents resolved-rate/estimated,ppo "
+                          "--episodes 100 --seed 7 --workers 2 --bound-model "
+                          "side_slip_std=3e-4 side_slip_ratio=0.05 bias_std=9e-4 "
+                          "bias_ratio=0.17 bias_time=0.5 motion_scale=1.7 --json "
+                          "> docs/bench/online-world-slip.json"),
     "online-decentralized": ("The online estimate of `decentralized`",
                              "active-caster bench online --episodes 100 --seed 7 --workers 2 "
                              "--estimator decentralized --json "
@@ -221,7 +229,16 @@ def _online(doc: dict) -> list[str]:
             "error over the rolling and the steering bounds, and the median and 95th percentile "
             "over the episodes of the largest caster error an estimator attaining each "
             "episode's steering bound would make (its errors drawn from the bound's covariance, "
-            "`estimation.crlb.efficient_errors`).", "", *rows]
+            "`estimation.crlb.efficient_errors`)." + _bound_model(doc), "", *rows]
+
+
+def _bound_model(doc: dict) -> str:
+    """The steering bound's model where it is not the estimator's own (``--bound-model``)."""
+    model, own = doc.get("bound_model"), asdict(SteeringModel())
+    if not model or model == own:
+        return ""
+    changed = ", ".join(f"`{k}` {v:g}" for k, v in model.items() if own.get(k) != v)
+    return f" The steering bound's side slips are not the estimator's: {changed}."
 
 
 def _faults(doc: dict) -> list[str]:
@@ -248,7 +265,8 @@ def _faults(doc: dict) -> list[str]:
 
 RENDER: dict[str, Callable[[dict], list[str]]] = {
     "estimators": _estimators, "env": _env, "control": _control, "policies": _policies,
-    "online": _online, "online-decentralized": _online, "online-paper": _online,
+    "online": _online, "online-world-slip": _online, "online-decentralized": _online,
+    "online-paper": _online,
     "online-coupled": _online, "faults": _faults}
 
 
