@@ -75,6 +75,7 @@ from caster_env.chipmunk import (
 from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
+from estimation.base import finite_array
 from estimation.kinematics import FloatArray, wrap_angle, wrap_angle_float
 
 __all__ = ["MAX_CASTERS", "CasterWorld", "CasterWorlds", "WorldSpec", "wheel_loads"]
@@ -385,6 +386,8 @@ class CasterWorlds:
             self._check(spec)
             self._install(world, spec, None)
         self._block = np.arange(k)  # world k's bodies are rows block[k] * rows ... + rows - 1
+        self._order: slice | np.ndarray = slice(None)  # _block as an index (a slice in order)
+        self._dt = first.physics_dt  # [s]
         check_body_order(space, [b for parts in self._parts for b in parts.bodies])
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
         self._step_space = space_stepper(space)
@@ -450,6 +453,8 @@ class CasterWorlds:
             self._install(world, spec, load)
         worlds = list(worlds)
         if worlds:
+            in_order = bool((self._block == np.arange(self.n_worlds)).all())
+            self._order = slice(None) if in_order else self._block.copy()
             self.time[worlds] = 0.0
             self._wheel_angle[worlds] = self._omega[worlds] = self._forces[worlds] = 0.0
             self._creep_rates.clear()
@@ -477,16 +482,16 @@ class CasterWorlds:
             if command.shape != (k, n, 2):
                 raise ValueError(f"wheel_rate_commands must have shape {(k, n, 2)}, "
                                  f"got {command.shape}")
-            if not np.isfinite(command).all():
+            if not finite_array(command):
                 raise ValueError("wheel_rate_commands must be finite")
             command = command.reshape(k, 2 * n)
-        dt = self.specs[0].physics_dt
+        dt = self._dt
         span = n_substeps * dt  # [s]
         rows, self._omega = contacts.driven_ground_batch(
             self._state[:, 1:1 + n], command, self._forces, self._creep_rate(n_substeps),
             self._max_wheel_speed, self._r, span)
         self._put[:, :1 + n] = self._got[:, :1 + n]  # object and links written back unchanged
-        self._put[self._block, 1 + n:] = rows
+        self._put[self._order, 1 + n:] = rows
         self._batch.write()
         step_space = self._step_space
         for _ in range(n_substeps):
@@ -494,7 +499,8 @@ class CasterWorlds:
         self.time += span
         self._wheel_angle += span * self._omega
         self._batch.read()
-        self._forces = -read_impulses(self._impulse_buffers).reshape(k, 2 * n, 2) / dt
+        # the force on the wheel is minus the impulse on the ground body, over the substep
+        self._forces = read_impulses(self._impulse_buffers).reshape(k, 2 * n, 2) / -dt
         self._read_state()
 
     def _creep_rate(self, n_substeps: int) -> FloatArray:
@@ -511,8 +517,9 @@ class CasterWorlds:
         return rate
 
     def _read_state(self) -> None:
-        """The last batch read in world order; the slips, once per step."""
-        self._state = self._got[self._block]  # (K, rows, 6), object, links, ground bodies
+        """The last batch read in world order (a view of it while the worlds are in order,
+        valid until the next read); the slips, once per step."""
+        self._state = self._got[self._order]  # (K, rows, 6), object, links, ground bodies
         links = self._state[:, 1:1 + self.n_casters]
         self._slip = contacts.slips_batch(links, self._omega, self._r, self._d)
 

@@ -215,13 +215,15 @@ class ActiveCasterVectorEnv(VectorEnv):
         worlds.step(self._wheel_commands(), self._n_substeps)
         self._sense(slice(None))
         pose, goal = self._pose, self._goal
-        # the distances to the goal and from the start, in one pass of math.hypot
-        lengths = _hypot(np.concatenate([goal[:, 0] - pose[:, 0], pose[:, 0] - self._start[:, 0]]),
-                         np.concatenate([goal[:, 1] - pose[:, 1], pose[:, 1] - self._start[:, 1]]))
-        distance, heading = lengths[:k], wrap_angle(goal[:, 2] - pose[:, 2])
-        error = distance + cfg.heading_scale * np.abs(heading)
-        success = (distance <= cfg.success_distance) & (np.abs(heading) <= cfg.success_angle)
-        left = lengths[k:] > cfg.arena_radius
+        # the offsets to the goal and from the start (2, K, 2), their lengths in one call
+        offsets = np.empty((2, k, 2))
+        np.subtract(goal[:, :2], pose[:, :2], out=offsets[0])
+        np.subtract(pose[:, :2], self._start[:, :2], out=offsets[1])
+        distance, from_start = _hypot(offsets[..., 0], offsets[..., 1])
+        turn = np.abs(wrap_angle(goal[:, 2] - pose[:, 2]))  # [rad] the heading error's size
+        error = distance + cfg.heading_scale * turn
+        success = (distance <= cfg.success_distance) & (turn <= cfg.success_angle)
+        left = from_start > cfg.arena_radius
         slip = worlds.slip.reshape(k, -1)
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error
@@ -440,16 +442,32 @@ def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
     return np.hypot(x, y)
 
 
-def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+def _with_masks(info: dict[str, Any], mask: np.ndarray,
+                masks: np.ndarray | None = None) -> dict[str, Any]:
     """``info`` with a ``_key`` mask beside every key (nested dicts too), Gymnasium's vector
-    convention (the masks are rows of one new array)."""
-    masks = np.empty((len(info), mask.size), bool)
-    masks[:] = mask
+    convention: the masks are rows of one new array (``masks``, of which a nested dict takes
+    the rows after its own key's)."""
+    if masks is None:
+        masks = np.empty((_count_keys(info), mask.size), bool)
+        masks[:] = mask
     out: dict[str, Any] = {}
-    for row, (key, value) in enumerate(info.items()):
-        out[key] = _with_masks(value, mask) if isinstance(value, dict) else value
-        out["_" + key] = masks[row]
+    row = 0
+    for key, value in info.items():
+        if isinstance(value, dict):
+            out[key] = _with_masks(value, mask, masks[row + 1:])
+            out["_" + key] = masks[row]
+            row += 1 + _count_keys(value)
+        else:
+            out[key] = value
+            out["_" + key] = masks[row]
+            row += 1
     return out
+
+
+def _count_keys(info: dict[str, Any]) -> int:
+    """The keys of ``info`` and of the dicts in it."""
+    return len(info) + sum(_count_keys(value) for value in info.values()
+                           if isinstance(value, dict))
 
 
 def _copy_info(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
