@@ -57,6 +57,7 @@ from estimation.kinematics import (
 
 _TAU = 2.0 * math.pi
 _DIAGONAL = np.arange(3)  # the diagonal of a 3 x 3 block
+_NORMAL_SIGNS = np.array([-1.0, 1.0])  # (s, c) -> (-s, c), the normal of (c, s)
 # CasterEstimator's gap rule (a sample this many times the typical one); estimation.base defines
 # it from the estimators' clock on, which this form follows
 GAP_FACTOR = getattr(base, "GAP_FACTOR", 3.0)
@@ -118,6 +119,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._last_reading = np.zeros((k, 3 * n))
         self._moved = np.zeros((k, 3 * n))  # module increments since the last fusion
         self._rows, self._span = np.zeros(k, np.int64), np.zeros(k)
+        self._same_rows = 0  # the readings every env holds when that is one number, else -1
         self._due = np.zeros(k, bool)
         # CasterEstimator.clock (time of the newest reading since the first [s]), its typical
         # sample interval and gap (advance_clock), and whether rows are missing in the interval
@@ -155,6 +157,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.P[ids] = self._prior
         self._started[ids], self._all_started = False, False
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
+        self._same_rows = -1
         self._due[ids], self._held_until[ids] = False, 0.0
         self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
         self._steady_dt = None
@@ -177,7 +180,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
     def predict(self, encoders: FloatArray, dt: float, envs: Envs = slice(None)) -> None:
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
-        ids = self._all[envs]
+        every = isinstance(envs, slice) and envs == slice(None)
+        ids = self._all if every else self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
         if not finite_array(reading):
             raise ValueError("encoders must be finite")
@@ -186,20 +190,24 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
         rows = self._rows[ids]
-        fewest, most = int(rows.min()), int(rows.max())
+        if every and self._same_rows >= 0:
+            fewest = most = self._same_rows
+        else:
+            fewest, most = int(rows.min()), int(rows.max())
         starting = fewest == 0
         if starting:  # the first reading only starts the first interval
             first = rows == 0
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
+            self._same_rows = 1 if every and most == 0 else -1
             if most == 0:
                 return
             ids, reading, rows = ids[~first], reading[~first], rows[~first]
         dt = CoupledEstimator.check_dt(dt)
         if most >= self._capacity:
             self._grow()
-        every = not starting and isinstance(envs, slice) and envs == slice(None)
+        every = every and not starting
         sel = slice(None) if every else ids
         # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
         self.clock[sel] += dt
@@ -222,12 +230,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self._steps[most - 1] = dt
             self._increments[most - 1], self._phi[most - 1] = increments, phi
             self._rows += 1
+            self._same_rows = most + 1
         else:
             k = rows - 1  # the new sample
             self._readings[k + 1, ids] = reading
             self._steps[k, ids] = dt
             self._increments[k, ids], self._phi[k, ids] = increments, phi
             self._rows[sel] = k + 2
+            self._same_rows = -1
         span = self._span[sel] + dt
         self._span[sel] = span
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
@@ -236,7 +246,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def update(self, poses: FloatArray, arrived: np.ndarray, envs: Envs = slice(None)) -> None:
         """Fuse each env's encoders, then its pose sample where one arrived
         (:meth:`CoupledEstimator.update`)."""
-        ids = self._all[envs]
+        every = isinstance(envs, slice) and envs == slice(None)
+        ids = self._all if every else self._all[envs]
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
@@ -244,29 +255,41 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self.y[envs], self.nis[envs] = np.nan, np.nan
             return
         self._placed = None
-        skip = ids[~arrived]
-        fuse = skip[self._due[skip]]
-        self.y[skip], self.nis[skip] = np.nan, np.nan
-        ids, z = ids[arrived], poses[arrived]
-        if ids.size == 0:
-            if fuse.size:
-                self._fuse(fuse, None)
-            return
-        if not finite_array(z):
-            raise ValueError("a pose sample has a non-finite value")
-        ready = self._rows[ids] > 1
-        together = np.concatenate([fuse, ids[ready]])
-        if together.size:
-            pose_of = np.full((together.size, 3), np.nan)
-            pose_of[fuse.size:] = z[ready]
-            self._fuse(together, pose_of)
-        new = ~self._started[ids]
-        if new.any():
-            self._restart_pose(ids[new], z[new])
-            self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
-        ids, z = ids[~new], z[~new]
-        if ids.size == 0:
-            return
+        if every and arrived.all():  # a sample in every env: the envs stay in order
+            z = poses
+            if not finite_array(z):
+                raise ValueError("a pose sample has a non-finite value")
+            if self._same_rows > 1:  # every interval ready: fused together, in order
+                self._fuse(ids, z)
+            elif self._same_rows != 1:
+                ready = np.flatnonzero(self._rows > 1)
+                if ready.size:
+                    self._fuse(ready, z[ready])
+        else:
+            skip = ids[~arrived]
+            fuse = skip[self._due[skip]]
+            self.y[skip], self.nis[skip] = np.nan, np.nan
+            ids, z = ids[arrived], poses[arrived]
+            if ids.size == 0:
+                if fuse.size:
+                    self._fuse(fuse, None)
+                return
+            if not finite_array(z):
+                raise ValueError("a pose sample has a non-finite value")
+            ready = self._rows[ids] > 1
+            together = np.concatenate([fuse, ids[ready]])
+            if together.size:
+                pose_of = np.full((together.size, 3), np.nan)
+                pose_of[fuse.size:] = z[ready]
+                self._fuse(together, pose_of)
+        if not self._all_started:
+            new = ~self._started[ids]
+            if new.any():
+                self._restart_pose(ids[new], z[new])
+                self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
+                ids, z = ids[~new], z[~new]
+                if ids.size == 0:
+                    return
         sel = self._select(ids)
         x, P, R = self.x[sel], self.P[sel], self.R_pose
         # y = z - H x  (heading wrapped)
@@ -315,9 +338,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
         samples that end them (NaN rows: none), which driven wheels check their yaw against."""
         poses = np.full((ids.size, 3), np.nan) if poses is None else poses
-        samples = self._rows[ids] - 1
-        for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
-            group = samples == count
+        for count, group in self._groups(ids):
             envs, pose = ids[group], poses[group]
             interval = self._measure(envs, count)
             used, fitted, W = self._check_consistency(envs, interval, pose)
@@ -703,9 +724,19 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
 
+    def _groups(self, ids: np.ndarray) -> list[tuple[int, slice | np.ndarray]]:
+        """The envs ``ids`` by the number of samples their intervals hold (fused together):
+        ``(count, which of ids)``, a slice when they are all of ``ids``."""
+        if ids is self._all and self._same_rows >= 1:
+            return [(self._same_rows - 1, slice(None))]
+        samples = self._rows[ids] - 1
+        return [(count, samples == count) for count in np.unique(samples).tolist()]
+
     def _select(self, ids: np.ndarray) -> slice | np.ndarray:
         """``ids`` as an index of the env axis: ``slice(None)`` when they are every env in order
         (a view, where an index array copies)."""
+        if ids is self._all:
+            return slice(None)
         return slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
 
     def _drift(self, ids: np.ndarray, span: FloatArray) -> None:
@@ -723,6 +754,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         sel = self._select(ids)
         self._readings[0, sel] = self._readings[self._rows[sel] - 1, ids]
         self._rows[sel], self._span[sel], self._moved[sel], self._due[sel] = 1, 0.0, 0.0, False
+        self._same_rows = 1 if isinstance(sel, slice) or self._same_rows == 1 else -1
         self._gap[sel] = False
         self.fusions[sel] += 1
 
@@ -756,9 +788,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
                 self._all_started = bool(self._started.all())
                 pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
-            moving = self._rows >= 2
-            if moving.all():  # a reading in every env since its fusion: a positive span
-                twist = U / self._span[:, None]
+            moving = None if self._same_rows >= 2 else self._rows >= 2
+            if moving is None or moving.all():  # a reading in every env since its fusion: a
+                twist = U / self._span[:, None]  # positive span
             else:
                 span = np.where(moving, self._span, self._increment_span)
                 U = np.where(moving[:, None], U, self._increment)
@@ -912,31 +944,47 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
     ``phi_mid (E, N)``."""
     r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
     ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
+    e, n = current.shape[0], current.shape[1] // 3
     increments = current - previous
-    left, right = increments[:, 0::3], increments[:, 1::3]
-    turn = wrap_angle(increments[:, 2::3])
-    increments[:, 2::3] = turn
+    joints = increments.reshape(e, n, 3)
+    left, right = joints[..., 0:1], joints[..., 1:2]  # (E, N, 1)
+    turn = wrap_angle(joints[..., 2])
+    joints[..., 2] = turn
     phi = previous[:, 2::3] + (0.5 * turn + steering_offset)
-    c, sn = np.cos(phi), np.sin(phi)
-    c_ka, s_kn, s_ka, c_kn = c * ka, sn * kn, sn * ka, c * kn
-    moved = np.empty_like(current)
-    moved[:, 0::3] = (c_ka - s_kn) * left + (c_ka + s_kn) * right
-    moved[:, 1::3] = (s_ka + c_kn) * left + (s_ka - c_kn) * right
-    moved[:, 2::3] = kw * left - kw * right - turn
-    return moved, increments, phi
+    # M(phi)'s pivot rows [[c ka - s kn, c ka + s kn], [s ka + c kn, s ka - c kn]] on (L, R):
+    # with a = (c, s) ka and b = (-s, c) kn, the pivot moves by (a + b) L + (a - b) R
+    trig = np.empty((e, n, 2))
+    np.cos(phi, out=trig[..., 0])
+    np.sin(phi, out=trig[..., 1])
+    a, b = trig * ka, trig[..., ::-1] * _NORMAL_SIGNS * kn
+    moved = np.empty((e, n, 3))
+    np.add((a + b) * left, (a - b) * right, out=moved[..., :2])
+    moved[..., 2] = kw * joints[..., 0] - kw * joints[..., 1] - turn
+    return moved.reshape(e, 3 * n), increments, phi
 
 
 def _integrate_poses(pose: FloatArray, U: FloatArray) -> FloatArray:
     """The end poses of :func:`_integrate_pose_steps` alone (``dt = 1``: its products by
     ``dt`` are exact and left out)."""
-    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]
-    heading_mid = pose[:, 2] + 0.5 * uw
-    c, s = np.cos(heading_mid), np.sin(heading_mid)
     out = np.empty(pose.shape)
-    out[:, 0] = pose[:, 0] + (c * ux - s * uy)
-    out[:, 1] = pose[:, 1] + (s * ux + c * uy)
-    out[:, 2] = pose[:, 2] + uw
+    np.add(pose[:, :2], _turned(_cos_sin(pose[:, 2] + 0.5 * U[:, 2]), U), out=out[:, :2])
+    out[:, 2] = pose[:, 2] + U[:, 2]
     return out
+
+
+def _cos_sin(angle: FloatArray) -> FloatArray:
+    """``(E, 2)`` ``(cos, sin)`` of the angles ``(E,)`` [rad]."""
+    trig = np.empty((angle.size, 2))
+    np.cos(angle, out=trig[:, 0])
+    np.sin(angle, out=trig[:, 1])
+    return trig
+
+
+def _turned(trig: FloatArray, U: FloatArray) -> FloatArray:
+    """``(E, 2)`` the motions ``U[:, :2]`` turned by the angles of ``trig`` (:func:`_cos_sin`):
+    ``(c ux - s uy, s ux + c uy)``, by those operations."""
+    # (c, s) ux + (-s, c) uy: the sign on the product is exact
+    return trig * U[:, :1] + trig[:, ::-1] * (U[:, 1:2] * _NORMAL_SIGNS)
 
 
 def _rows(G: FloatArray) -> FloatArray:
@@ -948,19 +996,20 @@ def _integrate_pose_steps(pose: FloatArray,
                           U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.kinematics.integrate_pose_step` ``(pose, U, 1)`` of every env: the end
     poses ``(E, 3)`` and the Jacobians ``F``, ``B`` ``(E, 3, 3)``."""
-    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]  # dt = 1: the products by dt are exact, left out
-    heading_mid = pose[:, 2] + 0.5 * uw
-    c, s = np.cos(heading_mid), np.sin(heading_mid)
-    dx, dy = c * ux - s * uy, s * ux + c * uy
+    # dt = 1: the products by dt are exact, left out
+    trig = _cos_sin(pose[:, 2] + 0.5 * U[:, 2])  # (c, s) at the mid heading
+    moved = _turned(trig, U)  # (dx, dy)
     out = np.empty(pose.shape)
-    out[:, 0], out[:, 1], out[:, 2] = pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + uw
+    np.add(pose[:, :2], moved, out=out[:, :2])
+    out[:, 2] = pose[:, 2] + U[:, 2]
     e = pose.shape[0]
     F = np.zeros((e, 3, 3))
     F[:, _DIAGONAL, _DIAGONAL] = 1.0
-    F[:, 0, 2], F[:, 1, 2] = -dy, dx
+    np.multiply(moved[:, ::-1], _NORMAL_SIGNS, out=F[:, :2, 2])  # (-dy, dx)
     B = np.zeros((e, 3, 3))
-    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c, -s, -0.5 * dy
-    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s, c, 0.5 * dx
+    B[:, :2, 0] = trig  # (c, s)
+    np.multiply(trig[:, ::-1], _NORMAL_SIGNS, out=B[:, :2, 1])  # (-s, c)
+    np.multiply(0.5, F[:, :2, 2], out=B[:, :2, 2])  # (-dy, dx) / 2
     B[:, 2, 2] = 1.0
     return out, F, B
 

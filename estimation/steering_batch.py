@@ -107,19 +107,18 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         if not self.steers:
             super()._fuse(ids, poses)
             return
-        samples = self._rows[ids] - 1
-        for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
-            group = samples == count
-            envs = ids[group]
+        for count, group in self._groups(ids):  # envs whose intervals hold as many samples
+            envs = ids if isinstance(group, slice) else ids[group]  # (ids itself: in order)
+            sampled = None if poses is None else poses[group]
             gap = self._gap[envs]
             if gap.any():
                 self._fuse_gap(envs[gap], count)
-            envs = envs[~gap]
-            if envs.size == 0:
-                continue
+                envs = envs[~gap]
+                if envs.size == 0:
+                    continue
+                sampled = None if sampled is None else sampled[~gap]
             interval = self._measure_steering(envs, count)
             z, Pz, G, residual = self._with_compromise(envs, interval)
-            sampled = None if poses is None else poses[group][~gap]
             under_way = self.clock[envs] < self._sliding_until[envs] - 1e-12
             if sampled is not None:
                 self._check_following(envs, z, Pz, sampled)
