@@ -147,13 +147,13 @@ class GymnasiumVecEnv(VecEnv):
     def _split(self, info: dict[str, Any], count: int) -> list[dict[str, Any]]:
         """Gymnasium's dict of arrays (with ``_key`` masks) as one dict per env."""
         out: list[dict[str, Any]] = [{} for _ in range(count)]
-        for key, value in info.items():
-            if key.startswith("_") or key in ("final_obs", "final_info"):
+        keys = info.keys() if self.info_keys is None else self.info_keys
+        for key in keys:
+            if key.startswith("_") or key in ("final_obs", "final_info") or key not in info:
                 continue
-            if self.info_keys is not None and key not in self.info_keys:
-                continue
-            mask = info.get(f"_{key}")
-            envs = range(count) if mask is None else np.flatnonzero(mask).tolist()
+            value = info[key]
+            mask = info.get("_" + key)
+            envs = range(count) if mask is None else _true_rows(mask)
             if isinstance(value, dict):
                 parts = GymnasiumVecEnv._split(_All(), value, count)
                 for env in envs:
@@ -166,6 +166,12 @@ class GymnasiumVecEnv(VecEnv):
                 for env in envs:
                     out[env][key] = items[env]
         return out
+
+
+def _true_rows(mask: np.ndarray) -> Sequence[int]:
+    """The envs a ``_key`` mask marks (in Python: cheaper than numpy for a few envs)."""
+    flags = mask.tolist()
+    return range(len(flags)) if all(flags) else [env for env, on in enumerate(flags) if on]
 
 
 class _All:

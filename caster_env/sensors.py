@@ -248,12 +248,13 @@ class PoseSensors:
                 if measured is not None:
                     out[row], arrived[row] = measured, True
             return out, arrived
-        if not finite_array(true_pose) or not finite_array(t):
+        if not (finite_array(true_pose) and finite_array(t)):
             raise ValueError("true_pose and t must be finite")
-        # PoseSensor._take_due of each env, at once
-        due = np.flatnonzero(~(t < self._due_at[envs]))
-        if due.size == 0:
+        # PoseSensor._take_due of each env, at once (t is finite: not t < due_at is t >= due_at)
+        due = t >= self._due_at[envs]
+        if not due.any():
             return out, arrived
+        due = np.flatnonzero(due)
         count = np.floor(t[due] / self._period + 1e-9) + 1
         self._count[ids[due]] = count
         self._due_at[ids[due]] = self._next_due(count)

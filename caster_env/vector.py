@@ -318,10 +318,13 @@ class ActiveCasterVectorEnv(VectorEnv):
         c, s = np.cos(heading), np.sin(heading)
         turn = self._goal[:, 2] - heading
         obs = np.empty((self.num_envs, self._obs_low.size))
-        obs[:, 0], obs[:, 1] = c * dx + s * dy, c * dy - s * dx
-        obs[:, 2], obs[:, 3] = np.sin(turn), np.cos(turn)
+        np.add(c * dx, s * dy, out=obs[:, 0])
+        np.subtract(c * dy, s * dx, out=obs[:, 1])
+        np.sin(turn, out=obs[:, 2])
+        np.cos(turn, out=obs[:, 3])
         obs[:, 4:7] = twist
-        obs[:, 7:7 + 2 * n:2], obs[:, 8:7 + 2 * n:2] = np.sin(self._phi), np.cos(self._phi)
+        np.sin(self._phi, out=obs[:, 7:7 + 2 * n:2])
+        np.cos(self._phi, out=obs[:, 8:7 + 2 * n:2])
         obs[:, 7 + 2 * n:7 + 4 * n] = positions.reshape(self.num_envs, -1)
         obs[:, 7 + 4 * n:7 + 6 * n] = std.reshape(self.num_envs, -1)
         obs[:, 7 + 6 * n:] = self._action
@@ -442,32 +445,16 @@ def _hypot(x: FloatArray, y: FloatArray) -> FloatArray:
     return np.hypot(x, y)
 
 
-def _with_masks(info: dict[str, Any], mask: np.ndarray,
-                masks: np.ndarray | None = None) -> dict[str, Any]:
+def _with_masks(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
     """``info`` with a ``_key`` mask beside every key (nested dicts too), Gymnasium's vector
-    convention: the masks are rows of one new array (``masks``, of which a nested dict takes
-    the rows after its own key's)."""
-    if masks is None:
-        masks = np.empty((_count_keys(info), mask.size), bool)
-        masks[:] = mask
+    convention (the masks are rows of one new array)."""
+    masks = np.empty((len(info), mask.size), bool)
+    masks[:] = mask
     out: dict[str, Any] = {}
-    row = 0
-    for key, value in info.items():
-        if isinstance(value, dict):
-            out[key] = _with_masks(value, mask, masks[row + 1:])
-            out["_" + key] = masks[row]
-            row += 1 + _count_keys(value)
-        else:
-            out[key] = value
-            out["_" + key] = masks[row]
-            row += 1
+    for row, (key, value) in enumerate(info.items()):
+        out[key] = _with_masks(value, mask) if isinstance(value, dict) else value
+        out["_" + key] = masks[row]
     return out
-
-
-def _count_keys(info: dict[str, Any]) -> int:
-    """The keys of ``info`` and of the dicts in it."""
-    return len(info) + sum(_count_keys(value) for value in info.values()
-                           if isinstance(value, dict))
 
 
 def _copy_info(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

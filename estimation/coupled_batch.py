@@ -1049,10 +1049,23 @@ def _turning(shift_x: FloatArray, shift_y: FloatArray,
     k = shift_x.shape[0]
     outer = np.zeros((2, 2) + steering.shape[1:])  # sum over runs of D D^T
     run = half[:, 0]  # D of the running run: half of each sample its readings bound
-    for j in range(1, k + 1):
-        new = steering[j] != steering[j - 1]  # a new run
-        outer = np.where(new, outer + run[:, None] * run[None], outer)
-        run = np.where(new, 0.0, run) + (half[:, j - 1] + half[:, j] if j < k else half[:, j - 1])
+    # what reading j adds to the run: half of each sample it bounds (the last one: of one)
+    grows = np.empty(half.shape)
+    np.add(half[:, :-1], half[:, 1:], out=grows[:, :-1])
+    grows[:, -1] = half[:, -1]
+    changed = steering[1:] != steering[:-1]  # (k, E, N): reading j starts a new run
+    flat = changed.reshape(k, -1)
+    some, every = flat.any(axis=1).tolist(), flat.all(axis=1).tolist()
+    for j in range(k):
+        if not some[j]:  # no run ends: each grows (np.where(False, 0, run) is run)
+            run = run + grows[:, j]
+        elif every[j]:  # every run ends
+            outer = outer + run[:, None] * run[None]
+            run = 0.0 + grows[:, j]
+        else:
+            new = changed[j]
+            outer = np.where(new, outer + run[:, None] * run[None], outer)
+            run = np.where(new, 0.0, run) + grows[:, j]
     outer += run[:, None] * run[None]
     return outer[1, 1], -outer[1, 0], outer[0, 0]
 

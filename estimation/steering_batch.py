@@ -229,37 +229,25 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         h, H = rows.linearised(z_hat)
         y, HP = interval.turn - h, H @ Pz
         nis = y * y / ((HP * H).sum(axis=-1) + rows.variance)
-        # the worst row left out while it fails and the rest stay more than half
         score = np.where(used, nis, -np.inf)
-        slid = np.zeros((e, n), bool)
-        while True:
-            top = score.max(axis=1)
-            drop = np.flatnonzero(voting & (top > self._row_gate) & (2 * (count - 1) > n))
-            if drop.size == 0:
-                break
-            out = (drop, np.argmax(score[drop], axis=1))
-            used[out], slid[out], score[out] = False, True, -np.inf
-            count[drop] -= 1
-        failed = voting & (top > self._row_gate)  # no majority of the modules agrees
-        slid |= used & failed[:, None]
-        if slid.any():
-            self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
-                                             self._held_until[ids])
-            self.slipped[ids] += slid.sum(axis=1)
-        self.inconsistent[ids] += failed
-        update = np.flatnonzero(voting & ~failed)
-        if update.size == 0:
+        if (score.max(axis=1) > self._row_gate).any():  # some env has a row failing the gate
+            failed = self._leave_out_rows(ids, used, score, count, voting, now)
+            update = np.flatnonzero(voting & ~failed)
+        else:
+            update = np.flatnonzero(voting) if not voting.all() else None  # None: every env
+        if update is not None and update.size == 0:
             return z_hat, Pz
         # the iterated update of the envs that update, a row left out a zero row of H
         z_all = z_hat
-        if update.size < e:
+        if update is not None and update.size < e:
             rows = rows.subset(update)
             z_hat, Pz_u, h, H, HP = z_hat[update], Pz[update], h[update], H[update], HP[update]
+            used, turn = used[update], interval.turn[update]
         else:
-            Pz_u = Pz
-        used = used[update]
+            update = None
+            Pz_u, turn = Pz, interval.turn
         every_row = bool(used.all())  # no row left out: no zero rows to make
-        rows_used, turn = used[..., None], interval.turn[update]
+        rows_used = used[..., None]
         # the rows' white noise as a diagonal (a row left out: 1, with its zero row of H)
         noise = np.zeros(used.shape + (n,))
         noise[:, np.arange(n), np.arange(n)] = rows.variance if every_row else np.where(
@@ -290,11 +278,37 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         # Pz = Pz - K S K^T = Pz - (H Pz)^T S^-1 (H Pz)
         updated = Pz_u - HP.transpose(0, 2, 1) @ KT
         updated = 0.5 * (updated + updated.transpose(0, 2, 1))
-        if update.size == e:
+        if update is None:
             return z, updated
         z_all, Pz = z_all.copy(), Pz.copy()
         z_all[update], Pz[update] = z, updated
         return z_all, Pz
+
+    def _leave_out_rows(self, ids: np.ndarray, used: np.ndarray, score: FloatArray,
+                        count: np.ndarray, voting: np.ndarray, now: FloatArray) -> np.ndarray:
+        """The row gate of the envs ``ids`` (their rows' NIS ``score``, ``-inf`` where not
+        ``used``): each env leaves out its worst row while it fails and the rest stay more than
+        half (``used`` and ``count`` updated in place), the rows left out and those of an env
+        still failing held for the slip hold. Returns which envs still fail: no majority of
+        their modules agrees."""
+        n = self.n_casters
+        slid = np.zeros(used.shape, bool)
+        while True:
+            top = score.max(axis=1)
+            drop = np.flatnonzero(voting & (top > self._row_gate) & (2 * (count - 1) > n))
+            if drop.size == 0:
+                break
+            out = (drop, np.argmax(score[drop], axis=1))
+            used[out], slid[out], score[out] = False, True, -np.inf
+            count[drop] -= 1
+        failed = voting & (top > self._row_gate)
+        slid |= used & failed[:, None]
+        if slid.any():
+            self._held_until[ids] = np.where(slid, (now + self.driven.slip_hold)[:, None],
+                                             self._held_until[ids])
+            self.slipped[ids] += slid.sum(axis=1)
+        self.inconsistent[ids] += failed
+        return failed
 
     # ---- 4. propagate the pose -----------------------------------------------------------
 
