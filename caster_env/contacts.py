@@ -167,49 +167,47 @@ def driven_ground_batch(links: FloatArray, command: FloatArray, forces: FloatArr
     """:func:`driven_ground` of K worlds: ``links (K, N, 6)``, ``command (K, 2N)`` [rad/s],
     ``forces (K, 2N, 2)`` [N], ``creep_rate (K, 2N)`` [m/(s N)], ``max_speed`` [rad/s] (or
     ``(K, 1)``); returns the ground rows ``(K, 2N, 6)`` and the clipped wheel rates ``(K, 2N)``
-    [rad/s]. The x and y entries go through numpy together (the link direction as one
-    ``(cos, sin)`` pair per caster), so that each step is one call whatever K."""
+    [rad/s]."""
     half = 0.5 * span
     k, n = links.shape[:2]
     psi_dot = links[..., 5]
     psi_mid = links[..., 0] + half * psi_dot
-    e_mid = _directions(psi_mid)  # (K, N, 1, 2): both wheels
+    c, s = np.cos(psi_mid)[..., None], np.sin(psi_mid)[..., None]  # (K, N, 1): both wheels
     omega = np.minimum(np.maximum(command, -max_speed), max_speed)
     roll = (r * omega).reshape(k, n, 2)  # per caster, its two wheels
     turn = roll * psi_dot[..., None]  # [m/s^2]
     w_g = np.sqrt(np.abs(turn))
     rows = np.empty((k, n, 2, 6))
-    angle = np.subtract(psi_mid[..., None], half * w_g, out=rows[..., 0])
-    angle += (turn < 0) * math.pi
+    rows[..., 0] = psi_mid[..., None] - half * w_g
+    rows[..., 0] += (turn < 0) * math.pi
     rows[..., 1:3] = 0.0
     speed = roll - np.copysign(w_g, turn)  # [m/s] along e_mid
     creep = (forces * creep_rate[..., None]).reshape(k, n, 2, 2)
-    np.subtract(speed[..., None] * e_mid, creep, out=rows[..., 3:5])
+    rows[..., 3] = speed * c - creep[..., 0]
+    rows[..., 4] = speed * s - creep[..., 1]
     rows[..., 5] = w_g
     return rows.reshape(k, 2 * n, 6), omega
 
 
-_SIDES = np.array([1.0, -1.0])  # the turn's sign at the L and R contact
-
-
 def slips_batch(links: FloatArray, omega: FloatArray, r: float, d: float) -> FloatArray:
-    """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s]."""
+    """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s].
+    Both wheels of every caster go through numpy together, the side axis first (so that each
+    call runs over K N entries in its inner loop)."""
     k, n = links.shape[:2]
-    e = _directions(links[..., 0])  # (K, N, 1, 2)
-    turn = ((d * links[..., 5])[..., None] * _SIDES)[..., None]  # (K, N, 2, 1): +L, -R
-    roll = (r * omega).reshape(k, n, 2, 1)
+    psi = links[..., 0]
+    c, s = np.cos(psi), np.sin(psi)
+    turn = d * links[..., 5]
+    roll = (r * omega).reshape(k, n, 2).transpose(2, 0, 1)  # (2, K, N): L, R
+    turn_x, turn_y = _SIDES * (turn * c), _SIDES * (turn * s)  # +turn e on L, -turn e on R
     # the contact velocities less r omega e: L = v + turn e - roll_L e, R = v - turn e - roll_R e
-    rel = links[:, :, None, 3:5] + turn * e - roll * e  # (K, N, 2, 2)
-    x, y = rel[..., 0], rel[..., 1]
-    return np.sqrt(x * x + y * y)
-
-
-def _directions(psi: FloatArray) -> FloatArray:
-    """``(..., 1, 2)`` unit vectors ``(cos, sin)`` of the angles ``psi`` ``(...)`` [rad]."""
-    out = np.empty(psi.shape + (1, 2))
-    np.cos(psi, out=out[..., 0, 0])
-    np.sin(psi, out=out[..., 0, 1])
+    x = links[..., 3] + turn_x - roll * c
+    y = links[..., 4] + turn_y - roll * s
+    out = np.empty((k, n, 2))
+    np.sqrt(x * x + y * y, out=out.transpose(2, 0, 1))
     return out
+
+
+_SIDES = np.array([1.0, -1.0])[:, None, None]  # the turn's sign at the L and R contact
 
 
 def internal_force_batch(forces: FloatArray) -> FloatArray:

@@ -215,15 +215,12 @@ class ActiveCasterVectorEnv(VectorEnv):
         worlds.step(self._wheel_commands(), self._n_substeps)
         self._sense(slice(None))
         pose, goal = self._pose, self._goal
-        # the offsets to the goal and from the start (2, K, 2), their lengths in one call
-        offsets = np.empty((2, k, 2))
-        np.subtract(goal[:, :2], pose[:, :2], out=offsets[0])
-        np.subtract(pose[:, :2], self._start[:, :2], out=offsets[1])
-        distance, from_start = _hypot(offsets[..., 0], offsets[..., 1])
+        to_goal, from_start = goal[:, :2] - pose[:, :2], pose[:, :2] - self._start[:, :2]
+        distance = _hypot(to_goal[:, 0], to_goal[:, 1])  # [m]
         turn = np.abs(wrap_angle(goal[:, 2] - pose[:, 2]))  # [rad] the heading error's size
         error = distance + cfg.heading_scale * turn
         success = (distance <= cfg.success_distance) & (turn <= cfg.success_angle)
-        left = from_start > cfg.arena_radius
+        left = _hypot(from_start[:, 0], from_start[:, 1]) > cfg.arena_radius
         slip = worlds.slip.reshape(k, -1)
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error
@@ -318,13 +315,10 @@ class ActiveCasterVectorEnv(VectorEnv):
         c, s = np.cos(heading), np.sin(heading)
         turn = self._goal[:, 2] - heading
         obs = np.empty((self.num_envs, self._obs_low.size))
-        np.add(c * dx, s * dy, out=obs[:, 0])
-        np.subtract(c * dy, s * dx, out=obs[:, 1])
-        np.sin(turn, out=obs[:, 2])
-        np.cos(turn, out=obs[:, 3])
+        obs[:, 0], obs[:, 1] = c * dx + s * dy, c * dy - s * dx
+        obs[:, 2], obs[:, 3] = np.sin(turn), np.cos(turn)
         obs[:, 4:7] = twist
-        np.sin(self._phi, out=obs[:, 7:7 + 2 * n:2])
-        np.cos(self._phi, out=obs[:, 8:7 + 2 * n:2])
+        obs[:, 7:7 + 2 * n:2], obs[:, 8:7 + 2 * n:2] = np.sin(self._phi), np.cos(self._phi)
         obs[:, 7 + 2 * n:7 + 4 * n] = positions.reshape(self.num_envs, -1)
         obs[:, 7 + 4 * n:7 + 6 * n] = std.reshape(self.num_envs, -1)
         obs[:, 7 + 6 * n:] = self._action

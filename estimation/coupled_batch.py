@@ -57,7 +57,6 @@ from estimation.kinematics import (
 
 _TAU = 2.0 * math.pi
 _DIAGONAL = np.arange(3)  # the diagonal of a 3 x 3 block
-_NORMAL_SIGNS = np.array([-1.0, 1.0])  # (s, c) -> (-s, c), the normal of (c, s)
 # CasterEstimator's gap rule (a sample this many times the typical one); estimation.base defines
 # it from the estimators' clock on, which this form follows
 GAP_FACTOR = getattr(base, "GAP_FACTOR", 3.0)
@@ -944,47 +943,31 @@ def _increment_step(geometry: CasterGeometry, previous: FloatArray, current: Flo
     ``phi_mid (E, N)``."""
     r, s, d = geometry.wheel_radius, geometry.offset, geometry.half_track
     ka, kn, kw = 0.5 * r, -s * r / (2.0 * d), r / (2.0 * d)
-    e, n = current.shape[0], current.shape[1] // 3
     increments = current - previous
-    joints = increments.reshape(e, n, 3)
-    left, right = joints[..., 0:1], joints[..., 1:2]  # (E, N, 1)
-    turn = wrap_angle(joints[..., 2])
-    joints[..., 2] = turn
+    left, right = increments[:, 0::3], increments[:, 1::3]
+    turn = wrap_angle(increments[:, 2::3])
+    increments[:, 2::3] = turn
     phi = previous[:, 2::3] + (0.5 * turn + steering_offset)
-    # M(phi)'s pivot rows [[c ka - s kn, c ka + s kn], [s ka + c kn, s ka - c kn]] on (L, R):
-    # with a = (c, s) ka and b = (-s, c) kn, the pivot moves by (a + b) L + (a - b) R
-    trig = np.empty((e, n, 2))
-    np.cos(phi, out=trig[..., 0])
-    np.sin(phi, out=trig[..., 1])
-    a, b = trig * ka, trig[..., ::-1] * _NORMAL_SIGNS * kn
-    moved = np.empty((e, n, 3))
-    np.add((a + b) * left, (a - b) * right, out=moved[..., :2])
-    moved[..., 2] = kw * joints[..., 0] - kw * joints[..., 1] - turn
-    return moved.reshape(e, 3 * n), increments, phi
+    c, sn = np.cos(phi), np.sin(phi)
+    c_ka, s_kn, s_ka, c_kn = c * ka, sn * kn, sn * ka, c * kn
+    moved = np.empty_like(current)
+    moved[:, 0::3] = (c_ka - s_kn) * left + (c_ka + s_kn) * right
+    moved[:, 1::3] = (s_ka + c_kn) * left + (s_ka - c_kn) * right
+    moved[:, 2::3] = kw * left - kw * right - turn
+    return moved, increments, phi
 
 
 def _integrate_poses(pose: FloatArray, U: FloatArray) -> FloatArray:
     """The end poses of :func:`_integrate_pose_steps` alone (``dt = 1``: its products by
     ``dt`` are exact and left out)."""
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]
+    heading_mid = pose[:, 2] + 0.5 * uw
+    c, s = np.cos(heading_mid), np.sin(heading_mid)
     out = np.empty(pose.shape)
-    np.add(pose[:, :2], _turned(_cos_sin(pose[:, 2] + 0.5 * U[:, 2]), U), out=out[:, :2])
-    out[:, 2] = pose[:, 2] + U[:, 2]
+    out[:, 0] = pose[:, 0] + (c * ux - s * uy)
+    out[:, 1] = pose[:, 1] + (s * ux + c * uy)
+    out[:, 2] = pose[:, 2] + uw
     return out
-
-
-def _cos_sin(angle: FloatArray) -> FloatArray:
-    """``(E, 2)`` ``(cos, sin)`` of the angles ``(E,)`` [rad]."""
-    trig = np.empty((angle.size, 2))
-    np.cos(angle, out=trig[:, 0])
-    np.sin(angle, out=trig[:, 1])
-    return trig
-
-
-def _turned(trig: FloatArray, U: FloatArray) -> FloatArray:
-    """``(E, 2)`` the motions ``U[:, :2]`` turned by the angles of ``trig`` (:func:`_cos_sin`):
-    ``(c ux - s uy, s ux + c uy)``, by those operations."""
-    # (c, s) ux + (-s, c) uy: the sign on the product is exact
-    return trig * U[:, :1] + trig[:, ::-1] * (U[:, 1:2] * _NORMAL_SIGNS)
 
 
 def _rows(G: FloatArray) -> FloatArray:
@@ -996,20 +979,19 @@ def _integrate_pose_steps(pose: FloatArray,
                           U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`estimation.kinematics.integrate_pose_step` ``(pose, U, 1)`` of every env: the end
     poses ``(E, 3)`` and the Jacobians ``F``, ``B`` ``(E, 3, 3)``."""
-    # dt = 1: the products by dt are exact, left out
-    trig = _cos_sin(pose[:, 2] + 0.5 * U[:, 2])  # (c, s) at the mid heading
-    moved = _turned(trig, U)  # (dx, dy)
+    ux, uy, uw = U[:, 0], U[:, 1], U[:, 2]  # dt = 1: the products by dt are exact, left out
+    heading_mid = pose[:, 2] + 0.5 * uw
+    c, s = np.cos(heading_mid), np.sin(heading_mid)
+    dx, dy = c * ux - s * uy, s * ux + c * uy
     out = np.empty(pose.shape)
-    np.add(pose[:, :2], moved, out=out[:, :2])
-    out[:, 2] = pose[:, 2] + U[:, 2]
+    out[:, 0], out[:, 1], out[:, 2] = pose[:, 0] + dx, pose[:, 1] + dy, pose[:, 2] + uw
     e = pose.shape[0]
     F = np.zeros((e, 3, 3))
     F[:, _DIAGONAL, _DIAGONAL] = 1.0
-    np.multiply(moved[:, ::-1], _NORMAL_SIGNS, out=F[:, :2, 2])  # (-dy, dx)
+    F[:, 0, 2], F[:, 1, 2] = -dy, dx
     B = np.zeros((e, 3, 3))
-    B[:, :2, 0] = trig  # (c, s)
-    np.multiply(trig[:, ::-1], _NORMAL_SIGNS, out=B[:, :2, 1])  # (-s, c)
-    np.multiply(0.5, F[:, :2, 2], out=B[:, :2, 2])  # (-dy, dx) / 2
+    B[:, 0, 0], B[:, 0, 1], B[:, 0, 2] = c, -s, -0.5 * dy
+    B[:, 1, 0], B[:, 1, 1], B[:, 1, 2] = s, c, 0.5 * dx
     B[:, 2, 2] = 1.0
     return out, F, B
 
