@@ -91,6 +91,8 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             self.x, self.P = np.zeros((n_envs, self.dim_x)), np.zeros((n_envs,) + single.P.shape)
             self._prior = single.P.copy()
             self._row_gate, self._follow_gate = single._row_gate, single._follow_gate
+            d = self.dim_x
+            self._carried_entries = np.r_[0:3, d:d + 3]  # the pose and U in z
             self._sliding_until = np.full(n_envs, -np.inf)  # [s] the modules slid together
         self.slid_together = np.zeros(n_envs, np.int64)
 
@@ -196,17 +198,22 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
         """:meth:`SteeringEstimator._follows` of the envs ``ids`` whose interval a pose sample
         ends (``poses`` NaN elsewhere): an env whose object did not follow its modules starts
         a slide of :attr:`DrivenWheels.slip_hold`."""
-        check = np.flatnonzero(np.isfinite(poses[:, 0]) & self._started[ids])
-        if check.size == 0:
-            return
+        checked = np.isfinite(poses[:, 0]) & self._started[ids]
+        if checked.all():  # every env: z, Pz and the poses as they are
+            check: slice | np.ndarray = slice(None)
+            zc, Pc, sampled = z, Pz, poses
+        else:
+            check = np.flatnonzero(checked)
+            if check.size == 0:
+                return
+            zc, Pc, sampled = z[check], Pz[check], poses[check]
         d = self.dim_x
-        zc, Pc = z[check], Pz[check]
-        y, F, B = _carried_innovations(poses[check], zc[:, :3], zc[:, d:])
+        y, F, B = _carried_innovations(sampled, zc[:, :3], zc[:, d:])
         T = np.concatenate([F, B], axis=2)  # (E, 3, 6) on (pose, U)
-        carried = np.r_[0:3, d:d + 3]
+        carried = self._carried_entries
         S = T @ Pc[:, carried[:, None], carried] @ T.transpose(0, 2, 1) + self.R_pose
         nis = (y * (_inverse3(S) @ y[..., None])[..., 0]).sum(axis=1)
-        slid = ids[check[nis > self._follow_gate]]
+        slid = ids[check][nis > self._follow_gate]
         self._sliding_until[slid] = self.clock[slid] + self.driven.slip_hold
         self.slid_together[slid] += 1
 
