@@ -75,7 +75,6 @@ from caster_env.chipmunk import (
 from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
 from caster_env.world_spec import MAX_CASTERS, WorldSpec, is_count, wheel_loads
-from estimation.base import finite_array
 from estimation.kinematics import FloatArray, wrap_angle, wrap_angle_float
 
 __all__ = ["MAX_CASTERS", "CasterWorld", "CasterWorlds", "WorldSpec", "wheel_loads"]
@@ -482,7 +481,7 @@ class CasterWorlds:
             if command.shape != (k, n, 2):
                 raise ValueError(f"wheel_rate_commands must have shape {(k, n, 2)}, "
                                  f"got {command.shape}")
-            if not finite_array(command):
+            if not np.isfinite(command).all():
                 raise ValueError("wheel_rate_commands must be finite")
             command = command.reshape(k, 2 * n)
         dt = self._dt
