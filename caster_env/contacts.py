@@ -190,21 +190,24 @@ def driven_ground_batch(links: FloatArray, command: FloatArray, forces: FloatArr
 
 
 def slips_batch(links: FloatArray, omega: FloatArray, r: float, d: float) -> FloatArray:
-    """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s]."""
+    """:func:`slips` of K worlds: ``links (K, N, 6)``, ``omega (K, 2N)``; ``(K, N, 2)`` [m/s].
+    Both wheels of every caster go through numpy together, the side axis first (so that each
+    call runs over K N entries in its inner loop)."""
+    k, n = links.shape[:2]
     psi = links[..., 0]
     c, s = np.cos(psi), np.sin(psi)
     turn = d * links[..., 5]
-    turn_x, turn_y = turn * c, turn * s
-    roll = (r * omega).reshape(omega.shape[0], -1, 2)
-    roll_l, roll_r = roll[..., 0], roll[..., 1]
-    vx, vy = links[..., 3], links[..., 4]
-    # the contact velocities less r omega e: L = v + turn - roll_L e, R = v - turn - roll_R e
-    lx, ly = vx + turn_x - roll_l * c, vy + turn_y - roll_l * s
-    rx, ry = vx - turn_x - roll_r * c, vy - turn_y - roll_r * s
-    out = np.empty(roll.shape)
-    out[..., 0] = np.sqrt(lx * lx + ly * ly)
-    out[..., 1] = np.sqrt(rx * rx + ry * ry)
+    roll = (r * omega).reshape(k, n, 2).transpose(2, 0, 1)  # (2, K, N): L, R
+    turn_x, turn_y = _SIDES * (turn * c), _SIDES * (turn * s)  # +turn e on L, -turn e on R
+    # the contact velocities less r omega e: L = v + turn e - roll_L e, R = v - turn e - roll_R e
+    x = links[..., 3] + turn_x - roll * c
+    y = links[..., 4] + turn_y - roll * s
+    out = np.empty((k, n, 2))
+    np.sqrt(x * x + y * y, out=out.transpose(2, 0, 1))
     return out
+
+
+_SIDES = np.array([1.0, -1.0])[:, None, None]  # the turn's sign at the L and R contact
 
 
 def internal_force_batch(forces: FloatArray) -> FloatArray:

@@ -215,13 +215,12 @@ class ActiveCasterVectorEnv(VectorEnv):
         worlds.step(self._wheel_commands(), self._n_substeps)
         self._sense(slice(None))
         pose, goal = self._pose, self._goal
-        # the distances to the goal and from the start, in one pass of math.hypot
-        lengths = _hypot(np.concatenate([goal[:, 0] - pose[:, 0], pose[:, 0] - self._start[:, 0]]),
-                         np.concatenate([goal[:, 1] - pose[:, 1], pose[:, 1] - self._start[:, 1]]))
-        distance, heading = lengths[:k], wrap_angle(goal[:, 2] - pose[:, 2])
-        error = distance + cfg.heading_scale * np.abs(heading)
-        success = (distance <= cfg.success_distance) & (np.abs(heading) <= cfg.success_angle)
-        left = lengths[k:] > cfg.arena_radius
+        to_goal, from_start = goal[:, :2] - pose[:, :2], pose[:, :2] - self._start[:, :2]
+        distance = _hypot(to_goal[:, 0], to_goal[:, 1])  # [m]
+        turn = np.abs(wrap_angle(goal[:, 2] - pose[:, 2]))  # [rad] the heading error's size
+        error = distance + cfg.heading_scale * turn
+        success = (distance <= cfg.success_distance) & (turn <= cfg.success_angle)
+        left = _hypot(from_start[:, 0], from_start[:, 1]) > cfg.arena_radius
         slip = worlds.slip.reshape(k, -1)
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error

@@ -118,6 +118,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._last_reading = np.zeros((k, 3 * n))
         self._moved = np.zeros((k, 3 * n))  # module increments since the last fusion
         self._rows, self._span = np.zeros(k, np.int64), np.zeros(k)
+        self._same_rows = 0  # the readings every env holds when that is one number, else -1
         self._due = np.zeros(k, bool)
         # CasterEstimator.clock (time of the newest reading since the first [s]), its typical
         # sample interval and gap (advance_clock), and whether rows are missing in the interval
@@ -155,6 +156,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self.P[ids] = self._prior
         self._started[ids], self._all_started = False, False
         self._rows[ids], self._span[ids], self._moved[ids] = 0, 0.0, 0.0
+        self._same_rows = -1
         self._due[ids], self._held_until[ids] = False, 0.0
         self.clock[ids], self._typical_dt[ids], self._gap[ids] = 0.0, np.nan, False
         self._steady_dt = None
@@ -177,7 +179,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
 
     def predict(self, encoders: FloatArray, dt: float, envs: Envs = slice(None)) -> None:
         """Store one encoder reading per env (:meth:`CoupledEstimator.predict`)."""
-        ids = self._all[envs]
+        every = isinstance(envs, slice) and envs == slice(None)
+        ids = self._all if every else self._all[envs]
         reading = np.asarray(encoders, float).reshape(ids.size, 3 * self.n_casters)
         if not finite_array(reading):
             raise ValueError("encoders must be finite")
@@ -186,20 +189,24 @@ class BatchedCoupledEstimator(BatchedEstimator):
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
         rows = self._rows[ids]
-        fewest, most = int(rows.min()), int(rows.max())
+        if every and self._same_rows >= 0:
+            fewest = most = self._same_rows
+        else:
+            fewest, most = int(rows.min()), int(rows.max())
         starting = fewest == 0
         if starting:  # the first reading only starts the first interval
             first = rows == 0
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
             self._rows[start] = 1
+            self._same_rows = 1 if every and most == 0 else -1
             if most == 0:
                 return
             ids, reading, rows = ids[~first], reading[~first], rows[~first]
         dt = CoupledEstimator.check_dt(dt)
         if most >= self._capacity:
             self._grow()
-        every = not starting and isinstance(envs, slice) and envs == slice(None)
+        every = every and not starting
         sel = slice(None) if every else ids
         # CasterEstimator.advance_clock: a sample GAP_FACTOR times the typical one is a gap
         self.clock[sel] += dt
@@ -222,12 +229,14 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self._steps[most - 1] = dt
             self._increments[most - 1], self._phi[most - 1] = increments, phi
             self._rows += 1
+            self._same_rows = most + 1
         else:
             k = rows - 1  # the new sample
             self._readings[k + 1, ids] = reading
             self._steps[k, ids] = dt
             self._increments[k, ids], self._phi[k, ids] = increments, phi
             self._rows[sel] = k + 2
+            self._same_rows = -1
         span = self._span[sel] + dt
         self._span[sel] = span
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
@@ -236,7 +245,8 @@ class BatchedCoupledEstimator(BatchedEstimator):
     def update(self, poses: FloatArray, arrived: np.ndarray, envs: Envs = slice(None)) -> None:
         """Fuse each env's encoders, then its pose sample where one arrived
         (:meth:`CoupledEstimator.update`)."""
-        ids = self._all[envs]
+        every = isinstance(envs, slice) and envs == slice(None)
+        ids = self._all if every else self._all[envs]
         poses = np.asarray(poses, float).reshape(ids.size, 3)
         arrived = np.asarray(arrived, bool)
         self._views = None
@@ -244,29 +254,41 @@ class BatchedCoupledEstimator(BatchedEstimator):
             self.y[envs], self.nis[envs] = np.nan, np.nan
             return
         self._placed = None
-        skip = ids[~arrived]
-        fuse = skip[self._due[skip]]
-        self.y[skip], self.nis[skip] = np.nan, np.nan
-        ids, z = ids[arrived], poses[arrived]
-        if ids.size == 0:
-            if fuse.size:
-                self._fuse(fuse, None)
-            return
-        if not finite_array(z):
-            raise ValueError("a pose sample has a non-finite value")
-        ready = self._rows[ids] > 1
-        together = np.concatenate([fuse, ids[ready]])
-        if together.size:
-            pose_of = np.full((together.size, 3), np.nan)
-            pose_of[fuse.size:] = z[ready]
-            self._fuse(together, pose_of)
-        new = ~self._started[ids]
-        if new.any():
-            self._restart_pose(ids[new], z[new])
-            self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
-        ids, z = ids[~new], z[~new]
-        if ids.size == 0:
-            return
+        if every and arrived.all():  # a sample in every env: the envs stay in order
+            z = poses
+            if not finite_array(z):
+                raise ValueError("a pose sample has a non-finite value")
+            if self._same_rows > 1:  # every interval ready: fused together, in order
+                self._fuse(ids, z)
+            elif self._same_rows != 1:
+                ready = np.flatnonzero(self._rows > 1)
+                if ready.size:
+                    self._fuse(ready, z[ready])
+        else:
+            skip = ids[~arrived]
+            fuse = skip[self._due[skip]]
+            self.y[skip], self.nis[skip] = np.nan, np.nan
+            ids, z = ids[arrived], poses[arrived]
+            if ids.size == 0:
+                if fuse.size:
+                    self._fuse(fuse, None)
+                return
+            if not finite_array(z):
+                raise ValueError("a pose sample has a non-finite value")
+            ready = self._rows[ids] > 1
+            together = np.concatenate([fuse, ids[ready]])
+            if together.size:
+                pose_of = np.full((together.size, 3), np.nan)
+                pose_of[fuse.size:] = z[ready]
+                self._fuse(together, pose_of)
+        if not self._all_started:
+            new = ~self._started[ids]
+            if new.any():
+                self._restart_pose(ids[new], z[new])
+                self.y[ids[new]], self.nis[ids[new]] = 0.0, np.nan
+                ids, z = ids[~new], z[~new]
+                if ids.size == 0:
+                    return
         sel = self._select(ids)
         x, P, R = self.x[sel], self.P[sel], self.R_pose
         # y = z - H x  (heading wrapped)
@@ -315,9 +337,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         """Fuse the stored intervals of the envs ``ids`` in the four steps; ``poses``: the
         samples that end them (NaN rows: none), which driven wheels check their yaw against."""
         poses = np.full((ids.size, 3), np.nan) if poses is None else poses
-        samples = self._rows[ids] - 1
-        for count in np.unique(samples).tolist():  # envs whose intervals hold as many samples
-            group = samples == count
+        for count, group in self._groups(ids):
             envs, pose = ids[group], poses[group]
             interval = self._measure(envs, count)
             used, fitted, W = self._check_consistency(envs, interval, pose)
@@ -703,9 +723,19 @@ class BatchedCoupledEstimator(BatchedEstimator):
         self._increment[ids], self._increment_span[ids], self._motion_rows[ids] = (
             U, interval.span, G)
 
+    def _groups(self, ids: np.ndarray) -> list[tuple[int, slice | np.ndarray]]:
+        """The envs ``ids`` by the number of samples their intervals hold (fused together):
+        ``(count, which of ids)``, a slice when they are all of ``ids``."""
+        if ids is self._all and self._same_rows >= 1:
+            return [(self._same_rows - 1, slice(None))]
+        samples = self._rows[ids] - 1
+        return [(count, samples == count) for count in np.unique(samples).tolist()]
+
     def _select(self, ids: np.ndarray) -> slice | np.ndarray:
         """``ids`` as an index of the env axis: ``slice(None)`` when they are every env in order
         (a view, where an index array copies)."""
+        if ids is self._all:
+            return slice(None)
         return slice(None) if ids.size == self.n_envs and (ids == self._all).all() else ids
 
     def _drift(self, ids: np.ndarray, span: FloatArray) -> None:
@@ -723,6 +753,7 @@ class BatchedCoupledEstimator(BatchedEstimator):
         sel = self._select(ids)
         self._readings[0, sel] = self._readings[self._rows[sel] - 1, ids]
         self._rows[sel], self._span[sel], self._moved[sel], self._due[sel] = 1, 0.0, 0.0, False
+        self._same_rows = 1 if isinstance(sel, slice) or self._same_rows == 1 else -1
         self._gap[sel] = False
         self.fusions[sel] += 1
 
@@ -756,9 +787,9 @@ class BatchedCoupledEstimator(BatchedEstimator):
                 self._all_started = bool(self._started.all())
                 pose[~self._started] = np.nan
             pose[:, 2] = wrap_angle(pose[:, 2])
-            moving = self._rows >= 2
-            if moving.all():  # a reading in every env since its fusion: a positive span
-                twist = U / self._span[:, None]
+            moving = None if self._same_rows >= 2 else self._rows >= 2
+            if moving is None or moving.all():  # a reading in every env since its fusion: a
+                twist = U / self._span[:, None]  # positive span
             else:
                 span = np.where(moving, self._span, self._increment_span)
                 U = np.where(moving[:, None], U, self._increment)
@@ -1000,10 +1031,23 @@ def _turning(shift_x: FloatArray, shift_y: FloatArray,
     k = shift_x.shape[0]
     outer = np.zeros((2, 2) + steering.shape[1:])  # sum over runs of D D^T
     run = half[:, 0]  # D of the running run: half of each sample its readings bound
-    for j in range(1, k + 1):
-        new = steering[j] != steering[j - 1]  # a new run
-        outer = np.where(new, outer + run[:, None] * run[None], outer)
-        run = np.where(new, 0.0, run) + (half[:, j - 1] + half[:, j] if j < k else half[:, j - 1])
+    # what reading j adds to the run: half of each sample it bounds (the last one: of one)
+    grows = np.empty(half.shape)
+    np.add(half[:, :-1], half[:, 1:], out=grows[:, :-1])
+    grows[:, -1] = half[:, -1]
+    changed = steering[1:] != steering[:-1]  # (k, E, N): reading j starts a new run
+    flat = changed.reshape(k, -1)
+    some, every = flat.any(axis=1).tolist(), flat.all(axis=1).tolist()
+    for j in range(k):
+        if not some[j]:  # no run ends: each grows (np.where(False, 0, run) is run)
+            run = run + grows[:, j]
+        elif every[j]:  # every run ends
+            outer = outer + run[:, None] * run[None]
+            run = 0.0 + grows[:, j]
+        else:
+            new = changed[j]
+            outer = np.where(new, outer + run[:, None] * run[None], outer)
+            run = np.where(new, 0.0, run) + grows[:, j]
     outer += run[:, None] * run[None]
     return outer[1, 1], -outer[1, 0], outer[0, 0]
 
