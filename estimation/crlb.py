@@ -201,8 +201,8 @@ def episode_bound(
     well the wheel rolls, which the data cannot settle. The first bound takes ``noise`` as it
     is (each wheel rate within the slip allowance ``wheel_rate_std``, white); the second lets
     the wheels roll as pushed ones do (``NoiseModel().wheel_rate_std``) and the axles hold
-    sideways, the most the encoders could say; the third is :func:`steering_bound`, the wheel
-    rows echoes and the axles' side slips modelled (:func:`steering_covariance`).
+    sideways, the most the encoders could say; the third is that of
+    :func:`steering_covariance`, the wheel rows echoes and the axles' side slips modelled.
 
     Args:
         geometry, true_positions, encoders, t, pose_rows: as for :func:`position_information`.
@@ -277,22 +277,6 @@ def steering_covariance(
             est.x[2] += wrap_angle(poses[k, 2] - est.x[2])  # on the estimator's own branch
             est.x[placed] = positions.ravel()
     return est.P[placed, placed].copy()
-
-
-def steering_bound(
-    geometry: CasterGeometry,
-    true_positions: ArrayLike,
-    true_poses: ArrayLike,
-    encoders: ArrayLike,
-    t: ArrayLike,
-    pose_rows: ArrayLike,
-    noise: NoiseModel,
-    model: SteeringModel | None = None,
-) -> float:
-    """``sqrt`` of the largest caster's covariance trace under :func:`steering_covariance`
-    (the same arguments) [m]: the bound on the largest caster error of a driven episode."""
-    return _largest_caster(np.diag(steering_covariance(
-        geometry, true_positions, true_poses, encoders, t, pose_rows, noise, model)))
 
 
 def efficient_errors(covariances: ArrayLike, draws: int,

@@ -225,7 +225,7 @@ def _online(doc: dict) -> list[str]:
             "(`estimation.crlb.episode_bound`): with the driven wheels' rates within the slip "
             "allowance as white noise; as if the wheels had rolled and the axles held sideways; "
             "and under the steering model, the wheel rows echoes of the commands and the axles' "
-            "side slips modelled (`estimation.crlb.steering_bound`). Then the median of the "
+            "side slips modelled (`estimation.crlb.steering_covariance`). Then the median of the "
             "error over the rolling and the steering bounds, and the median and 95th percentile "
             "over the episodes of the largest caster error an estimator attaining each "
             "episode's steering bound would make (its errors drawn from the bound's covariance, "

@@ -16,7 +16,7 @@ truth the estimator never sees (:class:`agents.evaluation.EpisodeResult`):
   (:func:`estimation.crlb.episode_bound`) three ways: the driven wheels' rates within the slip
   allowance as white noise; as if the wheels had rolled and the axles held sideways, the most
   the encoders could say; and under the steering model, where the wheel rows echo the
-  commands and the axles' side slips are modelled (:func:`estimation.crlb.steering_bound`);
+  commands and the axles' side slips are modelled (:func:`estimation.crlb.steering_covariance`);
   with the median ratio of the error to the last two, and the median and 95th percentile of
   the largest caster error an estimator attaining the steering bound would make.
 
