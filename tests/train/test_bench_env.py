@@ -2,6 +2,7 @@
 benchmark, never asserted by a test); its checks are a pure function of the figures."""
 
 import json
+import math
 import time
 
 import pytest
@@ -43,7 +44,7 @@ def test_bench_env_json_holds_the_printed_figures(capsys):
     assert [r["k"] for r in doc["vector"]] == [1, 4]
     assert all(r["steps"] % r["k"] == 0 and r["physics_steps_per_second"] > 0
                for r in doc["vector"])
-    assert doc["ppo"] is None and doc["workers"] is None
+    assert doc["ppo"] is None and doc["workers"] is None and doc["rounds"] == []
     assert doc["command"] == ("active-caster bench env --quick --casters 1 "
                               f"--estimator {DEFAULT_ESTIMATOR} --seed 0")
     assert len(doc["checks"]) == 5
@@ -73,10 +74,31 @@ def test_the_checks_judge_each_target():
     assert skipped[3]["value"] is None and not skipped[3]["passed"]
 
 
+def test_the_checks_take_the_median_of_the_rounds_ratios():
+    # the sweep says the targets pass; the rounds, each back to back, say what the checks take
+    figures = _figures(30e3, 40e3, 25e3, 13e3, (3e3, 900), (34e3, 20e3))
+    slow, fast = {"reference": 20e3, "single": 9e3}, {"reference": 30e3, "single": 16e3}
+    figures["rounds"] = [{**slow, "native": 19e3, "physics": 30e3},
+                         {**fast, "native": 27e3, "physics": 40e3},
+                         {**slow, "native": 21e3, "physics": 30e3}]
+    figures["workers"]["rounds"] = [{"one": 20e3, "many": 30e3}, {"one": 10e3, "many": 20e3},
+                                    {"one": 20e3, "many": 32e3}]
+    checks = bench_env.speed_checks(figures)
+    values = [c["value"] for c in checks]
+    assert values[0] == pytest.approx(0.95) and values[1] == pytest.approx(0.675)
+    assert values[2] == pytest.approx(0.45) and values[4] == pytest.approx(1.6)
+    assert [c["passed"] for c in checks] == [False, True, False, True, False]
+    nan = float("nan")  # no Box2D: the comparisons with LunarLander-v3 are n/a
+    figures["rounds"] = [{**row, "reference": nan} for row in figures["rounds"]]
+    assert [c["value_text"] for c in bench_env.speed_checks(figures)][:3] == ["n/a", "0.68",
+                                                                             "n/a"]
+
+
 def test_bench_env_rejects_bad_arguments(capsys):
     assert main(["bench", "env", "--casters", "9"]) == 2
     assert "argument --casters: must be an integer in [1, 8], got '9'" in capsys.readouterr().err
     assert main(["bench", "env", "--envs", "0"]) == 2
+    assert main(["bench", "env", "--rounds", "-1"]) == 2
     with pytest.raises(ValueError, match="--casters value in 1..8"):
         bench_env.run_env_bench(casters=[9])
     with pytest.raises(ValueError, match="--envs"):
@@ -89,6 +111,9 @@ def test_ppo_and_worker_measurements_run():
     assert ppo.steps == 2048 and ppo.steps_per_second > 0  # one rollout of 4 x 512
     many = bench_env.measure_workers(2, 2, 30)
     assert many.steps == 2 * 2 * 30 and many.seconds > 0
+    (row,) = bench_env.measure_rounds(1, 20, k=2, vector=10)
+    assert set(row) == {"reference", "single", "native", "physics"}
+    assert all(value > 0 or math.isnan(value) for value in row.values())
 
 
 def test_timers_count_a_nested_call_in_its_own_component_only():

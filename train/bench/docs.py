@@ -160,6 +160,21 @@ def _env(doc: dict) -> list[str]:
         w = doc["workers"]
         lines += ["", f"{w['many']['label']}: {w['many']['steps_per_second']:.0f} env-steps/s; "
                   f"{w['one']['label']}: {w['one']['steps_per_second']:.0f}."]
+        if w.get("rounds"):
+            lines[-1] += (" In rounds, one then the other: " + ", ".join(
+                f"{row['many'] / row['one']:.2f}" for row in w["rounds"]) + " times one process.")
+    if doc.get("rounds"):
+        lines += ["", "The checks' figures, in rounds of back-to-back runs (steps/s; the checks "
+                  "take the median over the rounds of each ratio):", "",
+                  "| round | LunarLander-v3 | single env | native K = 64 | physics only | "
+                  "K = 64 / LunarLander | K = 64 / physics | single / LunarLander |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        for i, row in enumerate(doc["rounds"], 1):
+            lines.append(f"| {i} | {row['reference']:.0f} | {row['single']:.0f} | "
+                         f"{row['native']:.0f} | {row['physics']:.0f} | "
+                         f"{row['native'] / row['reference']:.2f} | "
+                         f"{row['native'] / row['physics']:.2f} | "
+                         f"{row['single'] / row['reference']:.2f} |")
     for key, what in (("breakdown", f"one single-env step at N = {doc.get('profile')}"),
                       ("vector_breakdown", "one vector env-step at the largest K")):
         if doc.get(key):

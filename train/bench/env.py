@@ -15,6 +15,12 @@ time included):
   updates, which no env speed shortens);
 * ``--workers`` processes, each stepping its own native vector env, against one such process.
 
+The figures the targets compare are measured again in ``--rounds`` rounds, the figures of a
+ratio back to back within a round (:func:`measure_rounds`, :func:`measure_worker_rounds`): the
+machine's speed drifts over the minutes of a run (clock boost, other load), so a ratio of two
+figures taken minutes apart measures the drift as well. Each check takes the median over the
+rounds of the round's ratio.
+
 Steps/s are wall-clock; the CPU time of the stepping thread is shown beside them, as on a
 machine shared with other work the wall clock also counts their load. The targets of the issue
 are judged PASS / FAIL (:func:`speed_checks`). LunarLander-v3 needs Box2D (``pip install swig
@@ -32,6 +38,7 @@ import math
 import multiprocessing
 import os
 import shlex
+import statistics
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -56,6 +63,7 @@ DEFAULT_WORKERS = 2
 VECTOR_CASTERS = 4
 REFERENCE_ENV = "LunarLander-v3"
 JUDGED_K = 64  # the vector env the targets are judged at
+DEFAULT_ROUNDS = 3  # rounds of the judged figures
 ENV_STEPS = 20_000  # at least this many env-steps per vector env measurement
 
 
@@ -213,6 +221,39 @@ def measure_workers(workers: int, k: int, steps: int, seed: int = 0) -> Throughp
                       workers * k * steps, seconds, math.nan)
 
 
+def measure_rounds(rounds: int, steps: int, seed: int = 0, estimator: str = DEFAULT_ESTIMATOR,
+                   k: int = JUDGED_K, vector: int | None = None) -> list[dict[str, float]]:
+    """The figures of the first three targets in ``rounds`` rounds, each round's back to back:
+    steps/s of LunarLander-v3 (NaN without Box2D), of the single env at N =
+    :data:`VECTOR_CASTERS` (``steps`` steps each) and of the native vector env of K envs
+    (``vector`` vector steps, default :func:`vector_steps`) with its physics-only baseline."""
+    vector = vector_steps(k) if vector is None else vector
+    out = []
+    for _ in range(rounds):
+        try:
+            reference = measure(REFERENCE_ENV, steps, seed, continuous=True).steps_per_second
+        except gym.error.DependencyNotInstalled:
+            reference = math.nan
+        single = measure(caster_env.ENV_ID, steps, seed,
+                         config={"n_casters": VECTOR_CASTERS, "estimator": estimator})
+        native, baseline = measure_vector(k, vector, seed, estimator)
+        out.append({"reference": reference, "single": single.steps_per_second,
+                    "native": native.steps_per_second, "physics": baseline.steps_per_second})
+    return out
+
+
+def measure_worker_rounds(rounds: int, workers: int, k: int, seed: int = 0
+                          ) -> list[dict[str, float]]:
+    """:func:`measure_workers` with one process and with ``workers``, in turn, ``rounds``
+    times: env-steps/s of each (``one``, ``many``) per round."""
+    out = []
+    for _ in range(rounds):
+        one = measure_workers(1, k, vector_steps(k), seed)
+        many = measure_workers(workers, k, vector_steps(k), seed)
+        out.append({"one": one.steps_per_second, "many": many.steps_per_second})
+    return out
+
+
 def breakdown(
     n_casters: int, steps: int, estimator: str = DEFAULT_ESTIMATOR, seed: int = 0
 ) -> dict[str, float]:
@@ -341,8 +382,9 @@ def _timers(
 
 
 def speed_checks(summary: dict) -> list[dict]:
-    """The issue's targets on the figures of :func:`run_env_bench` (a target whose figures were
-    not measured, Box2D missing or the part skipped, fails as n/a)."""
+    """The issue's targets on the figures of :func:`run_env_bench`: the median over the rounds
+    of each round's ratio where rounds were measured, else the ratio of the sweep's figures (a
+    target whose figures were not measured, Box2D missing or the part skipped, fails as n/a)."""
     ref = summary["reference"]
     ref_rate = ref["steps_per_second"] if ref else math.nan
     native = {row["k"]: row for row in summary["vector"]}
@@ -357,18 +399,27 @@ def speed_checks(summary: dict) -> list[dict]:
     def ratio(a: float, b: float) -> float:
         return a / b if b and not (math.isnan(a) or math.isnan(b)) else math.nan
 
+    def paired(rows: list[dict], top: str, bottom: str, fallback: float) -> float:
+        """The median over the rounds of ``top / bottom``; ``fallback`` with no rounds."""
+        if not rows:
+            return fallback
+        return float(statistics.median(ratio(row[top], row[bottom]) for row in rows))
+
+    rounds = summary.get("rounds") or []
     checks = [
         (f"native vector env K={JUDGED_K} / {REFERENCE_ENV} single env steps/s",
-         ratio(rate(judged), ref_rate), 1.0),
+         paired(rounds, "native", "reference", ratio(rate(judged), ref_rate)), 1.0),
         (f"native vector env K={JUDGED_K} / physics-only baseline of the same worlds",
-         ratio(rate(judged), rate(judged, "physics_steps_per_second")), 0.6),
+         paired(rounds, "native", "physics",
+                ratio(rate(judged), rate(judged, "physics_steps_per_second"))), 0.6),
         (f"single env N={VECTOR_CASTERS} / {REFERENCE_ENV} steps/s",
-         ratio(rate(single), ref_rate), 0.5),
+         paired(rounds, "single", "reference", ratio(rate(single), ref_rate)), 0.5),
         ("SB3 PPO env-steps/s, native vector env / single envs in processes",
          ratio(rate(ppo.get("native")), rate(ppo.get("processes"))), 3.0),
         (f"{scaling.get('workers', DEFAULT_WORKERS)} worker processes / one, native K="
-         f"{scaling.get('k', JUDGED_K)} each", ratio(rate(scaling.get("many")),
-                                                     rate(scaling.get("one"))), 1.7),
+         f"{scaling.get('k', JUDGED_K)} each",
+         paired(scaling.get("rounds") or [], "many", "one",
+                ratio(rate(scaling.get("many")), rate(scaling.get("one")))), 1.7),
     ]
     return [check(name, value, f">= {target:g}", value >= target, "{:.2f}")
             for name, value, target in checks]
@@ -378,7 +429,8 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
                   estimator: str = DEFAULT_ESTIMATOR, seed: int = 0,
                   profile: int | None = None, envs: Sequence[int] = DEFAULT_ENVS,
                   ppo_timesteps: int = DEFAULT_PPO_TIMESTEPS,
-                  workers: int = DEFAULT_WORKERS, quick: bool = False) -> dict:
+                  workers: int = DEFAULT_WORKERS, rounds: int = DEFAULT_ROUNDS,
+                  quick: bool = False) -> dict:
     """Measure everything of the module docstring; a JSON-ready summary with the checks, the
     load average of the machine at the end and the command.
 
@@ -391,15 +443,18 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         envs: the vector env's K.
         ppo_timesteps: timesteps of each PPO measurement (0: none).
         workers: worker processes of the scaling measurement (1: none).
-        quick: a smoke run (few steps, K = 1 and 4, no PPO or workers).
+        rounds: rounds of the judged figures (:func:`measure_rounds`; 0: the checks take the
+            sweep's figures).
+        quick: a smoke run (few steps, K = 1 and 4, no PPO, workers or rounds).
     """
     if quick:
-        steps, envs, ppo_timesteps, workers = min(steps, 200), (1, 4), 0, 1
+        steps, envs, ppo_timesteps, workers, rounds = min(steps, 200), (1, 4), 0, 1, 0
     if steps < 1 or any(n < 1 or n > physics.MAX_CASTERS for n in casters):
         raise ValueError(f"--steps must be >= 1 and every --casters value in "
                          f"1..{physics.MAX_CASTERS}")
-    if any(k < 1 for k in envs) or ppo_timesteps < 0 or workers < 1:
-        raise ValueError("every --envs value must be >= 1, --ppo-timesteps >= 0, --workers >= 1")
+    if any(k < 1 for k in envs) or ppo_timesteps < 0 or workers < 1 or rounds < 0:
+        raise ValueError("every --envs value must be >= 1, --ppo-timesteps >= 0, --workers >= 1, "
+                         "--rounds >= 0")
     count = (lambda k: max(20, steps // (5 * k))) if quick else vector_steps
     rows = []
     for n in casters:
@@ -428,9 +483,11 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         k = JUDGED_K if JUDGED_K in envs else max(envs)
         one = measure_workers(1, k, vector_steps(k), seed)
         many = measure_workers(workers, k, vector_steps(k), seed)
-        scaling = {"workers": workers, "k": k, "one": _row(one), "many": _row(many)}
+        scaling = {"workers": workers, "k": k, "one": _row(one), "many": _row(many),
+                   "rounds": measure_worker_rounds(rounds, workers, k, seed)}
     summary = {
         "envs": rows, "vector": vector, "reference": reference, "ppo": ppo, "workers": scaling,
+        "rounds": measure_rounds(rounds, steps, seed, estimator),
         "spaces": {"k": JUDGED_K if JUDGED_K in envs else max(envs), **spaces},
         "load_average": list(os.getloadavg()), "cores": os.cpu_count(), "profile": profile,
         "breakdown": None if profile is None else breakdown(profile, steps, estimator, seed),
@@ -440,7 +497,7 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
     command = ["active-caster", "bench", "env", "--steps", str(steps), "--casters",
                *map(str, casters), "--envs", *map(str, envs), "--estimator", estimator,
                "--seed", str(seed), "--ppo-timesteps", str(ppo_timesteps), "--workers",
-               str(workers)]
+               str(workers), "--rounds", str(rounds)]
     if quick:
         command = ["active-caster", "bench", "env", "--quick", "--casters", *map(str, casters),
                    "--estimator", estimator, "--seed", str(seed)]
@@ -505,6 +562,7 @@ def format_report(summary: dict) -> str:
         lines.append("")
         for row in (w["one"], w["many"]):
             lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} env-steps/s")
+    lines += _round_lines(summary)
     load = ", ".join(f"{v:.2f}" for v in summary["load_average"])
     lines.append(f"load average (1, 5, 15 min) at the end: {load} on {summary['cores']} cores")
     lines += ["", *check_lines(summary["checks"])]
@@ -521,3 +579,27 @@ def format_report(summary: dict) -> str:
                 lines.append(f"  {'all but the estimator (world + env loop)':<42} {rest:>8.2f}")
     lines.append(f"\ncommand: {summary['command']}")
     return "\n".join(lines)
+
+
+def _round_lines(summary: dict) -> list[str]:
+    """The rounds of the judged figures, one line each, and the ratios the checks take."""
+    rounds, scaling = summary.get("rounds") or [], summary.get("workers") or {}
+    worker_rounds = scaling.get("rounds") or []
+    lines = []
+    if rounds:
+        lines += ["", f"rounds, steps/s back to back: {REFERENCE_ENV}, single env N="
+                  f"{VECTOR_CASTERS}, native K={JUDGED_K}, its physics only (the checks take "
+                  "the median of each ratio)"]
+        for i, row in enumerate(rounds, 1):
+            lines.append(f"  round {i}: {row['reference']:>8.0f} {row['single']:>8.0f} "
+                         f"{row['native']:>8.0f} {row['physics']:>8.0f}   K={JUDGED_K} / "
+                         f"{REFERENCE_ENV} {row['native'] / row['reference']:.2f}, / physics "
+                         f"{row['native'] / row['physics']:.2f}, single / {REFERENCE_ENV} "
+                         f"{row['single'] / row['reference']:.2f}")
+    if worker_rounds:
+        lines += ["", f"rounds, env-steps/s: 1 process, {scaling['workers']} processes "
+                  f"(native K={scaling['k']} each)"]
+        for i, row in enumerate(worker_rounds, 1):
+            lines.append(f"  round {i}: {row['one']:>8.0f} {row['many']:>8.0f}   "
+                         f"{row['many'] / row['one']:.2f}")
+    return lines

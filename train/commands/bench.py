@@ -102,11 +102,15 @@ def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]
                         "0: none)")
     parser.add_argument("--workers", type=integer(1), metavar="W",
                         help="processes of the scaling measurement (default 2; 1: none)")
+    parser.add_argument("--rounds", type=integer(0), metavar="R",
+                        help="rounds of the judged figures, each measured back to back; the "
+                        "checks take the median of the rounds' ratios (default 3; 0: the "
+                        "sweep's figures)")
     parser.add_argument("--profile", type=integer(1, defaults.MAX_CASTERS), metavar="N",
                         help="also profile the single env with N casters and the vector env, "
                         "and print where the time goes")
     parser.add_argument("--quick", action="store_true",
-                        help="a smoke run: few steps, K = 1 and 4, no PPO or workers")
+                        help="a smoke run: few steps, K = 1 and 4, no PPO, workers or rounds")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
 
     def run(args: argparse.Namespace) -> int:
@@ -114,7 +118,7 @@ def _env(parser: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]
 
         summary = env.run_env_bench(
             quick=args.quick, **given(args, "steps", "casters", "estimator", "seed", "profile",
-                                      "envs", "ppo_timesteps", "workers"))
+                                      "envs", "ppo_timesteps", "workers", "rounds"))
         return common.print_bench(summary, args.json, env.format_report)
 
     return run
