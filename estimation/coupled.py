@@ -94,6 +94,7 @@ from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
     encoder_rates,
+    integrate_pose_floats,
     integrate_pose_step,
     module_increment_step,
     wrap_angle,
@@ -219,6 +220,7 @@ class CoupledEstimator(CasterEstimator):
         self._motion_map = (_slipping_motion(np.zeros((n, 3)), self.nominal, self.P[3:, 3:])[0]
                             if n >= 2 else _reference_maps(self.nominal))
         self._current: tuple[FloatArray, FloatArray] | None = None  # cached (pose, twist)
+        self._reported: tuple[FloatArray, FloatArray] | None = None  # cached (positions, std)
         self._difference_maps: dict[tuple[int, ...], FloatArray] = {}  # see _difference_map
         p = self.driven.check_probability if self.driven else self.noise.gate_probability
         self._gates = {m: math.inf if p >= 1.0 else float(chi2.ppf(p, 3 * (m - 1)))
@@ -246,7 +248,7 @@ class CoupledEstimator(CasterEstimator):
                 for a in (self._readings, self._steps, self._increments, self._phi))
         k = self._rows - 1  # the new sample
         self._readings[k + 1], self._steps[k] = reading, dt
-        self._rows, self._span, self._current = k + 2, self._span + dt, None
+        self._rows, self._span, self._current, self._reported = k + 2, self._span + dt, None, None
         # the cut of estimation.intervals.interval_boundaries (batch and CRLB cut the same)
         self._due = self._span >= self._reach
 
@@ -254,7 +256,7 @@ class CoupledEstimator(CasterEstimator):
         """Fuse the encoders up to now: the interval a sample ends, or one that is due."""
         if self._rows > 1 and (z is not None or self._due):
             self._fuse(z)
-        self._current = None
+        self._current = self._reported = None
 
     def _fuse_pose(self, z: FloatArray, y: FloatArray, S: FloatArray) -> None:
         """One accepted pose sample, ``H = [I 0]``."""
@@ -266,6 +268,7 @@ class CoupledEstimator(CasterEstimator):
         # P = (I - K H) P (I - K H)^T + K R K^T, with (I - K H) A = A - K A[:3] (H = [I, 0])
         M = P - K @ P[_POSE, :]
         self.P = M - M[:, _POSE] @ K.T + K @ R @ K.T
+        self._reported = None
         self._record_heading(z[2])
 
     def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -591,7 +594,8 @@ class CoupledEstimator(CasterEstimator):
         """The last reading starts the next interval."""
         n = self.n_casters
         self._readings[0] = self._readings[self._rows - 1]
-        self._rows, self._span, self._current, self._moved = 1, 0.0, None, [0.0] * (3 * n)
+        self._rows, self._span, self._moved = 1, 0.0, [0.0] * (3 * n)
+        self._current = self._reported = None
         self._processed = self._reckoned = 0
         self._due = self._gap = False
         self.fusions += 1
@@ -602,6 +606,7 @@ class CoupledEstimator(CasterEstimator):
         self.P[_POSE, :] = self.P[:, _POSE] = 0.0
         self.P[_POSE, _POSE] = self.R_pose
         self._started = True
+        self._reported = None
         self._record_heading(z[2])
 
     def _reckon(self) -> None:
@@ -624,41 +629,52 @@ class CoupledEstimator(CasterEstimator):
         """``(pose, twist)`` now: the last fusion's pose moved by the readings since, through
         the last fusion's map from module increments to ``U`` (its positions and weights)."""
         if self._current is None:
-            U, span, pose = self._increment, self._increment_span, self.x[_POSE].copy()
+            U, span, pose = self._increment, self._increment_span, self.x[_POSE].tolist()
             if self._rows >= 2:
                 self._reckon()
                 D = np.array(self._moved).reshape(-1, 3)  # module_increments since the fusion
                 U, span = np.einsum("nij,nj->i", self._motion_map, D), self._span
-                pose = integrate_pose_step(pose, U, 1.0)[0]
-            if not self._started:
-                pose[:] = np.nan
-            pose[2] = wrap_angle(pose[2])
+                pose = integrate_pose_floats(pose, U.tolist(), 1.0)
+            if self._started:
+                pose[2] = wrap_angle_float(pose[2])
+                pose = np.array(pose)
+            else:
+                pose = np.full(3, np.nan)
+                pose[2] = wrap_angle(pose[2])
             self._current = pose, (U / span if span > 0 else np.zeros(3))
         return self._current
 
     # ---- views ----------------------------------------------------------------------------
 
-    def _held_at_prior(self) -> np.ndarray:
-        """``(N,)`` the casters reported at their prior (:attr:`DrivenWheels.report_after`)."""
-        driven = self.driven
-        if driven is None:
-            return np.zeros(self.n_casters, bool)
-        std = np.sqrt(np.diag(self.P)[self._positions]).reshape(self.n_casters, 2)
-        return std.max(axis=1) > driven.report_after * self.noise.position_prior_std
+    def _reported_positions(self) -> tuple[FloatArray, FloatArray]:
+        """``(positions, std)``, each ``(N, 2)``, as reported: a caster whose std exceeds
+        :attr:`DrivenWheels.report_after` of the prior in either coordinate is reported at its
+        nominal position with the prior std. Computed once per state (the views are read every
+        step, the state changes at fusions), on Python floats (a few casters)."""
+        if self._reported is None:
+            n, prior = self.n_casters, self.noise.position_prior_std
+            positions = self.x[self._positions].tolist()
+            # math.sqrt is numpy's correctly rounded sqrt; numpy's own for what it refuses
+            std = [math.sqrt(v) if v >= 0.0 else float(np.sqrt(v))
+                   for v in self.P.diagonal()[self._positions].tolist()]
+            driven = self.driven
+            if driven is not None:
+                limit, nominal = driven.report_after * prior, self.nominal.ravel().tolist()
+                for i in range(0, 2 * n, 2):
+                    a, b = std[i], std[i + 1]
+                    if (a > limit or b > limit) and a == a and b == b:  # max > limit, NaN: no
+                        positions[i], positions[i + 1] = nominal[i], nominal[i + 1]
+                        std[i] = std[i + 1] = prior
+            self._reported = (np.array(positions).reshape(n, 2), np.array(std).reshape(n, 2))
+        return self._reported
 
     @property
     def positions(self) -> FloatArray:
-        p = self.x[self._positions].reshape(self.n_casters, 2).copy()
-        h = self._held_at_prior()
-        p[h] = self.nominal[h]
-        return p
+        return self._reported_positions()[0].copy()
 
     @property
     def position_std(self) -> FloatArray:
-        std = np.sqrt(np.diag(self.P)[self._positions]).reshape(self.n_casters, 2)
-        h = self._held_at_prior()
-        std[h] = self.noise.position_prior_std
-        return std
+        return self._reported_positions()[1].copy()
 
     @property
     def position_covariance(self) -> FloatArray:

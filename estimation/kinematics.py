@@ -206,18 +206,34 @@ def integrate_pose_step(
         ``(pose_next, F, B)``: the end pose and the ``3 x 3`` derivatives of the end pose with
         respect to the start pose and to the twist.
     """
-    x, y, heading = np.asarray(pose, float).tolist()
-    vx, vy, w = np.asarray(twist, float).tolist()
-    heading_mid = heading + 0.5 * w * dt
-    c, s = math.cos(heading_mid), math.sin(heading_mid)
-    dx, dy = (c * vx - s * vy) * dt, (s * vx + c * vy) * dt
-    pose_next = np.array([x + dx, y + dy, heading + w * dt])
+    pose_next, (c, s, dx, dy) = _pose_step(np.asarray(pose, float).tolist(),
+                                           np.asarray(twist, float).tolist(), dt)
+    pose_next = np.array(pose_next)
     # d(x, y)/dheading: the world displacement rotated by +90 deg.
     jac_f = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
     jac_b = np.array(
         [[c * dt, -s * dt, -0.5 * dt * dy], [s * dt, c * dt, 0.5 * dt * dx], [0.0, 0.0, dt]]
     )
     return pose_next, jac_f, jac_b
+
+
+def integrate_pose_floats(pose: Sequence[float], twist: Sequence[float],
+                          dt: float) -> list[float]:
+    """:func:`integrate_pose_step`'s end pose on Python floats (the same operations, the same
+    bits), for the per-step paths where building arrays costs more than the arithmetic."""
+    return _pose_step(pose, twist, dt)[0]
+
+
+def _pose_step(pose: Sequence[float], twist: Sequence[float],
+               dt: float) -> tuple[list[float], tuple[float, float, float, float]]:
+    """Eq. (4) on floats: the end pose and ``(cos, sin)`` of the midpoint heading and the
+    world displacement ``(dx, dy)``, which the Jacobians take."""
+    x, y, heading = pose
+    vx, vy, w = twist
+    heading_mid = heading + 0.5 * w * dt
+    c, s = math.cos(heading_mid), math.sin(heading_mid)
+    dx, dy = (c * vx - s * vy) * dt, (s * vx + c * vy) * dt
+    return [x + dx, y + dy, heading + w * dt], (c, s, dx, dy)
 
 
 def integrate_pose_jacobian(
