@@ -251,12 +251,26 @@ def interval_from_samples(
     Returns:
         ``(z, noise)`` as :func:`interval_measurement`.
     """
+    moves, interval_noise = interval_samples(geometry, increments, phi, dt, steering, noise)
+    return moves.sum(axis=0), interval_noise
+
+
+def interval_samples(
+    geometry: CasterGeometry,
+    increments: FloatArray,
+    phi: FloatArray,
+    dt: FloatArray,
+    steering: FloatArray,
+    noise: NoiseModel,
+) -> tuple[FloatArray, IntervalNoise]:
+    """:func:`interval_from_samples` with each sample's module increments ``(K, N, 3)`` in
+    place of their sum (which is the interval's ``z``); arguments as there."""
     n = phi.shape[1]
     m = module_motion_matrix(geometry, phi)  # (K, N, 3, 3)
-    # module_increments: the samples' M(phi_mid) increments, summed
+    # module_increments: the samples' M(phi_mid) increments, summed by the caller
     z = np.einsum("kij,kj->ki", m.reshape(-1, 3, 3), increments.reshape(-1, 3))
     rows = np.array([0, phi.shape[0]])
-    return z.reshape(-1, n, 3).sum(axis=0), _sample_noise(
+    return z.reshape(-1, n, 3), _sample_noise(
         m, increments.reshape(-1, n, 3), dt, steering, rows, noise)[0]
 
 

@@ -76,12 +76,11 @@ from scipy.stats import chi2
 from estimation.base import NoiseModel, check_finite_fields, innovation_nis, pose_residual
 from estimation.coupled import CoupledEstimator, pivot_fit
 from estimation.faults import INCONSISTENT, MISSING_ROWS, NOT_FOLLOWED
-from estimation.intervals import FUSION_INTERVAL, interval_from_samples
+from estimation.intervals import FUSION_INTERVAL, interval_samples
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
     integrate_pose_step,
-    module_motion_matrix,
 )
 
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
@@ -433,6 +432,9 @@ class SteeringEstimator(CoupledEstimator):
             self._row_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 1))
             self._follow_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 3))
             self._sliding_until = -math.inf  # [s] on the clock: the modules slid together
+            self._carried = np.r_[0:3, self.dim_x:self.dim_x + 3]  # pose and U in (x, U)
+            self._carry = np.zeros((self.dim_x, self.dim_x + 3))  # T of _propagate_with
+            self._carry[3:, 3:self.dim_x] = np.eye(self.dim_x - 3)
         self.slid_together = 0  # pose samples the object did not follow its modules to
 
     def _fuse(self, pose: FloatArray | None = None) -> None:
@@ -463,12 +465,11 @@ class SteeringEstimator(CoupledEstimator):
         """The interval's module increments, in total and per sample, and its steering."""
         k, n, span = self._rows - 1, self.n_casters, self._span
         increments, phi, dt = self._samples()
-        D, noise = interval_from_samples(self.geometry, increments, phi, dt,
-                                         self._readings[: k + 1, 2::3], self.noise)
-        samples = np.einsum("knij,knj->kni", module_motion_matrix(self.geometry, phi),
-                            increments.reshape(k, n, 3))
-        normals = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)  # (K, N, 2)
-        return SteeringInterval(D, noise.covariance, samples, normals,
+        samples, noise = interval_samples(self.geometry, increments, phi, dt,
+                                          self._readings[: k + 1, 2::3], self.noise)
+        normals = np.empty((k, n, 2))  # (-sin phi, cos phi)
+        normals[..., 0], normals[..., 1] = -np.sin(phi), np.cos(phi)
+        return SteeringInterval(samples.sum(axis=0), noise.covariance, samples, normals,
                                 np.einsum("k,kni->ni", dt, normals) / span,
                                 increments[:, 2::3].sum(axis=0))
 
@@ -501,9 +502,10 @@ class SteeringEstimator(CoupledEstimator):
         compromise says."""
         dim = self.dim_x
         predicted, F, B = integrate_pose_step(z[:3], z[dim:], 1.0)
-        T = np.hstack([F, B])
-        carried = np.r_[0:3, dim:dim + 3]
-        S = T @ Pz[np.ix_(carried, carried)] @ T.T + self.R_pose
+        T = np.empty((3, 6))
+        T[:, :3], T[:, 3:] = F, B
+        carried = Pz.take(self._carried, axis=0).take(self._carried, axis=1)  # pose and U
+        S = T @ carried @ T.T + self.R_pose
         return innovation_nis(pose_residual(pose, predicted), S) <= self._follow_gate
 
     def _fuse_sliding(self, interval: SteeringInterval, pose: FloatArray | None) -> None:
@@ -525,6 +527,9 @@ class SteeringEstimator(CoupledEstimator):
         equal share of the correction to the interval's ``U``. ``residual``: each module's
         residual in the compromise fit [m]."""
         n = self.n_casters
+        used = np.flatnonzero(self._held_until <= self.clock + 1e-12)  # not held out after a
+        if 2 * used.size <= n:  # slide
+            return z_hat, Pz
         # the rows of one env
         shifts, normals = interval.samples[:, None], interval.normals[:, None]
         rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
@@ -533,20 +538,18 @@ class SteeringEstimator(CoupledEstimator):
                                self.geometry.offset, self.noise.counts_per_rev, self.model,
                                self.dim_x + 3)
         variance = rows.variance[0]
-        now = self.clock
-        used = np.flatnonzero(self._held_until <= now + 1e-12)  # not held out after a slide
-        if 2 * used.size <= n:
-            return z_hat, Pz
+        terms = [a[0].tolist() for a in (rows.base, rows.bx, rows.by, rows.nx, rows.ny)]
+        terms += (rows.fitted[0].tolist(), float(rows.slip[0, 0]))
         while True:
-            z = z_hat
+            z, turn, white = z_hat, interval.turn[used], np.diag(variance[used])
             for iteration in range(_ITERATIONS):
-                h, H = (a[0] for a in rows.linearised(z[None]))
-                Hu = H[used]
+                h, Hu = self._linearised(rows.H[0], terms, z, used)
                 # y = z - h(x_hat) to first order about the linearisation point
-                y = interval.turn[used] - h[used] - Hu @ (z_hat - z)
-                S = Hu @ Pz @ Hu.T + np.diag(variance[used])
+                y = turn - h - Hu @ (z_hat - z)
+                HP = Hu @ Pz
+                S = HP @ Hu.T + white
                 # K = Pz H^T S^-1
-                K = np.linalg.solve(S, Hu @ Pz).T
+                K = np.linalg.solve(S, HP).T
                 if not iteration:
                     nis = y * y / np.diag(S)
                 z = z_hat + K @ y
@@ -564,6 +567,27 @@ class SteeringEstimator(CoupledEstimator):
         Pz = Pz - K @ S @ K.T
         return z, 0.5 * (Pz + Pz.T)
 
+    def _linearised(self, H: FloatArray, terms: list, z: FloatArray,
+                    used: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`SteeringRows.linearised` of the one env, the modules ``used`` only: ``(h,
+        H)`` at ``z``, on Python floats (the same operations, the same bits; numpy's calls
+        cost more than these few numbers). ``H``: the rows' constant Jacobian ``(N, dim +
+        3)``; ``terms``: their ``base, bx, by, nx, ny`` as lists, ``fitted`` and ``slip``."""
+        base, bx, by, nx, ny, fitted, slip = terms
+        n, d = self.n_casters, self.dim_x
+        values = z.tolist()
+        cx, cy, cw = (values[d + j] - fitted[j] for j in range(3))  # shared by the samples
+        Hu = H[used]
+        h = []
+        for row, i in enumerate(used.tolist()):
+            jx, jy = -values[4 + 2 * i], values[3 + 2 * i]  # J p_i
+            lever = nx[i] * jx + ny[i] * jy
+            h.append(base[i] - (jx * bx[i] + jy * by[i]) - cw * (1.0 + lever)
+                     - (nx[i] * cx + ny[i] * cy) + values[d - n + i] * slip)
+            Hu[row, d + 2] = -1.0 - lever
+            Hu[row, 3 + 2 * i], Hu[row, 4 + 2 * i] = -(by[i] + cw * ny[i]), bx[i] + cw * nx[i]
+        return np.array(h), Hu
+
     def _slid(self, module: int) -> None:
         """A module whose steering row failed the gate: its axle slid sideways, which lasts;
         it is left out for :attr:`DrivenWheels.slip_hold`."""
@@ -580,9 +604,8 @@ class SteeringEstimator(CoupledEstimator):
         x, U = z[:dim].copy(), z[dim:]
         if self._started:
             pose, F, B = integrate_pose_step(x[:3], U, 1.0)
-            T = np.zeros((dim, dim + 3))
+            T = self._carry.copy()
             T[:3, :3], T[:3, dim:] = F, B
-            T[3:, 3:dim] = np.eye(dim - 3)
             # x = f(x, U);  P = T Pz T^T
             x[:3] = pose
             P = T @ Pz @ T.T
