@@ -234,6 +234,7 @@ def interval_from_samples(
     dt: FloatArray,
     steering: FloatArray,
     noise: NoiseModel,
+    per_sample: bool = False,
 ) -> tuple[FloatArray, IntervalNoise]:
     """:func:`interval_measurement` of one interval from its samples as an online filter keeps
     them (:func:`~estimation.kinematics.module_increment_step`): the same numbers, without
@@ -247,30 +248,18 @@ def interval_from_samples(
         dt: ``(K,)`` time between consecutive readings [s].
         steering: ``(K + 1, N)`` the interval's steering readings [rad].
         noise: encoder resolution, reading convention and slip allowance.
+        per_sample: give each sample's module increments ``(K, N, 3)`` in place of their sum
+            ``z`` (for a filter that needs both; ``z`` is their sum over the samples).
 
     Returns:
         ``(z, noise)`` as :func:`interval_measurement`.
     """
-    moves, interval_noise = interval_samples(geometry, increments, phi, dt, steering, noise)
-    return moves.sum(axis=0), interval_noise
-
-
-def interval_samples(
-    geometry: CasterGeometry,
-    increments: FloatArray,
-    phi: FloatArray,
-    dt: FloatArray,
-    steering: FloatArray,
-    noise: NoiseModel,
-) -> tuple[FloatArray, IntervalNoise]:
-    """:func:`interval_from_samples` with each sample's module increments ``(K, N, 3)`` in
-    place of their sum (which is the interval's ``z``); arguments as there."""
     n = phi.shape[1]
     m = module_motion_matrix(geometry, phi)  # (K, N, 3, 3)
-    # module_increments: the samples' M(phi_mid) increments, summed by the caller
-    z = np.einsum("kij,kj->ki", m.reshape(-1, 3, 3), increments.reshape(-1, 3))
+    # module_increments: the samples' M(phi_mid) increments, summed
+    z = np.einsum("kij,kj->ki", m.reshape(-1, 3, 3), increments.reshape(-1, 3)).reshape(-1, n, 3)
     rows = np.array([0, phi.shape[0]])
-    return z.reshape(-1, n, 3), _sample_noise(
+    return z if per_sample else z.sum(axis=0), _sample_noise(
         m, increments.reshape(-1, n, 3), dt, steering, rows, noise)[0]
 
 

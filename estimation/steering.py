@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -76,7 +77,7 @@ from scipy.stats import chi2
 from estimation.base import NoiseModel, check_finite_fields, innovation_nis, pose_residual
 from estimation.coupled import CoupledEstimator, pivot_fit
 from estimation.faults import INCONSISTENT, MISSING_ROWS, NOT_FOLLOWED
-from estimation.intervals import FUSION_INTERVAL, interval_samples
+from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
@@ -85,6 +86,12 @@ from estimation.kinematics import (
 
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _ITERATIONS = 3  # Gauss-Newton steps of the steering update: (1) is bilinear in U and p
+_PAIRWISE = 8  # numpy sums this many terms or more pairwise, fewer in order
+
+
+def _total(values: list[float]) -> float:
+    """The sum of a few floats in order from 0.0, as numpy sums fewer than :data:`_PAIRWISE`."""
+    return functools.reduce(operator.add, values, 0.0)
 
 
 @dataclass(frozen=True)
@@ -465,8 +472,9 @@ class SteeringEstimator(CoupledEstimator):
         """The interval's module increments, in total and per sample, and its steering."""
         k, n, span = self._rows - 1, self.n_casters, self._span
         increments, phi, dt = self._samples()
-        samples, noise = interval_samples(self.geometry, increments, phi, dt,
-                                          self._readings[: k + 1, 2::3], self.noise)
+        samples, noise = interval_from_samples(self.geometry, increments, phi, dt,
+                                               self._readings[: k + 1, 2::3], self.noise,
+                                               per_sample=True)
         normals = np.empty((k, n, 2))  # (-sin phi, cos phi)
         normals[..., 0], normals[..., 1] = -np.sin(phi), np.cos(phi)
         return SteeringInterval(samples.sum(axis=0), noise.covariance, samples, normals,
@@ -486,12 +494,65 @@ class SteeringEstimator(CoupledEstimator):
         """The state carried over the interval with ``U`` appended: ``(z, Pz, G, r)``
         (:func:`compromise_motion`)."""
         n = self.n_casters
-        U, dU, cov_fit, G, residual = compromise_motion(D, self.x[self._positions].reshape(n, 2),
-                                                        R)
+        U, dU, cov_fit, G, residual = self._compromise(D, self.x[self._positions].reshape(n, 2),
+                                                       R)
         x, P = self._decayed(np.linalg.norm(residual, axis=1) / self._span)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
+
+    def _compromise(
+        self, D: FloatArray, positions: FloatArray, R: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:func:`compromise_motion` of the one env, on Python floats below
+        :data:`_PAIRWISE` casters: the same operations in the same order (numpy adds fewer
+        terms than that in order), where numpy's calls cost more than these few numbers."""
+        n = self.n_casters
+        if n >= _PAIRWISE:
+            return compromise_motion(D, positions, R)
+        flat = positions.ravel().tolist()
+        px, py = flat[0::2], flat[1::2]
+        dx, dy = D[:, 0].tolist(), D[:, 1].tolist()
+        try:
+            # pivot_maps: G_i[2, :2] = (J q_i)^T / sum |q|^2, q_i = p_i - mean p
+            cx, cy = _total(px) / n, _total(py) / n
+            tx, ty = [cy - y for y in py], [x - cx for x in px]
+            spread = _total([a * a + b * b for a, b in zip(tx, ty, strict=True)])
+            g20, g21 = [a / spread for a in tx], [b / spread for b in ty]
+            g00, g01 = [1.0 / n + cy * g for g in g20], [cy * g for g in g21]
+            g10, g11 = [-cx * g for g in g20], [1.0 / n - cx * g for g in g21]
+            # pivot_fit: U = sum G_i D_i, the residuals r_i = D_i[:2] - Uxy - Uw J p_i
+            U = [_total([a * x + b * y for a, b, x, y in zip(ga, gb, dx, dy, strict=True)])
+                 for ga, gb in ((g00, g01), (g10, g11), (g20, g21))]
+            uw = U[2]
+            rx = [x - U[0] + uw * b for x, b in zip(dx, py, strict=True)]
+            ry = [y - U[1] - uw * a for y, a in zip(dy, px, strict=True)]
+            # (sum M^T M)^-1 through the Schur complement of its yaw entry
+            jx = [-b for b in py]
+            sx, sy = _total(jx), _total(px)
+            c = n * _total([a * a + b * b for a, b in zip(jx, px, strict=True)]) - (
+                sx * sx + sy * sy)
+            ax, ay = sx / c, sy / c
+            off = sx * ay / n
+            normal = [[(1.0 + sx * ax) / n, off, -ax], [off, (1.0 + sy * ay) / n, -ay],
+                      [-ax, -ay, n / c]]
+        except ZeroDivisionError:  # casters in one point or on one line: numpy's infinities
+            return compromise_motion(D, positions, R)
+        # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
+        dgx = [y - uw * a for y, a in zip(ry, px, strict=True)]
+        dgy = [-x - uw * b for x, b in zip(rx, py, strict=True)]
+        dU = []
+        for row in normal:
+            for gx, gy in zip(dgx, dgy, strict=True):
+                dU += (row[2] * gx - row[1] * uw, row[0] * uw + row[2] * gy)
+        scatter = _total([x * x + y * y for x, y in zip(rx, ry, strict=True)]) / (2 * n - 3)
+        encoders = _total((R[:, 0, 0] + R[:, 1, 1]).tolist()) / n / 2.0
+        scale = scatter + encoders
+        G = np.array([((g[0], g[1], 0.0), (g[2], g[3], 0.0), (g[4], g[5], 0.0))
+                      for g in zip(g00, g01, g10, g11, g20, g21, strict=True)])  # C order
+        return (np.array(U), np.array(dU).reshape(3, 2 * n),
+                np.array([[scale * v for v in row] for row in normal]), G,
+                np.array(list(zip(rx, ry, strict=True))))
 
     # ---- the compromise against the pose ------------------------------------------------
 
@@ -530,20 +591,11 @@ class SteeringEstimator(CoupledEstimator):
         used = np.flatnonzero(self._held_until <= self.clock + 1e-12)  # not held out after a
         if 2 * used.size <= n:  # slide
             return z_hat, Pz
-        # the rows of one env
-        shifts, normals = interval.samples[:, None], interval.normals[:, None]
-        rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
-                               (normals[..., 0], normals[..., 1]), interval.normal[None],
-                               residual[None], np.full((1, 1), self._span),
-                               self.geometry.offset, self.noise.counts_per_rev, self.model,
-                               self.dim_x + 3)
-        variance = rows.variance[0]
-        terms = [a[0].tolist() for a in (rows.base, rows.bx, rows.by, rows.nx, rows.ny)]
-        terms += (rows.fitted[0].tolist(), float(rows.slip[0, 0]))
+        variance, H_rows, terms = self._rows_of(interval, G, residual)
         while True:
             z, turn, white = z_hat, interval.turn[used], np.diag(variance[used])
             for iteration in range(_ITERATIONS):
-                h, Hu = self._linearised(rows.H[0], terms, z, used)
+                h, Hu = self._linearised(H_rows, terms, z, used)
                 # y = z - h(x_hat) to first order about the linearisation point
                 y = turn - h - Hu @ (z_hat - z)
                 HP = Hu @ Pz
@@ -566,6 +618,49 @@ class SteeringEstimator(CoupledEstimator):
         # Pz = Pz - K S K^T
         Pz = Pz - K @ S @ K.T
         return z, 0.5 * (Pz + Pz.T)
+
+    def _rows_of(self, interval: SteeringInterval, G: FloatArray,
+                 residual: FloatArray) -> tuple[FloatArray, FloatArray, list]:
+        """:meth:`SteeringRows.of` of the one env: ``(variance (N,), H (N, dim + 3), terms)``,
+        ``terms`` its ``base, bx, by, nx, ny`` and ``fitted`` as lists and ``slip``. Below
+        :data:`_PAIRWISE` casters and samples on Python floats, by the same operations in the
+        same order (:meth:`_compromise`)."""
+        n, span, offset, dim = self.n_casters, self._span, self.geometry.offset, self.dim_x
+        k = interval.samples.shape[0]
+        if n >= _PAIRWISE or k >= _PAIRWISE:
+            shifts, normals = interval.samples[:, None], interval.normals[:, None]
+            rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
+                                   (normals[..., 0], normals[..., 1]), interval.normal[None],
+                                   residual[None], np.full((1, 1), span), offset,
+                                   self.noise.counts_per_rev, self.model, dim + 3)
+            terms = [a[0].tolist() for a in (rows.base, rows.bx, rows.by, rows.nx, rows.ny)]
+            return rows.variance[0], rows.H[0], [*terms, rows.fitted[0].tolist(),
+                                                 float(rows.slip[0, 0])]
+        variance = steering_row_variance(residual[None], np.full((1, 1), span), offset,
+                                         self.noise.counts_per_rev, self.model)[0]
+        # the samples' compromise motions (G's yaw column is zero)
+        g = [(row[0][:2], row[1][:2], row[2][:2]) for row in G.tolist()]
+        moves = [[_total([gi[j][0] * si[0] + gi[j][1] * si[1] for gi, si
+                          in zip(g, sample, strict=True)]) for j in range(3)]
+                 for sample in interval.samples.tolist()]  # (K, 3)
+        fitted = [_total([m[j] for m in moves]) for j in range(3)]
+        normals = interval.normals.tolist()  # (K, N, 2)
+        base, bx, by = [], [], []
+        turned = -_total([m[2] for m in moves])
+        for i in range(n):
+            A = _total([kn[i][0] * m[0] + kn[i][1] * m[1] for kn, m
+                        in zip(normals, moves, strict=True)])
+            Bx = _total([m[2] * kn[i][0] for kn, m in zip(normals, moves, strict=True)])
+            By = _total([m[2] * kn[i][1] for kn, m in zip(normals, moves, strict=True)])
+            base.append(turned - A / offset)
+            bx.append(Bx / offset)
+            by.append(By / offset)
+        nx, ny = (interval.normal / offset).T.tolist()
+        slip = span / offset
+        H = np.zeros((n, dim + 3))
+        H[:, dim], H[:, dim + 1] = [-v for v in nx], [-v for v in ny]
+        H[np.arange(n), np.arange(dim - n, dim)] = slip
+        return variance, H, [base, bx, by, nx, ny, fitted, slip]
 
     def _linearised(self, H: FloatArray, terms: list, z: FloatArray,
                     used: np.ndarray) -> tuple[FloatArray, FloatArray]:
@@ -632,8 +727,8 @@ class SteeringEstimator(CoupledEstimator):
         as much more as its innovation shows (:func:`matched_scale`)."""
         n = self.n_casters
         x, P = self._decayed()
-        U, dU, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
-                                                 interval.R)
+        U, dU, cov_fit, G, _ = self._compromise(interval.D, x[self._positions].reshape(n, 2),
+                                                interval.R)
         cov = n * self.model.motion_scale * cov_fit
         if pose is not None and self._started:
             predicted, F, B = integrate_pose_step(x[:3], U, 1.0)
