@@ -343,10 +343,10 @@ class ActiveCasterEnv(gym.Env[np.ndarray, np.ndarray]):
                 info[key] = info[key].copy()
             return info
         for key in _ENV_ARRAYS:
-            info[key].flags.writeable = False
+            info[key].setflags(write=False)
         for key in _ESTIMATES:  # the estimator may keep its arrays: hand out read-only views
             view = info[key] = info[key].view()
-            view.flags.writeable = False
+            view.setflags(write=False)
         return info
 
     # ---- rendering, pickling --------------------------------------------------------------
