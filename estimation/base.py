@@ -37,7 +37,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
-from estimation.kinematics import CasterGeometry, FloatArray, encoder_rates, wrap_angle
+from estimation.kinematics import (
+    CasterGeometry,
+    FloatArray,
+    encoder_rates,
+    wrap_angle_float,
+)
 
 GAP_FACTOR = 3.0
 """A sample longer than this many times the typical one is a gap (rows missing from the log): a
@@ -524,7 +529,7 @@ def pose_residual(z: FloatArray, predicted: FloatArray) -> FloatArray:
     Usable as filterpy's ``residual`` argument.
     """
     y = np.subtract(z, predicted)
-    y[2] = wrap_angle(y[2])
+    y[2] = wrap_angle_float(float(y[2]))
     return y
 
 
