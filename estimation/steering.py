@@ -496,7 +496,8 @@ class SteeringEstimator(CoupledEstimator):
         n = self.n_casters
         U, dU, cov_fit, G, residual = self._compromise(D, self.x[self._positions].reshape(n, 2),
                                                        R)
-        x, P = self._decayed(np.linalg.norm(residual, axis=1) / self._span)
+        # each module's slip speed: np.linalg.norm(residual, axis=1) by its own operations
+        x, P = self._decayed(np.sqrt((residual * residual).sum(axis=1)) / self._span)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
