@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import functools
 import math
-import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -87,11 +86,6 @@ from estimation.kinematics import (
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _ITERATIONS = 3  # Gauss-Newton steps of the steering update: (1) is bilinear in U and p
 _PAIRWISE = 8  # numpy sums this many terms or more pairwise, fewer in order
-
-
-def _total(values: list[float]) -> float:
-    """The sum of a few floats in order from 0.0, as numpy sums fewer than :data:`_PAIRWISE`."""
-    return functools.reduce(operator.add, values, 0.0)
 
 
 @dataclass(frozen=True)
@@ -442,6 +436,8 @@ class SteeringEstimator(CoupledEstimator):
             self._carried = np.r_[0:3, self.dim_x:self.dim_x + 3]  # pose and U in (x, U)
             self._carry = np.zeros((self.dim_x, self.dim_x + 3))  # T of _propagate_with
             self._carry[3:, 3:self.dim_x] = np.eye(self.dim_x - 3)
+            self._rows_zero = np.zeros((n, self.dim_x + 3))  # H of the steering rows
+            self._slip_entries = (np.arange(n), np.arange(inner, inner + n))  # their slips
         self.slid_together = 0  # pose samples the object did not follow its modules to
 
     def _fuse(self, pose: FloatArray | None = None) -> None:
@@ -512,48 +508,54 @@ class SteeringEstimator(CoupledEstimator):
         if n >= _PAIRWISE:
             return compromise_motion(D, positions, R)
         flat = positions.ravel().tolist()
-        px, py = flat[0::2], flat[1::2]
-        dx, dy = D[:, 0].tolist(), D[:, 1].tolist()
+        px, py, inv_n = flat[0::2], flat[1::2], 1.0 / n
         try:
-            # pivot_maps: G_i[2, :2] = (J q_i)^T / sum |q|^2, q_i = p_i - mean p
-            cx, cy = _total(px) / n, _total(py) / n
-            tx, ty = [cy - y for y in py], [x - cx for x in px]
-            spread = _total([a * a + b * b for a, b in zip(tx, ty, strict=True)])
-            g20, g21 = [a / spread for a in tx], [b / spread for b in ty]
-            g00, g01 = [1.0 / n + cy * g for g in g20], [cy * g for g in g21]
-            g10, g11 = [-cx * g for g in g20], [1.0 / n - cx * g for g in g21]
-            # pivot_fit: U = sum G_i D_i, the residuals r_i = D_i[:2] - Uxy - Uw J p_i
-            U = [_total([a * x + b * y for a, b, x, y in zip(ga, gb, dx, dy, strict=True)])
-                 for ga, gb in ((g00, g01), (g10, g11), (g20, g21))]
-            uw = U[2]
-            rx = [x - U[0] + uw * b for x, b in zip(dx, py, strict=True)]
-            ry = [y - U[1] - uw * a for y, a in zip(dy, px, strict=True)]
+            # pivot_maps: G_i[2, :2] = (J q_i)^T / sum |q|^2, q_i = p_i - mean p; and the sums
+            # of J p = (-py, px) and |J p|^2 for the normal equations
+            sum_x = sum_y = sum_jx = norms = 0.0
+            for x, y in zip(px, py, strict=True):
+                sum_x, sum_y, sum_jx = sum_x + x, sum_y + y, sum_jx + -y
+                norms += (-y) * (-y) + x * x
+            cx, cy = sum_x / n, sum_y / n
+            turned = [(cy - y, x - cx) for x, y in zip(px, py, strict=True)]  # J q_i
+            spread = 0.0
+            for a, b in turned:
+                spread += a * a + b * b
+            # pivot_fit: U = sum G_i D_i
+            G, ux, uy, uw = [], 0.0, 0.0, 0.0
+            for (a, b), (dx, dy, _) in zip(turned, D.tolist(), strict=True):
+                g20, g21 = a / spread, b / spread
+                g00, g01, g10, g11 = inv_n + cy * g20, cy * g21, -cx * g20, inv_n - cx * g21
+                G.append(((g00, g01, 0.0), (g10, g11, 0.0), (g20, g21, 0.0)))
+                ux, uy, uw = ux + (g00 * dx + g01 * dy), uy + (g10 * dx + g11 * dy), uw + (
+                    g20 * dx + g21 * dy)
             # (sum M^T M)^-1 through the Schur complement of its yaw entry
-            jx = [-b for b in py]
-            sx, sy = _total(jx), _total(px)
-            c = n * _total([a * a + b * b for a, b in zip(jx, px, strict=True)]) - (
-                sx * sx + sy * sy)
-            ax, ay = sx / c, sy / c
-            off = sx * ay / n
-            normal = [[(1.0 + sx * ax) / n, off, -ax], [off, (1.0 + sy * ay) / n, -ay],
+            c = n * norms - (sum_jx * sum_jx + sum_x * sum_x)
+            ax, ay = sum_jx / c, sum_x / c
+            off = sum_jx * ay / n
+            normal = [[(1.0 + sum_jx * ax) / n, off, -ax], [off, (1.0 + sum_x * ay) / n, -ay],
                       [-ax, -ay, n / c]]
         except ZeroDivisionError:  # casters in one point or on one line: numpy's infinities
             return compromise_motion(D, positions, R)
-        # dU/dp_i = (sum M^T M)^-1 [[-Uw J], [r_i^T J - Uw p_i^T]]
-        dgx = [y - uw * a for y, a in zip(ry, px, strict=True)]
-        dgy = [-x - uw * b for x, b in zip(rx, py, strict=True)]
+        # the residuals r_i = D_i[:2] - Uxy - Uw J p_i; dU/dp_i = (sum M^T M)^-1 [[-Uw J],
+        # [r_i^T J - Uw p_i^T]]
+        residual, lean, scatter = [], [], 0.0
+        for (dx, dy, _), x, y in zip(D.tolist(), px, py, strict=True):
+            rx, ry = dx - ux + uw * y, dy - uy - uw * x
+            residual.append((rx, ry))
+            lean.append((ry - uw * x, -rx - uw * y))
+            scatter += rx * rx + ry * ry
         dU = []
         for row in normal:
-            for gx, gy in zip(dgx, dgy, strict=True):
+            for gx, gy in lean:
                 dU += (row[2] * gx - row[1] * uw, row[0] * uw + row[2] * gy)
-        scatter = _total([x * x + y * y for x, y in zip(rx, ry, strict=True)]) / (2 * n - 3)
-        encoders = _total((R[:, 0, 0] + R[:, 1, 1]).tolist()) / n / 2.0
-        scale = scatter + encoders
-        G = np.array([((g[0], g[1], 0.0), (g[2], g[3], 0.0), (g[4], g[5], 0.0))
-                      for g in zip(g00, g01, g10, g11, g20, g21, strict=True)])  # C order
-        return (np.array(U), np.array(dU).reshape(3, 2 * n),
-                np.array([[scale * v for v in row] for row in normal]), G,
-                np.array(list(zip(rx, ry, strict=True))))
+        encoders = 0.0
+        for v in (R[:, 0, 0] + R[:, 1, 1]).tolist():
+            encoders += v
+        scale = scatter / (2 * n - 3) + encoders / n / 2.0
+        return (np.array([ux, uy, uw]), np.array(dU).reshape(3, 2 * n),
+                np.array([[scale * v for v in row] for row in normal]), np.array(G),
+                np.array(residual))
 
     # ---- the compromise against the pose ------------------------------------------------
 
@@ -637,31 +639,39 @@ class SteeringEstimator(CoupledEstimator):
             terms = [a[0].tolist() for a in (rows.base, rows.bx, rows.by, rows.nx, rows.ny)]
             return rows.variance[0], rows.H[0], [*terms, rows.fitted[0].tolist(),
                                                  float(rows.slip[0, 0])]
-        variance = steering_row_variance(residual[None], np.full((1, 1), span), offset,
-                                         self.noise.counts_per_rev, self.model)[0]
-        # the samples' compromise motions (G's yaw column is zero)
+        # steering_row_variance: the readings' quantisation and the side slip over the
+        # interval, growing with the module's slip speed
+        white, ratio = self.model.side_slip_std**2, self.model.side_slip_ratio
+        q, slip = 2.0 * math.pi / self.noise.counts_per_rev, span / offset
+        variance = []
+        for rx, ry in residual.tolist():
+            speed = ratio * (math.sqrt(rx * rx + ry * ry) / span)
+            variance.append(q * q / 6.0 + (white + speed * speed) * (slip * slip))
+        # each sample's compromise motion (G's yaw column is zero), their sums, and the sums
+        # over the samples of (1)'s terms per module, in numpy's order
         g = [(row[0][:2], row[1][:2], row[2][:2]) for row in G.tolist()]
-        moves = [[_total([gi[j][0] * si[0] + gi[j][1] * si[1] for gi, si
-                          in zip(g, sample, strict=True)]) for j in range(3)]
-                 for sample in interval.samples.tolist()]  # (K, 3)
-        fitted = [_total([m[j] for m in moves]) for j in range(3)]
-        normals = interval.normals.tolist()  # (K, N, 2)
-        base, bx, by = [], [], []
-        turned = -_total([m[2] for m in moves])
-        for i in range(n):
-            A = _total([kn[i][0] * m[0] + kn[i][1] * m[1] for kn, m
-                        in zip(normals, moves, strict=True)])
-            Bx = _total([m[2] * kn[i][0] for kn, m in zip(normals, moves, strict=True)])
-            By = _total([m[2] * kn[i][1] for kn, m in zip(normals, moves, strict=True)])
-            base.append(turned - A / offset)
-            bx.append(Bx / offset)
-            by.append(By / offset)
+        fitted, turned = [0.0, 0.0, 0.0], 0.0
+        A, Bx, By = [0.0] * n, [0.0] * n, [0.0] * n
+        for sample, normals in zip(interval.samples.tolist(), interval.normals.tolist(),
+                                   strict=True):
+            mx = my = mw = 0.0
+            for ((a0, a1), (b0, b1), (c0, c1)), (sx, sy, _) in zip(g, sample, strict=True):
+                mx += a0 * sx + a1 * sy
+                my += b0 * sx + b1 * sy
+                mw += c0 * sx + c1 * sy
+            fitted = [fitted[0] + mx, fitted[1] + my, fitted[2] + mw]
+            turned += mw
+            for i, (kx, ky) in enumerate(normals):
+                A[i] += kx * mx + ky * my
+                Bx[i] += mw * kx
+                By[i] += mw * ky
+        base = [-turned - a / offset for a in A]
+        bx, by = [b / offset for b in Bx], [b / offset for b in By]
         nx, ny = (interval.normal / offset).T.tolist()
-        slip = span / offset
-        H = np.zeros((n, dim + 3))
+        H = self._rows_zero.copy()
         H[:, dim], H[:, dim + 1] = [-v for v in nx], [-v for v in ny]
-        H[np.arange(n), np.arange(dim - n, dim)] = slip
-        return variance, H, [base, bx, by, nx, ny, fitted, slip]
+        H[self._slip_entries] = slip
+        return np.array(variance), H, [base, bx, by, nx, ny, fitted, slip]
 
     def _linearised(self, H: FloatArray, terms: list, z: FloatArray,
                     used: np.ndarray) -> tuple[FloatArray, FloatArray]:
