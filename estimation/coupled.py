@@ -67,11 +67,11 @@ models exactly); taking them as independent overstates the slowly varying part o
 noise, which makes the reported std pessimistic on kinematic logs.
 
 Between fusions the readings are stored; each sample's joint increments and module increments
-are computed when first needed: all of the interval's at once in numpy when it is fused, on
-Python floats (summed) when :attr:`pose` or :attr:`twist` is read in between, which dead-reckon
-the sum with the last fusion's positions and weights. Hand-written numpy (filterpy's class
-methods deep-copy ``z`` and cost more than the whole step here); the vocabulary is filterpy's
-and each equation is written above the line computing it.
+are computed when first needed: all of the interval's at once in numpy when it is fused (the
+last one or two on floats), on Python floats (summed) when :attr:`pose` or :attr:`twist` is
+read in between, which dead-reckon the sum with the last fusion's positions and weights.
+Hand-written numpy (filterpy's class methods deep-copy ``z`` and cost more than the whole step
+here); the vocabulary is filterpy's and each equation is written above the line computing it.
 """
 
 from __future__ import annotations
@@ -112,6 +112,7 @@ RESTART_SCALE = 10.0
 """A position restart places the positions under a prior this many times as wide as the one they
 left: their error was beyond the variance, so that prior no longer bounds it."""
 
+_FLOAT_SAMPLES = 2  # samples a fusion computes on floats rather than numpy (see _samples)
 _TURN_SAMPLES = 5  # pose samples in the sensor's own turn-rate estimate (0.4 s at 10 Hz)
 
 Fit = tuple[FloatArray, FloatArray, FloatArray]
@@ -298,10 +299,13 @@ class CoupledEstimator(CasterEstimator):
 
     def _samples(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The interval's samples ``(increments (K, 3N), phi (K, N), dt (K,))``
-        (:func:`~estimation.kinematics.encoder_rates` with ``dt = 1`` of its readings, those not
-        computed yet all at once)."""
+        (:func:`~estimation.kinematics.encoder_rates` with ``dt = 1`` of its readings): those
+        not computed yet all at once, or the last one or two on floats as the views take them
+        (:meth:`_reckon`, the same numbers)."""
         k, done = self._rows - 1, self._processed
-        if done < k:
+        if done < k and self._reckoned == done and k - done <= _FLOAT_SAMPLES:
+            self._reckon()
+        elif done < k:
             readings = self._readings
             increments, phi = encoder_rates(readings[done:k], readings[done + 1:k + 1], 1.0,
                                             self.noise.steering_offset)
@@ -649,8 +653,8 @@ class CoupledEstimator(CasterEstimator):
     def _reported_positions(self) -> tuple[FloatArray, FloatArray]:
         """``(positions, std)``, each ``(N, 2)``, as reported: a caster whose std exceeds
         :attr:`DrivenWheels.report_after` of the prior in either coordinate is reported at its
-        nominal position with the prior std. Computed once per state (the views are read every
-        step, the state changes at fusions), on Python floats (a few casters)."""
+        nominal position with the prior std. Computed once between two filter steps (both views
+        read it), on Python floats (a few casters)."""
         if self._reported is None:
             n, prior = self.n_casters, self.noise.position_prior_std
             positions = self.x[self._positions].tolist()
@@ -662,7 +666,8 @@ class CoupledEstimator(CasterEstimator):
                 limit, nominal = driven.report_after * prior, self.nominal.ravel().tolist()
                 for i in range(0, 2 * n, 2):
                     a, b = std[i], std[i + 1]
-                    if (a > limit or b > limit) and a == a and b == b:  # max > limit, NaN: no
+                    # numpy's max of the pair above the limit (a NaN max is not)
+                    if (a > limit or b > limit) and a == a and b == b:
                         positions[i], positions[i + 1] = nominal[i], nominal[i + 1]
                         std[i] = std[i + 1] = prior
             self._reported = (np.array(positions).reshape(n, 2), np.array(std).reshape(n, 2))

@@ -591,8 +591,9 @@ class SteeringEstimator(CoupledEstimator):
         equal share of the correction to the interval's ``U``. ``residual``: each module's
         residual in the compromise fit [m]."""
         n = self.n_casters
-        used = np.flatnonzero(self._held_until <= self.clock + 1e-12)  # not held out after a
-        if 2 * used.size <= n:  # slide
+        # the modules not held out after a slide
+        used = np.flatnonzero(self._held_until <= self.clock + 1e-12)
+        if 2 * used.size <= n:
             return z_hat, Pz
         variance, H_rows, terms = self._rows_of(interval, G, residual)
         while True:
