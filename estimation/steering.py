@@ -81,11 +81,11 @@ from estimation.kinematics import (
     CasterGeometry,
     FloatArray,
     integrate_pose_step,
-    module_motion_matrix,
 )
 
 _TURN = np.array([[0.0, -1.0], [1.0, 0.0]])  # J, rotation by +90 deg
 _ITERATIONS = 3  # Gauss-Newton steps of the steering update: (1) is bilinear in U and p
+_PAIRWISE = 8  # numpy sums this many terms or more pairwise, fewer in order
 
 
 @dataclass(frozen=True)
@@ -433,6 +433,11 @@ class SteeringEstimator(CoupledEstimator):
             self._row_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 1))
             self._follow_gate = math.inf if p >= 1.0 else float(chi2.ppf(p, 3))
             self._sliding_until = -math.inf  # [s] on the clock: the modules slid together
+            self._carried = np.r_[0:3, self.dim_x:self.dim_x + 3]  # pose and U in (x, U)
+            self._carry = np.zeros((self.dim_x, self.dim_x + 3))  # T of _propagate_with
+            self._carry[3:, 3:self.dim_x] = np.eye(self.dim_x - 3)
+            self._rows_zero = np.zeros((n, self.dim_x + 3))  # H of the steering rows
+            self._slip_entries = (np.arange(n), np.arange(inner, inner + n))  # their slips
         self.slid_together = 0  # pose samples the object did not follow its modules to
 
     def _fuse(self, pose: FloatArray | None = None) -> None:
@@ -463,12 +468,12 @@ class SteeringEstimator(CoupledEstimator):
         """The interval's module increments, in total and per sample, and its steering."""
         k, n, span = self._rows - 1, self.n_casters, self._span
         increments, phi, dt = self._samples()
-        D, noise = interval_from_samples(self.geometry, increments, phi, dt,
-                                         self._readings[: k + 1, 2::3], self.noise)
-        samples = np.einsum("knij,knj->kni", module_motion_matrix(self.geometry, phi),
-                            increments.reshape(k, n, 3))
-        normals = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)  # (K, N, 2)
-        return SteeringInterval(D, noise.covariance, samples, normals,
+        samples, noise = interval_from_samples(self.geometry, increments, phi, dt,
+                                               self._readings[: k + 1, 2::3], self.noise,
+                                               per_sample=True)
+        normals = np.empty((k, n, 2))  # (-sin phi, cos phi)
+        normals[..., 0], normals[..., 1] = -np.sin(phi), np.cos(phi)
+        return SteeringInterval(samples.sum(axis=0), noise.covariance, samples, normals,
                                 np.einsum("k,kni->ni", dt, normals) / span,
                                 increments[:, 2::3].sum(axis=0))
 
@@ -485,12 +490,72 @@ class SteeringEstimator(CoupledEstimator):
         """The state carried over the interval with ``U`` appended: ``(z, Pz, G, r)``
         (:func:`compromise_motion`)."""
         n = self.n_casters
-        U, dU, cov_fit, G, residual = compromise_motion(D, self.x[self._positions].reshape(n, 2),
-                                                        R)
-        x, P = self._decayed(np.linalg.norm(residual, axis=1) / self._span)
+        U, dU, cov_fit, G, residual = self._compromise(D, self.x[self._positions].reshape(n, 2),
+                                                       R)
+        # each module's slip speed: np.linalg.norm(residual, axis=1) by its own operations
+        x, P = self._decayed(np.sqrt((residual * residual).sum(axis=1)) / self._span)
         # U = U(p_hat) + dU/dp (p - p_hat) + w,  cov(w) = motion_scale cov_fit
         z, Pz = with_motion(x, P, U, dU, self.model.motion_scale * cov_fit)
         return z, Pz, G, residual
+
+    def _compromise(
+        self, D: FloatArray, positions: FloatArray, R: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:func:`compromise_motion` of the one env, on Python floats below
+        :data:`_PAIRWISE` casters: the same operations in the same order (numpy adds fewer
+        terms than that in order), where numpy's calls cost more than these few numbers."""
+        n = self.n_casters
+        if n >= _PAIRWISE:
+            return compromise_motion(D, positions, R)
+        flat = positions.ravel().tolist()
+        px, py, inv_n = flat[0::2], flat[1::2], 1.0 / n
+        try:
+            # pivot_maps: G_i[2, :2] = (J q_i)^T / sum |q|^2, q_i = p_i - mean p; and the sums
+            # of J p = (-py, px) and |J p|^2 for the normal equations
+            sum_x = sum_y = sum_jx = norms = 0.0
+            for x, y in zip(px, py, strict=True):
+                sum_x, sum_y, sum_jx = sum_x + x, sum_y + y, sum_jx + -y
+                norms += (-y) * (-y) + x * x
+            cx, cy = sum_x / n, sum_y / n
+            turned = [(cy - y, x - cx) for x, y in zip(px, py, strict=True)]  # J q_i
+            spread = 0.0
+            for a, b in turned:
+                spread += a * a + b * b
+            # pivot_fit: U = sum G_i D_i
+            G, ux, uy, uw = [], 0.0, 0.0, 0.0
+            for (a, b), (dx, dy, _) in zip(turned, D.tolist(), strict=True):
+                g20, g21 = a / spread, b / spread
+                g00, g01, g10, g11 = inv_n + cy * g20, cy * g21, -cx * g20, inv_n - cx * g21
+                G.append(((g00, g01, 0.0), (g10, g11, 0.0), (g20, g21, 0.0)))
+                ux, uy, uw = ux + (g00 * dx + g01 * dy), uy + (g10 * dx + g11 * dy), uw + (
+                    g20 * dx + g21 * dy)
+            # (sum M^T M)^-1 through the Schur complement of its yaw entry
+            c = n * norms - (sum_jx * sum_jx + sum_x * sum_x)
+            ax, ay = sum_jx / c, sum_x / c
+            off = sum_jx * ay / n
+            normal = [[(1.0 + sum_jx * ax) / n, off, -ax], [off, (1.0 + sum_x * ay) / n, -ay],
+                      [-ax, -ay, n / c]]
+        except ZeroDivisionError:  # casters in one point or on one line: numpy's infinities
+            return compromise_motion(D, positions, R)
+        # the residuals r_i = D_i[:2] - Uxy - Uw J p_i; dU/dp_i = (sum M^T M)^-1 [[-Uw J],
+        # [r_i^T J - Uw p_i^T]]
+        residual, lean, scatter = [], [], 0.0
+        for (dx, dy, _), x, y in zip(D.tolist(), px, py, strict=True):
+            rx, ry = dx - ux + uw * y, dy - uy - uw * x
+            residual.append((rx, ry))
+            lean.append((ry - uw * x, -rx - uw * y))
+            scatter += rx * rx + ry * ry
+        dU = []
+        for row in normal:
+            for gx, gy in lean:
+                dU += (row[2] * gx - row[1] * uw, row[0] * uw + row[2] * gy)
+        encoders = 0.0
+        for v in (R[:, 0, 0] + R[:, 1, 1]).tolist():
+            encoders += v
+        scale = scatter / (2 * n - 3) + encoders / n / 2.0
+        return (np.array([ux, uy, uw]), np.array(dU).reshape(3, 2 * n),
+                np.array([[scale * v for v in row] for row in normal]), np.array(G),
+                np.array(residual))
 
     # ---- the compromise against the pose ------------------------------------------------
 
@@ -501,9 +566,10 @@ class SteeringEstimator(CoupledEstimator):
         compromise says."""
         dim = self.dim_x
         predicted, F, B = integrate_pose_step(z[:3], z[dim:], 1.0)
-        T = np.hstack([F, B])
-        carried = np.r_[0:3, dim:dim + 3]
-        S = T @ Pz[np.ix_(carried, carried)] @ T.T + self.R_pose
+        T = np.empty((3, 6))
+        T[:, :3], T[:, 3:] = F, B
+        carried = Pz.take(self._carried, axis=0).take(self._carried, axis=1)  # pose and U
+        S = T @ carried @ T.T + self.R_pose
         return innovation_nis(pose_residual(pose, predicted), S) <= self._follow_gate
 
     def _fuse_sliding(self, interval: SteeringInterval, pose: FloatArray | None) -> None:
@@ -525,28 +591,21 @@ class SteeringEstimator(CoupledEstimator):
         equal share of the correction to the interval's ``U``. ``residual``: each module's
         residual in the compromise fit [m]."""
         n = self.n_casters
-        # the rows of one env
-        shifts, normals = interval.samples[:, None], interval.normals[:, None]
-        rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
-                               (normals[..., 0], normals[..., 1]), interval.normal[None],
-                               residual[None], np.full((1, 1), self._span),
-                               self.geometry.offset, self.noise.counts_per_rev, self.model,
-                               self.dim_x + 3)
-        variance = rows.variance[0]
-        now = self.clock
-        used = np.flatnonzero(self._held_until <= now + 1e-12)  # not held out after a slide
+        # the modules not held out after a slide
+        used = np.flatnonzero(self._held_until <= self.clock + 1e-12)
         if 2 * used.size <= n:
             return z_hat, Pz
+        variance, H_rows, terms = self._rows_of(interval, G, residual)
         while True:
-            z = z_hat
+            z, turn, white = z_hat, interval.turn[used], np.diag(variance[used])
             for iteration in range(_ITERATIONS):
-                h, H = (a[0] for a in rows.linearised(z[None]))
-                Hu = H[used]
+                h, Hu = self._linearised(H_rows, terms, z, used)
                 # y = z - h(x_hat) to first order about the linearisation point
-                y = interval.turn[used] - h[used] - Hu @ (z_hat - z)
-                S = Hu @ Pz @ Hu.T + np.diag(variance[used])
+                y = turn - h - Hu @ (z_hat - z)
+                HP = Hu @ Pz
+                S = HP @ Hu.T + white
                 # K = Pz H^T S^-1
-                K = np.linalg.solve(S, Hu @ Pz).T
+                K = np.linalg.solve(S, HP).T
                 if not iteration:
                     nis = y * y / np.diag(S)
                 z = z_hat + K @ y
@@ -564,6 +623,78 @@ class SteeringEstimator(CoupledEstimator):
         Pz = Pz - K @ S @ K.T
         return z, 0.5 * (Pz + Pz.T)
 
+    def _rows_of(self, interval: SteeringInterval, G: FloatArray,
+                 residual: FloatArray) -> tuple[FloatArray, FloatArray, list]:
+        """:meth:`SteeringRows.of` of the one env: ``(variance (N,), H (N, dim + 3), terms)``,
+        ``terms`` its ``base, bx, by, nx, ny`` and ``fitted`` as lists and ``slip``. Below
+        :data:`_PAIRWISE` casters and samples on Python floats, by the same operations in the
+        same order (:meth:`_compromise`)."""
+        n, span, offset, dim = self.n_casters, self._span, self.geometry.offset, self.dim_x
+        k = interval.samples.shape[0]
+        if n >= _PAIRWISE or k >= _PAIRWISE:
+            shifts, normals = interval.samples[:, None], interval.normals[:, None]
+            rows = SteeringRows.of(G[None], (shifts[..., 0], shifts[..., 1]),
+                                   (normals[..., 0], normals[..., 1]), interval.normal[None],
+                                   residual[None], np.full((1, 1), span), offset,
+                                   self.noise.counts_per_rev, self.model, dim + 3)
+            terms = [a[0].tolist() for a in (rows.base, rows.bx, rows.by, rows.nx, rows.ny)]
+            return rows.variance[0], rows.H[0], [*terms, rows.fitted[0].tolist(),
+                                                 float(rows.slip[0, 0])]
+        # steering_row_variance: the readings' quantisation and the side slip over the
+        # interval, growing with the module's slip speed
+        white, ratio = self.model.side_slip_std**2, self.model.side_slip_ratio
+        q, slip = 2.0 * math.pi / self.noise.counts_per_rev, span / offset
+        variance = []
+        for rx, ry in residual.tolist():
+            speed = ratio * (math.sqrt(rx * rx + ry * ry) / span)
+            variance.append(q * q / 6.0 + (white + speed * speed) * (slip * slip))
+        # each sample's compromise motion (G's yaw column is zero), their sums, and the sums
+        # over the samples of (1)'s terms per module, in numpy's order
+        g = [(row[0][:2], row[1][:2], row[2][:2]) for row in G.tolist()]
+        fitted, turned = [0.0, 0.0, 0.0], 0.0
+        A, Bx, By = [0.0] * n, [0.0] * n, [0.0] * n
+        for sample, normals in zip(interval.samples.tolist(), interval.normals.tolist(),
+                                   strict=True):
+            mx = my = mw = 0.0
+            for ((a0, a1), (b0, b1), (c0, c1)), (sx, sy, _) in zip(g, sample, strict=True):
+                mx += a0 * sx + a1 * sy
+                my += b0 * sx + b1 * sy
+                mw += c0 * sx + c1 * sy
+            fitted = [fitted[0] + mx, fitted[1] + my, fitted[2] + mw]
+            turned += mw
+            for i, (kx, ky) in enumerate(normals):
+                A[i] += kx * mx + ky * my
+                Bx[i] += mw * kx
+                By[i] += mw * ky
+        base = [-turned - a / offset for a in A]
+        bx, by = [b / offset for b in Bx], [b / offset for b in By]
+        nx, ny = (interval.normal / offset).T.tolist()
+        H = self._rows_zero.copy()
+        H[:, dim], H[:, dim + 1] = [-v for v in nx], [-v for v in ny]
+        H[self._slip_entries] = slip
+        return np.array(variance), H, [base, bx, by, nx, ny, fitted, slip]
+
+    def _linearised(self, H: FloatArray, terms: list, z: FloatArray,
+                    used: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`SteeringRows.linearised` of the one env, the modules ``used`` only: ``(h,
+        H)`` at ``z``, on Python floats (the same operations, the same bits; numpy's calls
+        cost more than these few numbers). ``H``: the rows' constant Jacobian ``(N, dim +
+        3)``; ``terms``: their ``base, bx, by, nx, ny`` as lists, ``fitted`` and ``slip``."""
+        base, bx, by, nx, ny, fitted, slip = terms
+        n, d = self.n_casters, self.dim_x
+        values = z.tolist()
+        cx, cy, cw = (values[d + j] - fitted[j] for j in range(3))  # shared by the samples
+        Hu = H[used]
+        h = []
+        for row, i in enumerate(used.tolist()):
+            jx, jy = -values[4 + 2 * i], values[3 + 2 * i]  # J p_i
+            lever = nx[i] * jx + ny[i] * jy
+            h.append(base[i] - (jx * bx[i] + jy * by[i]) - cw * (1.0 + lever)
+                     - (nx[i] * cx + ny[i] * cy) + values[d - n + i] * slip)
+            Hu[row, d + 2] = -1.0 - lever
+            Hu[row, 3 + 2 * i], Hu[row, 4 + 2 * i] = -(by[i] + cw * ny[i]), bx[i] + cw * nx[i]
+        return np.array(h), Hu
+
     def _slid(self, module: int) -> None:
         """A module whose steering row failed the gate: its axle slid sideways, which lasts;
         it is left out for :attr:`DrivenWheels.slip_hold`."""
@@ -580,9 +711,8 @@ class SteeringEstimator(CoupledEstimator):
         x, U = z[:dim].copy(), z[dim:]
         if self._started:
             pose, F, B = integrate_pose_step(x[:3], U, 1.0)
-            T = np.zeros((dim, dim + 3))
+            T = self._carry.copy()
             T[:3, :3], T[:3, dim:] = F, B
-            T[3:, 3:dim] = np.eye(dim - 3)
             # x = f(x, U);  P = T Pz T^T
             x[:3] = pose
             P = T @ Pz @ T.T
@@ -609,8 +739,8 @@ class SteeringEstimator(CoupledEstimator):
         as much more as its innovation shows (:func:`matched_scale`)."""
         n = self.n_casters
         x, P = self._decayed()
-        U, dU, cov_fit, G, _ = compromise_motion(interval.D, x[self._positions].reshape(n, 2),
-                                                 interval.R)
+        U, dU, cov_fit, G, _ = self._compromise(interval.D, x[self._positions].reshape(n, 2),
+                                                interval.R)
         cov = n * self.model.motion_scale * cov_fit
         if pose is not None and self._started:
             predicted, F, B = integrate_pose_step(x[:3], U, 1.0)
