@@ -10,7 +10,10 @@ raise ``RuntimeError`` on a build that does not match:
   built once and numpy arrays as buffers; its Python wrappers cost more than the Chipmunk calls);
 * the accumulated impulse vector ``jAcc`` of a joint (pymunk exposes only its length), read from
   the Chipmunk 7 constraint structs through cffi, one joint at a time or many joints in one copy
-  (:func:`impulse_buffers`, :func:`read_impulses`).
+  (:func:`impulse_buffers`, :func:`read_impulses`);
+* clearing the accumulated impulses of constraints that start again (:func:`warm_starts`,
+  :func:`clear_warm_starts`): the solver's warm start, the one state a constraint carries from
+  one step to the next.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ _FIELDS = (pmb.BodyFields.ANGLE | pmb.BodyFields.POSITION | pmb.BodyFields.VELOC
            | pmb.BodyFields.ANGULAR_VELOCITY)
 # Chipmunk 7 structs in 8-byte words: cpConstraint is 13 (maxForce at 6); cpPivotJoint continues
 # anchorA 13, anchorB 15, r1, r2, k, jAcc 25; cpGrooveJoint grv_n 13, grv_a 15, grv_b 17, anchorB,
-# grv_tn, clamp, r1, r2, k, jAcc 32.
+# grv_tn, clamp, r1, r2, k, jAcc 32; cpSimpleMotor rate 13, iSum 14, jAcc 15.
 _MAX_FORCE, _PIVOT_ANCHOR, _PIVOT_JACC, _GROOVE_A, _GROOVE_JACC, _WORDS = 6, 13, 25, 15, 32, 40
+_MOTOR_RATE, _MOTOR_JACC = 13, 15
 
 
 def check_version(version: str = pymunk.version) -> None:
@@ -124,8 +128,7 @@ def impulse_pointers(joints: Sequence[pymunk.Constraint]) -> list[ffi.CData]:
     """
     pointers = []
     for joint in joints:
-        words = np.frombuffer(ffi.buffer(ffi.cast("double *", joint._constraint), 8 * _WORDS),
-                              dtype=np.float64)
+        words = _words(joint)
         groove = isinstance(joint, pymunk.GrooveJoint)
         probe, known = (_GROOVE_A, joint.groove_a) if groove else (_PIVOT_ANCHOR, joint.anchor_a)
         if words[_MAX_FORCE] != joint.max_force or tuple(words[probe:probe + 2]) != tuple(known):
@@ -133,6 +136,12 @@ def impulse_pointers(joints: Sequence[pymunk.Constraint]) -> list[ffi.CData]:
         offset = _GROOVE_JACC if groove else _PIVOT_JACC
         pointers.append(ffi.cast("double *", joint._constraint) + offset)
     return pointers
+
+
+def _words(constraint: pymunk.Constraint, count: int = _WORDS) -> FloatArray:
+    """The first ``count`` 8-byte words of a constraint's Chipmunk struct, as doubles."""
+    return np.frombuffer(ffi.buffer(ffi.cast("double *", constraint._constraint), 8 * count),
+                         dtype=np.float64)
 
 
 def impulse_buffers(joints: Sequence[pymunk.Constraint], check: bool = True) -> list[ffi.buffer]:
@@ -154,3 +163,33 @@ def read_impulses(buffers: Sequence[ffi.buffer]) -> FloatArray:
     """``(M, 2)`` impulse vectors of the joints behind ``buffers`` (:func:`impulse_buffers`), in
     one copy (a join of the buffers costs a fraction of indexing M pointers)."""
     return np.frombuffer(b"".join(buffers), dtype=np.float64).reshape(-1, 2)
+
+
+def warm_starts(constraints: Sequence[pymunk.Constraint]) -> list[ffi.buffer]:
+    """The bytes of each constraint's accumulated impulse ``jAcc`` (pivot and groove joints: a
+    vector, simple motors: a scalar), for :func:`clear_warm_starts`.
+
+    Raises:
+        RuntimeError: a constraint of another kind, or whose struct does not hold its known
+            ``max_force`` and anchor (a motor: its rate) where Chipmunk 7 keeps them.
+    """
+    buffers = []
+    for constraint in constraints:
+        if isinstance(constraint, pymunk.SimpleMotor):
+            words = _words(constraint, _MOTOR_JACC + 1)
+            if words[_MAX_FORCE] != constraint.max_force or words[_MOTOR_RATE] != constraint.rate:
+                raise RuntimeError("this pymunk build has an unexpected Chipmunk motor layout")
+            buffers.append(ffi.buffer(ffi.cast("double *", constraint._constraint)
+                                      + _MOTOR_JACC, 8))
+        elif isinstance(constraint, (pymunk.PivotJoint, pymunk.GrooveJoint)):
+            buffers.append(ffi.buffer(impulse_pointers([constraint])[0], 16))
+        else:
+            raise RuntimeError(f"no known jAcc in a {type(constraint).__name__}")
+    return buffers
+
+
+def clear_warm_starts(buffers: Sequence[ffi.buffer]) -> None:
+    """Zero the accumulated impulses behind ``buffers`` (:func:`warm_starts`): the constraints
+    start the next step as newly built ones do."""
+    for buffer in buffers:
+        buffer[:] = bytes(len(buffer))

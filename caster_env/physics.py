@@ -67,10 +67,12 @@ from caster_env import contacts
 from caster_env.chipmunk import (
     BodyBatch,
     check_body_order,
+    clear_warm_starts,
     impulse_buffers,
     impulse_pointers,
     read_impulses,
     space_stepper,
+    warm_starts,
 )
 from caster_env.scalar import finite_floats
 from caster_env.shapes import polygon_area
@@ -377,6 +379,7 @@ class CasterWorlds:
         self.specs: list[WorldSpec] = [first] * k
         self._parts: list[_WorldParts] = []
         self._impulses: list[list] = []
+        self._warm_starts: list[list] = []  # every constraint's accumulated impulse, per world
         self.wheel_loads = np.zeros((k, n, 2))  # [N]
         self.traction_limit = np.zeros((k, n, 2))  # [N]
         self._max_wheel_speed = np.zeros((k, 1))  # [rad/s]
@@ -384,8 +387,6 @@ class CasterWorlds:
         for world, spec in enumerate(specs):
             self._check(spec)
             self._install(world, spec, None)
-        self._block = np.arange(k)  # world k's bodies are rows block[k] * rows ... + rows - 1
-        self._order: slice | np.ndarray = slice(None)  # _block as an index (a slice in order)
         self._dt = first.physics_dt  # [s]
         check_body_order(space, [b for parts in self._parts for b in parts.bodies])
         space.step(0.0)  # pymunk's checks of the bodies; step() then calls Chipmunk directly
@@ -411,29 +412,56 @@ class CasterWorlds:
                              "caster geometry, physics_dt, solver_iterations and pivot friction")
 
     def _install(self, world: int, spec: WorldSpec, loads: FloatArray | None) -> None:
-        """Add world ``world``'s bodies and constraints at the end of the space."""
+        """Build world ``world`` at the end of the space (a new slot), or start its bodies and
+        constraints again as ``spec`` (:meth:`_restart`)."""
         loads = wheel_loads(spec) if loads is None else loads
         limit = np.minimum(spec.mu * loads, spec.max_wheel_torque / self._r)
-        parts = _add_world(self._space, spec, limit, loads)
-        impulses = impulse_buffers(parts.joints, check=not self._parts)  # all built alike
         if world == len(self._parts):
+            parts = _add_world(self._space, spec, limit, loads)
             self._parts.append(parts)
-            self._impulses.append(impulses)
+            self._impulses.append(impulse_buffers(parts.joints, check=not self._impulses))
+            self._warm_starts.append(warm_starts(parts.constraints))
         else:
-            self._parts[world] = parts
-            self._impulses[world] = impulses
+            self._restart(world, spec, limit)
         self.specs[world] = spec
         self.wheel_loads[world], self.traction_limit[world] = loads, limit
         self._max_wheel_speed[world] = spec.max_wheel_speed
-        self._cog[world] = parts.bodies[0].center_of_gravity
+        self._cog[world] = self._parts[world].bodies[0].center_of_gravity
+
+    def _restart(self, world: int, spec: WorldSpec, traction_limit: FloatArray) -> None:
+        """World ``world``'s pymunk objects set to what :func:`_add_world` builds for ``spec``.
+
+        What a new body and constraint hold that a stepped one may not: the masses, the centre
+        of mass, the pose, zero velocities and forces (the pose set angle first, as
+        :func:`_add_world` does: the position then follows from the angle and the centre of
+        mass alone), the pivots' anchors, the force caps and zero accumulated impulses (the
+        solver's warm start). The ground bodies are written before every step, and the
+        worlds' bodies, without shapes, meet no collision or sleeping state.
+        """
+        parts, n = self._parts[world], self.n_casters
+        body, links = parts.bodies[0], parts.bodies[1:1 + n]
+        mass, moment, cog = _mass_properties(spec.vertices, spec.mass)
+        x0, y0, heading0 = spec.initial_pose
+        _restart_body(body, mass, moment, cog, heading0, (x0, y0))
+        half_track = self._d
+        pivots = iter(parts.constraints)
+        for link, (a, b), phi in zip(links, spec.caster_positions.tolist(),
+                                     spec.initial_phi.tolist(), strict=True):
+            _restart_body(link, spec.link_mass, spec.link_mass * half_track**2, (self._s, 0.0),
+                          heading0 + phi, body.local_to_world((a, b)))
+            next(pivots).anchor_a = (a, b)
+            if spec.pivot_friction > 0:
+                next(pivots).max_force = spec.pivot_friction
+        for joint, limit in zip(parts.joints, traction_limit.reshape(-1).tolist(), strict=True):
+            joint.max_force = limit
+        clear_warm_starts(self._warm_starts[world])
 
     def replace(self, worlds: Sequence[int], specs: Sequence[WorldSpec],
                 loads: Sequence[FloatArray | None] | None = None) -> None:
         """Start new worlds in the slots ``worlds`` (a new episode each), at time 0.
 
-        A world's bodies and constraints are removed last to first: Chipmunk fills each hole
-        with the last entry of its array, so the last world in the space moves into the slot,
-        in its order, and the new world goes to the end.
+        Each slot keeps its bodies and constraints, in their order, set to what a new world of
+        its spec holds (:meth:`_restart`).
 
         Args:
             worlds: the slots.
@@ -443,22 +471,12 @@ class CasterWorlds:
         loads = [None] * len(specs) if loads is None else loads
         for world, spec, load in zip(worlds, specs, loads, strict=True):
             self._check(spec)
-            old = self._parts[world]
-            self._space.remove(*reversed(old.constraints))
-            self._space.remove(*reversed(old.bodies))
-            slot = self._block[world]
-            last = int(np.flatnonzero(self._block == self.n_worlds - 1)[0])
-            self._block[last], self._block[world] = slot, self.n_worlds - 1
             self._install(world, spec, load)
         worlds = list(worlds)
         if worlds:
-            in_order = bool((self._block == np.arange(self.n_worlds)).all())
-            self._order = slice(None) if in_order else self._block.copy()
             self.time[worlds] = 0.0
             self._wheel_angle[worlds] = self._omega[worlds] = self._forces[worlds] = 0.0
             self._creep_rates.clear()
-            self._impulse_buffers = [b for world in self._impulses for b in world]
-            self._space.step(0.0)
             self._batch.read()
             self._read_state()
 
@@ -490,7 +508,7 @@ class CasterWorlds:
             self._state[:, 1:1 + n], command, self._forces, self._creep_rate(n_substeps),
             self._max_wheel_speed, self._r, span)
         self._put[:, :1 + n] = self._got[:, :1 + n]  # object and links written back unchanged
-        self._put[self._order, 1 + n:] = rows
+        self._put[:, 1 + n:] = rows
         self._batch.write()
         step_space = self._step_space
         for _ in range(n_substeps):
@@ -516,9 +534,9 @@ class CasterWorlds:
         return rate
 
     def _read_state(self) -> None:
-        """The last batch read in world order (a view of it while the worlds are in order,
-        valid until the next read); the slips, once per step."""
-        self._state = self._got[self._order]  # (K, rows, 6), object, links, ground bodies
+        """The last batch read (a view, valid until the next read); the slips, once per
+        step."""
+        self._state = self._got  # (K, rows, 6), object, links, ground bodies
         links = self._state[:, 1:1 + self.n_casters]
         self._slip = contacts.slips_batch(links, self._omega, self._r, self._d)
 
@@ -645,6 +663,16 @@ def _add_world(space: pymunk.Space, spec: WorldSpec, traction_limit: FloatArray,
                 constraints.append(joint)
                 joints.append(joint)
     return _WorldParts([body, *links, *grounds], constraints, joints, resistance)
+
+
+def _restart_body(body: pymunk.Body, mass: float, moment: float, cog: tuple[float, float],
+                  angle: float, position: tuple[float, float]) -> None:
+    """A dynamic body at rest with these mass properties and pose (the angle set first)."""
+    body.mass, body.moment, body.center_of_gravity = mass, moment, cog
+    body.angle = angle
+    body.position = position
+    body.velocity, body.angular_velocity = (0.0, 0.0), 0.0
+    body.force, body.torque = (0.0, 0.0), 0.0
 
 
 def _object_body(vertices: FloatArray, mass: float) -> pymunk.Body:

@@ -26,8 +26,8 @@ def _spec(seed: int, pivot_friction: float = 0.0) -> WorldSpec:
 @pytest.mark.parametrize("pivot_friction", [0.0, 0.3])
 def test_k_worlds_in_one_space_are_k_worlds_alone_through_replacements(pivot_friction):
     """Chipmunk solves each world's constraints in its own order, whatever the others: the
-    states agree exactly, also after worlds were replaced (the last world moves into the
-    freed slot)."""
+    states agree exactly, also after worlds were replaced (each slot's bodies and constraints
+    started again as a new world's)."""
     k = 5
     singles = [CasterWorld(_spec(s, pivot_friction)) for s in range(k)]
     worlds = CasterWorlds([_spec(s, pivot_friction) for s in range(k)])
@@ -50,8 +50,7 @@ def test_k_worlds_in_one_space_are_k_worlds_alone_through_replacements(pivot_fri
                 assert np.array_equal(getattr(worlds, name)[i], getattr(world, name)), name
             for name in ("internal_force", "motor_power", "time"):
                 assert getattr(worlds, name)[i] == getattr(world, name), name
-    order = np.argsort(worlds._block)
-    check_body_order(worlds._space, [b for slot in order for b in worlds._parts[slot].bodies])
+    check_body_order(worlds._space, [b for parts in worlds._parts for b in parts.bodies])
 
 
 def test_batched_contacts_are_their_float_twins_bit_for_bit():
