@@ -11,9 +11,10 @@ raise ``RuntimeError`` on a build that does not match:
 * the accumulated impulse vector ``jAcc`` of a joint (pymunk exposes only its length), read from
   the Chipmunk 7 constraint structs through cffi, one joint at a time or many joints in one copy
   (:func:`impulse_buffers`, :func:`read_impulses`);
-* clearing the accumulated impulses of constraints that start again (:func:`warm_starts`,
-  :func:`clear_warm_starts`): the solver's warm start, the one state a constraint carries from
-  one step to the next.
+* starting bodies and constraints again as new ones (:func:`restart_body`,
+  :func:`restart_constraints`: pymunk's setters, each a Chipmunk call, without their Python
+  wrappers) with their accumulated impulses cleared (:func:`warm_starts`): the solver's warm
+  start, the one state a constraint carries from one step to the next.
 """
 
 from __future__ import annotations
@@ -167,7 +168,7 @@ def read_impulses(buffers: Sequence[ffi.buffer]) -> FloatArray:
 
 def warm_starts(constraints: Sequence[pymunk.Constraint]) -> list[ffi.buffer]:
     """The bytes of each constraint's accumulated impulse ``jAcc`` (pivot and groove joints: a
-    vector, simple motors: a scalar), for :func:`clear_warm_starts`.
+    vector, simple motors: a scalar), for :func:`restart_constraints`.
 
     Raises:
         RuntimeError: a constraint of another kind, or whose struct does not hold its known
@@ -188,8 +189,41 @@ def warm_starts(constraints: Sequence[pymunk.Constraint]) -> list[ffi.buffer]:
     return buffers
 
 
-def clear_warm_starts(buffers: Sequence[ffi.buffer]) -> None:
-    """Zero the accumulated impulses behind ``buffers`` (:func:`warm_starts`): the constraints
-    start the next step as newly built ones do."""
+def restart_body(body: pymunk.Body, mass: float, moment: float, cog: tuple[float, float],
+                 angle: float, position: tuple[float, float],
+                 frame: pymunk.Body | None = None) -> None:
+    """Set a dynamic body at rest with these mass properties and pose, as pymunk's setters do:
+    the angle before the position, so that the position follows from the angle and the centre
+    of mass alone, whatever the body held.
+
+    Args:
+        body: the body.
+        mass [kg], moment [kg m^2], cog [m]: its mass properties (centre of mass in its frame).
+        angle [rad], position [m]: its pose; ``position`` in the frame of ``frame`` if given
+            (``frame.local_to_world(position)``), else in the world.
+    """
+    b = body._body
+    _cp.cpBodySetMass(b, mass)
+    _cp.cpBodySetMoment(b, moment)
+    _cp.cpBodySetCenterOfGravity(b, cog)
+    _cp.cpBodySetAngle(b, angle)
+    _cp.cpBodySetPosition(b, position if frame is None
+                          else _cp.cpBodyLocalToWorld(frame._body, position))
+    _cp.cpBodySetVelocity(b, (0.0, 0.0))
+    _cp.cpBodySetAngularVelocity(b, 0.0)
+    _cp.cpBodySetForce(b, (0.0, 0.0))
+    _cp.cpBodySetTorque(b, 0.0)
+
+
+def restart_constraints(anchors: Sequence[tuple[pymunk.PivotJoint, tuple[float, float]]],
+                        caps: Sequence[tuple[pymunk.Constraint, float]],
+                        buffers: Sequence[ffi.buffer]) -> None:
+    """Set pivot joints' first anchors and constraints' force caps (``anchor_a`` and
+    ``max_force`` of pymunk), and zero the accumulated impulses behind ``buffers``
+    (:func:`warm_starts`): the constraints start the next step as newly built ones do."""
+    for joint, anchor in anchors:
+        _cp.cpPivotJointSetAnchorA(joint._constraint, anchor)
+    for constraint, force in caps:
+        _cp.cpConstraintSetMaxForce(constraint._constraint, force)
     for buffer in buffers:
         buffer[:] = bytes(len(buffer))

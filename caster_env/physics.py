@@ -67,10 +67,11 @@ from caster_env import contacts
 from caster_env.chipmunk import (
     BodyBatch,
     check_body_order,
-    clear_warm_starts,
     impulse_buffers,
     impulse_pointers,
     read_impulses,
+    restart_body,
+    restart_constraints,
     space_stepper,
     warm_starts,
 )
@@ -442,19 +443,18 @@ class CasterWorlds:
         body, links = parts.bodies[0], parts.bodies[1:1 + n]
         mass, moment, cog = _mass_properties(spec.vertices, spec.mass)
         x0, y0, heading0 = spec.initial_pose
-        _restart_body(body, mass, moment, cog, heading0, (x0, y0))
-        half_track = self._d
-        pivots = iter(parts.constraints)
-        for link, (a, b), phi in zip(links, spec.caster_positions.tolist(),
+        restart_body(body, mass, moment, cog, heading0, (x0, y0))
+        link_moment, offset = spec.link_mass * self._d**2, (self._s, 0.0)
+        constraints, anchors, caps = iter(parts.constraints), [], []
+        for link, anchor, phi in zip(links, spec.caster_positions.tolist(),
                                      spec.initial_phi.tolist(), strict=True):
-            _restart_body(link, spec.link_mass, spec.link_mass * half_track**2, (self._s, 0.0),
-                          heading0 + phi, body.local_to_world((a, b)))
-            next(pivots).anchor_a = (a, b)
+            restart_body(link, spec.link_mass, link_moment, offset, heading0 + phi, anchor,
+                         frame=body)
+            anchors.append((next(constraints), anchor))  # the pivot, then its friction
             if spec.pivot_friction > 0:
-                next(pivots).max_force = spec.pivot_friction
-        for joint, limit in zip(parts.joints, traction_limit.reshape(-1).tolist(), strict=True):
-            joint.max_force = limit
-        clear_warm_starts(self._warm_starts[world])
+                caps.append((next(constraints), spec.pivot_friction))
+        caps += zip(parts.joints, traction_limit.reshape(-1).tolist(), strict=True)
+        restart_constraints(anchors, caps, self._warm_starts[world])
 
     def replace(self, worlds: Sequence[int], specs: Sequence[WorldSpec],
                 loads: Sequence[FloatArray | None] | None = None) -> None:
@@ -544,8 +544,10 @@ class CasterWorlds:
     @property
     def pose(self) -> FloatArray:
         """``(K, 3)`` world poses ``(x, y, Phi)`` of the object frames, Phi wrapped."""
-        out = self._state[:, 0, :3][:, [1, 2, 0]]
-        out[:, 2] = wrap_angle(out[:, 2])
+        body = self._state[:, 0]
+        out = np.empty((self.n_worlds, 3))
+        out[:, :2] = body[:, 1:3]
+        out[:, 2] = wrap_angle(body[:, 0])
         return out
 
     @property
@@ -663,16 +665,6 @@ def _add_world(space: pymunk.Space, spec: WorldSpec, traction_limit: FloatArray,
                 constraints.append(joint)
                 joints.append(joint)
     return _WorldParts([body, *links, *grounds], constraints, joints, resistance)
-
-
-def _restart_body(body: pymunk.Body, mass: float, moment: float, cog: tuple[float, float],
-                  angle: float, position: tuple[float, float]) -> None:
-    """A dynamic body at rest with these mass properties and pose (the angle set first)."""
-    body.mass, body.moment, body.center_of_gravity = mass, moment, cog
-    body.angle = angle
-    body.position = position
-    body.velocity, body.angular_velocity = (0.0, 0.0), 0.0
-    body.force, body.torque = (0.0, 0.0), 0.0
 
 
 def _object_body(vertices: FloatArray, mass: float) -> pymunk.Body:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pymunk
 import pytest
 
 from caster_env import contacts
-from caster_env.chipmunk import check_body_order
+from caster_env.chipmunk import check_body_order, warm_starts
 from caster_env.config import EnvConfig
 from caster_env.physics import CasterWorld, CasterWorlds, WorldSpec
 
@@ -92,3 +93,19 @@ def test_worlds_must_match_and_be_driven():
         worlds.step(np.full((2, 4, 2), np.inf), 10)
     with pytest.raises(ValueError, match="n_substeps"):
         worlds.step(None, 0)
+
+
+def test_warm_starts_cover_every_constraint_of_a_world_and_clear_to_zero():
+    """A replaced world starts as a new one: every constraint's accumulated impulse (pivots,
+    pivot friction, wheel contacts) is read and cleared; other constraint kinds are refused."""
+    worlds = CasterWorlds([_spec(0, 0.3), _spec(1, 0.3)])
+    worlds.step(np.full((2, 4, 2), 20.0), 10)
+    buffers = worlds._warm_starts[0]
+    assert len(buffers) == len(worlds._parts[0].constraints)
+    assert any(bytes(b) != bytes(len(b)) for b in buffers)  # the solver warm-starts them
+    worlds.replace([0], [_spec(5, 0.3)])
+    assert all(bytes(b) == bytes(len(b)) for b in buffers)
+    assert any(bytes(b) != bytes(len(b)) for b in worlds._warm_starts[1])  # the other kept
+    spring = pymunk.DampedSpring(pymunk.Body(1, 1), pymunk.Body(1, 1), (0, 0), (0, 0), 1, 1, 1)
+    with pytest.raises(RuntimeError, match="DampedSpring"):
+        warm_starts([spring])
