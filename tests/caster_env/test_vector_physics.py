@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pymunk
 import pytest
 
 from caster_env import contacts
-from caster_env.chipmunk import check_body_order
+from caster_env.chipmunk import check_body_order, warm_starts
 from caster_env.config import EnvConfig
 from caster_env.physics import CasterWorld, CasterWorlds, WorldSpec
 
@@ -26,8 +27,8 @@ def _spec(seed: int, pivot_friction: float = 0.0) -> WorldSpec:
 @pytest.mark.parametrize("pivot_friction", [0.0, 0.3])
 def test_k_worlds_in_one_space_are_k_worlds_alone_through_replacements(pivot_friction):
     """Chipmunk solves each world's constraints in its own order, whatever the others: the
-    states agree exactly, also after worlds were replaced (the last world moves into the
-    freed slot)."""
+    states agree exactly, also after worlds were replaced (each slot's bodies and constraints
+    started again as a new world's)."""
     k = 5
     singles = [CasterWorld(_spec(s, pivot_friction)) for s in range(k)]
     worlds = CasterWorlds([_spec(s, pivot_friction) for s in range(k)])
@@ -50,8 +51,7 @@ def test_k_worlds_in_one_space_are_k_worlds_alone_through_replacements(pivot_fri
                 assert np.array_equal(getattr(worlds, name)[i], getattr(world, name)), name
             for name in ("internal_force", "motor_power", "time"):
                 assert getattr(worlds, name)[i] == getattr(world, name), name
-    order = np.argsort(worlds._block)
-    check_body_order(worlds._space, [b for slot in order for b in worlds._parts[slot].bodies])
+    check_body_order(worlds._space, [b for parts in worlds._parts for b in parts.bodies])
 
 
 def test_batched_contacts_are_their_float_twins_bit_for_bit():
@@ -93,3 +93,19 @@ def test_worlds_must_match_and_be_driven():
         worlds.step(np.full((2, 4, 2), np.inf), 10)
     with pytest.raises(ValueError, match="n_substeps"):
         worlds.step(None, 0)
+
+
+def test_warm_starts_cover_every_constraint_of_a_world_and_clear_to_zero():
+    """A replaced world starts as a new one: every constraint's accumulated impulse (pivots,
+    pivot friction, wheel contacts) is read and cleared; other constraint kinds are refused."""
+    worlds = CasterWorlds([_spec(0, 0.3), _spec(1, 0.3)])
+    worlds.step(np.full((2, 4, 2), 20.0), 10)
+    buffers = worlds._warm_starts[0]
+    assert len(buffers) == len(worlds._parts[0].constraints)
+    assert any(bytes(b) != bytes(len(b)) for b in buffers)  # the solver warm-starts them
+    worlds.replace([0], [_spec(5, 0.3)])
+    assert all(bytes(b) == bytes(len(b)) for b in buffers)
+    assert any(bytes(b) != bytes(len(b)) for b in worlds._warm_starts[1])  # the other kept
+    spring = pymunk.DampedSpring(pymunk.Body(1, 1), pymunk.Body(1, 1), (0, 0), (0, 0), 1, 1, 1)
+    with pytest.raises(RuntimeError, match="DampedSpring"):
+        warm_starts([spring])
