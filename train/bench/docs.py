@@ -164,7 +164,8 @@ def _env(doc: dict) -> list[str]:
             lines[-1] += (" In rounds, one then the other: " + ", ".join(
                 f"{row['many'] / row['one']:.2f}" for row in w["rounds"]) + " times one process.")
     if doc.get("rounds"):
-        lines += ["", "The checks' figures, in rounds of back-to-back runs (steps/s; the checks "
+        lines += ["", "The checks' figures, in rounds of back-to-back runs (steps/s; "
+                  "LunarLander-v3 run before and after the others, the two together; the checks "
                   "take the median over the rounds of each ratio):", "",
                   "| round | LunarLander-v3 | single env | native K = 64 | physics only | "
                   "K = 64 / LunarLander | K = 64 / physics | single / LunarLander |",

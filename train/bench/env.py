@@ -16,10 +16,10 @@ time included):
 * ``--workers`` processes, each stepping its own native vector env, against one such process.
 
 The figures the targets compare are measured again in ``--rounds`` rounds, the figures of a
-ratio back to back within a round (:func:`measure_rounds`, :func:`measure_worker_rounds`): the
-machine's speed drifts over the minutes of a run (clock boost, other load), so a ratio of two
-figures taken minutes apart measures the drift as well. Each check takes the median over the
-rounds of the round's ratio.
+ratio back to back within a round, LunarLander-v3 before and after the others
+(:func:`measure_rounds`, :func:`measure_worker_rounds`): the machine's speed drifts over the
+minutes of a run (clock boost, other load), so a ratio of two figures taken minutes apart
+measures the drift as well. Each check takes the median over the rounds of the round's ratio.
 
 Steps/s are wall-clock; the CPU time of the stepping thread is shown beside them, as on a
 machine shared with other work the wall clock also counts their load. The targets of the issue
@@ -224,21 +224,31 @@ def measure_workers(workers: int, k: int, steps: int, seed: int = 0) -> Throughp
 def measure_rounds(rounds: int, steps: int, seed: int = 0, estimator: str = DEFAULT_ESTIMATOR,
                    k: int = JUDGED_K, vector: int | None = None) -> list[dict[str, float]]:
     """The figures of the first three targets in ``rounds`` rounds, each round's back to back:
-    steps/s of LunarLander-v3 (NaN without Box2D), of the single env at N =
-    :data:`VECTOR_CASTERS` (``steps`` steps each) and of the native vector env of K envs
-    (``vector`` vector steps, default :func:`vector_steps`) with its physics-only baseline."""
+    steps/s of the single env at N = :data:`VECTOR_CASTERS` (``steps`` steps) and of the native
+    vector env of K envs (``vector`` vector steps, default :func:`vector_steps`) with its
+    physics-only baseline, between two runs of LunarLander-v3 of ``steps`` steps each, whose
+    steps over their time together are the round's reference (NaN without Box2D). LunarLander
+    is the quickest of the figures: run once, it would catch a moment of the round, where
+    before and after it brackets the round's time."""
     vector = vector_steps(k) if vector is None else vector
+
+    def reference() -> Throughput | None:
+        try:
+            return measure(REFERENCE_ENV, steps, seed, continuous=True)
+        except gym.error.DependencyNotInstalled:
+            return None
+
     out = []
     for _ in range(rounds):
-        try:
-            reference = measure(REFERENCE_ENV, steps, seed, continuous=True).steps_per_second
-        except gym.error.DependencyNotInstalled:
-            reference = math.nan
+        before = reference()
         single = measure(caster_env.ENV_ID, steps, seed,
                          config={"n_casters": VECTOR_CASTERS, "estimator": estimator})
         native, baseline = measure_vector(k, vector, seed, estimator)
-        out.append({"reference": reference, "single": single.steps_per_second,
-                    "native": native.steps_per_second, "physics": baseline.steps_per_second})
+        after = reference()
+        out.append({"reference": (math.nan if before is None or after is None else
+                                  (before.steps + after.steps) / (before.seconds + after.seconds)),
+                    "single": single.steps_per_second, "native": native.steps_per_second,
+                    "physics": baseline.steps_per_second})
     return out
 
 
@@ -587,9 +597,9 @@ def _round_lines(summary: dict) -> list[str]:
     worker_rounds = scaling.get("rounds") or []
     lines = []
     if rounds:
-        lines += ["", f"rounds, steps/s back to back: {REFERENCE_ENV}, single env N="
-                  f"{VECTOR_CASTERS}, native K={JUDGED_K}, its physics only (the checks take "
-                  "the median of each ratio)"]
+        lines += ["", f"rounds, steps/s back to back: {REFERENCE_ENV} (run before and after "
+                  f"the others), single env N={VECTOR_CASTERS}, native K={JUDGED_K}, its physics "
+                  "only (the checks take the median of each ratio)"]
         for i, row in enumerate(rounds, 1):
             lines.append(f"  round {i}: {row['reference']:>8.0f} {row['single']:>8.0f} "
                          f"{row['native']:>8.0f} {row['physics']:>8.0f}   K={JUDGED_K} / "
