@@ -107,13 +107,24 @@ def test_bench_env_rejects_bad_arguments(capsys):
 
 @pytest.mark.slow
 def test_ppo_and_worker_measurements_run():
-    ppo = bench_env.measure_ppo("native", 512)
-    assert ppo.steps == 2048 and ppo.steps_per_second > 0  # one rollout of 4 x 512
+    for vectorization in bench_env.PPO_RUNS[::2]:  # native and the env that costs nothing
+        ppo = bench_env.measure_ppo(vectorization, 512)
+        assert ppo.steps == 2048 and ppo.steps_per_second > 0  # one rollout of 4 x 512
+        assert 0 < ppo.rollout_seconds < ppo.seconds
     many = bench_env.measure_workers(2, 2, 30)
     assert many.steps == 2 * 2 * 30 and many.seconds > 0
     (row,) = bench_env.measure_rounds(1, 20, k=2, vector=10)
     assert set(row) == {"reference", "single", "native", "physics"}
     assert all(value > 0 or math.isnan(value) for value in row.values())
+
+
+def test_sb3_alone_bounds_the_ppo_ratio():
+    rate = lambda value: {"steps_per_second": value}  # noqa: E731
+    ppo = {"native": rate(1500.0), "processes": rate(900.0), "none": rate(2700.0)}
+    assert bench_env.ppo_bound(ppo) == pytest.approx(3.0)
+    assert math.isnan(bench_env.ppo_bound({"native": rate(1.0), "processes": rate(1.0)}))
+    with pytest.raises(ValueError, match="vectorization must be one of"):
+        bench_env.measure_ppo("threads", 512)
 
 
 def test_timers_count_a_nested_call_in_its_own_component_only():

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from estimation.steering import SteeringModel
 from train.args import OneLineParser
+from train.bench import env as bench_env
 from train.evaluation import format_table
 from train.experiments import CHECK_TIMES
 from train.outputs import atomic_path
@@ -156,6 +157,10 @@ def _env(doc: dict) -> list[str]:
                   f"{runs[0]['steps']} timesteps): " + "; ".join(
                       f"{row['label']} {row['steps_per_second']:.0f} env-steps/s"
                       for row in runs) + "."]
+        bound = bench_env.ppo_bound(doc["ppo"])
+        if not math.isnan(bound):
+            lines[-1] += (f" SB3 alone (an env that costs nothing) bounds the native / processes "
+                          f"ratio at {bound:.2f} with these hyperparameters.")
     if doc.get("workers"):
         w = doc["workers"]
         lines += ["", f"{w['many']['label']}: {w['many']['steps_per_second']:.0f} env-steps/s; "

@@ -13,7 +13,10 @@ time included):
   single envs in ``SubprocVecEnv`` (``DummyVecEnv`` for one), in env-steps per second of the
   training loop, with the part of its time spent collecting rollouts (the rest is the gradient
   updates, which no env speed shortens);
-* ``--workers`` processes, each stepping its own native vector env, against one such process.
+* the same PPO loop over an env that costs nothing: SB3's own share, which bounds the ratio of
+  the other two (:data:`PPO_RUNS`);
+* ``--workers`` processes, each stepping its own native vector env, against one such process
+  (the first round's pair where there are rounds).
 
 The figures the targets compare are measured again in ``--rounds`` rounds, the figures of a
 ratio back to back within a round, LunarLander-v3 before and after the others
@@ -44,6 +47,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from unittest import mock
 
 import gymnasium as gym
 import yaml
@@ -160,26 +164,97 @@ def measure_spaces(k: int, steps: int = 30, repeats: int = 5,
     return best
 
 
+PPO_RUNS = ("native", "processes", "none")
+"""The training envs of the PPO measurements: ``active-caster train``'s two vectorizations and
+``"none"``, an env that costs nothing (:func:`_free_envs`): SB3's own share of the loop (the
+policy's actions, the rollout buffer, normalisation, the gradient updates), the floor no env
+speed goes below, so ``processes / none`` bounds the ratio the native env can reach."""
+
+
 def measure_ppo(vectorization: str, timesteps: int, seed: int = 0) -> Throughput:
     """Env-steps per second of the training loop of ``active-caster train --algo ppo`` (the
     packaged hyperparameters, their ``n_envs``; one held-out episode at the end, not timed)
-    with the training envs run as ``vectorization``."""
+    with the training envs run as ``vectorization`` (one of :data:`PPO_RUNS`)."""
+    from agents import training  # torch and SB3 load only for this measurement
     from agents.hyperparams import YamlLoader, default_hyperparameters
-    from agents.training import train  # torch and SB3 load only for this measurement
 
+    if vectorization not in PPO_RUNS:
+        raise ValueError(f"vectorization must be one of {PPO_RUNS}, got {vectorization!r}")
     doc = yaml.load(default_hyperparameters("ppo").read_text(), Loader=YamlLoader)
     doc["default"].update(n_eval_episodes=1, eval_freq=10 * timesteps,
                           checkpoint_freq=10 * timesteps)
-    with tempfile.TemporaryDirectory() as folder:
+    free = vectorization == "none"
+    envs = mock.patch.object(training, "make_vec_env", _free_envs) if free else (
+        contextlib.nullcontext())
+    with tempfile.TemporaryDirectory() as folder, envs:
         path = Path(folder) / "ppo.yaml"
         path.write_text(yaml.safe_dump(doc))
         cpu_start = time.thread_time()
-        summary = train(algo="ppo", timesteps=timesteps, hyperparameters=path, seed=seed,
-                        out=Path(folder) / "run", log=lambda line: None,
-                        vectorization=vectorization)
+        summary = training.train(algo="ppo", timesteps=timesteps, hyperparameters=path,
+                                 seed=seed, out=Path(folder) / "run", log=lambda line: None,
+                                 vectorization="native" if free else vectorization)
         cpu = time.thread_time() - cpu_start
-    return Throughput(f"PPO, {vectorization}", summary.timesteps, summary.seconds, cpu,
-                      summary.rollout_seconds)
+    label = "PPO, no env (SB3 alone)" if free else f"PPO, {vectorization}"
+    return Throughput(label, summary.timesteps, summary.seconds, cpu, summary.rollout_seconds)
+
+
+def _free_envs(config: object, n_envs: int, residual: float = 0.0,
+               vectorization: str = "native") -> object:
+    """:func:`agents.training.make_vec_env`'s envs at no cost: SB3 ``VecEnv`` of
+    ``n_envs`` envs with ``ActiveCaster-v0``'s spaces, zero observations and rewards, every env
+    truncated at the env's time limit (so the loop resets and logs episodes at the same rate)."""
+    import numpy as np
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+
+    single = gym.make(caster_env.ENV_ID, config=config)
+    limit = single.spec.max_episode_steps
+    single.close()
+
+    class FreeVecEnv(VecEnv):
+        def __init__(self) -> None:
+            super().__init__(n_envs, single.observation_space, single.action_space)
+            self._obs = np.zeros((n_envs, *single.observation_space.shape), dtype=np.float32)
+            self._steps = 0
+
+        def reset(self) -> np.ndarray:
+            self._steps = 0
+            return self._obs.copy()
+
+        def step_async(self, actions: np.ndarray) -> None:
+            pass
+
+        def step_wait(self) -> tuple:
+            self._steps += 1
+            end = self._steps == limit
+            infos: list[dict] = [{} for _ in range(n_envs)]
+            if end:
+                self._steps = 0
+                for info in infos:
+                    info.update(terminal_observation=self._obs[0].copy(),
+                                **{"TimeLimit.truncated": True})
+            return (self._obs.copy(), np.zeros(n_envs, dtype=np.float32),
+                    np.full(n_envs, end), infos)
+
+        def close(self) -> None:
+            pass
+
+        def seed(self, seed: int | None = None) -> list[None]:
+            return [None] * n_envs
+
+        def get_attr(self, attr_name: str, indices: object = None) -> list:
+            return [getattr(single, attr_name)] * n_envs
+
+        def set_attr(self, attr_name: str, value: object, indices: object = None) -> None:
+            pass
+
+        def env_method(self, method_name: str, *args: object, indices: object = None,
+                       **kwargs: object) -> list:
+            return [None] * n_envs
+
+        def env_is_wrapped(self, wrapper_class: type, indices: object = None) -> list[bool]:
+            return [False] * n_envs
+
+    return VecMonitor(FreeVecEnv())
 
 
 def _worker(k: int, steps: int, seed: int, ready: object, go: object,
@@ -253,15 +328,11 @@ def measure_rounds(rounds: int, steps: int, seed: int = 0, estimator: str = DEFA
 
 
 def measure_worker_rounds(rounds: int, workers: int, k: int, seed: int = 0
-                          ) -> list[dict[str, float]]:
+                          ) -> list[tuple[Throughput, Throughput]]:
     """:func:`measure_workers` with one process and with ``workers``, in turn, ``rounds``
-    times: env-steps/s of each (``one``, ``many``) per round."""
-    out = []
-    for _ in range(rounds):
-        one = measure_workers(1, k, vector_steps(k), seed)
-        many = measure_workers(workers, k, vector_steps(k), seed)
-        out.append({"one": one.steps_per_second, "many": many.steps_per_second})
-    return out
+    times: the two of each round."""
+    return [(measure_workers(1, k, vector_steps(k), seed),
+             measure_workers(workers, k, vector_steps(k), seed)) for _ in range(rounds)]
 
 
 def breakdown(
@@ -486,15 +557,15 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         reference = None
     ppo = None
     if ppo_timesteps:
-        ppo = {mode: _row(measure_ppo(mode, ppo_timesteps, seed))
-               for mode in ("native", "processes")}
+        ppo = {mode: _row(measure_ppo(mode, ppo_timesteps, seed)) for mode in PPO_RUNS}
     scaling = None
     if workers > 1:
         k = JUDGED_K if JUDGED_K in envs else max(envs)
-        one = measure_workers(1, k, vector_steps(k), seed)
-        many = measure_workers(workers, k, vector_steps(k), seed)
-        scaling = {"workers": workers, "k": k, "one": _row(one), "many": _row(many),
-                   "rounds": measure_worker_rounds(rounds, workers, k, seed)}
+        pairs = measure_worker_rounds(max(rounds, 1), workers, k, seed)  # shown: the first
+        scaling = {"workers": workers, "k": k, "one": _row(pairs[0][0]),
+                   "many": _row(pairs[0][1]), "rounds": [
+                       {"one": one.steps_per_second, "many": many.steps_per_second}
+                       for one, many in pairs[:rounds]]}
     summary = {
         "envs": rows, "vector": vector, "reference": reference, "ppo": ppo, "workers": scaling,
         "rounds": measure_rounds(rounds, steps, seed, estimator),
@@ -524,6 +595,15 @@ def _row(result: Throughput) -> dict:
         del row["rollout_seconds"]
     return {**row, "steps_per_second": result.steps_per_second,
             "cpu_steps_per_second": result.cpu_steps_per_second}
+
+
+def ppo_bound(ppo: dict) -> float:
+    """The most the PPO ratio native / processes can be: processes against SB3 alone (NaN
+    where either was not measured)."""
+    free, processes = ppo.get("none"), ppo.get("processes")
+    if not free or not processes:
+        return math.nan
+    return free["steps_per_second"] / processes["steps_per_second"]
 
 
 def format_report(summary: dict) -> str:
@@ -567,6 +647,10 @@ def format_report(summary: dict) -> str:
                          "rollouts, the rest gradient updates")
             lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} env-steps/s "
                          f"({row['steps']} timesteps, the packaged hyperparameters{split})")
+        bound = ppo_bound(summary["ppo"])
+        if not math.isnan(bound):
+            lines.append(f"SB3 alone bounds native / processes at {bound:.2f} with these "
+                         "hyperparameters (the ratio with an env that costs nothing)")
     if summary.get("workers"):
         w = summary["workers"]
         lines.append("")
