@@ -41,6 +41,7 @@ def test_bench_env_json_holds_the_printed_figures(capsys):
     (row,) = doc["envs"]
     assert row["label"] == "single env N=1" and row["steps"] == 200
     assert row["steps_per_second"] == pytest.approx(row["steps"] / row["seconds"])
+    assert row["physics_steps_per_second"] > 0  # the single env's physics alone
     assert [r["k"] for r in doc["vector"]] == [1, 4]
     assert all(r["steps"] % r["k"] == 0 and r["physics_steps_per_second"] > 0
                for r in doc["vector"])

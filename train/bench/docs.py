@@ -142,12 +142,13 @@ def _env(doc: dict) -> list[str]:
         lines += [f"Chipmunk's own step of K = {spaces['k']} worlds: {spaces['one space']:.1f} us "
                   f"per env-step in one space, {spaces['a space per world']:.1f} in a space per "
                   "world (least of repeated runs).", ""]
-    rows = ["| single env | steps/s | us per step | CPU us per step |",
-            "| --- | ---: | ---: | ---: |"]
+    rows = ["| single env | steps/s | us per step | CPU us per step | physics only [steps/s] |",
+            "| --- | ---: | ---: | ---: | ---: |"]
     for row in doc["envs"] + ([ref] if ref else []):
         rows.append(f"| {row['label']} | {row['steps_per_second']:.0f} | "
                     f"{1e6 / row['steps_per_second']:.1f} | "
-                    f"{1e6 / row['cpu_steps_per_second']:.1f} |")
+                    f"{1e6 / row['cpu_steps_per_second']:.1f} | "
+                    f"{_number(row.get('physics_steps_per_second'), '{:.0f}')} |")
     lines += rows
     if ref is None:
         lines += ["", "LunarLander-v3 was not measured (Box2D is not installed)."]

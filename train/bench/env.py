@@ -7,7 +7,8 @@ time included):
   16, 64, 256; N = 4 casters, the default estimator), in env-steps per second, beside the
   physics-only baseline of the same K worlds (:class:`~caster_env.physics.CasterWorlds` stepped
   with the same commands and nothing else) and LunarLander-v3's single env;
-* the single env ``gym.make("ActiveCaster-v0")`` for each N (default 1, 4, 8);
+* the single env ``gym.make("ActiveCaster-v0")`` for each N (default 1, 4, 8), beside its
+  physics alone (:func:`measure_physics`);
 * SB3 PPO in ``active-caster train`` (:func:`agents.training.train`, the packaged PPO
   hyperparameters, their ``n_envs``) with the native vector env and with the former setup of
   single envs in ``SubprocVecEnv`` (``DummyVecEnv`` for one), in env-steps per second of the
@@ -104,6 +105,24 @@ def measure(env_id: str, steps: int, seed: int = 0, **make_kwargs: object) -> Th
     cpu_seconds, seconds = time.thread_time() - cpu_start, time.perf_counter() - start
     env.close()
     return Throughput(env_id, steps, seconds, cpu_seconds)
+
+
+def measure_physics(n_casters: int, steps: int, seed: int = 0) -> Throughput:
+    """The single env's physics alone at N casters: the world of its first episode
+    (:class:`~caster_env.physics.CasterWorld`) stepped with the wheel rates of :func:`measure`'s
+    seeded random actions, no sensing, estimator or reward, as the vector env's baseline."""
+    env = gym.make(caster_env.ENV_ID, config={"n_casters": n_casters})
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    env.reset(seed=seed)
+    world, cfg = physics.CasterWorld(env.unwrapped.world.spec), env.unwrapped.config
+    commands = [(a.reshape(-1, 2) * cfg.max_wheel_speed).tolist() for a in actions]
+    env.close()
+    start, cpu_start = time.perf_counter(), time.thread_time()
+    for command in commands:
+        world.step(command, cfg.n_substeps)
+    return Throughput(f"physics only N={n_casters}", steps, time.perf_counter() - start,
+                      time.thread_time() - cpu_start)
 
 
 def vector_steps(k: int) -> int:
@@ -542,7 +561,8 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         result = measure(caster_env.ENV_ID, steps, seed,
                          config={"n_casters": n, "estimator": estimator})
         rows.append({**_row(Throughput(f"single env N={n}", result.steps, result.seconds,
-                                       result.cpu_seconds)), "n_casters": n})
+                                       result.cpu_seconds)), "n_casters": n,
+                     "physics_steps_per_second": measure_physics(n, steps, seed).steps_per_second})
     vector = []
     for k in envs:
         native, baseline = measure_vector(k, count(k), seed, estimator)
@@ -626,18 +646,22 @@ def format_report(summary: dict) -> str:
                      f"us/env-step, a space per world {spaces['a space per world']:.1f} "
                      "(least of repeated runs)")
     lines.append("")
-    lines.append(f"{'single env':<28} {'steps/s':>12} {'us/step':>12} {'cpu us':>8}")
+    lines.append(f"{'single env':<28} {'steps/s':>12} {'us/step':>12} {'cpu us':>8} "
+                 f"{'physics only/s':>15}")
     for row in [*summary["envs"], *([ref] if ref else [])]:
+        physics_rate = row.get("physics_steps_per_second")
         lines.append(f"{row['label']:<28} {row['steps_per_second']:>12.0f} "
                      f"{1e6 / row['steps_per_second']:>12.1f} "
-                     f"{1e6 / row['cpu_steps_per_second']:>8.1f}")
+                     f"{1e6 / row['cpu_steps_per_second']:>8.1f} "
+                     + (f"{physics_rate:>15.0f}" if physics_rate else f"{'':>15}"))
     if ref is None:
         lines.append(f"{REFERENCE_ENV} skipped: Box2D is not installed (pip install swig box2d)")
     else:
         for row in summary["envs"]:
             lines.append(f"ratio {row['label']} / {REFERENCE_ENV}: "
                          f"{row['steps_per_second'] / ref_rate:.2f} (cpu time: "
-                         f"{row['cpu_steps_per_second'] / ref['cpu_steps_per_second']:.2f})")
+                         f"{row['cpu_steps_per_second'] / ref['cpu_steps_per_second']:.2f}; "
+                         f"its physics alone: {row['physics_steps_per_second'] / ref_rate:.2f})")
     if summary.get("ppo"):
         lines.append("")
         for row in summary["ppo"].values():
