@@ -97,7 +97,6 @@ from estimation.kinematics import (
     integrate_pose_floats,
     integrate_pose_step,
     module_increment_step,
-    wrap_angle,
     wrap_angle_float,
 )
 
@@ -644,7 +643,6 @@ class CoupledEstimator(CasterEstimator):
                 pose = np.array(pose)
             else:
                 pose = np.full(3, np.nan)
-                pose[2] = wrap_angle(pose[2])
             self._current = pose, (U / span if span > 0 else np.zeros(3))
         return self._current
 
