@@ -215,12 +215,12 @@ class ActiveCasterVectorEnv(VectorEnv):
         worlds.step(self._wheel_commands(), self._n_substeps)
         self._sense(slice(None))
         pose, goal = self._pose, self._goal
-        to_goal, from_start = goal[:, :2] - pose[:, :2], pose[:, :2] - self._start[:, :2]
-        distance = _hypot(to_goal[:, 0], to_goal[:, 1])  # [m]
-        turn = np.abs(wrap_angle(goal[:, 2] - pose[:, 2]))  # [rad] the heading error's size
+        distance, heading = _goal_error(pose, goal)  # [m], [rad]
+        turn = np.abs(heading)  # [rad] the heading error's size
         error = distance + cfg.heading_scale * turn
         success = (distance <= cfg.success_distance) & (turn <= cfg.success_angle)
-        left = _hypot(from_start[:, 0], from_start[:, 1]) > cfg.arena_radius
+        start = self._start
+        left = _hypot(pose[:, 0] - start[:, 0], pose[:, 1] - start[:, 1]) > cfg.arena_radius
         slip = worlds.slip.reshape(k, -1)
         outcome = StepOutcome(self._error, error, self._action, slip, success, left)
         self._error = error
