@@ -87,7 +87,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
-from estimation.base import CasterEstimator, NoiseModel
+from estimation.base import CasterEstimator, NoiseModel, pose_residual
 from estimation.faults import INCONSISTENT, MISSING_ROWS
 from estimation.intervals import FUSION_INTERVAL, interval_from_samples
 from estimation.kinematics import (
@@ -273,9 +273,7 @@ class CoupledEstimator(CasterEstimator):
 
     def _pose_innovation(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
         """:meth:`CasterEstimator._pose_innovation`, on the filter's own copy of ``R``."""
-        y = z - self.x[_POSE]
-        y[2] = wrap_angle_float(float(y[2]))
-        return y, self.P[_POSE, _POSE] + self.R_pose
+        return pose_residual(z, self.x[_POSE]), self.P[_POSE, _POSE] + self.R_pose
 
     def finish(self) -> None:
         """The data have ended: fuse an interval still waiting for its :meth:`update`."""
