@@ -91,8 +91,7 @@ class BatchedSteeringEstimator(BatchedCoupledEstimator):
             self.x, self.P = np.zeros((n_envs, self.dim_x)), np.zeros((n_envs,) + single.P.shape)
             self._prior = single.P.copy()
             self._row_gate, self._follow_gate = single._row_gate, single._follow_gate
-            d = self.dim_x
-            self._carried_entries = np.r_[0:3, d:d + 3]  # the pose and U in z
+            self._carried_entries = single._carried  # the pose and U in z
             self._sliding_until = np.full(n_envs, -np.inf)  # [s] the modules slid together
         self.slid_together = np.zeros(n_envs, np.int64)
 
