@@ -188,13 +188,16 @@ class BatchedCoupledEstimator(BatchedEstimator):
         due = self._due[ids]
         if due.any():  # no update() since the interval closed
             self._fuse(ids[due], None)
-        rows = self._rows[ids]
         if every and self._same_rows >= 0:
             fewest = most = self._same_rows
+            rows = None  # self._rows[ids], read below only where an env starts
         else:
+            rows = self._rows[ids]
             fewest, most = int(rows.min()), int(rows.max())
         starting = fewest == 0
         if starting:  # the first reading only starts the first interval
+            if rows is None:
+                rows = self._rows[ids]
             first = rows == 0
             start = ids[first]
             self._readings[0, start] = self._last_reading[start] = reading[first]
