@@ -183,7 +183,7 @@ def warm_starts(constraints: Sequence[pymunk.Constraint]) -> list[ffi.buffer]:
             buffers.append(ffi.buffer(ffi.cast("double *", constraint._constraint)
                                       + _MOTOR_JACC, 8))
         elif isinstance(constraint, (pymunk.PivotJoint, pymunk.GrooveJoint)):
-            buffers.append(ffi.buffer(impulse_pointers([constraint])[0], 16))
+            buffers += impulse_buffers([constraint])
         else:
             raise RuntimeError(f"no known jAcc in a {type(constraint).__name__}")
     return buffers

@@ -420,8 +420,11 @@ class CasterWorlds:
         if world == len(self._parts):
             parts = _add_world(self._space, spec, limit, loads)
             self._parts.append(parts)
-            self._impulses.append(impulse_buffers(parts.joints, check=not self._impulses))
-            self._warm_starts.append(warm_starts(parts.constraints))
+            joints = impulse_buffers(parts.joints, check=not self._impulses)
+            self._impulses.append(joints)
+            # the pivots and their friction motors, then the wheel contacts' own buffers
+            pivots = parts.constraints[:len(parts.constraints) - len(parts.joints)]
+            self._warm_starts.append(warm_starts(pivots) + joints)
         else:
             self._restart(world, spec, limit)
         self.specs[world] = spec
