@@ -99,7 +99,7 @@ LAZY = {
     "caster_env/vector.py": {"caster_env"},  # the same
     "estimation/calibrate.py": {"matplotlib"},  # only when a plot is asked for
     "train/bench/online.py": {"matplotlib"},  # only when a plot is asked for
-    "train/bench/env.py": {"agents"},  # torch and SB3 only for the PPO measurement
+    "train/bench/env.py": {"agents", "stable_baselines3"},  # torch, SB3: the PPO measurement
 }
 
 

@@ -51,6 +51,7 @@ from pathlib import Path
 from unittest import mock
 
 import gymnasium as gym
+import numpy as np
 import yaml
 
 import caster_env
@@ -222,7 +223,6 @@ def _free_envs(config: object, n_envs: int, residual: float = 0.0,
     """:func:`agents.training.make_vec_env`'s envs at no cost: SB3 ``VecEnv`` of
     ``n_envs`` envs with ``ActiveCaster-v0``'s spaces, zero observations and rewards, every env
     truncated at the env's time limit (so the loop resets and logs episodes at the same rate)."""
-    import numpy as np
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
     single = gym.make(caster_env.ENV_ID, config=config)
