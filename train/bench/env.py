@@ -209,13 +209,14 @@ def measure_ppo(vectorization: str, timesteps: int, seed: int = 0) -> Throughput
     with tempfile.TemporaryDirectory() as folder, envs:
         path = Path(folder) / "ppo.yaml"
         path.write_text(yaml.safe_dump(doc))
-        cpu_start = time.thread_time()
         summary = training.train(algo="ppo", timesteps=timesteps, hyperparameters=path,
                                  seed=seed, out=Path(folder) / "run", log=lambda line: None,
                                  vectorization="native" if free else vectorization)
-        cpu = time.thread_time() - cpu_start
     label = "PPO, no env (SB3 alone)" if free else f"PPO, {vectorization}"
-    return Throughput(label, summary.timesteps, summary.seconds, cpu, summary.rollout_seconds)
+    # no CPU time: train() times its learning loop alone, without the evaluations, checkpoints
+    # and setup around it, where a thread clock read here would count them all
+    return Throughput(label, summary.timesteps, summary.seconds, math.nan,
+                      summary.rollout_seconds)
 
 
 def _free_envs(config: object, n_envs: int, residual: float = 0.0,
