@@ -126,6 +126,14 @@ def measure_physics(n_casters: int, steps: int, seed: int = 0) -> Throughput:
                       time.thread_time() - cpu_start)
 
 
+def measure_reference(steps: int, seed: int = 0) -> Throughput | None:
+    """:func:`measure` of LunarLander-v3 (continuous actions); ``None`` without Box2D."""
+    try:
+        return measure(REFERENCE_ENV, steps, seed, continuous=True)
+    except gym.error.DependencyNotInstalled:
+        return None
+
+
 def vector_steps(k: int) -> int:
     """Vector steps of a measurement at K envs: at least 1000 (two rounds of 500-step episodes,
     resets at their rate) and :data:`ENV_STEPS` env-steps."""
@@ -326,20 +334,13 @@ def measure_rounds(rounds: int, steps: int, seed: int = 0, estimator: str = DEFA
     is the quickest of the figures: run once, it would catch a moment of the round, where
     before and after it brackets the round's time."""
     vector = vector_steps(k) if vector is None else vector
-
-    def reference() -> Throughput | None:
-        try:
-            return measure(REFERENCE_ENV, steps, seed, continuous=True)
-        except gym.error.DependencyNotInstalled:
-            return None
-
     out = []
     for _ in range(rounds):
-        before = reference()
+        before = measure_reference(steps, seed)
         single = measure(caster_env.ENV_ID, steps, seed,
                          config={"n_casters": VECTOR_CASTERS, "estimator": estimator})
         native, baseline = measure_vector(k, vector, seed, estimator)
-        after = reference()
+        after = measure_reference(steps, seed)
         out.append({"reference": (math.nan if before is None or after is None else
                                   (before.steps + after.steps) / (before.seconds + after.seconds)),
                     "single": single.steps_per_second, "native": native.steps_per_second,
@@ -570,27 +571,24 @@ def run_env_bench(steps: int = DEFAULT_STEPS, casters: Sequence[int] = DEFAULT_C
         vector.append({**_row(native), "k": k,
                        "physics_steps_per_second": baseline.steps_per_second,
                        "physics_cpu_steps_per_second": baseline.cpu_steps_per_second})
-    spaces = measure_spaces(JUDGED_K if JUDGED_K in envs else max(envs),
-                            steps=5 if quick else 30, repeats=2 if quick else 5, seed=seed)
-    try:
-        reference = _row(measure(REFERENCE_ENV, steps, seed, continuous=True))
-    except gym.error.DependencyNotInstalled:
-        reference = None
+    judged = JUDGED_K if JUDGED_K in envs else max(envs)  # the sweep's K of the judged parts
+    spaces = measure_spaces(judged, steps=5 if quick else 30, repeats=2 if quick else 5, seed=seed)
+    lunar = measure_reference(steps, seed)
+    reference = None if lunar is None else _row(lunar)
     ppo = None
     if ppo_timesteps:
         ppo = {mode: _row(measure_ppo(mode, ppo_timesteps, seed)) for mode in PPO_RUNS}
     scaling = None
     if workers > 1:
-        k = JUDGED_K if JUDGED_K in envs else max(envs)
-        pairs = measure_worker_rounds(max(rounds, 1), workers, k, seed)  # shown: the first
-        scaling = {"workers": workers, "k": k, "one": _row(pairs[0][0]),
+        pairs = measure_worker_rounds(max(rounds, 1), workers, judged, seed)  # shown: the first
+        scaling = {"workers": workers, "k": judged, "one": _row(pairs[0][0]),
                    "many": _row(pairs[0][1]), "rounds": [
                        {"one": one.steps_per_second, "many": many.steps_per_second}
                        for one, many in pairs[:rounds]]}
     summary = {
         "envs": rows, "vector": vector, "reference": reference, "ppo": ppo, "workers": scaling,
         "rounds": measure_rounds(rounds, steps, seed, estimator),
-        "spaces": {"k": JUDGED_K if JUDGED_K in envs else max(envs), **spaces},
+        "spaces": {"k": judged, **spaces},
         "load_average": list(os.getloadavg()), "cores": os.cpu_count(), "profile": profile,
         "breakdown": None if profile is None else breakdown(profile, steps, estimator, seed),
         "vector_breakdown": None if profile is None else vector_breakdown(
